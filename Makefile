@@ -1,0 +1,35 @@
+# The two commands: `make run` (the main job) and `make test` (the whole suite).
+# Each creates .venv when it is missing and installs the package with its extras.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+EXTRAS := solvers,dask,video,progress,test,dev
+
+.PHONY: run test bench lint clean models
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+
+$(STAMP): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[$(EXTRAS)]"
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/lwhr-qp demo --course paper
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python scripts/bench.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check lwhr_qp tests scripts
+
+models: $(STAMP)
+	$(BIN)/python scripts/generate_models.py
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache .benchmarks

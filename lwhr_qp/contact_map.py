@@ -1,0 +1,256 @@
+"""The contact-map algebra of Sec. III-A: eqs. (13)-(21).
+
+Conventions (fixed by issue 3):
+
+* numpy arrays in, numpy arrays out; every vector in the world frame;
+* ``p1``, ``p2`` are the contact points relative to the CoM, ``p_i = p_GCi``;
+* a wrench is ``lambda_G = [f_G; mu_G]``, shape (6,);
+* forces are the GRFs ``f_r = [f1; f2]``, shape (6,), the forces the ground exerts
+  on the wheels (``f_i = -f_Ci``).
+
+``closed_form_forces`` and ``reset_wrench`` run every control step, so they are
+written in plain float arithmetic (numpy calls on 3-vectors cost ~20 us each);
+the matrix functions below them (``contact_map``, ``decomposition``,
+``reformed_map``) are the slow, readable statements of the same equations and are
+what the tests compare the fast paths against.
+
+Interpretations (see ``docs/REPRODUCTION.md``):
+
+* eq. (14)/(19) use ``delta_p = (p2 - p1) / 2`` (NOTES erratum 2);
+* eq. (16): ``o_x = o_y x e_z`` is normalised so that ``R_O`` is a rotation;
+* eq. (18) re-set uses ``f^O_G,x = (mu^O_G,y + p^O_GO,x f^O_G,z) / p^O_GO,z``
+  (NOTES erratum 1);
+* eq. (20): ``R_theta_o`` is the rotation that takes the unit force difference
+  ``f_hat`` to the unit moment ``mu_hat`` (90 deg about ``f_hat x mu_hat``); the
+  printed composition ``R(p_hat, 90) R(mu_hat, 90 - theta_o)`` leaves ``mu_hat``
+  fixed in its right factor and so cannot be meant literally;
+* eq. (21) is applied to ``lambda_O = L^-1 lambda_G`` (the printed ``L_p^-1 lambda_G``
+  omits ``L^-1``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import DegenerateGeometryError, InvalidInputError
+
+MIN_CONTACT_SEPARATION_M = 1e-6
+_EPS = 1e-9
+
+
+# ---------------------------------------------------------------- validation
+def _floats(a, n: int, name: str) -> list[float]:
+    if type(a) is not np.ndarray:
+        try:
+            a = np.asarray(a, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"{name} must be a numeric array of shape ({n},)") from None
+    if a.shape != (n,):
+        raise InvalidInputError(f"{name} must have shape ({n},), got {a.shape}")
+    if a.dtype.kind not in "fiu":
+        raise InvalidInputError(f"{name} must be real-valued, got dtype {a.dtype}")
+    return a.tolist()
+
+
+def _finite(values, what: str) -> None:
+    if not math.isfinite(sum(values)):  # one sum catches inf and nan
+        bad = [v for v in values if not math.isfinite(v)]
+        raise InvalidInputError(f"{what} contains non-finite values {bad}" if bad else f"{what} overflows")
+
+
+def _geometry(p1, p2) -> tuple[list[float], list[float], float, float, float, float]:
+    """Validated contacts, and delta_p = (p2 - p1)/2 with its norm."""
+    a = _floats(p1, 3, "p1")
+    b = _floats(p2, 3, "p2")
+    _finite(a + b, "contact points p1, p2")
+    dx, dy, dz = (b[0] - a[0]) * 0.5, (b[1] - a[1]) * 0.5, (b[2] - a[2]) * 0.5
+    nd = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if 2.0 * nd < MIN_CONTACT_SEPARATION_M:
+        raise DegenerateGeometryError(
+            f"contacts are {2.0 * nd:.3g} m apart (< {MIN_CONTACT_SEPARATION_M} m): the axle line is undefined"
+        )
+    return a, b, dx, dy, dz, nd
+
+
+# ---------------------------------------------------------------- matrices
+def _skew(p) -> np.ndarray:
+    x, y, z = p
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def contact_map(p1, p2) -> np.ndarray:
+    """``G_C`` of eq. (13): ``lambda_G = G_C f_r``, shape (6, 6)."""
+    a, b, *_ = _geometry(p1, p2)
+    G = np.zeros((6, 6))
+    G[0:3, 0:3] = np.eye(3)
+    G[0:3, 3:6] = np.eye(3)
+    G[3:6, 0:3] = _skew(a)
+    G[3:6, 3:6] = _skew(b)
+    return G
+
+
+def o_frame(p1, p2) -> np.ndarray:
+    """``R_O = [o_x o_y o_z]`` of eq. (16), shape (3, 3); ``o_y`` along the axle."""
+    _, _, dx, dy, dz, nd = _geometry(p1, p2)
+    oy = (dx / nd, dy / nd, dz / nd)
+    ox = (oy[1], -oy[0], 0.0)  # o_y x e_z
+    nx = math.hypot(ox[0], ox[1])
+    if nx < _EPS:
+        raise DegenerateGeometryError("the axle line is vertical: o_x = o_y x e_z is undefined (eq. 16)")
+    ox = (ox[0] / nx, ox[1] / nx, 0.0)
+    oz = (ox[1] * oy[2] - ox[2] * oy[1], ox[2] * oy[0] - ox[0] * oy[2], ox[0] * oy[1] - ox[1] * oy[0])
+    return np.array([ox, oy, oz]).T
+
+
+def decomposition(p1, p2) -> tuple[np.ndarray, np.ndarray]:
+    """``(L, O_C)`` of eq. (14), with ``G_C = L @ O_C``."""
+    a, b, dx, dy, dz, _ = _geometry(p1, p2)
+    p_GO = [(a[i] + b[i]) * 0.5 for i in range(3)]
+    L = np.eye(6)
+    L[3:6, 0:3] = _skew(p_GO)
+    dp = _skew((dx, dy, dz))
+    O_C = np.block([[np.eye(3), np.eye(3)], [-dp, dp]])
+    return L, O_C
+
+
+def contact_map_in_o_frame(p1, p2) -> np.ndarray:
+    """``O^O_C`` of eq. (15): ``lambda^O_O = O^O_C f^O_r``.  Its 5th row is zero."""
+    _, O_C = decomposition(p1, p2)
+    R = o_frame(p1, p2)
+    R6 = np.kron(np.eye(2), R)
+    return R6.T @ O_C @ R6
+
+
+def rotation_theta_o(f_hat: np.ndarray, mu_hat: np.ndarray) -> np.ndarray:
+    """``R_theta_o`` of eq. (20): the 90 deg rotation about ``f_hat x mu_hat`` taking ``f_hat`` to ``mu_hat``."""
+    axis = np.cross(f_hat, mu_hat)
+    n = np.linalg.norm(axis)
+    if n < _EPS:
+        raise DegenerateGeometryError("f_hat and mu_hat are parallel: R_theta_o undefined")
+    k = axis / n
+    K = _skew(k)
+    return np.eye(3) + K + K @ K  # Rodrigues with sin = 1, 1 - cos = 1
+
+
+def reformed_map(p1, p2, mu_hat, theta_o: float = math.pi / 2) -> np.ndarray:
+    """``L_p L_f`` of eq. (20), shape (6, 6): ``lambda_O = L_p L_f f_r`` on the theta_o family.
+
+    ``mu_hat`` is the unit direction of ``mu_O`` (normal to the axle).  The map is
+    invertible iff ``|delta_p| sin(theta_o) != 0``.
+    """
+    _, _, dx, dy, dz, nd = _geometry(p1, p2)
+    s = math.sin(theta_o)
+    if not math.isfinite(theta_o) or abs(s) < _EPS:
+        raise DegenerateGeometryError(f"sin(theta_o) = {s:.3g}: the reformed map (20) is singular")
+    p_hat = np.array([dx, dy, dz]) / nd
+    mu_hat = np.asarray(mu_hat, dtype=float)
+    mu_hat = mu_hat - np.dot(mu_hat, p_hat) * p_hat
+    mu_hat /= np.linalg.norm(mu_hat)
+    f_hat = math.cos(theta_o) * p_hat + s * np.cross(mu_hat, p_hat)
+    Lp = np.eye(6)
+    Lp[3:6, 3:6] = nd * s * rotation_theta_o(f_hat, mu_hat)
+    Lf = np.block([[np.eye(3), np.eye(3)], [-np.eye(3), np.eye(3)]])
+    return Lp @ Lf
+
+
+# ---------------------------------------------------------------- fast paths
+def uncontrollable_moment(wrench, p1, p2) -> float:
+    """``mu^O_O,y``: the moment of ``wrench`` about the axle line through O (eqs. 15-17).
+
+    ``mu_O = mu_G - p_GO x f_G`` (eq. 19 with ``L^-1``); its component along
+    ``o_y = delta_p / |delta_p|``.  It is 0 for every ``G_C f``.
+    """
+    w = _floats(wrench, 6, "wrench")
+    a, b, dx, dy, dz, nd = _geometry(p1, p2)
+    _finite(w, "wrench")
+    gx, gy, gz = (a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5, (a[2] + b[2]) * 0.5
+    fx, fy, fz, mx, my, mz = w
+    mox = mx - (gy * fz - gz * fy)
+    moy = my - (gz * fx - gx * fz)
+    moz = mz - (gx * fy - gy * fx)
+    return (mox * dx + moy * dy + moz * dz) / nd
+
+
+def reset_wrench(wrench, p1, p2) -> np.ndarray:
+    """Eq. (18), "set and re-set", corrected (NOTES erratum 1).
+
+    *Set*: keep ``f_G,z`` and ``mu_G``, zero the horizontal force.  In {O}, the
+    first entry of the force is then 0 because ``o_x`` is horizontal.
+    *Re-set*: ``f^O_G,x = (mu^O_G,y + p^O_GO,x f^O_G,z) / p^O_GO,z``, which makes the
+    output constraint (17) ``mu^O_O,y = 0`` hold.  Back in the world frame the
+    horizontal force is ``f^O_G,x o_x``; ``f_G,z`` and ``mu_G`` are unchanged.
+    """
+    w = _floats(wrench, 6, "wrench")
+    a, b, dx, dy, dz, nd = _geometry(p1, p2)
+    _finite(w, "wrench")
+    oy0, oy1, oy2 = dx / nd, dy / nd, dz / nd
+    nx = math.hypot(oy0, oy1)
+    if nx < _EPS:
+        raise DegenerateGeometryError("the axle line is vertical: o_x = o_y x e_z is undefined (eq. 16)")
+    ox0, ox1 = oy1 / nx, -oy0 / nx  # o_x = o_y x e_z, normalised; o_x,z = 0
+    oz0, oz1, oz2 = ox1 * oy2, -ox0 * oy2, ox0 * oy1 - ox1 * oy0  # o_z = o_x x o_y
+    gx, gy, gz = (a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5, (a[2] + b[2]) * 0.5
+    fz = w[2]
+    mx, my, mz = w[3], w[4], w[5]
+    p_o_x = ox0 * gx + ox1 * gy  # p^O_GO = R_O^T p_GO
+    p_o_z = oz0 * gx + oz1 * gy + oz2 * gz
+    if abs(p_o_z) < _EPS:
+        raise DegenerateGeometryError(
+            f"p^O_GO,z = {p_o_z:.3g}: the CoM lies in the plane of the axle and o_x; the re-set (18) is undefined"
+        )
+    mu_o_y = oy0 * mx + oy1 * my + oy2 * mz  # mu^O_G,y
+    f_o_z = oz2 * fz  # f^O_G,z of the set wrench [0, 0, f_G,z]
+    f_o_x = (mu_o_y + p_o_x * f_o_z) / p_o_z  # eq. (18), corrected
+    return np.array([f_o_x * ox0, f_o_x * ox1, fz, mx, my, mz])
+
+
+def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarray:
+    """GRFs ``f_r = [f1; f2]`` from the reformed, invertible map: eqs. (19)-(21).
+
+    ``f_O = f1 + f2 = f_G``; ``mu_O = mu_G - p_GO x f_G = delta_p x delta_f`` (19) with
+    ``delta_f = f2 - f1``.  ``delta_f`` makes the angle ``theta_o`` with ``delta_p``
+    in the plane normal to ``mu_O``, with ``|delta_f| = |mu_O| / (|delta_p| sin theta_o)``
+    (20); ``theta_o = 90 deg`` minimises ``|delta_f|`` and gives the minimum-norm
+    (pseudo-inverse) solution.
+
+    The component of ``mu_O`` along the axle cannot be produced; a wrench that
+    violates the output constraint gets the least-squares answer (that component
+    dropped), exactly as ``pinv(G_C)`` would.  Re-set the wrench first
+    (:func:`reset_wrench`).
+    """
+    w = _floats(wrench, 6, "wrench")
+    a, b, dx, dy, dz, nd = _geometry(p1, p2)
+    _finite(w, "wrench")
+    if type(theta_o) is not float:
+        try:
+            theta_o = float(theta_o)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"theta_o must be a number, got {theta_o!r}") from None
+    if not math.isfinite(theta_o):
+        raise InvalidInputError(f"theta_o must be finite, got {theta_o}")
+    s = math.sin(theta_o)
+    if abs(s) < _EPS:
+        raise DegenerateGeometryError(f"sin(theta_o) = {s:.3g}: the reformed map (20) is singular")
+    fx, fy, fz, mx, my, mz = w
+    gx, gy, gz = (a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5, (a[2] + b[2]) * 0.5
+    # mu_O = mu_G - p_GO x f_G   (L^-1 of eq. 14)
+    mox = mx - (gy * fz - gz * fy)
+    moy = my - (gz * fx - gx * fz)
+    moz = mz - (gx * fy - gy * fx)
+    px, py, pz = dx / nd, dy / nd, dz / nd
+    along = mox * px + moy * py + moz * pz  # mu^O_O,y: not controllable, dropped
+    mox, moy, moz = mox - along * px, moy - along * py, moz - along * pz
+    # theta_o = 90 deg: delta_f = (mu_O x delta_p) / |delta_p|^2
+    k = 1.0 / (nd * nd)
+    qx, qy, qz = (moy * dz - moz * dy) * k, (moz * dx - mox * dz) * k, (mox * dy - moy * dx) * k
+    if s != 1.0:
+        # general theta_o: delta_f = |mu_O|/(|dp| sin) (sin (mu_hat x p_hat) + cos p_hat)
+        mnorm = math.sqrt(mox * mox + moy * moy + moz * moz)
+        c = math.cos(theta_o) * mnorm / (nd * s)
+        qx, qy, qz = qx + c * px, qy + c * py, qz + c * pz
+    # eq. (21): f1 = (f_O - delta_f)/2, f2 = (f_O + delta_f)/2
+    return np.array(
+        [(fx - qx) * 0.5, (fy - qy) * 0.5, (fz - qz) * 0.5, (fx + qx) * 0.5, (fy + qy) * 0.5, (fz + qz) * 0.5]
+    )

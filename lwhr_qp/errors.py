@@ -1,0 +1,39 @@
+"""The library's own errors: one base class, messages that name the bad thing."""
+
+from __future__ import annotations
+
+
+class LwhrError(Exception):
+    """Base class of every error lwhr_qp raises on purpose."""
+
+
+class DegenerateGeometryError(LwhrError, ValueError):
+    """The contact geometry or wrench makes a map singular or undefined."""
+
+
+class InvalidInputError(LwhrError, ValueError):
+    """An argument has the wrong shape, a non-finite entry, or an unknown value."""
+
+
+class ConfigError(LwhrError, ValueError):
+    """A course or formulation file (or a CLI option) is malformed.
+
+    The message names the file, the key and the value.
+    """
+
+    def __init__(self, source: str, key: str, value: object, why: str):
+        self.source, self.key, self.value, self.why = source, key, value, why
+        super().__init__(f"{source}: key '{key}' = {value!r}: {why}")
+
+
+class SolverError(LwhrError, RuntimeError):
+    """A QP solver raised or failed; the problem travels with the error."""
+
+    def __init__(self, message: str, problem=None, result=None):
+        super().__init__(message)
+        self.problem = problem
+        self.result = result
+
+
+class UnknownSolverError(LwhrError, ValueError):
+    """A solver name that is not installed (the message lists those that are)."""

@@ -1,0 +1,116 @@
+"""Indirect control of the horizontal CoM force (Sec. III-B): eq. (23) and the Generalized Jacobian (26).
+
+``f_G,x`` is fixed by the contact map once the contacts are where they are, so the
+controller moves the contact x-positions relative to the CoM instead: eq. (23) gives
+the positions ``p*_ix`` at which the wanted ``f*_G,x`` is consistent with the
+wrench, and the Generalized Jacobian (26) turns a position task on those points
+into joint torques that conserve the system's momentum.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import DegenerateGeometryError, InvalidInputError
+
+_EPS = 1e-9
+
+
+def _vec(a, n: int, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.shape != (n,):
+        raise InvalidInputError(f"{name} must have shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInputError(f"{name} contains non-finite values: {a}")
+    return a
+
+
+def eq23_matrix(f1, f2, p1, p2) -> np.ndarray:
+    """``A`` of eq. (23), acting on ``x = (f*_1x, f*_2x, p*_1x, p*_2x)``."""
+    f1, f2, p1, p2 = (_vec(a, 3, n) for a, n in ((f1, "f1"), (f2, "f2"), (p1, "p1"), (p2, "p2")))
+    return np.array(
+        [
+            [1.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, 1.0],
+            [p1[2], p2[2], -f1[2], -f2[2]],
+            [-p1[1], -p2[1], f1[1], f2[1]],
+        ]
+    )
+
+
+def solve_contact_x_positions(f_Ox, delta_x, mu_Gy, mu_Gz, f1, f2, p1, p2) -> np.ndarray:
+    """Solve eq. (23) for ``(f*_1x, f*_2x, p*_1x, p*_2x)``.
+
+    Rows: ``f*_O,x = f_1x + f_2x``; ``delta*_x = p*_2x - p*_1x``;
+    ``mu_G,y = sum p_iz f_ix - f_iz p_ix``; ``mu_G,z = sum -p_iy f_ix + f_iy p_ix``.
+    ``f_i``, ``p_i`` are the current GRFs and contact points relative to the CoM.
+    ``A`` is invertible when ``f_1z + f_2z != 0`` and ``p_1y != p_2y`` (and the
+    general determinant is not 0, which those two give when ``p_1z = p_2z``).
+    """
+    A = eq23_matrix(f1, f2, p1, p2)
+    b = _vec([f_Ox, delta_x, mu_Gy, mu_Gz], 4, "eq. (23) right-hand side")
+    fz_sum = A[2, 2] + A[2, 3]
+    if abs(fz_sum) < _EPS:
+        raise DegenerateGeometryError(f"f1z + f2z = {-fz_sum:.3g}: no vertical load, eq. (23) is singular")
+    if abs(A[3, 0] - A[3, 1]) < _EPS:
+        raise DegenerateGeometryError("p1y = p2y: the contacts are not apart sideways, eq. (23) is singular")
+    # Eliminate f*_2x = F - f*_1x and p*_2x = p*_1x + D: a 2x2 system in (f*_1x, p*_1x).
+    a11 = A[2, 0] - A[2, 1]
+    a12 = A[2, 2] + A[2, 3]
+    a21 = A[3, 0] - A[3, 1]
+    a22 = A[3, 2] + A[3, 3]
+    det = a11 * a22 - a12 * a21
+    if abs(det) < _EPS * max(1.0, abs(a12 * a21)):
+        raise DegenerateGeometryError(f"det(A) = {det:.3g}: eq. (23) is singular for this geometry and load")
+    F, D, My, Mz = b
+    r1 = My - A[2, 1] * F - A[2, 3] * D
+    r2 = Mz - A[3, 1] * F - A[3, 3] * D
+    f1x = (r1 * a22 - a12 * r2) / det
+    p1x = (a11 * r2 - a21 * r1) / det
+    return np.array([f1x, F - f1x, p1x, p1x + D])
+
+
+def solve_contact_y_positions(f_Oy, delta_y, mu_Gx, mu_Gz, f1, f2, p1, p2) -> np.ndarray:
+    """The y analogue of eq. (23), for ``(f*_1y, f*_2y, p*_1y, p*_2y)``.
+
+    Rows: ``f*_O,y = f_1y + f_2y``; ``delta*_y = p*_2y - p*_1y``;
+    ``mu_G,x = sum -p_iz f_iy + f_iz p_iy``; ``mu_G,z = sum p_ix f_iy - f_ix p_iy``.
+    With the wheels side by side (``p_1x = p_2x``, ``p_1z = p_2z``) it is singular:
+    the paper's remark that the y positions are not controllable on this robot.
+    """
+    f1, f2, p1, p2 = (_vec(a, 3, n) for a, n in ((f1, "f1"), (f2, "f2"), (p1, "p1"), (p2, "p2")))
+    A = np.array(
+        [
+            [1.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, 1.0],
+            [-p1[2], -p2[2], f1[2], f2[2]],
+            [p1[0], p2[0], -f1[0], -f2[0]],
+        ]
+    )
+    b = _vec([f_Oy, delta_y, mu_Gx, mu_Gz], 4, "y analogue right-hand side")
+    if abs(f1[2] + f2[2]) < _EPS:
+        raise DegenerateGeometryError("f1z + f2z = 0: no vertical load, the y analogue of eq. (23) is singular")
+    if abs(np.linalg.det(A)) < _EPS:
+        raise DegenerateGeometryError("the y analogue of eq. (23) is singular (contacts side by side: p1x = p2x)")
+    return np.linalg.solve(A, b)
+
+
+def generalized_jacobian(J_C: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``J_C,g = J^_BC - B_C^T M_bb^-1 M_bq`` of eq. (26).
+
+    ``J_C = [B_C^T  J^_BC]`` is the stacked (6 x 14) contact Jacobian, ``M`` the
+    14 x 14 mass matrix.  With zero total momentum (25), ``v_B = -M_bb^-1 M_bq qdot``
+    and ``J_C xi_B = J_C,g qdot``.  Returns (6, 8) in the same joint-column order.
+    """
+    J_C = np.asarray(J_C, dtype=float)
+    M = np.asarray(M, dtype=float)
+    if J_C.ndim != 2 or J_C.shape[1] != M.shape[0] or M.shape[0] != M.shape[1] or M.shape[0] < 7:
+        raise InvalidInputError(f"J_C {J_C.shape} and M {M.shape} do not fit eq. (26)")
+    B_T = J_C[:, :6]
+    return J_C[:, 6:] - B_T @ np.linalg.solve(M[:6, :6], M[:6, 6:])
+
+
+def zero_momentum_base_velocity(M: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    """``v_B = -M_bb^-1 M_bq qdot``: the base velocity that keeps momentum (25) at zero."""
+    return -np.linalg.solve(M[:6, :6], M[:6, 6:] @ qdot)
+

@@ -1,0 +1,257 @@
+"""Pinocchio model of the LWHR, the MuJoCo <-> Pinocchio state bridge, and contact geometry.
+
+Conventions
+-----------
+* Pinocchio coordinates ``(q, v)`` are used for all dynamics.  ``q`` has 17 entries
+  (free flyer 7 = xyz + quaternion xyzw, hip/knee 1 each, each continuous wheel 2 =
+  cos, sin); ``v`` has 14 (base linear and angular velocity *in the base frame*, then
+  one rate per joint).  Pinocchio orders the legs as its URDF parser meets them
+  (left first for our file), so every mapping goes through joint *names*.
+* MuJoCo coordinates ``(qpos, qvel)``: free joint xyz + quaternion wxyz, linear
+  velocity *in the world frame*, angular velocity in the base frame.
+* Leg index 0 is the right leg (the paper's leg 1, y < 0), index 1 the left leg.
+* ``JOINT_NAMES`` (the fixed order of issue 2) is the order of torques and actuators.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from . import params as P
+from .errors import DegenerateGeometryError, InvalidInputError
+
+MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "lwhr"
+URDF_PATH = MODEL_DIR / "lwhr.urdf"
+MJCF_PATH = MODEL_DIR / "lwhr.xml"
+SCENE_PATH = MODEL_DIR / "scene.xml"
+
+
+def terrain_normal(theta_g: float) -> np.ndarray:
+    """Unit terrain normal in the world frame for a slope rising at ``theta_g`` (rad) along +x."""
+    return np.array([-math.sin(theta_g), 0.0, math.cos(theta_g)])
+
+
+def skew(p: np.ndarray) -> np.ndarray:
+    return pin.skew(np.asarray(p, dtype=float))
+
+
+@dataclass
+class RobotState:
+    """Kinematic and dynamic quantities at one instant; computed by :meth:`LwhrModel.state`.
+
+    Its existence promises that Pinocchio's forward kinematics, CRBA and nonlinear
+    effects have run for ``(q, v)``.  Jacobians are 3x14 maps of Pinocchio's ``v``.
+    """
+
+    q: np.ndarray
+    v: np.ndarray
+    mass_kg: float
+    base_position_in_world: np.ndarray
+    base_rotation: np.ndarray  # R_B, base frame -> world
+    base_angular_velocity_in_world: np.ndarray
+    com_in_world: np.ndarray
+    com_velocity_in_world: np.ndarray
+    J_com: np.ndarray  # (3, 14)
+    M: np.ndarray  # (14, 14), symmetric
+    nle: np.ndarray  # (14,)
+    wheel_centre_in_world: np.ndarray  # (2, 3)
+    wheel_axis_in_world: np.ndarray  # (2, 3)
+    contact_in_world: np.ndarray  # (2, 3) geometric contact points (eq. 5, Table I last row)
+    contact_normal_in_world: np.ndarray  # (2, 3)
+    J_contact_material: np.ndarray  # (2, 3, 14) wheel material point at the contact
+    J_contact_geometric: np.ndarray  # (2, 3, 14) geometric contact point (wheel column zero)
+
+    @property
+    def M_bb(self) -> np.ndarray:
+        return self.M[:6, :6]
+
+    @property
+    def M_bq(self) -> np.ndarray:
+        return self.M[:6, 6:]
+
+    @property
+    def M_qq(self) -> np.ndarray:
+        return self.M[6:, 6:]
+
+    @property
+    def contact_relative_to_com(self) -> np.ndarray:
+        """``p_i = p_GCi`` of eq. (13), shape (2, 3)."""
+        return self.contact_in_world - self.com_in_world
+
+
+class LwhrModel:
+    """The Pinocchio model plus the name-based maps to MuJoCo and to the fixed joint order."""
+
+    def __init__(self, urdf_path: Path | str = URDF_PATH):
+        self.model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelFreeFlyer())
+        self.model.gravity.linear = np.array([0.0, 0.0, -P.GRAVITY_MPS2])
+        self.data = self.model.createData()
+        self.nv = self.model.nv
+        self.nq = self.model.nq
+        missing = [n for n in P.JOINT_NAMES if not self.model.existJointName(n)]
+        if missing:
+            raise InvalidInputError(f"{urdf_path}: joints {missing} not found")
+        self.joint_id = {n: self.model.getJointId(n) for n in P.JOINT_NAMES}
+        # Index of each fixed-order joint in Pinocchio's v (and q).
+        self.v_index = np.array([self.model.joints[self.joint_id[n]].idx_v for n in P.JOINT_NAMES])
+        self.q_index = np.array([self.model.joints[self.joint_id[n]].idx_q for n in P.JOINT_NAMES])
+        self.q_nq = np.array([self.model.joints[self.joint_id[n]].nq for n in P.JOINT_NAMES])
+        self.wheel_joint_id = [self.joint_id[f"{s}_wheel"] for s in P.SIDES]
+        self.wheel_v_index = [self.model.joints[j].idx_v for j in self.wheel_joint_id]
+        self.mass_kg = float(sum(inertia.mass for inertia in self.model.inertias))
+        self.torque_limit = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
+
+    # ------------------------------------------------------------------ bridge
+    def mj_to_pin(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo ``(qpos, qvel)`` in the fixed joint order -> Pinocchio ``(q, v)``."""
+        qpos = np.asarray(qpos, dtype=float)
+        qvel = np.asarray(qvel, dtype=float)
+        if qpos.shape != (15,) or qvel.shape != (14,):
+            raise InvalidInputError(f"expected qpos (15,), qvel (14,); got {qpos.shape}, {qvel.shape}")
+        q = np.zeros(self.nq)
+        v = np.zeros(self.nv)
+        q[0:3] = qpos[0:3]
+        w, x, y, z = qpos[3:7]
+        q[3:7] = (x, y, z, w)  # quaternion wxyz -> xyzw
+        R = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
+        v[0:3] = R.T @ qvel[0:3]  # world -> local linear velocity
+        v[3:6] = qvel[3:6]  # both engines: local angular velocity
+        for k in range(8):
+            angle = qpos[7 + k]
+            iq = self.q_index[k]
+            if self.q_nq[k] == 2:
+                q[iq], q[iq + 1] = math.cos(angle), math.sin(angle)
+            else:
+                q[iq] = angle
+            v[self.v_index[k]] = qvel[6 + k]
+        return q, v
+
+    def pin_to_mj(
+        self, q: np.ndarray, v: np.ndarray, qpos_reference: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Pinocchio ``(q, v)`` -> MuJoCo ``(qpos, qvel)``.
+
+        A continuous wheel's angle is only known modulo 2 pi in Pinocchio; with
+        ``qpos_reference`` it is unwrapped to the branch nearest the reference.
+        """
+        qpos = np.zeros(15)
+        qvel = np.zeros(14)
+        qpos[0:3] = q[0:3]
+        x, y, z, w = q[3:7]
+        qpos[3:7] = (w, x, y, z)
+        R = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
+        qvel[0:3] = R @ v[0:3]
+        qvel[3:6] = v[3:6]
+        for k in range(8):
+            iq = self.q_index[k]
+            if self.q_nq[k] == 2:
+                angle = math.atan2(q[iq + 1], q[iq])
+                if qpos_reference is not None:
+                    ref = qpos_reference[7 + k]
+                    angle += 2.0 * math.pi * round((ref - angle) / (2.0 * math.pi))
+            else:
+                angle = q[iq]
+            qpos[7 + k] = angle
+            qvel[6 + k] = v[self.v_index[k]]
+        return qpos, qvel
+
+    def torques_to_actuators(self, tau_v: np.ndarray) -> np.ndarray:
+        """Joint part of a Pinocchio generalized force (14,) -> actuator order (8,)."""
+        return np.asarray(tau_v)[self.v_index]
+
+    def velocity_map_mj_to_pin(self, qpos: np.ndarray) -> np.ndarray:
+        """T with ``v = T qvel``; so ``M_mj = T^T M_pin T``."""
+        w, x, y, z = qpos[3:7]
+        R = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
+        T = np.zeros((14, 14))
+        T[0:3, 0:3] = R.T
+        T[3:6, 3:6] = np.eye(3)
+        for k in range(8):
+            T[self.v_index[k], 6 + k] = 1.0
+        return T
+
+    def neutral_home(self, base_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """The ``home`` keyframe as a MuJoCo qpos."""
+        return np.array([base_xy[0], base_xy[1], P.HOME_BASE_HEIGHT, 1, 0, 0, 0] + list(P.HOME_LEG_Q) * 2, float)
+
+    # ---------------------------------------------------------------- geometry
+    def contact_point(self, wheel_centre: np.ndarray, wheel_axis: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        """Geometric contact: the rim point below the wheel centre along the terrain normal.
+
+        Eq. (5) and Table I's last row place the contact R from the wheel centre, in
+        the wheel plane, rotated by theta_A - theta_g from the leg's last link: that is
+        the direction of -n projected into the wheel plane (normal to the axis).
+        """
+        d = -(normal - np.dot(normal, wheel_axis) * wheel_axis)
+        nd = np.linalg.norm(d)
+        if nd < 1e-9:
+            raise DegenerateGeometryError("wheel axis is parallel to the terrain normal: no rim contact point")
+        return wheel_centre + P.R * d / nd
+
+    def state(self, q: np.ndarray, v: np.ndarray, slopes: tuple[float, float] = (0.0, 0.0)) -> RobotState:
+        """All Pinocchio quantities for one control step. ``slopes`` are theta_g per wheel (rad)."""
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, v)
+        pin.computeJointJacobians(model, data, q)
+        pin.crba(model, data, q)
+        M = np.triu(data.M) + np.triu(data.M, 1).T
+        nle = pin.nonLinearEffects(model, data, q, v).copy()
+        com = pin.centerOfMass(model, data, q, v, False).copy()
+        vcom = data.vcom[0].copy()
+        J_com = pin.jacobianCenterOfMass(model, data, q, False).copy()
+        R_B = data.oMi[1].rotation.copy()
+        centres = np.zeros((2, 3))
+        axes = np.zeros((2, 3))
+        contacts = np.zeros((2, 3))
+        normals = np.zeros((2, 3))
+        J_mat = np.zeros((2, 3, self.nv))
+        J_geo = np.zeros((2, 3, self.nv))
+        for i, jid in enumerate(self.wheel_joint_id):
+            oMw = data.oMi[jid]
+            centres[i] = oMw.translation
+            axes[i] = oMw.rotation[:, 1]
+            normals[i] = terrain_normal(slopes[i])
+            contacts[i] = self.contact_point(centres[i], axes[i], normals[i])
+            J = pin.getJointJacobian(model, data, jid, pin.LOCAL_WORLD_ALIGNED)
+            # material point at the contact: v_p = v_c + w x (p - c)
+            J_mat[i] = J[:3] - skew(contacts[i] - centres[i]) @ J[3:]
+            J_geo[i] = J_mat[i]
+            J_geo[i][:, self.wheel_v_index[i]] = 0.0  # moves with the centre, not with spin
+        return RobotState(
+            q=np.array(q, float),
+            v=np.array(v, float),
+            mass_kg=self.mass_kg,
+            base_position_in_world=data.oMi[1].translation.copy(),
+            base_rotation=R_B,
+            base_angular_velocity_in_world=R_B @ np.asarray(v[3:6]),
+            com_in_world=com,
+            com_velocity_in_world=vcom,
+            J_com=J_com,
+            M=M,
+            nle=nle,
+            wheel_centre_in_world=centres,
+            wheel_axis_in_world=axes,
+            contact_in_world=contacts,
+            contact_normal_in_world=normals,
+            J_contact_material=J_mat,
+            J_contact_geometric=J_geo,
+        )
+
+    def material_point_positions(self, q: np.ndarray, points_in_wheel: np.ndarray) -> np.ndarray:
+        """World positions of points fixed to each wheel body (for finite differences)."""
+        pin.forwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMi[j].act(points_in_wheel[i]) for i, j in enumerate(self.wheel_joint_id)])
+
+    def points_in_wheel_frame(self, q: np.ndarray, points_in_world: np.ndarray) -> np.ndarray:
+        pin.forwardKinematics(self.model, self.data, q)
+        return np.array([self.data.oMi[j].actInv(points_in_world[i]) for i, j in enumerate(self.wheel_joint_id)])
+
+    def joint_placements(self, q: np.ndarray) -> dict[str, np.ndarray]:
+        """World position of every named joint's origin."""
+        pin.forwardKinematics(self.model, self.data, q)
+        return {n: self.data.oMi[self.joint_id[n]].translation.copy() for n in P.JOINT_NAMES}

@@ -1,0 +1,309 @@
+"""Courses: TOML files -> MuJoCo scenes, plus the height and slope queries the controller uses.
+
+A course file (fields fixed by issue 2; ``name``, ``description``, ``top_length``
+and ``[[course.push]]`` are our additions)::
+
+    [course]
+    friction = 1.0        # ground sliding friction coefficient
+    length = 12.0         # m of ground ahead of the start (+x)
+    [[course.panel]]
+    x = 2.0               # m, where the ramp starts
+    slope_deg = 20.0
+    length = 0.5          # m, measured along the slope
+    wheels = "both"       # "both", "right" or "left"
+    top_length = 0.0      # optional: m of flat top after the ramp before the drop
+    [[course.push]]
+    t = 1.0               # s
+    force = [0, 80, 0]    # N, world frame, at the base
+    duration = 0.1        # s
+
+A panel is a wedge: it rises at ``slope_deg`` over ``length`` (along the slope),
+optionally stays level for ``top_length``, then drops vertically back to the ground.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from . import params as P
+from .errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+COURSE_DIR = Path(__file__).resolve().parent.parent / "models" / "courses"
+SHIPPED_COURSES = ("paper", "flat", "slope")
+TRACK_HALF_WIDTH = 0.2  # m, half width of a one-wheel panel, centred on the wheel track (CHOICE)
+BOTH_HALF_WIDTH = P.W_B / 2.0 + TRACK_HALF_WIDTH  # m, half width of a two-wheel panel
+MAX_SLOPE_DEG = 60.0
+WHEEL_TRACK_Y = {"right": -P.W_B / 2.0, "left": P.W_B / 2.0}
+
+
+@dataclass(frozen=True)
+class Panel:
+    x: float
+    slope_deg: float
+    length: float
+    wheels: str
+    top_length: float = 0.0
+
+    @property
+    def slope_rad(self) -> float:
+        return math.radians(self.slope_deg)
+
+    @property
+    def run(self) -> float:
+        """Horizontal extent of the ramp face (m)."""
+        return self.length * math.cos(self.slope_rad)
+
+    @property
+    def rise(self) -> float:
+        return self.length * math.sin(self.slope_rad)
+
+    @property
+    def x_end(self) -> float:
+        return self.x + self.run + self.top_length
+
+    @property
+    def y_range(self) -> tuple[float, float]:
+        if self.wheels == "both":
+            return (-BOTH_HALF_WIDTH, BOTH_HALF_WIDTH)
+        c = WHEEL_TRACK_Y[self.wheels]
+        return (c - TRACK_HALF_WIDTH, c + TRACK_HALF_WIDTH)
+
+    def covers(self, x: float, y: float) -> bool:
+        y0, y1 = self.y_range
+        return self.x <= x <= self.x_end and y0 <= y <= y1
+
+    def height(self, x: float) -> float:
+        return min(x - self.x, self.run) * math.tan(self.slope_rad)
+
+
+@dataclass(frozen=True)
+class Push:
+    t: float
+    force: tuple[float, float, float]
+    duration: float
+
+
+@dataclass(frozen=True)
+class Course:
+    friction: float
+    length: float
+    panels: tuple[Panel, ...] = ()
+    pushes: tuple[Push, ...] = ()
+    name: str = "course"
+    description: str = ""
+    source: str = "<memory>"
+    extra: dict = field(default_factory=dict)
+
+    # ------------------------------------------------------------ queries
+    def height(self, x: float, y: float) -> float:
+        """Terrain height (m) at world (x, y)."""
+        for p in self.panels:
+            if p.covers(x, y):
+                return p.height(x)
+        return 0.0
+
+    def slope(self, x: float, y: float) -> float:
+        """Slope theta_g (rad) of the surface at (x, y): the panel's slope on a ramp face, else 0."""
+        for p in self.panels:
+            if p.covers(x, y) and x < p.x + p.run:
+                return p.slope_rad
+        return 0.0
+
+    def with_friction(self, friction: float) -> Course:
+        _check_positive(self.source, "course.friction", friction)
+        return replace(self, friction=float(friction))
+
+    def with_pushes(self, pushes: tuple[Push, ...]) -> Course:
+        return replace(self, pushes=tuple(pushes))
+
+    # ------------------------------------------------------------ scene
+    def build_spec(self):
+        """A MuJoCo ``MjSpec``: the robot (``lwhr.xml``) on this course's ground and panels."""
+        import mujoco
+
+        from .model import MJCF_PATH
+
+        spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+        spec.visual.headlight.diffuse = [0.6, 0.6, 0.6]
+        spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
+        tex = spec.add_texture()
+        tex.name, tex.type, tex.builtin = "grid", mujoco.mjtTexture.mjTEXTURE_2D, mujoco.mjtBuiltin.mjBUILTIN_CHECKER
+        tex.rgb1, tex.rgb2, tex.width, tex.height = [0.2, 0.3, 0.4], [0.3, 0.4, 0.5], 512, 512
+        mat = spec.add_material()
+        mat.name = "grid"
+        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
+        mat.texrepeat = [1, 1]
+        mat.texuniform = True
+        light = spec.worldbody.add_light()
+        light.pos, light.dir = [0, 0, 4], [0, 0, -1]
+        friction = [self.friction, 0.005, 0.0001]
+        floor = spec.worldbody.add_geom()
+        floor.name, floor.type = "floor", mujoco.mjtGeom.mjGEOM_PLANE
+        floor.size = [0, 0, 0.05]
+        floor.material = "grid"
+        floor.friction, floor.priority, floor.contype, floor.conaffinity = friction, 1, 1, 1
+        end = spec.worldbody.add_geom()  # a visual finish line
+        end.name, end.type = "finish", mujoco.mjtGeom.mjGEOM_BOX
+        end.size, end.pos = [0.02, 1.0, 0.001], [self.length, 0, 0.001]
+        end.rgba, end.contype, end.conaffinity, end.group = [0.9, 0.1, 0.1, 1], 0, 0, 2
+        for k, p in enumerate(self.panels):
+            y0, y1 = p.y_range
+            top = p.run + p.top_length
+            # vertices in the world frame relative to the panel start (a convex prism)
+            profile = [(0.0, 0.0), (p.run, p.rise), (top, p.rise), (top, 0.0)]
+            if p.top_length == 0.0:
+                profile = [(0.0, 0.0), (p.run, p.rise), (p.run, 0.0)]
+            verts = []
+            for y in (y0, y1):
+                for px, pz in profile:
+                    verts += [p.x + px, y, pz]
+            mesh = spec.add_mesh()
+            mesh.name = f"panel{k}"
+            mesh.uservert = verts
+            g = spec.worldbody.add_geom()
+            g.name, g.type, g.meshname = f"panel{k}", mujoco.mjtGeom.mjGEOM_MESH, f"panel{k}"
+            g.friction, g.priority, g.contype, g.conaffinity = friction, 1, 1, 1
+            g.rgba = [0.8, 0.7, 0.5, 1]
+        return spec
+
+    def build_model(self):
+        return self.build_spec().compile()
+
+
+# ---------------------------------------------------------------- loading
+_COURSE_KEYS = {"friction", "length", "panel", "push", "name", "description"}
+_PANEL_KEYS = {"x", "slope_deg", "length", "wheels", "top_length"}
+_PUSH_KEYS = {"t", "force", "duration"}
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _number(source: str, key: str, value) -> float:
+    if not _is_number(value):
+        raise ConfigError(source, key, value, "must be a finite number")
+    return float(value)
+
+
+def _check_positive(source: str, key: str, value) -> float:
+    v = _number(source, key, value)
+    if v <= 0.0:
+        raise ConfigError(source, key, value, "must be > 0")
+    return v
+
+
+def _unknown(source: str, prefix: str, table: dict, allowed: set[str]) -> None:
+    for k in table:
+        if k not in allowed:
+            raise ConfigError(source, f"{prefix}{k}", table[k], f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
+    if not isinstance(doc, dict) or set(doc) != {"course"} or not isinstance(doc["course"], dict):
+        keys = list(doc) if isinstance(doc, dict) else doc
+        raise ConfigError(source, "<top level>", keys, "a course file holds exactly one [course] table")
+    c = doc["course"]
+    _unknown(source, "course.", c, _COURSE_KEYS)
+    for required in ("friction", "length"):
+        if required not in c:
+            raise ConfigError(source, f"course.{required}", None, "is required")
+    friction = _check_positive(source, "course.friction", c["friction"])
+    length = _check_positive(source, "course.length", c["length"])
+    panels = []
+    raw_panels = c.get("panel", [])
+    if not isinstance(raw_panels, list):
+        raise ConfigError(source, "course.panel", raw_panels, "must be an array of tables [[course.panel]]")
+    for i, rp in enumerate(raw_panels):
+        pre = f"course.panel[{i}]."
+        if not isinstance(rp, dict):
+            raise ConfigError(source, pre[:-1], rp, "must be a table")
+        _unknown(source, pre, rp, _PANEL_KEYS)
+        for required in ("x", "slope_deg", "length"):
+            if required not in rp:
+                raise ConfigError(source, pre + required, None, "is required")
+        x = _number(source, pre + "x", rp["x"])
+        if x < 0.0 or x >= length:
+            raise ConfigError(source, pre + "x", rp["x"], f"must lie in [0, course.length = {length})")
+        slope = _number(source, pre + "slope_deg", rp["slope_deg"])
+        if not 0.0 < slope < MAX_SLOPE_DEG:
+            raise ConfigError(source, pre + "slope_deg", rp["slope_deg"], f"must be in (0, {MAX_SLOPE_DEG}) degrees")
+        plen = _check_positive(source, pre + "length", rp["length"])
+        wheels = rp.get("wheels", "both")
+        if wheels not in ("both", "right", "left"):
+            raise ConfigError(source, pre + "wheels", wheels, 'must be "both", "right" or "left"')
+        top = _number(source, pre + "top_length", rp.get("top_length", 0.0))
+        if top < 0.0:
+            raise ConfigError(source, pre + "top_length", rp["top_length"], "must be >= 0")
+        panels.append(Panel(x=x, slope_deg=slope, length=plen, wheels=wheels, top_length=top))
+    for i, a in enumerate(panels):
+        for j in range(i):
+            b = panels[j]
+            x_overlap = a.x < b.x_end and b.x < a.x_end
+            y_overlap = a.y_range[0] < b.y_range[1] and b.y_range[0] < a.y_range[1]
+            if x_overlap and y_overlap:
+                raise ConfigError(
+                    source, f"course.panel[{i}].x", a.x, f"panel overlaps course.panel[{j}] (x {b.x}..{b.x_end:.3f})"
+                )
+    pushes = []
+    raw_push = c.get("push", [])
+    if not isinstance(raw_push, list):
+        raise ConfigError(source, "course.push", raw_push, "must be an array of tables [[course.push]]")
+    for i, rq in enumerate(raw_push):
+        pre = f"course.push[{i}]."
+        if not isinstance(rq, dict):
+            raise ConfigError(source, pre[:-1], rq, "must be a table")
+        _unknown(source, pre, rq, _PUSH_KEYS)
+        for required in _PUSH_KEYS:
+            if required not in rq:
+                raise ConfigError(source, pre + required, None, "is required")
+        t = _number(source, pre + "t", rq["t"])
+        if t < 0:
+            raise ConfigError(source, pre + "t", rq["t"], "must be >= 0")
+        force = rq["force"]
+        if not (isinstance(force, list) and len(force) == 3 and all(_is_number(f) for f in force)):
+            raise ConfigError(source, pre + "force", force, "must be a list of 3 finite numbers (N)")
+        dur = _check_positive(source, pre + "duration", rq["duration"])
+        pushes.append(Push(t=t, force=tuple(float(f) for f in force), duration=dur))
+    name = c.get("name", Path(source).stem if source != "<memory>" else "course")
+    if not isinstance(name, str):
+        raise ConfigError(source, "course.name", name, "must be a string")
+    desc = c.get("description", "")
+    if not isinstance(desc, str):
+        raise ConfigError(source, "course.description", desc, "must be a string")
+    return Course(friction, length, tuple(panels), tuple(pushes), name, desc, source)
+
+
+def load_course(name_or_path: str | Path) -> Course:
+    """Load a shipped course by name (``paper``, ``flat``, ``slope``) or a TOML file by path."""
+    s = str(name_or_path)
+    path = COURSE_DIR / f"{s}.toml" if s in SHIPPED_COURSES else Path(s)
+    if not path.is_file():
+        raise ConfigError(str(path), "<file>", s, f"no such course file (shipped courses: {', '.join(SHIPPED_COURSES)})")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
+    return course_from_dict(doc, str(path))
+
+
+def ray_height(model, data, x: float, y: float, z_top: float = 10.0) -> float:
+    """Terrain height at (x, y) by ``mj_ray`` onto geom group 0 (the ground and panels)."""
+    import mujoco
+
+    geomid = np.zeros(1, dtype=np.int32)
+    groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+    dist = mujoco.mj_ray(model, data, np.array([x, y, z_top]), np.array([0.0, 0.0, -1.0]), groups, 1, -1, geomid)
+    if dist < 0:
+        return float("nan")
+    return z_top - dist
