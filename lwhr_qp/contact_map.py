@@ -215,9 +215,10 @@ def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarr
     (20); ``theta_o = 90 deg`` minimises ``|delta_f|`` and gives the minimum-norm
     (pseudo-inverse) solution.
 
-    The component of ``mu_O`` along the axle cannot be produced; a wrench that
-    violates the output constraint gets the least-squares answer (that component
-    dropped), exactly as ``pinv(G_C)`` would.  Re-set the wrench first
+    The component of ``mu_O`` along the axle cannot be produced.  A wrench that
+    violates the output constraint gets ``f_G`` exactly and misses by exactly that
+    moment about the axle (residual ``[0; mu^O_O,y o_y]``); ``pinv(G_C)`` would
+    instead spread the miss over force and moment.  Re-set the wrench first
     (:func:`reset_wrench`).
     """
     w = _floats(wrench, 6, "wrench")
