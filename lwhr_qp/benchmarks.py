@@ -42,3 +42,71 @@ def print_table(title: str, rows: dict[str, dict[str, float]]) -> None:
     print(f"{'entry':<44} {'median us':>10} {'p90 us':>10}")
     for name, r in rows.items():
         print(f"{name:<44} {r['median_us']:>10.2f} {r['p90_us']:>10.2f}")
+
+
+def _problems(count: int = 200, facets: int = 4, seed: int = 0):
+    from .contact_map import reset_wrench
+    from .distribution.qp import build
+    from .formulation import Formulation, load_formulation
+    from .model import terrain_normal
+
+    rng = np.random.default_rng(seed)
+    base = load_formulation("wrench_tracking")
+    form = Formulation(**{**base.__dict__, "facets": facets})
+    out = []
+    for _ in range(count):
+        p1 = rng.normal(size=3) * [0.1, 0.05, 0.05] + [0, -0.3, -0.9]
+        p2 = rng.normal(size=3) * [0.1, 0.05, 0.05] + [0, 0.3, -0.9]
+        w = reset_wrench(rng.normal(size=6) * [5, 5, 20, 5, 5, 5] + [0, 0, 235, 0, 0, 0], p1, p2)
+        n1, n2 = terrain_normal(rng.uniform(-0.3, 0.3)), terrain_normal(rng.uniform(-0.3, 0.3))
+        out.append(((w, p1, p2, n1, n2), build(form, w, p1, p2, n1, n2, mu=0.6)))
+    return out
+
+
+def _median_over(fn, items, repeats: int = 5) -> dict[str, float]:
+    times = []
+    for _ in range(repeats):
+        for it in items:
+            t0 = time.perf_counter()
+            fn(it)
+            times.append((time.perf_counter() - t0) * 1e6)
+    times.sort()
+    return {"median_us": statistics.median(times), "p90_us": times[int(0.9 * (len(times) - 1))]}
+
+
+def distribution_benchmarks(facets: int = 4) -> dict[str, dict[str, float]]:
+    """Solve time per call on the 6-variable force QP (2*facets + 4 inequalities)."""
+    import qpsolvers
+
+    from .distribution import make_distributor
+    from .distribution.solvers import SOLVER_OPTIONS, installed_solvers, qpsolvers_installed
+    from .distribution.workspaces import NATIVE
+
+    items = _problems(facets=facets)
+    probs = [p for _, p in items]
+    rows: dict[str, dict[str, float]] = {}
+    for s in qpsolvers_installed():
+        opts = SOLVER_OPTIONS.get(s, {})
+        rows[f"qpsolvers.solve_problem({s})"] = _median_over(
+            lambda p, s=s, o=opts: qpsolvers.solve_problem(p, s, **o), probs, 2
+        )
+    for name, cls in NATIVE.items():
+        if name in installed_solvers():
+            ws = cls()
+            rows[f"native {name}"] = _median_over(ws.solve, probs)
+    for strategy, solver in (
+        ("closed-form", None),
+        ("qp", "proxqp-native"),
+        ("qp", "daqp-native"),
+        ("qp", "osqp-native"),
+    ):
+        d = make_distributor(strategy, solver=solver)
+        rows[f"distributor.solve {strategy} {solver or ''} (build+solve)"] = _median_over(
+            lambda a, d=d: d.solve(*a, mu=0.6), [a for a, _ in items]
+        )
+    from .distribution.qp import build
+    from .formulation import load_formulation
+
+    form = load_formulation("wrench_tracking")
+    rows["build() alone"] = _median_over(lambda a: build(form, *a, mu=0.6), [a for a, _ in items])
+    return rows

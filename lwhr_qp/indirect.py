@@ -113,4 +113,3 @@ def generalized_jacobian(J_C: np.ndarray, M: np.ndarray) -> np.ndarray:
 def zero_momentum_base_velocity(M: np.ndarray, qdot: np.ndarray) -> np.ndarray:
     """``v_B = -M_bb^-1 M_bq qdot``: the base velocity that keeps momentum (25) at zero."""
     return -np.linalg.solve(M[:6, :6], M[:6, 6:] @ qdot)
-

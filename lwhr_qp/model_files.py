@@ -61,7 +61,9 @@ def urdf_text() -> str:
         m, c, i = _inertial(kind)
         lines.append(f'  <link name="{name}">')
         lines.append(f'    <inertial><origin xyz="{_v(c)}" rpy="0 0 0"/><mass value="{m!r}"/>')
-        lines.append(f'      <inertia ixx="{i[0]!r}" ixy="0" ixz="0" iyy="{i[1]!r}" iyz="0" izz="{i[2]!r}"/></inertial>')
+        lines.append(
+            f'      <inertia ixx="{i[0]!r}" ixy="0" ixz="0" iyy="{i[1]!r}" iyz="0" izz="{i[2]!r}"/></inertial>'
+        )
         lines.append("  </link>")
 
     link("base", "base")
@@ -74,7 +76,9 @@ def urdf_text() -> str:
             jtype = "continuous" if kind == "wheel" else "revolute"
             lines.append(f'  <joint name="{jname}" type="{jtype}">')
             lines.append(f'    <parent link="{parent}"/><child link="{child}"/>')
-            lines.append(f'    <origin xyz="{_v(_joint_origin(side, kind))}" rpy="0 0 0"/><axis xyz="{_v(_JOINT_AXIS[kind])}"/>')
+            lines.append(
+                f'    <origin xyz="{_v(_joint_origin(side, kind))}" rpy="0 0 0"/><axis xyz="{_v(_JOINT_AXIS[kind])}"/>'
+            )
             effort = P.TORQUE_LIMIT_NM[kind]
             rng = P.JOINT_RANGE_RAD[kind]
             if rng is None:
@@ -109,7 +113,9 @@ def mjcf_text() -> str:
     ]
     m, c, i = _inertial("base")
     out.append(f'      <inertial pos="{_v(c)}" mass="{m!r}" diaginertia="{_v(i)}"/>')
-    out.append(f'      <geom name="base_collision" class="collision" type="box" size="{_v((P.BODY_DEPTH / 2, P.W_B / 2 - 0.05, P.H_B / 2))}"/>')
+    out.append(
+        f'      <geom name="base_collision" class="collision" type="box" size="{_v((P.BODY_DEPTH / 2, P.W_B / 2 - 0.05, P.H_B / 2))}"/>'
+    )
     out.append('      <site name="imu" pos="0 0 0"/>')
     for side in P.SIDES:
         indent = "      "
@@ -124,10 +130,16 @@ def mjcf_text() -> str:
             out.append(f'{indent}  <joint name="{side}_{kind}" type="hinge" axis="{ax}"{rng_attr}/>')
             out.append(f'{indent}  <inertial pos="{_v(c)}" mass="{m!r}" diaginertia="{_v(i)}"/>')
             if kind in ("hip_pitch", "knee"):
-                out.append(f'{indent}  <geom name="{body}_collision" class="collision" type="capsule" size="0.03" fromto="0 0 0 0 0 {-P.L * 0.8!r}"/>')
+                out.append(
+                    f'{indent}  <geom name="{body}_collision" class="collision" type="capsule" size="0.03" fromto="0 0 0 0 0 {-P.L * 0.8!r}"/>'
+                )
             if kind == "wheel":
-                out.append(f'{indent}  <geom name="{body}_collision" class="wheel" type="cylinder" size="{P.R!r}" fromto="0 {-hw!r} 0 0 {hw!r} 0"/>')
-                out.append(f'{indent}  <geom name="{body}_spoke" class="visual" type="box" size="{P.R * 0.9!r} {hw * 1.1!r} 0.01" rgba="0.9 0.5 0.1 1"/>')
+                out.append(
+                    f'{indent}  <geom name="{body}_collision" class="wheel" type="cylinder" size="{P.R!r}" fromto="0 {-hw!r} 0 0 {hw!r} 0"/>'
+                )
+                out.append(
+                    f'{indent}  <geom name="{body}_spoke" class="visual" type="box" size="{P.R * 0.9!r} {hw * 1.1!r} 0.01" rgba="0.9 0.5 0.1 1"/>'
+                )
             closes.append(f"{indent}</body>")
             indent += "  "
         out.extend(reversed(closes))

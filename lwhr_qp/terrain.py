@@ -289,7 +289,9 @@ def load_course(name_or_path: str | Path) -> Course:
     s = str(name_or_path)
     path = COURSE_DIR / f"{s}.toml" if s in SHIPPED_COURSES else Path(s)
     if not path.is_file():
-        raise ConfigError(str(path), "<file>", s, f"no such course file (shipped courses: {', '.join(SHIPPED_COURSES)})")
+        raise ConfigError(
+            str(path), "<file>", s, f"no such course file (shipped courses: {', '.join(SHIPPED_COURSES)})"
+        )
     try:
         doc = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -31,7 +31,9 @@ def table1_points(q_leg, sgn):
 
 def test_shipped_files_are_generated_from_params(tmp_path):
     for path in model_files.write_all(tmp_path):
-        assert path.read_text() == (MODEL_DIR / path.name).read_text(), f"{path.name} is stale: run scripts/generate_models.py"
+        assert path.read_text() == (MODEL_DIR / path.name).read_text(), (
+            f"{path.name} is stale: run scripts/generate_models.py"
+        )
 
 
 def test_fixed_names(mj_model):
@@ -69,7 +71,12 @@ def test_table1_both_models(lwhr, mj_model):
         mujoco.mj_kinematics(mj_model, d)
         for s, sgn, k in (("right", -1.0, 0), ("left", 1.0, 4)):
             hip, knee, wheel = table1_points(qpos[7 + k : 10 + k], sgn)
-            for name, ref in ((f"{s}_hip_roll", hip), (f"{s}_hip_pitch", hip), (f"{s}_knee", knee), (f"{s}_wheel", wheel)):
+            for name, ref in (
+                (f"{s}_hip_roll", hip),
+                (f"{s}_hip_pitch", hip),
+                (f"{s}_knee", knee),
+                (f"{s}_wheel", wheel),
+            ):
                 worst = max(worst, np.abs(pin_pts[name] - ref).max())
                 worst = max(worst, np.abs(d.xanchor[mj_model.joint(name).id] - ref).max())
             worst = max(worst, np.abs(d.xpos[mj_model.body(f"{s}_wheel").id] - wheel).max())

@@ -48,7 +48,9 @@ def test_slope_on_every_panel_face(name):
             assert c.slope(x, y) == pytest.approx(math.radians(p.slope_deg))
             # the slope is the derivative of the height
             h = 1e-5
-            assert (c.height(x + h, y) - c.height(x - h, y)) / (2 * h) == pytest.approx(math.tan(c.slope(x, y)), rel=1e-6)
+            assert (c.height(x + h, y) - c.height(x - h, y)) / (2 * h) == pytest.approx(
+                math.tan(c.slope(x, y)), rel=1e-6
+            )
         assert c.slope(p.x - 0.01, y) == 0.0
         assert c.slope(p.x_end + 0.01, y) == 0.0
 
@@ -73,7 +75,13 @@ def test_step_2s_random_torques_without_warning(name):
 
 
 def _doc(**course_overrides):
-    doc = {"course": {"friction": 1.0, "length": 10.0, "panel": [{"x": 2.0, "slope_deg": 20.0, "length": 0.5, "wheels": "both"}]}}
+    doc = {
+        "course": {
+            "friction": 1.0,
+            "length": 10.0,
+            "panel": [{"x": 2.0, "slope_deg": 20.0, "length": 0.5, "wheels": "both"}],
+        }
+    }
     doc["course"].update(course_overrides)
     return doc
 
@@ -96,7 +104,12 @@ BAD = {
     "non-number slope": (_panel(slope_deg="steep"), "course.panel[0].slope_deg", "steep"),
     "bool": (_doc(length=True), "course.length", "True"),
     "overlap": (
-        _doc(panel=[{"x": 2.0, "slope_deg": 20.0, "length": 0.5}, {"x": 2.2, "slope_deg": 10.0, "length": 0.5, "wheels": "left"}]),
+        _doc(
+            panel=[
+                {"x": 2.0, "slope_deg": 20.0, "length": 0.5},
+                {"x": 2.2, "slope_deg": 10.0, "length": 0.5, "wheels": "left"},
+            ]
+        ),
         "course.panel[1].x",
         "2.2",
     ),
@@ -117,8 +130,16 @@ def test_bad_course_files_are_refused(tmp_path, case):
 
 def test_side_by_side_panels_do_not_overlap():
     c = course_from_dict(
-        {"course": {"friction": 1, "length": 9, "panel": [{"x": 2, "slope_deg": 20, "length": 0.5, "wheels": "right"},
-                                                          {"x": 2, "slope_deg": 20, "length": 0.5, "wheels": "left"}]}}
+        {
+            "course": {
+                "friction": 1,
+                "length": 9,
+                "panel": [
+                    {"x": 2, "slope_deg": 20, "length": 0.5, "wheels": "right"},
+                    {"x": 2, "slope_deg": 20, "length": 0.5, "wheels": "left"},
+                ],
+            }
+        }
     )
     assert len(c.panels) == 2
 

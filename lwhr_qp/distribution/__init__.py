@@ -1,0 +1,240 @@
+"""Force distribution: the strategy that turns a desired CoM wrench into two wheel GRFs.
+
+Strategies (switchable by name at construction and between steps):
+
+* ``closed-form``: the paper's reformed map, eqs. (19)-(21).  Knows nothing of friction.
+* ``qp``: a formulation (``formulations/*.toml``) solved by any installed qpsolvers
+  backend or by a native persistent workspace (``proxqp-native``, ``osqp-native``,
+  ``daqp-native``).
+* ``auto``: the closed form when its forces lie inside every cone and bound (and
+  torque limit, if the formulation has them), the QP otherwise; ``last.strategy``
+  records which of the two answered.
+
+Failure policy: a solver exception, an infeasible or inaccurate answer never
+reaches the caller as NaN.  It is reported in ``last`` (``found = False``, the
+status, and ``last.error`` holding a :class:`~lwhr_qp.errors.SolverError` with the
+failed problem), ``fallbacks`` is incremented, and the *closed form projected into
+the cones* is returned: each wheel's normal force is clamped to ``[f_min, f_max]``
+and its tangential force scaled down until every facet holds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import qpsolvers
+
+from ..contact_map import closed_form_forces, reset_wrench
+from ..errors import InvalidInputError, SolverError
+from ..formulation import Formulation, load_formulation
+from .qp import _frames, build, cone_margins
+from .result import DistributionResult
+from .solvers import NATIVE_SOLVERS, SOLVER_OPTIONS, check_solver_name, installed_solvers
+from .workspaces import NATIVE
+
+STRATEGIES = ("closed-form", "qp", "auto")
+FEASIBILITY_TOL = 1e-6
+
+__all__ = [
+    "STRATEGIES",
+    "DistributionResult",
+    "ForceDistributor",
+    "build",
+    "installed_solvers",
+    "make_distributor",
+    "project_into_cones",
+]
+
+
+def check_strategy(name) -> str:
+    if name not in STRATEGIES:
+        raise InvalidInputError(f"unknown strategy {name!r}; choose one of: {', '.join(STRATEGIES)}")
+    return name
+
+
+def project_into_cones(forces, frames, mu, facets, f_min, f_max) -> np.ndarray:
+    """Clamp each normal force into [f_min, f_max] and scale the tangential part into the pyramid."""
+    out = np.array(forces, dtype=float)
+    c = mu * math.cos(math.pi / facets)
+    frames = np.asarray(frames, dtype=float)
+    for i in range(2):
+        t, s, n = frames[i]
+        f = out[3 * i : 3 * i + 3]
+        fn = min(max(float(n @ f), f_min), f_max)
+        ft, fs = float(t @ f), float(s @ f)
+        worst = max(
+            math.cos(2 * math.pi * k / facets) * ft + math.sin(2 * math.pi * k / facets) * fs for k in range(facets)
+        )
+        scale = 1.0 if worst <= c * fn else max(0.0, c * fn / worst)
+        out[3 * i : 3 * i + 3] = fn * n + scale * (ft * t + fs * s)
+    return out
+
+
+class ForceDistributor:
+    """Holds the strategy, the solver workspace and the last result.
+
+    ``last.error`` is the wrapped :class:`SolverError` of a failed QP (``None`` otherwise).
+    """
+
+    def __init__(
+        self,
+        strategy: str = "closed-form",
+        solver: str | None = None,
+        formulation=None,
+        theta_o: float = math.pi / 2,
+        strict: bool = False,
+    ):
+        self.formulation: Formulation = load_formulation(formulation)
+        self.solver = check_solver_name(solver if solver is not None else self.formulation.solver)
+        self.strategy = check_strategy(strategy)
+        self.theta_o = theta_o
+        self.strict = strict
+        self.fallbacks = 0
+        self.last: DistributionResult | None = None
+        self.torque_map: np.ndarray | None = None
+        self.torque_limit: np.ndarray | None = None
+        self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
+
+    # -------------------------------------------------------------- switching
+    def set_strategy(self, strategy: str) -> None:
+        self.strategy = check_strategy(strategy)
+
+    def set_torque_map(self, torque_map: np.ndarray, torque_limit: np.ndarray) -> None:
+        """``tau = torque_map @ f`` (8 x 6, eq. 22 with ``f_C = -f``) for torque-limited formulations."""
+        self.torque_map = np.asarray(torque_map, float)
+        self.torque_limit = np.asarray(torque_limit, float)
+
+    # -------------------------------------------------------------- solving
+    def solve(self, wrench, p1, p2, n1, n2, mu: float | None = None) -> np.ndarray:
+        """GRFs ``[f1; f2]`` (world frame, N) for the desired wrench ``[f_G; mu_G]``."""
+        mu = self.formulation.mu if mu is None else float(mu)
+        if self.strategy == "closed-form":
+            res = self._closed_form(wrench, p1, p2, n1, n2, mu)
+        elif self.strategy == "qp":
+            res = self._qp(wrench, p1, p2, n1, n2, mu)
+        else:
+            res = self._closed_form(wrench, p1, p2, n1, n2, mu)
+            if not (res.inside_cones and self._within_torque(res.forces)):
+                res = self._qp(wrench, p1, p2, n1, n2, mu)
+        self.last = res
+        return res.forces
+
+    def _tracked(self, wrench, p1, p2):
+        return reset_wrench(wrench, p1, p2) if self.formulation.free_fx else wrench
+
+    def _within_torque(self, forces) -> bool:
+        if not self.formulation.torque_limits or self.torque_map is None:
+            return True
+        return bool(np.all(np.abs(self.torque_map @ forces) <= self.torque_limit + FEASIBILITY_TOL))
+
+    def _closed_form(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
+        t0 = time.perf_counter()
+        lam = self._tracked(wrench, p1, p2)
+        f = closed_form_forces(lam, p1, p2, self.theta_o)
+        dt = (time.perf_counter() - t0) * 1e6
+        F = self.formulation
+        frames = _frames(p1, p2, n1, n2)
+        return DistributionResult(
+            forces=f,
+            strategy="closed-form",
+            solver=None,
+            status="closed-form",
+            found=True,
+            wrench_residual=wrench_residual(f, lam, p1, p2),
+            solve_time_us=dt,
+            cone_margins=cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
+        )
+
+    def _qp(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
+        F = self.formulation
+        problem = build(F, wrench, p1, p2, n1, n2, mu, self.torque_map, self.torque_limit)
+        t0 = time.perf_counter()
+        error = None
+        x, status, iters, found = None, "exception", 0, False
+        try:
+            if self._workspace is not None:
+                x, status, iters, found = self._workspace.solve(problem)
+            else:
+                sol = qpsolvers.solve_problem(problem, solver=self.solver, **SOLVER_OPTIONS.get(self.solver, {}))
+                x, found = sol.x, bool(sol.found)
+                status = "solved" if found else "not found"
+                iters = int(_iterations(sol))
+        except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
+            error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=problem)
+        dt = (time.perf_counter() - t0) * 1e6
+        residual = math.inf
+        if x is not None and np.all(np.isfinite(x)):
+            residual = _primal_residual(problem, x)
+        ok = found and residual <= FEASIBILITY_TOL * max(1.0, float(np.abs(problem.h).max()))
+        frames = _frames(p1, p2, n1, n2)
+        lam = self._tracked(wrench, p1, p2)
+        fallback = None
+        if ok:
+            f = np.array(x[:6], dtype=float)
+        else:
+            if error is None:
+                error = SolverError(f"{self.solver}: status {status}, primal residual {residual:.3g}", problem=problem)
+            if self.strict:
+                raise error
+            self.fallbacks += 1
+            fallback = "projected-closed-form"
+            f = project_into_cones(
+                closed_form_forces(lam, p1, p2, self.theta_o), frames, mu, F.facets, F.f_min, F.f_max
+            )
+            if not found and status in ("solved", "exception"):
+                status = "failed"
+        res = DistributionResult(
+            forces=f,
+            strategy="qp",
+            solver=self.solver,
+            status=status if ok else f"{status} (fallback)",
+            found=ok,
+            iterations=iters,
+            primal_residual=residual if math.isfinite(residual) else float("inf"),
+            wrench_residual=wrench_residual(f, lam, p1, p2),
+            solve_time_us=dt,
+            cone_margins=cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
+            fallback=fallback,
+            problem=problem,
+        )
+        res.error = error
+        return res
+
+
+def wrench_residual(forces, wrench, p1, p2) -> np.ndarray:
+    """``G_C f - lambda`` (eq. 13) in plain floats: f_1 + f_2 - f_G and p_1 x f_1 + p_2 x f_2 - mu_G."""
+    f = np.asarray(forces, dtype=float).tolist()
+    w = np.asarray(wrench, dtype=float).tolist()
+    a = np.asarray(p1, dtype=float).tolist()
+    b = np.asarray(p2, dtype=float).tolist()
+    m = [
+        a[1] * f[2] - a[2] * f[1] + b[1] * f[5] - b[2] * f[4],
+        a[2] * f[0] - a[0] * f[2] + b[2] * f[3] - b[0] * f[5],
+        a[0] * f[1] - a[1] * f[0] + b[0] * f[4] - b[1] * f[3],
+    ]
+    return np.array([f[0] + f[3] - w[0], f[1] + f[4] - w[1], f[2] + f[5] - w[2], m[0] - w[3], m[1] - w[4], m[2] - w[5]])
+
+
+def _iterations(sol) -> int:
+    extras = getattr(sol, "extras", {}) or {}
+    for key in ("iter", "iterations", "iter_ext"):
+        if key in extras:
+            return extras[key]
+    info = extras.get("info")
+    return getattr(info, "iter", 0) if info is not None else 0
+
+
+def _primal_residual(problem, x) -> float:
+    r = 0.0
+    if problem.G is not None:
+        r = max(r, float(np.max(problem.G @ x - problem.h, initial=0.0)))
+    if problem.A is not None:
+        r = max(r, float(np.abs(problem.A @ x - problem.b).max()))
+    return r
+
+
+def make_distributor(strategy: str, solver: str | None = None, formulation=None) -> ForceDistributor:
+    """The fixed entry point (issue 4): ``.solve(wrench, p1, p2, n1, n2, mu)`` -> (6,) GRFs; ``.last``."""
+    return ForceDistributor(strategy, solver=solver, formulation=formulation)

@@ -1,0 +1,178 @@
+"""The force-distribution QP: built as a ``qpsolvers.Problem`` (inspectable), solved separately.
+
+Variables ``x = f = [f1; f2]`` (GRFs, world frame, N), or ``x = [f; lambda]`` for
+``free_fx``.  Cost (``wrench_tracking``):
+
+    1/2 |W (G_C f - lambda)|^2 + 1/2 w_int (n . f)^2 + 1/2 eps |f|^2
+
+with ``n = [-u; u] / sqrt(2)``, ``u = (p2 - p1)/|p2 - p1|``: the null space of
+``G_C``, the internal force along the axle.  Penalising exactly that direction makes
+the Hessian positive definite without biasing the tracked wrench (NOTES, Solvers).
+
+Inequalities, per wheel i with terrain normal ``n_i``, rolling direction
+``t_i = normalise(u x n_i)`` and ``s_i = n_i x t_i``: an inscribed friction pyramid of
+N facets, ``(cos phi_k t_i + sin phi_k s_i) . f_i <= mu cos(pi/N) (n_i . f_i)`` with
+``phi_k = 2 pi k / N``, and ``f_min <= n_i . f_i <= f_max``.  With torque limits,
+``-tau_max <= T f <= tau_max`` where ``T`` maps GRFs to joint torques (eq. 22).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import qpsolvers
+
+from ..contact_map import contact_map, uncontrollable_moment
+from ..errors import DegenerateGeometryError, InvalidInputError
+from ..formulation import Formulation
+
+
+def _frames(p1, p2, n1, n2) -> list[tuple[tuple[float, float, float], ...]]:
+    """Per wheel ``(t, s, n)`` as float tuples (the fast path behind :func:`terrain_frames`)."""
+    a = np.asarray(p1, dtype=float).tolist()
+    b = np.asarray(p2, dtype=float).tolist()
+    ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if not math.isfinite(nu) or nu < 1e-9:
+        raise DegenerateGeometryError(f"p2 - p1 has length {nu:.3g}: no axle direction")
+    ux, uy, uz = ux / nu, uy / nu, uz / nu
+    out = []
+    for i, n in enumerate((n1, n2)):
+        n = np.asarray(n, dtype=float)
+        if n.shape != (3,):
+            raise InvalidInputError(f"n{i + 1} must have shape (3,), got {n.shape}")
+        nx, ny, nz = n.tolist()
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if not math.isfinite(nn) or nn < 1e-9:
+            raise InvalidInputError(f"n{i + 1} must be a finite non-zero 3-vector, got {n}")
+        nx, ny, nz = nx / nn, ny / nn, nz / nn
+        tx, ty, tz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx  # t = u x n
+        nt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if nt < 1e-6:
+            raise DegenerateGeometryError(f"terrain normal n{i + 1} is parallel to the axle: no rolling direction")
+        tx, ty, tz = tx / nt, ty / nt, tz / nt
+        sx, sy, sz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx  # s = n x t
+        out.append(((tx, ty, tz), (sx, sy, sz), (nx, ny, nz)))
+    return out
+
+
+def terrain_frames(p1, p2, n1, n2) -> np.ndarray:
+    """Per wheel ``(t, s, n)`` as rows: rolling direction, lateral, normal.  Shape (2, 3, 3)."""
+    return np.array(_frames(p1, p2, n1, n2))
+
+
+def _facet_dirs(facets: int) -> list[tuple[float, float]]:
+    return [(math.cos(2.0 * math.pi * k / facets), math.sin(2.0 * math.pi * k / facets)) for k in range(facets)]
+
+
+def _cone_row_lists(frames, mu: float, facets: int) -> list[list[float]]:
+    c = mu * math.cos(math.pi / facets)
+    rows = []
+    zeros = [0.0, 0.0, 0.0]
+    for i in range(2):
+        t, s, n = frames[i]
+        for ck, sk in _facet_dirs(facets):
+            r = [ck * t[j] + sk * s[j] - c * n[j] for j in range(3)]
+            rows.append(r + zeros if i == 0 else zeros + r)
+    return rows
+
+
+def cone_rows(frames, mu: float, facets: int) -> np.ndarray:
+    """Facet rows ``C`` with ``C f <= 0`` for both wheels: shape (2*facets, 6)."""
+    return np.array(_cone_row_lists([tuple(map(tuple, f)) for f in np.asarray(frames).tolist()], mu, facets))
+
+
+def cone_margins(forces, frames, mu: float, facets: int, f_min: float, f_max: float) -> np.ndarray:
+    """Per wheel, the smallest slack over its facets and normal bounds (N); negative = violated."""
+    f = np.asarray(forces, dtype=float).tolist()
+    fr = np.asarray(frames, dtype=float).tolist() if isinstance(frames, np.ndarray) else frames
+    c = mu * math.cos(math.pi / facets)
+    out = [0.0, 0.0]
+    dirs = _facet_dirs(facets)
+    for i in range(2):
+        t, s, n = fr[i]
+        fx, fy, fz = f[3 * i : 3 * i + 3]
+        ft = t[0] * fx + t[1] * fy + t[2] * fz
+        fs = s[0] * fx + s[1] * fy + s[2] * fz
+        fn = n[0] * fx + n[1] * fy + n[2] * fz
+        worst = max(ck * ft + sk * fs for ck, sk in dirs)
+        out[i] = min(c * fn - worst, fn - f_min, f_max - fn)
+    return np.array(out)
+
+
+def build(
+    formulation: Formulation,
+    wrench,
+    p1,
+    p2,
+    n1,
+    n2,
+    mu: float | None = None,
+    torque_map: np.ndarray | None = None,
+    torque_limit: np.ndarray | None = None,
+) -> qpsolvers.Problem:
+    """The QP for one step.  ``torque_map`` T (8 x 6) gives joint torques ``T f`` (eq. 22)."""
+    lam = np.asarray(wrench, dtype=float)
+    if lam.shape != (6,) or not np.all(np.isfinite(lam)):
+        raise InvalidInputError(f"wrench must be a finite (6,) array, got {lam}")
+    mu = formulation.mu if mu is None else float(mu)
+    if not (math.isfinite(mu) and mu > 0):
+        raise InvalidInputError(f"mu must be > 0, got {mu}")
+    G = contact_map(p1, p2)
+    frames = _frames(p1, p2, n1, n2)
+    u = np.asarray(p2, float) - np.asarray(p1, float)
+    u /= math.sqrt(float(u @ u))
+    n_int = np.concatenate((-u, u)) * (1.0 / math.sqrt(2.0))
+    N = formulation.facets
+
+    # inequalities on f: cones, normal bounds, torque limits
+    z3 = [0.0, 0.0, 0.0]
+    n1f, n2f = list(frames[0][2]), list(frames[1][2])
+    bound_rows = [n1f + z3, z3 + n2f, [-x for x in n1f] + z3, z3 + [-x for x in n2f]]
+    rows = [np.array(_cone_row_lists(frames, mu, N) + bound_rows)]
+    fmax, fmin = formulation.f_max, formulation.f_min
+    h = [np.array([0.0] * (2 * N) + [fmax, fmax, -fmin, -fmin])]
+    if formulation.torque_limits:
+        if torque_map is None or torque_limit is None:
+            raise InvalidInputError(
+                f"formulation {formulation.name!r} needs torque_map and torque_limit (the robot state)"
+            )
+        T = np.asarray(torque_map, float)
+        lim = np.asarray(torque_limit, float)
+        rows += [T, -T]
+        h += [lim, lim]
+    Gf = rows[0] if len(rows) == 1 else np.vstack(rows)
+    hf = h[0] if len(h) == 1 else np.concatenate(h)
+
+    if not formulation.free_fx:
+        m = uncontrollable_moment(lam, p1, p2)
+        if abs(m) > formulation.output_tolerance * max(1.0, np.abs(lam).max()):
+            raise InvalidInputError(
+                f"formulation {formulation.name!r}: tracked wrench violates the output constraint, "
+                f"mu^O_O,y = {m:.3g} N m (re-set it first, eq. 18)"
+            )
+        GW = G.T * np.square(formulation.wrench_weights)  # G^T W^2
+        P = GW @ G + formulation.w_int * np.outer(n_int, n_int)
+        if formulation.eps:
+            P += formulation.eps * np.eye(6)
+        return qpsolvers.Problem(P, -(GW @ lam), Gf, hf)
+
+    # free_fx: x = [f; lambda];  G_C f - lambda = 0 and mu^O_O,y(lambda) = 0 (redundant rows)
+    y = np.zeros(6)
+    p_GO = (np.asarray(p1, float) + np.asarray(p2, float)) / 2.0
+    y[0:3] = np.cross(p_GO, u)
+    y[3:6] = u  # y . lambda = u . (mu - p_GO x f) = mu^O_O,y
+    A = np.zeros((7, 12))
+    A[0:6, 0:6] = G
+    A[0:6, 6:12] = -np.eye(6)
+    A[6, 6:12] = y
+    b = np.zeros(7)
+    W2 = np.diag(np.square(formulation.wrench_weights))
+    P = np.zeros((12, 12))
+    P[0:6, 0:6] = formulation.w_int * np.outer(n_int, n_int) + formulation.eps * np.eye(6)
+    P[6:12, 6:12] = W2 + formulation.eps * np.eye(6)
+    q = np.zeros(12)
+    q[6:12] = -W2 @ lam
+    Gx = np.hstack([Gf, np.zeros((Gf.shape[0], 6))])
+    return qpsolvers.Problem(0.5 * (P + P.T), q, Gx, hf, A, b)
