@@ -187,11 +187,16 @@ class LwhrModel:
         the wheel plane, rotated by theta_A - theta_g from the leg's last link: that is
         the direction of -n projected into the wheel plane (normal to the axis).
         """
-        d = -(normal - np.dot(normal, wheel_axis) * wheel_axis)
-        nd = np.linalg.norm(d)
+        nx, ny, nz = normal.tolist()
+        ax, ay, az = wheel_axis.tolist()
+        k = nx * ax + ny * ay + nz * az
+        dx, dy, dz = k * ax - nx, k * ay - ny, k * az - nz
+        nd = math.sqrt(dx * dx + dy * dy + dz * dz)
         if nd < 1e-9:
             raise DegenerateGeometryError("wheel axis is parallel to the terrain normal: no rim contact point")
-        return wheel_centre + P.R * d / nd
+        s = P.R / nd
+        cx, cy, cz = wheel_centre.tolist()
+        return np.array([cx + s * dx, cy + s * dy, cz + s * dz])
 
     def state(self, q: np.ndarray, v: np.ndarray, slopes: tuple[float, float] = (0.0, 0.0)) -> RobotState:
         """All Pinocchio quantities for one control step. ``slopes`` are theta_g per wheel (rad)."""
@@ -199,36 +204,40 @@ class LwhrModel:
         pin.forwardKinematics(model, data, q, v)
         pin.computeJointJacobians(model, data, q)
         pin.crba(model, data, q)
-        M = np.triu(data.M) + np.triu(data.M, 1).T
+        M = data.M.copy()
+        if M[6, 0] == 0.0 and M[0, 6] != 0.0:  # Pinocchio < 4 fills only the upper triangle
+            M = np.triu(M) + np.triu(M, 1).T
         nle = pin.nonLinearEffects(model, data, q, v).copy()
         com = pin.centerOfMass(model, data, q, v, False).copy()
         vcom = data.vcom[0].copy()
         J_com = pin.jacobianCenterOfMass(model, data, q, False).copy()
-        R_B = data.oMi[1].rotation.copy()
-        centres = np.zeros((2, 3))
-        axes = np.zeros((2, 3))
-        contacts = np.zeros((2, 3))
-        normals = np.zeros((2, 3))
-        J_mat = np.zeros((2, 3, self.nv))
-        J_geo = np.zeros((2, 3, self.nv))
+        oMb = data.oMi[1]
+        R_B = oMb.rotation.copy()
+        centres = np.empty((2, 3))
+        axes = np.empty((2, 3))
+        contacts = np.empty((2, 3))
+        normals = np.empty((2, 3))
+        J_mat = np.empty((2, 3, self.nv))
+        J_geo = np.empty((2, 3, self.nv))
         for i, jid in enumerate(self.wheel_joint_id):
             oMw = data.oMi[jid]
-            centres[i] = oMw.translation
-            axes[i] = oMw.rotation[:, 1]
-            normals[i] = terrain_normal(slopes[i])
-            contacts[i] = self.contact_point(centres[i], axes[i], normals[i])
+            c = oMw.translation.copy()
+            a = oMw.rotation[:, 1].copy()
+            n = terrain_normal(slopes[i])
+            p = self.contact_point(c, a, n)
+            centres[i], axes[i], normals[i], contacts[i] = c, a, n, p
             J = pin.getJointJacobian(model, data, jid, pin.LOCAL_WORLD_ALIGNED)
-            # material point at the contact: v_p = v_c + w x (p - c)
-            J_mat[i] = J[:3] - skew(contacts[i] - centres[i]) @ J[3:]
+            # material point at the contact: v_p = v_c + w x (p - c) = (J_v - [p - c]x J_w) v
+            J_mat[i] = J[:3] - pin.skew(p - c) @ J[3:]
             J_geo[i] = J_mat[i]
-            J_geo[i][:, self.wheel_v_index[i]] = 0.0  # moves with the centre, not with spin
+            J_geo[i, :, self.wheel_v_index[i]] = 0.0  # moves with the centre, not with spin
         return RobotState(
-            q=np.array(q, float),
-            v=np.array(v, float),
+            q=q,
+            v=v,
             mass_kg=self.mass_kg,
-            base_position_in_world=data.oMi[1].translation.copy(),
+            base_position_in_world=oMb.translation.copy(),
             base_rotation=R_B,
-            base_angular_velocity_in_world=R_B @ np.asarray(v[3:6]),
+            base_angular_velocity_in_world=R_B @ v[3:6],
             com_in_world=com,
             com_velocity_in_world=vcom,
             J_com=J_com,

@@ -18,6 +18,7 @@ N facets, ``(cos phi_k t_i + sin phi_k s_i) . f_i <= mu cos(pi/N) (n_i . f_i)`` 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -62,8 +63,9 @@ def terrain_frames(p1, p2, n1, n2) -> np.ndarray:
     return np.array(_frames(p1, p2, n1, n2))
 
 
-def _facet_dirs(facets: int) -> list[tuple[float, float]]:
-    return [(math.cos(2.0 * math.pi * k / facets), math.sin(2.0 * math.pi * k / facets)) for k in range(facets)]
+@functools.lru_cache(maxsize=16)
+def _facet_dirs(facets: int) -> tuple[tuple[float, float], ...]:
+    return tuple((math.cos(2.0 * math.pi * k / facets), math.sin(2.0 * math.pi * k / facets)) for k in range(facets))
 
 
 def _cone_row_lists(frames, mu: float, facets: int) -> list[list[float]]:

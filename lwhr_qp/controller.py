@@ -1,0 +1,221 @@
+"""The balance controller of Sec. III (Fig. 6) as one object: state in, torques and diagnostics out.
+
+One step, in the paper's order:
+
+1. height PD with gravity compensation -> ``f_G,z``                          eq. (29)
+2. orientation error in the local (yaw) frame, PD -> ``mu_G``                eqs. (30)-(31)
+3. "set" ``[0, 0, f_G,z, mu_G]`` and "re-set" the horizontal force           eq. (18)
+4. force distribution (closed form by default, or a QP strategy)            eqs. (19)-(21)
+5. ``tau_G = J^_GC^T f_C`` with ``f_C = -f``                                 eq. (22)
+6. forward command ``f*_G,x = k_D,x (v_d - v) - a``                          Sec. IV-B
+7. desired contact x-positions from eq. (23)
+8. position task ``f_p = K_P,i (p* - p) - K_D,i v`` in the local frame       eq. (32)
+9. ``tau = tau_G + J_C,g^T f_p`` with the Generalized Jacobian              eqs. (26)-(27)
+
+Two contact points are kept apart (NOTES, "Control loop"): the force map (22) uses
+the wheel's *material* point at the contact; the position task (23), (26), (27),
+(32) uses the *geometric* contact point, whose Jacobian has a zero wheel column.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import params as P
+from .contact_map import reset_wrench, uncontrollable_moment
+from .distribution import ForceDistributor, make_distributor
+from .errors import DegenerateGeometryError, InvalidInputError
+from .indirect import eq23_solve
+from .model import LwhrModel, RobotState
+from .params import Gains
+
+# Gain sets.  "paper" is eq. (33) as printed.  "tuned" is the smallest change we found
+# that completes the paper course; see docs/REPRODUCTION.md for the evidence.
+GAIN_SETS: dict[str, Gains] = {
+    "paper": P.PAPER_GAINS,
+    "tuned": replace(
+        P.PAPER_GAINS,
+        kp_o=(100.0, 100.0, 100.0),
+        kd_o=(30.0, 30.0, 30.0),
+        kp_i=(300.0, 0.0, 0.0),
+        kd_i=(60.0, 0.0, 0.0),
+        accel_feedback=0.0,
+    ),
+}
+
+
+def gains_by_name(name: str | Gains) -> Gains:
+    if isinstance(name, Gains):
+        return name
+    if name not in GAIN_SETS:
+        raise InvalidInputError(f"unknown gain set {name!r}; choose one of: {', '.join(GAIN_SETS)}")
+    return GAIN_SETS[name]
+
+
+def rotz(psi: float) -> np.ndarray:
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def euler_zyx(R: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles ``(phi_x, phi_y, phi_z)`` with ``R = Rz(phi_z) Ry(phi_y) Rx(phi_x)``."""
+    phi_y = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    phi_x = math.atan2(R[2, 1], R[2, 2])
+    phi_z = math.atan2(R[1, 0], R[0, 0])
+    return np.array([phi_x, phi_y, phi_z])
+
+
+@dataclass
+class StepDiagnostics:
+    """Everything one control step computed, for logs and figures (world frame unless named)."""
+
+    phi: np.ndarray  # orientation error (roll, pitch, yaw), rad, eq. (30)
+    wrench_set: np.ndarray  # [0, 0, f_Gz, mu_G]
+    wrench: np.ndarray  # re-set wrench (18)
+    fGx_desired: float  # f*_G,x of Sec. IV-B
+    grf: np.ndarray  # commanded GRFs [f1; f2]
+    p_rel: np.ndarray  # (2, 3) geometric contacts relative to the CoM
+    p_x_desired: np.ndarray  # (2,) p*_ix from eq. (23), local frame
+    tau: np.ndarray  # (8,) actuator order, clipped to the motor limits
+    strategy: str
+    solver: str | None
+    status: str
+    solve_time_us: float
+    step_time_us: float
+    uncontrollable_moment: float
+
+
+@dataclass
+class Controller:
+    """The Sec. III controller.  ``step(state, slopes)`` returns torques in actuator order."""
+
+    model: LwhrModel
+    distributor: ForceDistributor = field(default_factory=lambda: make_distributor("closed-form"))
+    gains: Gains = field(default_factory=lambda: GAIN_SETS["tuned"])
+    v_desired_mps: float = 5.0  # Sec. IV-B
+    heading_rad: float = 0.0  # psi of the local frame (the course runs along +x)
+    com_height_desired_m: float | None = None  # above the mean ground height under the wheels
+    mu: float = 1.0  # friction coefficient fed to the distributor
+    dt: float = 1e-3
+
+    def __post_init__(self):
+        self._accel = 0.0
+        self._prev_vx: float | None = None
+        self._R_L = rotz(self.heading_rad)
+        self._heading_is_zero = self.heading_rad == 0.0
+        self._v_idx = self.model.v_index - 6  # joint columns of Pinocchio v in actuator order
+        g = self.gains
+        self._kp_o, self._kd_o = np.asarray(g.kp_o), np.asarray(g.kd_o)
+        self._kp_i, self._kd_i = np.asarray(g.kp_i), np.asarray(g.kd_i)
+        self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.accel_filter_hz * self.dt)
+
+    def reset(self) -> None:
+        self._accel = 0.0
+        self._prev_vx = None
+
+    # ------------------------------------------------------------------ the step
+    def step(self, st: RobotState, ground_height_m: float = 0.0) -> tuple[np.ndarray, StepDiagnostics]:
+        t0 = time.perf_counter()
+        g = self.gains
+        R_L = self._R_L
+        m = st.mass_kg
+        com, vcom = st.com_in_world, st.com_velocity_in_world
+
+        # eq. (29): height PD with gravity compensation
+        if self.com_height_desired_m is None:
+            raise InvalidInputError("com_height_desired_m is not set (the simulator sets it at spawn)")
+        z_d = ground_height_m + self.com_height_desired_m
+        f_Gz = g.kp_z * (z_d - com[2]) + g.kd_z * (0.0 - vcom[2]) + m * P.GRAVITY_MPS2
+
+        # eqs. (30)-(31): orientation error in the local frame, R~_B = R(z, psi)^T R_B, R_d = I
+        ident = self._heading_is_zero
+        R_tilde = st.base_rotation if ident else R_L.T @ st.base_rotation
+        phi = euler_zyx(R_tilde.T)  # delta R = R~_B^T R_d
+        omega_local = st.base_angular_velocity_in_world if ident else R_L.T @ st.base_angular_velocity_in_world
+        mu_local = self._kp_o * phi - self._kd_o * omega_local
+        mu_G = mu_local if ident else R_L @ mu_local
+
+        # eq. (18): set and re-set
+        p1, p2 = st.contact_relative_to_com
+        wrench_set = np.array([0.0, 0.0, f_Gz, mu_G[0], mu_G[1], mu_G[2]])
+        wrench = reset_wrench(wrench_set, p1, p2)
+
+        # eqs. (19)-(21) or a QP: the strategy
+        n1, n2 = st.contact_normal_in_world
+        if self.distributor.formulation.torque_limits:
+            self.distributor.set_torque_map(self._grf_to_torque(st), self.model.torque_limit)
+        dist_wrench = wrench_set if self.distributor.formulation.free_fx else wrench
+        f = self.distributor.solve(dist_wrench, p1, p2, n1, n2, self.mu)
+        res = self.distributor.last
+
+        # eq. (22): tau_G = J^_GC^T f_C, f_C = -f, J^_GC = J^_BC - J^_BG,v (material points)
+        J_com_q = st.J_com[:, 6:]
+        Jm = st.J_contact_material
+        tau_G = (J_com_q - Jm[0][:, 6:]).T @ f[:3] + (J_com_q - Jm[1][:, 6:]).T @ f[3:]
+
+        # Sec. IV-B forward command, with a low-pass CoM x-acceleration estimate ("earned recursively")
+        vx = float(vcom[0])
+        if self._prev_vx is not None:
+            a_raw = (vx - self._prev_vx) / self.dt
+            self._accel += self._alpha * (a_raw - self._accel)
+        self._prev_vx = vx
+        # the paper writes "- a"; we scale the acceleration by the mass so that both terms are forces
+        f_star = g.kd_x * (self.v_desired_mps - vx) - g.accel_feedback * m * self._accel
+
+        # eq. (23): desired contact x-positions (local frame), delta*_x = 0 (wheels side by side)
+        RLT = R_L.T
+        if ident:
+            q1, q2, fl, mu_l = p1, p2, f.tolist(), wrench[3:].tolist()
+        else:
+            q1, q2 = RLT @ p1, RLT @ p2
+            fl = (RLT @ f.reshape(2, 3).T).T.ravel().tolist()
+            mu_l = (RLT @ wrench[3:]).tolist()
+        try:
+            x_star = eq23_solve(
+                f_star, 0.0, mu_l[1], mu_l[2], -fl[2], -fl[5], fl[1], fl[4], q1[2], q2[2], q1[1], q2[1]
+            )
+            p_x_star = np.array(x_star[2:])
+        except DegenerateGeometryError:  # e.g. no vertical load: hold the positions
+            p_x_star = np.array([q1[0], q2[0]])
+
+        # eqs. (26), (27), (32): position task through the Generalized Jacobian (geometric points)
+        J_geo = np.concatenate(st.J_contact_geometric, axis=0)  # (6, 14)
+        v_rel = (J_geo @ st.v).reshape(2, 3) - st.J_com @ st.v  # contact velocities relative to the CoM
+        v_rel_l = v_rel if ident else (RLT @ v_rel.T).T
+        err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
+        f_p_local = self._kp_i * err - self._kd_i * v_rel_l  # eq. (32)
+        f_p = f_p_local.ravel() if ident else (R_L @ f_p_local.T).T.ravel()
+        # eq. (27) with J_C,g = J^_BC - B_C^T M_bb^-1 M_bq (26):
+        # J_C,g^T f_p = J^_BC^T f_p - M_qb M_bb^-1 (B_C f_p)
+        tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
+        tau = np.clip(tau_v[self._v_idx], -self.model.torque_limit, self.model.torque_limit)
+
+        diag = StepDiagnostics(
+            phi=phi,
+            wrench_set=wrench_set,
+            wrench=wrench,
+            fGx_desired=f_star,
+            grf=f,
+            p_rel=np.array([q1, q2]),
+            p_x_desired=p_x_star,
+            tau=tau,
+            strategy=res.strategy,
+            solver=res.solver,
+            status=res.status,
+            solve_time_us=res.solve_time_us,
+            step_time_us=(time.perf_counter() - t0) * 1e6,
+            uncontrollable_moment=uncontrollable_moment(wrench, p1, p2),
+        )
+        return tau, diag
+
+    def _grf_to_torque(self, st: RobotState) -> np.ndarray:
+        """``T`` with ``tau = T f`` (actuator order): eq. (22) with ``f_C = -f``."""
+        T = np.zeros((8, 6))
+        for i in range(2):
+            J_GC = st.J_contact_material[i][:, 6:] - st.J_com[:, 6:]
+            T[:, 3 * i : 3 * i + 3] = -J_GC[:, self._v_idx].T
+        return T

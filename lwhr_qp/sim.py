@@ -1,0 +1,348 @@
+"""MuJoCo runner: spawn at home on a course, close the loop at the control rate, detect falls, log.
+
+The run ends when the CoM passes the course end (``completed``), at the time limit,
+or at a fall: base height above the ground below 60 % of nominal, |roll| or |pitch|
+above 45 deg, or any non-wheel robot geom touching the ground.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from . import params as P
+from .controller import Controller, StepDiagnostics, euler_zyx, gains_by_name
+from .distribution import make_distributor
+from .errors import InvalidInputError
+from .model import LwhrModel
+from .terrain import Course
+
+FALL_HEIGHT_FRACTION = 0.6
+FALL_TILT_DEG = 45.0
+
+LOG_COLUMNS = (
+    ["t_s", "com_x_m", "com_y_m", "com_z_m", "com_vx_mps", "com_vy_mps", "com_vz_mps"]
+    + ["phi_roll_rad", "phi_pitch_rad", "phi_yaw_rad"]
+    + ["fGx_desired_n", "fGx_command_n", "fGx_measured_n"]
+    + ["p1x_desired_m", "p2x_desired_m", "p1x_m", "p2x_m"]
+    + [f"grf_cmd_{w}{a}_n" for w in (1, 2) for a in "xyz"]
+    + [f"grf_meas_{w}{a}_n" for w in (1, 2) for a in "xyz"]
+    + [f"tau_{n}_nm" for n in P.JOINT_NAMES]
+    + ["slip_1_mps", "slip_2_mps", "theta_g1_rad", "theta_g2_rad"]
+    + ["strategy", "solver", "status", "solve_time_us", "step_time_us"]
+)
+
+
+@dataclass
+class RunConfig:
+    course: Course
+    strategy: str = "closed-form"
+    solver: str | None = None
+    formulation: str | None = None
+    gains: str = "tuned"
+    speed_mps: float = 5.0
+    duration_s: float = 10.0
+    control_dt_s: float = 1e-3
+    friction: float | None = None
+    quiet: bool = True
+    video_path: str | None = None
+    viewer: bool = False
+    progress: bool = False
+
+    def __post_init__(self):
+        if not (math.isfinite(self.speed_mps) and abs(self.speed_mps) <= 20.0):
+            raise InvalidInputError(f"--speed {self.speed_mps}: must be a finite speed with |v| <= 20 m/s")
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise InvalidInputError(f"--duration {self.duration_s}: must be > 0 s")
+        if not (math.isfinite(self.control_dt_s) and 1e-4 <= self.control_dt_s <= 0.02):
+            raise InvalidInputError(f"control period {self.control_dt_s}: must be in [1e-4, 0.02] s")
+        if self.friction is not None:
+            self.course = self.course.with_friction(self.friction)
+
+
+@dataclass
+class RunResult:
+    metrics: dict
+    log: dict[str, np.ndarray]
+    events: list[str] = field(default_factory=list)
+
+
+def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int]) -> np.ndarray:
+    """GRFs on each wheel from MuJoCo's contact solver (``mj_contactForce``), world frame, (2, 3)."""
+    out = np.zeros((2, 3))
+    if d.ncon == 0:
+        return out
+    res = np.zeros(6)
+    g1, g2 = d.contact.geom1.tolist(), d.contact.geom2.tolist()
+    frames = d.contact.frame
+    w0, w1 = wheel_geoms
+    for k in range(d.ncon):
+        a, b = g1[k], g2[k]
+        i = 0 if w0 in (a, b) else 1 if w1 in (a, b) else -1
+        if i < 0:
+            continue
+        mujoco.mj_contactForce(m, d, k, res)
+        f = res[:3] @ frames[k].reshape(3, 3)  # frame^T res: force of geom1 on geom2, world frame
+        if b == wheel_geoms[i]:
+            out[i] += f
+        else:
+            out[i] -= f
+    return out
+
+
+def _tilt_deg(R: np.ndarray) -> tuple[float, float]:
+    phi = euler_zyx(R)
+    return math.degrees(phi[0]), math.degrees(phi[1])
+
+
+def simulate(cfg: RunConfig) -> RunResult:
+    course = cfg.course
+    robot = LwhrModel()
+    m = course.build_model()
+    if cfg.control_dt_s < m.opt.timestep - 1e-12:
+        raise InvalidInputError(f"control period {cfg.control_dt_s} s is shorter than the MuJoCo step {m.opt.timestep} s")
+    substeps = max(1, int(round(cfg.control_dt_s / m.opt.timestep)))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    d.qpos[2] += course.height(0.0, 0.0)
+    mujoco.mj_forward(m, d)
+
+    wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
+    wheel_body_ids = (m.body("right_wheel").id, m.body("left_wheel").id)
+    geom_body = m.geom_bodyid
+    base_id = m.body("base").id
+
+    distributor = make_distributor(cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
+    ctrl = Controller(
+        robot,
+        distributor=distributor,
+        gains=gains_by_name(cfg.gains),
+        v_desired_mps=cfg.speed_mps,
+        mu=course.friction,
+        dt=substeps * m.opt.timestep,
+    )
+    q, v = robot.mj_to_pin(d.qpos, d.qvel)
+    st = robot.state(q, v)
+    ctrl.com_height_desired_m = float(st.com_in_world[2] - course.height(0.0, 0.0))
+    nominal_base_height = P.HOME_BASE_HEIGHT
+
+    renderer = frames = None
+    if cfg.video_path:
+        renderer, frames = _open_video(m)
+    viewer = None
+    if cfg.viewer:
+        viewer = _open_viewer(m, d)
+
+    rows: list[list] = []
+    events: list[str] = []
+    centres = st.wheel_centre_in_world
+    fell = completed = False
+    fall_reason = ""
+    n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
+    bar = _progress(n_steps, cfg.progress and not cfg.quiet)
+    wall0 = time.perf_counter()
+    for k in range(n_steps):
+        t = d.time
+        q, v = robot.mj_to_pin(d.qpos, d.qvel)
+        # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
+        # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
+        slopes = tuple(course.slope(c[0], c[1]) for c in centres)
+        st = robot.state(q, v, slopes)
+        centres = st.wheel_centre_in_world
+        ground = 0.5 * sum(course.height(p[0], p[1]) for p in st.contact_in_world)
+        tau, diag = ctrl.step(st, ground)
+        d.ctrl[:] = tau
+        if course.pushes:
+            d.xfrc_applied[base_id, :3] = _push_force(course, t)
+        for _ in range(substeps):
+            mujoco.mj_step(m, d)
+        grf_meas = wheel_grfs_measured(m, d, wheel_geoms)
+        rows.append(_row(t, st, diag, grf_meas, robot, slopes))
+        if renderer is not None and len(frames) < int(d.time * 30):
+            renderer.update_scene(d, camera=_track_camera(m, d))
+            frames.append(renderer.render())
+        if viewer is not None:
+            if not viewer.is_running():
+                break
+            viewer.sync()
+        if bar is not None:
+            bar.update(1)
+        # termination
+        com_x = float(st.com_in_world[0])
+        if com_x > course.length:
+            completed = True
+            events.append(f"completed: CoM passed x = {course.length} m at t = {d.time:.3f} s")
+            break
+        R_B = d.xmat[base_id].reshape(3, 3)
+        roll, pitch = _tilt_deg(R_B)
+        base_h = d.qpos[2] - course.height(d.qpos[0], d.qpos[1])
+        if base_h < FALL_HEIGHT_FRACTION * nominal_base_height:
+            fell, fall_reason = True, f"base height {base_h:.3f} m < 60% of nominal"
+        elif abs(roll) > FALL_TILT_DEG or abs(pitch) > FALL_TILT_DEG:
+            fell, fall_reason = True, f"tilt roll {roll:.1f} deg, pitch {pitch:.1f} deg > 45 deg"
+        elif d.ncon:
+            for b1, b2 in zip(geom_body[d.contact.geom1].tolist(), geom_body[d.contact.geom2].tolist()):
+                other = b2 if b1 == 0 else b1 if b2 == 0 else -1  # the robot body touching the world
+                if other > 0 and other not in wheel_body_ids:
+                    fell, fall_reason = True, f"non-wheel geom of body '{m.body(other).name}' touched the ground"
+                    break
+        if fell:
+            events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
+            break
+    wall = time.perf_counter() - wall0
+    if bar is not None:
+        bar.close()
+    if viewer is not None:
+        viewer.close()
+    log = _columns(rows)
+    metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, distributor.fallbacks, course)
+    metrics["events"] = events
+    if renderer is not None:
+        _write_video(cfg.video_path, frames)
+        renderer.close()
+    return RunResult(metrics=metrics, log=log, events=events)
+
+
+def _push_force(course: Course, t: float) -> np.ndarray:
+    f = np.zeros(3)
+    for p in course.pushes:
+        if p.t <= t < p.t + p.duration:
+            f += p.force
+    return f
+
+
+def _row(t, st, diag: StepDiagnostics, grf_meas, robot, slopes) -> list:
+    slip = []
+    for i in range(2):
+        vel = st.J_contact_material[i] @ st.v
+        n = st.contact_normal_in_world[i]
+        vt = vel - (vel @ n) * n
+        slip.append(float(np.linalg.norm(vt)) if grf_meas[i] @ n > 1.0 else 0.0)
+    return (
+        [t, *st.com_in_world, *st.com_velocity_in_world, *diag.phi]
+        + [diag.fGx_desired, diag.wrench[0], grf_meas[0, 0] + grf_meas[1, 0]]
+        + [*diag.p_x_desired, diag.p_rel[0, 0], diag.p_rel[1, 0]]
+        + [*diag.grf, *grf_meas.ravel(), *diag.tau]
+        + [*slip, *slopes]
+        + [diag.strategy, diag.solver or "", diag.status, diag.solve_time_us, diag.step_time_us]
+    )
+
+
+def _columns(rows: list[list]) -> dict[str, np.ndarray]:
+    if not rows:
+        return {c: np.zeros(0) for c in LOG_COLUMNS}
+    cols = list(zip(*rows))
+    out = {}
+    for name, values in zip(LOG_COLUMNS, cols):
+        out[name] = np.array(values, dtype=object if isinstance(values[0], str) else float)
+    return out
+
+
+def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallbacks, course) -> dict:
+    """The fixed keys of ``metrics.json`` (issue 5) plus a few of our own."""
+    t = log["t_s"]
+    if t.size == 0:
+        raise InvalidInputError("the run produced no control steps")
+    deg = {k: np.degrees(log[f"phi_{k}_rad"]) for k in ("roll", "pitch", "yaw")}
+    grf_cmd = np.stack([log[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
+    grf_meas = np.stack([log[f"grf_meas_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
+    ratios = []
+    for w in range(2):
+        f = grf_cmd[:, 3 * w : 3 * w + 3]
+        th = log[f"theta_g{w + 1}_rad"]
+        n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
+        fn = np.einsum("ij,ij->i", f, n)
+        ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
+        ratios.append(np.where(fn > 1e-6, ft / (course.friction * np.maximum(fn, 1e-6)), np.inf))
+    step_us = log["step_time_us"]
+    distance = float(log["com_x_m"][-1] - log["com_x_m"][0])
+    return {
+        "completed": bool(completed),
+        "fell": bool(fell),
+        "sim_time_s": float(sim_time),
+        "distance_m": distance,
+        "avg_com_speed_mps": distance / max(float(sim_time), 1e-9),
+        "max_abs_orientation_error_deg": {k: float(np.abs(v).max()) for k, v in deg.items()},
+        "rms_orientation_error_deg": {k: float(np.sqrt(np.mean(v**2))) for k, v in deg.items()},
+        "com_height_range_m": float(log["com_z_m"].max() - log["com_z_m"].min()),
+        "max_friction_ratio": float(np.max(np.concatenate(ratios))),
+        "max_slip_speed_mps": float(max(log["slip_1_mps"].max(), log["slip_2_mps"].max())),
+        "grf_tracking_rmse_n": float(np.sqrt(np.mean((grf_cmd - grf_meas) ** 2))),
+        "controller_step_us": {"median": float(np.median(step_us)), "p99": float(np.percentile(step_us, 99))},
+        "strategy": cfg.strategy,
+        "solver": distributor_solver_name(cfg),
+        "fallbacks": int(fallbacks),
+        # our additions
+        "course": course.name,
+        "friction": course.friction,
+        "speed_desired_mps": cfg.speed_mps,
+        "gains": cfg.gains,
+        "real_time_factor": float(sim_time) / max(wall, 1e-9),
+        "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
+    }
+
+
+def distributor_solver_name(cfg: RunConfig) -> str | None:
+    if cfg.strategy == "closed-form":
+        return None
+    if cfg.solver:
+        return cfg.solver
+    from .formulation import load_formulation
+
+    return load_formulation(cfg.formulation).solver
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    return tqdm(total=total, unit="step", file=sys.stderr, leave=False)
+
+
+# ---------------------------------------------------------------- rendering
+def _track_camera(m, d):
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = d.qpos[0:3] - [0, 0, 0.5]
+    cam.distance, cam.azimuth, cam.elevation = 4.0, 135.0, -20.0
+    return cam
+
+
+def _open_video(m):
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    try:
+        renderer = mujoco.Renderer(m, height=480, width=640)
+    except Exception as exc:  # noqa: BLE001 - no GL context on this machine
+        from .errors import LwhrError
+
+        raise LwhrError(f"--video: no OpenGL available for offscreen rendering (MUJOCO_GL=egl): {exc}") from None
+    return renderer, []
+
+
+def _write_video(path, frames) -> None:
+    import imageio.v2 as imageio
+
+    with imageio.get_writer(path, fps=30, codec="libx264", quality=7) as w:
+        for fr in frames:
+            w.append_data(fr)
+
+
+def _open_viewer(m, d):
+    try:
+        import mujoco.viewer
+
+        return mujoco.viewer.launch_passive(m, d)
+    except Exception as exc:  # noqa: BLE001
+        from .errors import LwhrError
+
+        raise LwhrError(f"--viewer: cannot open MuJoCo's viewer here (needs a display): {exc}") from None
