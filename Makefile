@@ -17,7 +17,8 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/lwhr-qp demo --course paper
+	MUJOCO_GL=egl $(BIN)/lwhr-qp run --course paper --strategy closed-form --out runs/paper
+	@echo "figures: runs/paper/fig_orientation.png (Fig. 7), runs/paper/fig_contacts.png (Fig. 8)" 
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -110,3 +110,24 @@ def distribution_benchmarks(facets: int = 4) -> dict[str, dict[str, float]]:
     form = load_formulation("wrench_tracking")
     rows["build() alone"] = _median_over(lambda a: build(form, *a, mu=0.6), [a for a, _ in items])
     return rows
+
+
+def free_fx_coping(cases: int = 200) -> dict[str, float]:
+    """Success rate of each solver on ``free_fx`` (rank-deficient equalities), random cases."""
+    from .distribution import installed_solvers, make_distributor
+    from .model import terrain_normal
+
+    rng = np.random.default_rng(1)
+    rates = {}
+    for s in installed_solvers():
+        d = make_distributor("qp", solver=s, formulation="free_fx")
+        ok = 0
+        for _ in range(cases):
+            p1 = rng.normal(size=3) * [0.1, 0.05, 0.05] + [0, -0.3, -0.9]
+            p2 = rng.normal(size=3) * [0.1, 0.05, 0.05] + [0, 0.3, -0.9]
+            w = np.r_[0.0, 0.0, 235 + rng.normal() * 20, rng.normal(size=3) * 5]
+            n1, n2 = terrain_normal(rng.uniform(-0.3, 0.3)), terrain_normal(rng.uniform(-0.3, 0.3))
+            d.solve(w, p1, p2, n1, n2, 1.0)
+            ok += d.last.found
+        rates[s] = ok / cases
+    return rates

@@ -83,12 +83,18 @@ def _skew(p) -> np.ndarray:
 def contact_map(p1, p2) -> np.ndarray:
     """``G_C`` of eq. (13): ``lambda_G = G_C f_r``, shape (6, 6)."""
     a, b, *_ = _geometry(p1, p2)
-    G = np.zeros((6, 6))
-    G[0:3, 0:3] = np.eye(3)
-    G[0:3, 3:6] = np.eye(3)
-    G[3:6, 0:3] = _skew(a)
-    G[3:6, 3:6] = _skew(b)
-    return G
+    ax, ay, az = a
+    bx, by, bz = b
+    return np.array(
+        [
+            [1.0, 0.0, 0.0, 1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+            [0.0, -az, ay, 0.0, -bz, by],  # [p1]x  [p2]x
+            [az, 0.0, -ax, bz, 0.0, -bx],
+            [-ay, ax, 0.0, -by, bx, 0.0],
+        ]
+    )
 
 
 def o_frame(p1, p2) -> np.ndarray:

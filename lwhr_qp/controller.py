@@ -163,8 +163,8 @@ class Controller:
             a_raw = (vx - self._prev_vx) / self.dt
             self._accel += self._alpha * (a_raw - self._accel)
         self._prev_vx = vx
-        # the paper writes "- a"; we scale the acceleration by the mass so that both terms are forces
-        f_star = g.kd_x * (self.v_desired_mps - vx) - g.accel_feedback * m * self._accel
+        # the paper writes "- a" literally (a in m/s^2 subtracted from a force): accel_feedback = 1 N s^2/m
+        f_star = g.kd_x * (self.v_desired_mps - vx) - g.accel_feedback * self._accel
 
         # eq. (23): desired contact x-positions (local frame), delta*_x = 0 (wheels side by side)
         RLT = R_L.T
@@ -175,9 +175,7 @@ class Controller:
             fl = (RLT @ f.reshape(2, 3).T).T.ravel().tolist()
             mu_l = (RLT @ wrench[3:]).tolist()
         try:
-            x_star = eq23_solve(
-                f_star, 0.0, mu_l[1], mu_l[2], -fl[2], -fl[5], fl[1], fl[4], q1[2], q2[2], q1[1], q2[1]
-            )
+            x_star = eq23_solve(f_star, 0.0, mu_l[1], mu_l[2], -fl[2], -fl[5], fl[1], fl[4], q1[2], q2[2], q1[1], q2[1])
             p_x_star = np.array(x_star[2:])
         except DegenerateGeometryError:  # e.g. no vertical load: hold the positions
             p_x_star = np.array([q1[0], q2[0]])

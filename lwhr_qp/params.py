@@ -59,8 +59,10 @@ JOINT_RANGE_RAD = {
 }
 TORQUE_LIMIT_NM = {"hip_roll": 80.0, "hip_pitch": 120.0, "knee": 120.0, "wheel": 40.0}
 
-# CHOICE: nominal (home) posture per leg: (roll, pitch, knee, wheel).
-HOME_LEG_Q = (0.0, 0.5, -1.0, 0.0)
+# CHOICE: nominal (home) posture per leg: (roll, pitch, knee, wheel).  The knee angle puts the
+# CoM 1.3 mm from above the axle, so the robot starts statically balanced (with NOTES' (0, 0.5, -1.0)
+# the CoM is 3 cm behind the axle and the re-set commands -7.6 N from the first step).
+HOME_LEG_Q = (0.0, 0.5, -0.92, 0.0)
 
 
 def home_wheel_centre_depth() -> float:
@@ -69,7 +71,7 @@ def home_wheel_centre_depth() -> float:
     return H_B / 2.0 + L * math.cos(pitch) + L * math.cos(pitch + knee)
 
 
-HOME_BASE_HEIGHT = home_wheel_centre_depth() + R  # base z on flat ground (1.2276 m)
+HOME_BASE_HEIGHT = home_wheel_centre_depth() + R  # base z on flat ground (1.2453 m)
 
 
 # --- eq. (33) gains and Sec. IV-B forward command ------------------------------
@@ -84,7 +86,7 @@ class Gains:
     kp_i: tuple[float, float, float] = (500.0, 0.0, 0.0)  # eq. (33) K_P,i
     kd_i: tuple[float, float, float] = (30.0, 0.0, 0.0)  # eq. (33) K_D,i
     kd_x: float = 10.0  # Sec. IV-B k_D,x
-    accel_feedback: float = 1.0  # Sec. IV-B: weight of the "- a" term
+    accel_feedback: float = 1.0  # Sec. IV-B: the "- a" term, literally (N per m/s^2)
     accel_filter_hz: float = 10.0  # CHOICE: low-pass on the CoM x-acceleration estimate
     extra: dict = field(default_factory=dict)
 

@@ -24,6 +24,7 @@ from .terrain import Course
 
 FALL_HEIGHT_FRACTION = 0.6
 FALL_TILT_DEG = 45.0
+FRICTION_RATIO_CAP = 1000.0
 
 LOG_COLUMNS = (
     ["t_s", "com_x_m", "com_y_m", "com_z_m", "com_vx_mps", "com_vy_mps", "com_vz_mps"]
@@ -105,7 +106,9 @@ def simulate(cfg: RunConfig) -> RunResult:
     robot = LwhrModel()
     m = course.build_model()
     if cfg.control_dt_s < m.opt.timestep - 1e-12:
-        raise InvalidInputError(f"control period {cfg.control_dt_s} s is shorter than the MuJoCo step {m.opt.timestep} s")
+        raise InvalidInputError(
+            f"control period {cfg.control_dt_s} s is shorter than the MuJoCo step {m.opt.timestep} s"
+        )
     substeps = max(1, int(round(cfg.control_dt_s / m.opt.timestep)))
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
@@ -146,7 +149,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
     wall0 = time.perf_counter()
-    for k in range(n_steps):
+    for _step in range(n_steps):
         t = d.time
         q, v = robot.mj_to_pin(d.qpos, d.qvel)
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
@@ -251,14 +254,18 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
     deg = {k: np.degrees(log[f"phi_{k}_rad"]) for k in ("roll", "pitch", "yaw")}
     grf_cmd = np.stack([log[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
     grf_meas = np.stack([log[f"grf_meas_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
-    ratios = []
+    ratios, nonpositive = [], []
     for w in range(2):
         f = grf_cmd[:, 3 * w : 3 * w + 3]
         th = log[f"theta_g{w + 1}_rad"]
         n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
         fn = np.einsum("ij,ij->i", f, n)
         ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
-        ratios.append(np.where(fn > 1e-6, ft / (course.friction * np.maximum(fn, 1e-6)), np.inf))
+        # a non-positive commanded normal force (pulling on the ground) is outside every cone:
+        # its ratio is reported as FRICTION_RATIO_CAP, and such steps are counted
+        ratio = np.where(fn > 1e-6, ft / (course.friction * np.maximum(fn, 1e-6)), np.where(ft > 1e-6, np.inf, 0.0))
+        ratios.append(np.minimum(ratio, FRICTION_RATIO_CAP))
+        nonpositive.append(int(np.sum(fn <= 1e-6)))
     step_us = log["step_time_us"]
     distance = float(log["com_x_m"][-1] - log["com_x_m"][0])
     return {
@@ -284,6 +291,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "gains": cfg.gains,
         "real_time_factor": float(sim_time) / max(wall, 1e-9),
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
+        "nonpositive_normal_command_steps": int(sum(nonpositive)),
     }
 
 

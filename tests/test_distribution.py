@@ -7,7 +7,7 @@ import pytest
 
 from lwhr_qp.contact_map import closed_form_forces, contact_map, reset_wrench, uncontrollable_moment
 from lwhr_qp.distribution import build, installed_solvers, make_distributor
-from lwhr_qp.distribution.qp import cone_rows, terrain_frames
+from lwhr_qp.distribution.qp import CONE_SHRINK, cone_rows, terrain_frames
 from lwhr_qp.errors import ConfigError, InvalidInputError, UnknownSolverError
 from lwhr_qp.formulation import Formulation, formulation_from_dict, load_formulation
 from lwhr_qp.model import terrain_normal
@@ -197,7 +197,10 @@ def test_build_is_inspectable():
     assert np.linalg.eigvalsh(G.T @ G).min() < 1e-10  # singular along the internal axle force
     assert np.linalg.cond(prob.P) < 1e3  # the internal-force penalty makes it well conditioned
     # a pyramid facet row for wheel 1: tangential direction minus mu cos(pi/N) n
-    f_on_facet = np.r_[n1 / (0.7 * math.cos(math.pi / 4)) + terrain_frames(p1, p2, n1, n2)[0, 0], np.zeros(3)]
+    # a force on wheel 1 exactly on its first facet: tangential 1 N along t, normal 1 / (mu cos(pi/N) (1 - shrink))
+    f_on_facet = np.r_[
+        n1 / (0.7 * math.cos(math.pi / 4) * (1 - CONE_SHRINK)) + terrain_frames(p1, p2, n1, n2)[0, 0], np.zeros(3)
+    ]
     assert (prob.G[:8] @ f_on_facet).max() == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(InvalidInputError, match="output constraint"):
         build(form, np.r_[0, 0, 235.0, 0, 30, 0], p1, p2, n1, n2)
@@ -226,9 +229,9 @@ def test_free_fx_redundant_equalities():
             assert abs(u @ (lam[3:] - np.cross(p_GO, lam[:3]))) < 1e-9
             # (to the bias of the eps = 1e-6 regulariser: ~1e-6 |lambda|)
             np.testing.assert_allclose(f, closed_form_forces(lam, p1, p2), rtol=1e-5, atol=1e-3)
-    # measured: every installed solver copes except quadprog, whose Goldfarb-Idnani
-    # active set needs linearly independent equality rows
-    assert {s for s, ok in coped.items() if not ok} == ({"quadprog"} & set(SOLVERS))
+    # measured: every installed solver copes except (sometimes) quadprog, whose Goldfarb-Idnani
+    # active set needs linearly independent equality rows (see make bench / docs for its rate)
+    assert {s for s, ok in coped.items() if not ok} <= {"quadprog"}
 
 
 BAD_FORMULATIONS = {

@@ -85,11 +85,16 @@ def test_table1_both_models(lwhr, mj_model):
 
 def test_home_posture_matches_notes(lwhr):
     # NOTES: right leg q = (0, 0.5, -1.0, 0) puts the wheel centre at (0, -0.3, -1.0776)
-    qpos = np.r_[0, 0, 0, 1, 0, 0, 0, P.HOME_LEG_Q * 2]
+    qpos = np.r_[0, 0, 0, 1, 0, 0, 0, (0.0, 0.5, -1.0, 0.0) * 2]
     q, _ = lwhr.mj_to_pin(qpos, np.zeros(14))
     c = lwhr.joint_placements(q)["right_wheel"]
     np.testing.assert_allclose(c, [0.0, -0.3, -1.0776], atol=1e-4)
-    assert P.HOME_BASE_HEIGHT == pytest.approx(1.2276, abs=1e-4)
+    # our home posture: wheel centre straight below the base's depth formula, CoM above the axle
+    qpos = np.r_[0, 0, P.HOME_BASE_HEIGHT, 1, 0, 0, 0, P.HOME_LEG_Q * 2]
+    q, v = lwhr.mj_to_pin(qpos, np.zeros(14))
+    st = lwhr.state(q, v)
+    assert st.contact_in_world[:, 2] == pytest.approx([0.0, 0.0], abs=1e-12)
+    assert abs(st.com_in_world[0] - st.contact_in_world[0, 0]) < 2e-3
 
 
 def test_engines_agree_mass_com_massmatrix(lwhr, mj_model):

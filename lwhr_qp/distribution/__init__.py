@@ -29,7 +29,7 @@ import qpsolvers
 from ..contact_map import closed_form_forces, reset_wrench
 from ..errors import InvalidInputError, SolverError
 from ..formulation import Formulation, load_formulation
-from .qp import _frames, build, cone_margins
+from .qp import _frames, build, build_with_frames, cone_margins, pyramid_apothem
 from .result import DistributionResult
 from .solvers import NATIVE_SOLVERS, SOLVER_OPTIONS, check_solver_name, installed_solvers
 from .workspaces import NATIVE
@@ -57,7 +57,7 @@ def check_strategy(name) -> str:
 def project_into_cones(forces, frames, mu, facets, f_min, f_max) -> np.ndarray:
     """Clamp each normal force into [f_min, f_max] and scale the tangential part into the pyramid."""
     out = np.array(forces, dtype=float)
-    c = mu * math.cos(math.pi / facets)
+    c = pyramid_apothem(mu, facets)
     frames = np.asarray(frames, dtype=float)
     for i in range(2):
         t, s, n = frames[i]
@@ -149,7 +149,7 @@ class ForceDistributor:
 
     def _qp(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
         F = self.formulation
-        problem = build(F, wrench, p1, p2, n1, n2, mu, self.torque_map, self.torque_limit)
+        problem, frames = build_with_frames(F, wrench, p1, p2, n1, n2, mu, self.torque_map, self.torque_limit)
         t0 = time.perf_counter()
         error = None
         x, status, iters, found = None, "exception", 0, False
@@ -165,10 +165,9 @@ class ForceDistributor:
             error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=problem)
         dt = (time.perf_counter() - t0) * 1e6
         residual = math.inf
-        if x is not None and np.all(np.isfinite(x)):
+        if x is not None and math.isfinite(float(np.sum(x))):
             residual = _primal_residual(problem, x)
         ok = found and residual <= FEASIBILITY_TOL * max(1.0, float(np.abs(problem.h).max()))
-        frames = _frames(p1, p2, n1, n2)
         lam = self._tracked(wrench, p1, p2)
         fallback = None
         if ok:

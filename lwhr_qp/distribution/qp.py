@@ -12,8 +12,8 @@ the Hessian positive definite without biasing the tracked wrench (NOTES, Solvers
 Inequalities, per wheel i with terrain normal ``n_i``, rolling direction
 ``t_i = normalise(u x n_i)`` and ``s_i = n_i x t_i``: an inscribed friction pyramid of
 N facets, ``(cos phi_k t_i + sin phi_k s_i) . f_i <= mu cos(pi/N) (n_i . f_i)`` with
-``phi_k = 2 pi k / N``, and ``f_min <= n_i . f_i <= f_max``.  With torque limits,
-``-tau_max <= T f <= tau_max`` where ``T`` maps GRFs to joint torques (eq. 22).
+``phi_k = 2 pi k / N`` (shrunk by ``CONE_SHRINK`` = 1e-6 relative), and
+``f_min <= n_i . f_i <= f_max``.  With torque limits, ``-tau_max <= T f <= tau_max`` where ``T`` maps GRFs to joint torques (eq. 22).
 """
 
 from __future__ import annotations
@@ -63,13 +63,23 @@ def terrain_frames(p1, p2, n1, n2) -> np.ndarray:
     return np.array(_frames(p1, p2, n1, n2))
 
 
+# The pyramid is inscribed in the circular cone, shrunk by this relative margin so that
+# solver tolerances (~1e-9) cannot put a vertex outside the true cone |f_t| <= mu f_n.
+CONE_SHRINK = 1e-6
+
+
+def pyramid_apothem(mu: float, facets: int) -> float:
+    """Facet offset: ``d_k . f_t <= mu cos(pi/N) (1 - CONE_SHRINK) f_n``."""
+    return mu * math.cos(math.pi / facets) * (1.0 - CONE_SHRINK)
+
+
 @functools.lru_cache(maxsize=16)
 def _facet_dirs(facets: int) -> tuple[tuple[float, float], ...]:
     return tuple((math.cos(2.0 * math.pi * k / facets), math.sin(2.0 * math.pi * k / facets)) for k in range(facets))
 
 
 def _cone_row_lists(frames, mu: float, facets: int) -> list[list[float]]:
-    c = mu * math.cos(math.pi / facets)
+    c = pyramid_apothem(mu, facets)
     rows = []
     zeros = [0.0, 0.0, 0.0]
     for i in range(2):
@@ -89,7 +99,7 @@ def cone_margins(forces, frames, mu: float, facets: int, f_min: float, f_max: fl
     """Per wheel, the smallest slack over its facets and normal bounds (N); negative = violated."""
     f = np.asarray(forces, dtype=float).tolist()
     fr = np.asarray(frames, dtype=float).tolist() if isinstance(frames, np.ndarray) else frames
-    c = mu * math.cos(math.pi / facets)
+    c = pyramid_apothem(mu, facets)
     out = [0.0, 0.0]
     dirs = _facet_dirs(facets)
     for i in range(2):
@@ -115,17 +125,24 @@ def build(
     torque_limit: np.ndarray | None = None,
 ) -> qpsolvers.Problem:
     """The QP for one step.  ``torque_map`` T (8 x 6) gives joint torques ``T f`` (eq. 22)."""
+    return build_with_frames(formulation, wrench, p1, p2, n1, n2, mu, torque_map, torque_limit)[0]
+
+
+def build_with_frames(formulation, wrench, p1, p2, n1, n2, mu=None, torque_map=None, torque_limit=None):
+    """:func:`build`, also returning the terrain frames it used (so callers need not recompute them)."""
     lam = np.asarray(wrench, dtype=float)
-    if lam.shape != (6,) or not np.all(np.isfinite(lam)):
+    if lam.shape != (6,) or not math.isfinite(float(lam.sum())):
         raise InvalidInputError(f"wrench must be a finite (6,) array, got {lam}")
     mu = formulation.mu if mu is None else float(mu)
     if not (math.isfinite(mu) and mu > 0):
         raise InvalidInputError(f"mu must be > 0, got {mu}")
     G = contact_map(p1, p2)
     frames = _frames(p1, p2, n1, n2)
-    u = np.asarray(p2, float) - np.asarray(p1, float)
-    u /= math.sqrt(float(u @ u))
-    n_int = np.concatenate((-u, u)) * (1.0 / math.sqrt(2.0))
+    a = np.asarray(p1, dtype=float).tolist()
+    b = np.asarray(p2, dtype=float).tolist()
+    ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    k = 1.0 / math.sqrt(2.0 * (ux * ux + uy * uy + uz * uz))
+    n_int = np.array([-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k])  # unit, spans null(G_C)
     N = formulation.facets
 
     # inequalities on f: cones, normal bounds, torque limits
@@ -149,7 +166,7 @@ def build(
 
     if not formulation.free_fx:
         m = uncontrollable_moment(lam, p1, p2)
-        if abs(m) > formulation.output_tolerance * max(1.0, np.abs(lam).max()):
+        if abs(m) > formulation.output_tolerance * max(1.0, float(np.abs(lam).max())):
             raise InvalidInputError(
                 f"formulation {formulation.name!r}: tracked wrench violates the output constraint, "
                 f"mu^O_O,y = {m:.3g} N m (re-set it first, eq. 18)"
@@ -158,9 +175,10 @@ def build(
         P = GW @ G + formulation.w_int * np.outer(n_int, n_int)
         if formulation.eps:
             P += formulation.eps * np.eye(6)
-        return qpsolvers.Problem(P, -(GW @ lam), Gf, hf)
+        return qpsolvers.Problem(P, -(GW @ lam), Gf, hf), frames
 
     # free_fx: x = [f; lambda];  G_C f - lambda = 0 and mu^O_O,y(lambda) = 0 (redundant rows)
+    u = np.array([ux, uy, uz]) / math.sqrt(ux * ux + uy * uy + uz * uz)
     y = np.zeros(6)
     p_GO = (np.asarray(p1, float) + np.asarray(p2, float)) / 2.0
     y[0:3] = np.cross(p_GO, u)
@@ -177,4 +195,4 @@ def build(
     q = np.zeros(12)
     q[6:12] = -W2 @ lam
     Gx = np.hstack([Gf, np.zeros((Gf.shape[0], 6))])
-    return qpsolvers.Problem(0.5 * (P + P.T), q, Gx, hf, A, b)
+    return qpsolvers.Problem(0.5 * (P + P.T), q, Gx, hf, A, b), frames

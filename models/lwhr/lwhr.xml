@@ -11,7 +11,7 @@
     </default>
   </default>
   <worldbody>
-    <body name="base" pos="0 0 1.2275825618903726" childclass="lwhr">
+    <body name="base" pos="0 0 1.2453357511013403" childclass="lwhr">
       <freejoint name="root"/>
       <inertial pos="0.0 0.0 0.0" mass="15.0" diaginertia="0.65 0.5 0.25"/>
       <geom name="base_collision" class="collision" type="box" size="0.15 0.25 0.2"/>
@@ -69,6 +69,6 @@
     <motor name="left_wheel" joint="left_wheel" ctrlrange="-40.0 40.0"/>
   </actuator>
   <keyframe>
-    <key name="home" qpos="0.0 0.0 1.2275825618903726 1.0 0.0 0.0 0.0 0.0 0.5 -1.0 0.0 0.0 0.5 -1.0 0.0"/>
+    <key name="home" qpos="0.0 0.0 1.2453357511013403 1.0 0.0 0.0 0.0 0.0 0.5 -0.92 0.0 0.0 0.5 -0.92 0.0"/>
   </keyframe>
 </mujoco>

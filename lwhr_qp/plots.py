@@ -1,0 +1,104 @@
+"""Figures: the paper's Fig. 7 (orientation errors) and Fig. 8 (contact x-positions and f_G,x)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _panel_times(log, course) -> list[tuple[float, str]]:
+    """Times at which the CoM passes the start of each panel."""
+    out = []
+    x, t = log["com_x_m"], log["t_s"]
+    for k, p in enumerate(course.panels if course is not None else ()):
+        idx = np.flatnonzero(x >= p.x)
+        if idx.size:
+            out.append((float(t[idx[0]]), f"panel {k + 1} ({p.wheels})"))
+    return out
+
+
+def _mark_panels(ax, marks):
+    for t, label in marks:
+        ax.axvline(t, color="0.6", ls=":", lw=1)
+        ax.text(t, ax.get_ylim()[1], label, fontsize=7, rotation=90, va="top", ha="right", color="0.4")
+
+
+def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
+    """Fig. 7: roll, pitch, yaw errors (ZYX Euler of eq. 30) against time; one line per run."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, layout="constrained")
+    names = ("roll", "pitch", "yaw")
+    for label, log in logs.items():
+        for ax, n in zip(axes, names):
+            ax.plot(log["t_s"], np.degrees(log[f"phi_{n}_rad"]), lw=1.2, label=label)
+    for ax, n in zip(axes, names):
+        ax.set_ylabel(f"{n} error φ (deg)")
+        ax.grid(alpha=0.3)
+    marks = _panel_times(next(iter(logs.values())), course)
+    for ax in axes:
+        _mark_panels(ax, marks)
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(loc="upper right", fontsize=8)
+    fig.suptitle(title or "Orientation errors (paper Fig. 7)")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
+    """Fig. 8: desired and actual contact x-positions relative to the CoM, and f_G,x."""
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, layout="constrained")
+    single = len(logs) == 1
+    for label, log in logs.items():
+        t = log["t_s"]
+        pre = "" if single else f"{label}: "
+        for ax, i in zip(axes[:2], (1, 2)):
+            ax.plot(t, log[f"p{i}x_desired_m"], "b-" if single else "-", lw=1.0, label=f"{pre}desired p*_{i}x")
+            ax.plot(t, log[f"p{i}x_m"], "r-" if single else "--", lw=1.0, label=f"{pre}actual p_{i}x")
+        axes[2].plot(t, log["fGx_desired_n"], "b-" if single else "-", lw=1.0, label=f"{pre}desired f*_G,x")
+        axes[2].plot(t, log["fGx_command_n"], "r-" if single else "--", lw=1.0, label=f"{pre}re-set f_G,x (18)")
+        if single:
+            axes[2].plot(t, log["fGx_measured_n"], color="0.5", lw=0.6, alpha=0.7, label="MuJoCo-measured f_G,x")
+    axes[0].set_ylabel("p_1x, right (m)")
+    axes[1].set_ylabel("p_2x, left (m)")
+    axes[2].set_ylabel("f_G,x (N)")
+    axes[2].set_xlabel("time (s)")
+    marks = _panel_times(next(iter(logs.values())), course)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=7)
+        _mark_panels(ax, marks)
+    f = np.concatenate([np.r_[lg["fGx_desired_n"], lg["fGx_command_n"]] for lg in logs.values()])
+    lo, hi = np.percentile(f, [1, 99])
+    pad = 0.2 * (hi - lo + 1.0)
+    axes[2].set_ylim(lo - pad, hi + pad)
+    fig.suptitle(title or "Contact x-positions relative to the CoM and f_G,x (paper Fig. 8)")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig_grfs(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
+    """Commanded normal and tangential GRFs per wheel, one line per run."""
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True, layout="constrained")
+    for label, log in logs.items():
+        t = log["t_s"]
+        for w in (1, 2):
+            axes[0, w - 1].plot(t, log[f"grf_cmd_{w}z_n"], lw=1.0, label=label)
+            axes[1, w - 1].plot(t, log[f"grf_cmd_{w}x_n"], lw=1.0, label=label)
+    for w, side in ((1, "right"), (2, "left")):
+        axes[0, w - 1].set_title(f"wheel {w} ({side})")
+        axes[0, w - 1].set_ylabel("f_z commanded (N)")
+        axes[1, w - 1].set_ylabel("f_x commanded (N)")
+        axes[1, w - 1].set_xlabel("time (s)")
+    for ax in axes.ravel():
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title or "Commanded GRFs")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
