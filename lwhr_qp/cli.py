@@ -138,7 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--solver", default=None, help="QP solver (qpsolvers name or proxqp-native, osqp-native, daqp-native)"
     )
     run.add_argument("--formulation", default=None, help="wrench_tracking, torque_limited, free_fx, or a TOML path")
-    run.add_argument("--gains", default="tuned", choices=["tuned", "paper"], help="'paper' is eq. (33) as printed")
+    run.add_argument(
+        "--gains", default="tuned", choices=["tuned", "minimal", "paper"], help="'paper' is eq. (33) as printed"
+    )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")
     run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s)")
     run.add_argument("--control-rate", type=_positive_float, default=1000.0, help="control rate (Hz); default 1 kHz")

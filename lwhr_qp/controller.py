@@ -26,24 +26,28 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import params as P
-from .contact_map import reset_wrench, uncontrollable_moment
+from .contact_map import reset_wrench
 from .distribution import ForceDistributor, make_distributor
 from .errors import DegenerateGeometryError, InvalidInputError
 from .indirect import eq23_solve
 from .model import LwhrModel, RobotState
 from .params import Gains
 
-# Gain sets.  "paper" is eq. (33) as printed.  "tuned" is the smallest change we found
-# that completes the paper course; see docs/REPRODUCTION.md for the evidence.
+# Gain sets (see docs/REPRODUCTION.md for the evidence behind each):
+# * "paper": eq. (33) and Sec. IV-B as printed.  Stands still; falls after the first panel.
+# * "minimal": the smallest change we found that completes the paper course: K_D,i 30 -> 60.
+#   It completes, but with 35 deg of pitch error and (QP) 36 deg of roll.
+# * "tuned" (default): more orientation damping and a softer position task,
+#   K_P,o 30 -> 100, K_D,o 10 -> 30, K_P,i 500 -> 200, K_D,i 30 -> 60; the "- a" term is kept.
 GAIN_SETS: dict[str, Gains] = {
     "paper": P.PAPER_GAINS,
+    "minimal": replace(P.PAPER_GAINS, kd_i=(60.0, 0.0, 0.0)),
     "tuned": replace(
         P.PAPER_GAINS,
         kp_o=(100.0, 100.0, 100.0),
         kd_o=(30.0, 30.0, 30.0),
-        kp_i=(300.0, 0.0, 0.0),
+        kp_i=(200.0, 0.0, 0.0),
         kd_i=(60.0, 0.0, 0.0),
-        accel_feedback=0.0,
     ),
 }
 
@@ -86,7 +90,6 @@ class StepDiagnostics:
     status: str
     solve_time_us: float
     step_time_us: float
-    uncontrollable_moment: float
 
 
 @dataclass
@@ -206,7 +209,6 @@ class Controller:
             status=res.status,
             solve_time_us=res.solve_time_us,
             step_time_us=(time.perf_counter() - t0) * 1e6,
-            uncontrollable_moment=uncontrollable_moment(wrench, p1, p2),
         )
         return tau, diag
 

@@ -103,6 +103,13 @@ class LwhrModel:
         self.q_nq = np.array([self.model.joints[self.joint_id[n]].nq for n in P.JOINT_NAMES])
         self.wheel_joint_id = [self.joint_id[f"{s}_wheel"] for s in P.SIDES]
         self.wheel_v_index = [self.model.joints[j].idx_v for j in self.wheel_joint_id]
+        # index arrays for the vectorised bridge
+        rev = [k for k in range(8) if self.q_nq[k] == 1]
+        cont = [k for k in range(8) if self.q_nq[k] == 2]
+        self._rev_mj = np.array(rev) + 7
+        self._rev_q = self.q_index[rev]
+        self._cont_mj = np.array(cont) + 7
+        self._cont_q = self.q_index[cont]
         self.mass_kg = float(sum(inertia.mass for inertia in self.model.inertias))
         self.torque_limit = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
 
@@ -113,22 +120,19 @@ class LwhrModel:
         qvel = np.asarray(qvel, dtype=float)
         if qpos.shape != (15,) or qvel.shape != (14,):
             raise InvalidInputError(f"expected qpos (15,), qvel (14,); got {qpos.shape}, {qvel.shape}")
-        q = np.zeros(self.nq)
-        v = np.zeros(self.nv)
+        q = np.empty(self.nq)
+        v = np.empty(self.nv)
         q[0:3] = qpos[0:3]
-        w, x, y, z = qpos[3:7]
+        w, x, y, z = qpos[3:7].tolist()
         q[3:7] = (x, y, z, w)  # quaternion wxyz -> xyzw
         R = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
         v[0:3] = R.T @ qvel[0:3]  # world -> local linear velocity
         v[3:6] = qvel[3:6]  # both engines: local angular velocity
-        for k in range(8):
-            angle = qpos[7 + k]
-            iq = self.q_index[k]
-            if self.q_nq[k] == 2:
-                q[iq], q[iq + 1] = math.cos(angle), math.sin(angle)
-            else:
-                q[iq] = angle
-            v[self.v_index[k]] = qvel[6 + k]
+        q[self._rev_q] = qpos[self._rev_mj]
+        angles = qpos[self._cont_mj]
+        q[self._cont_q] = np.cos(angles)
+        q[self._cont_q + 1] = np.sin(angles)
+        v[self.v_index] = qvel[6:14]
         return q, v
 
     def pin_to_mj(

@@ -113,9 +113,9 @@ def mjcf_text() -> str:
     ]
     m, c, i = _inertial("base")
     out.append(f'      <inertial pos="{_v(c)}" mass="{m!r}" diaginertia="{_v(i)}"/>')
-    out.append(
-        f'      <geom name="base_collision" class="collision" type="box" size="{_v((P.BODY_DEPTH / 2, P.W_B / 2 - 0.05, P.H_B / 2))}"/>'
-    )
+    box = _v((P.BODY_DEPTH / 2, P.W_B / 2 - 0.05, P.H_B / 2))
+    out.append(f'      <geom name="base_collision" class="collision" type="box" size="{box}"/>')
+    out.append(f'      <geom name="base_visual" class="visual" type="box" size="{box}" rgba="0.25 0.45 0.75 1"/>')
     out.append('      <site name="imu" pos="0 0 0"/>')
     for side in P.SIDES:
         indent = "      "
@@ -133,9 +133,15 @@ def mjcf_text() -> str:
                 out.append(
                     f'{indent}  <geom name="{body}_collision" class="collision" type="capsule" size="0.03" fromto="0 0 0 0 0 {-P.L * 0.8!r}"/>'
                 )
+                out.append(
+                    f'{indent}  <geom name="{body}_visual" class="visual" type="capsule" size="0.03" fromto="0 0 0 0 0 {-P.L!r}"/>'
+                )
             if kind == "wheel":
                 out.append(
                     f'{indent}  <geom name="{body}_collision" class="wheel" type="cylinder" size="{P.R!r}" fromto="0 {-hw!r} 0 0 {hw!r} 0"/>'
+                )
+                out.append(
+                    f'{indent}  <geom name="{body}_visual" class="visual" type="cylinder" size="{P.R!r}" fromto="0 {-hw * 0.9!r} 0 0 {hw * 0.9!r} 0" rgba="0.15 0.15 0.15 1"/>'
                 )
                 out.append(
                     f'{indent}  <geom name="{body}_spoke" class="visual" type="box" size="{P.R * 0.9!r} {hw * 1.1!r} 0.01" rgba="0.9 0.5 0.1 1"/>'

@@ -25,7 +25,17 @@ def _panel_times(log, course) -> list[tuple[float, str]]:
 def _mark_panels(ax, marks):
     for t, label in marks:
         ax.axvline(t, color="0.6", ls=":", lw=1)
-        ax.text(t, ax.get_ylim()[1], label, fontsize=7, rotation=90, va="top", ha="right", color="0.4")
+        ax.text(
+            t,
+            0.98,
+            label,
+            fontsize=7,
+            rotation=90,
+            va="top",
+            ha="right",
+            color="0.4",
+            transform=ax.get_xaxis_transform(),
+        )
 
 
 def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:

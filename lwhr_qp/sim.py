@@ -7,6 +7,7 @@ above 45 deg, or any non-wheel robot geom touching the ground.
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
@@ -16,7 +17,7 @@ import mujoco
 import numpy as np
 
 from . import params as P
-from .controller import Controller, StepDiagnostics, euler_zyx, gains_by_name
+from .controller import Controller, euler_zyx, gains_by_name
 from .distribution import make_distributor
 from .errors import InvalidInputError
 from .model import LwhrModel
@@ -148,6 +149,8 @@ def simulate(cfg: RunConfig) -> RunResult:
     fall_reason = ""
     n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # the loop allocates many small arrays and frees them by refcount; no cycles to collect
     wall0 = time.perf_counter()
     for _step in range(n_steps):
         t = d.time
@@ -165,7 +168,20 @@ def simulate(cfg: RunConfig) -> RunResult:
         for _ in range(substeps):
             mujoco.mj_step(m, d)
         grf_meas = wheel_grfs_measured(m, d, wheel_geoms)
-        rows.append(_row(t, st, diag, grf_meas, robot, slopes))
+        # references only (no copies): the columns are built after the run
+        rows.append(
+            (
+                t,
+                st.com_in_world,
+                st.com_velocity_in_world,
+                st.J_contact_material,
+                st.v,
+                st.contact_normal_in_world,
+                diag,
+                grf_meas,
+                slopes,
+            )
+        )
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
             frames.append(renderer.render())
@@ -198,6 +214,8 @@ def simulate(cfg: RunConfig) -> RunResult:
             events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
             break
     wall = time.perf_counter() - wall0
+    if gc_was_enabled:
+        gc.enable()
     if bar is not None:
         bar.close()
     if viewer is not None:
@@ -219,30 +237,58 @@ def _push_force(course: Course, t: float) -> np.ndarray:
     return f
 
 
-def _row(t, st, diag: StepDiagnostics, grf_meas, robot, slopes) -> list:
-    slip = []
-    for i in range(2):
-        vel = st.J_contact_material[i] @ st.v
-        n = st.contact_normal_in_world[i]
-        vt = vel - (vel @ n) * n
-        slip.append(float(np.linalg.norm(vt)) if grf_meas[i] @ n > 1.0 else 0.0)
-    return (
-        [t, *st.com_in_world, *st.com_velocity_in_world, *diag.phi]
-        + [diag.fGx_desired, diag.wrench[0], grf_meas[0, 0] + grf_meas[1, 0]]
-        + [*diag.p_x_desired, diag.p_rel[0, 0], diag.p_rel[1, 0]]
-        + [*diag.grf, *grf_meas.ravel(), *diag.tau]
-        + [*slip, *slopes]
-        + [diag.strategy, diag.solver or "", diag.status, diag.solve_time_us, diag.step_time_us]
-    )
-
-
-def _columns(rows: list[list]) -> dict[str, np.ndarray]:
+def _columns(rows: list[tuple]) -> dict[str, np.ndarray]:
+    """Vectorised log columns from the per-step records of :func:`simulate`."""
     if not rows:
         return {c: np.zeros(0) for c in LOG_COLUMNS}
-    cols = list(zip(*rows))
-    out = {}
-    for name, values in zip(LOG_COLUMNS, cols):
-        out[name] = np.array(values, dtype=object if isinstance(values[0], str) else float)
+    t = np.array([r[0] for r in rows])
+    com = np.array([r[1] for r in rows])
+    vcom = np.array([r[2] for r in rows])
+    dg = [r[6] for r in rows]
+    meas = np.array([r[7] for r in rows])  # (n, 2, 3)
+    phi = np.array([d.phi for d in dg])
+    grf = np.array([d.grf for d in dg])
+    p_rel = np.array([d.p_rel for d in dg])
+    p_des = np.array([d.p_x_desired for d in dg])
+    tau = np.array([d.tau for d in dg])
+    slopes = np.array([r[8] for r in rows])
+    # slip: tangential velocity of the wheel's material point at the contact, while it carries load
+    J = np.array([r[3] for r in rows])  # (n, 2, 3, 14)
+    v = np.array([r[4] for r in rows])
+    vel = np.einsum("nwij,nj->nwi", J, v)
+    normals = np.array([r[5] for r in rows])
+    vn = np.einsum("nwi,nwi->nw", vel, normals)
+    vt = np.linalg.norm(vel - vn[..., None] * normals, axis=2)
+    loaded = np.einsum("nwi,nwi->nw", meas, normals) > 1.0
+    slip = np.where(loaded, vt, 0.0)
+    out = {"t_s": t}
+    for k, a in enumerate("xyz"):
+        out[f"com_{a}_m"] = com[:, k]
+    for k, a in enumerate("xyz"):
+        out[f"com_v{a}_mps"] = vcom[:, k]
+    for k, a in enumerate(("roll", "pitch", "yaw")):
+        out[f"phi_{a}_rad"] = phi[:, k]
+    out["fGx_desired_n"] = np.array([d.fGx_desired for d in dg])
+    out["fGx_command_n"] = np.array([d.wrench[0] for d in dg])
+    out["fGx_measured_n"] = meas[:, 0, 0] + meas[:, 1, 0]
+    out["p1x_desired_m"], out["p2x_desired_m"] = p_des[:, 0], p_des[:, 1]
+    out["p1x_m"], out["p2x_m"] = p_rel[:, 0, 0], p_rel[:, 1, 0]
+    for w in range(2):
+        for k, a in enumerate("xyz"):
+            out[f"grf_cmd_{w + 1}{a}_n"] = grf[:, 3 * w + k]
+    for w in range(2):
+        for k, a in enumerate("xyz"):
+            out[f"grf_meas_{w + 1}{a}_n"] = meas[:, w, k]
+    for k, n in enumerate(P.JOINT_NAMES):
+        out[f"tau_{n}_nm"] = tau[:, k]
+    out["slip_1_mps"], out["slip_2_mps"] = slip[:, 0], slip[:, 1]
+    out["theta_g1_rad"], out["theta_g2_rad"] = slopes[:, 0], slopes[:, 1]
+    out["strategy"] = np.array([d.strategy for d in dg], dtype=object)
+    out["solver"] = np.array([d.solver or "" for d in dg], dtype=object)
+    out["status"] = np.array([d.status for d in dg], dtype=object)
+    out["solve_time_us"] = np.array([d.solve_time_us for d in dg])
+    out["step_time_us"] = np.array([d.step_time_us for d in dg])
+    assert list(out) == LOG_COLUMNS, "log columns out of sync with LOG_COLUMNS"
     return out
 
 
@@ -268,6 +314,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         nonpositive.append(int(np.sum(fn <= 1e-6)))
     step_us = log["step_time_us"]
     distance = float(log["com_x_m"][-1] - log["com_x_m"][0])
+    recovery = panel_recovery(log, course)
     return {
         "completed": bool(completed),
         "fell": bool(fell),
@@ -292,7 +339,50 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "real_time_factor": float(sim_time) / max(wall, 1e-9),
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
         "nonpositive_normal_command_steps": int(sum(nonpositive)),
+        "panel_recovery_s": recovery,
     }
+
+
+RECOVERY_BAND_DEG = 2.0
+
+
+def panel_recovery(log, course, band_deg: float = RECOVERY_BAND_DEG) -> list[dict]:
+    """Per panel and for pitch and yaw: how fast the error recovers after the CoM leaves the panel.
+
+    ``{axis}_return_s``: from leaving the panel to the first time, after the error's peak, that
+    ``|error| <= band_deg``.  ``{axis}_settle_s``: until it stays within the band up to the next
+    panel (or the end of the log).  ``None`` where that does not happen.
+    """
+    t, x = log["t_s"], log["com_x_m"]
+    out = []
+    starts = [p.x for p in course.panels] + [math.inf]
+    for k, p in enumerate(course.panels):
+        entry: dict = {"panel": k + 1, "wheels": p.wheels}
+        left = np.flatnonzero(x >= p.x_end)
+        on = np.flatnonzero(x >= p.x)
+        nxt = np.flatnonzero(x >= starts[k + 1])
+        i1 = int(nxt[0]) if nxt.size else len(t)
+        for axis in ("pitch", "yaw"):
+            entry[f"{axis}_return_s"] = entry[f"{axis}_settle_s"] = entry[f"peak_{axis}_deg"] = None
+            if left.size == 0:
+                continue
+            i0 = int(left[0])
+            err = np.abs(np.degrees(log[f"phi_{axis}_rad"]))
+            entry[f"peak_{axis}_deg"] = float(err[int(on[0]) : i1].max())
+            seg = err[i0:i1]
+            if seg.size == 0:
+                continue
+            after_peak = int(np.argmax(seg))
+            back = np.flatnonzero(seg[after_peak:] <= band_deg)
+            if back.size:
+                entry[f"{axis}_return_s"] = float(t[i0 + after_peak + back[0]] - t[i0])
+            outside = np.flatnonzero(seg > band_deg)
+            if outside.size == 0:
+                entry[f"{axis}_settle_s"] = 0.0
+            elif outside[-1] < seg.size - 1:
+                entry[f"{axis}_settle_s"] = float(t[i0 + outside[-1] + 1] - t[i0])
+        out.append(entry)
+    return out
 
 
 def distributor_solver_name(cfg: RunConfig) -> str | None:

@@ -54,36 +54,31 @@ class Panel:
     wheels: str
     top_length: float = 0.0
 
-    @property
-    def slope_rad(self) -> float:
-        return math.radians(self.slope_deg)
-
-    @property
-    def run(self) -> float:
-        """Horizontal extent of the ramp face (m)."""
-        return self.length * math.cos(self.slope_rad)
-
-    @property
-    def rise(self) -> float:
-        return self.length * math.sin(self.slope_rad)
-
-    @property
-    def x_end(self) -> float:
-        return self.x + self.run + self.top_length
-
-    @property
-    def y_range(self) -> tuple[float, float]:
+    def __post_init__(self):
+        # derived geometry, computed once (the controller queries panels every step)
+        s = math.radians(self.slope_deg)
+        run = self.length * math.cos(s)
         if self.wheels == "both":
-            return (-BOTH_HALF_WIDTH, BOTH_HALF_WIDTH)
-        c = WHEEL_TRACK_Y[self.wheels]
-        return (c - TRACK_HALF_WIDTH, c + TRACK_HALF_WIDTH)
+            y_range = (-BOTH_HALF_WIDTH, BOTH_HALF_WIDTH)
+        else:
+            c = WHEEL_TRACK_Y.get(self.wheels, 0.0)
+            y_range = (c - TRACK_HALF_WIDTH, c + TRACK_HALF_WIDTH)
+        for name, value in (
+            ("slope_rad", s),
+            ("run", run),
+            ("rise", self.length * math.sin(s)),
+            ("x_end", self.x + run + self.top_length),
+            ("tan_slope", math.tan(s)),
+            ("y_range", y_range),
+        ):
+            object.__setattr__(self, name, value)
 
     def covers(self, x: float, y: float) -> bool:
         y0, y1 = self.y_range
         return self.x <= x <= self.x_end and y0 <= y <= y1
 
     def height(self, x: float) -> float:
-        return min(x - self.x, self.run) * math.tan(self.slope_rad)
+        return min(x - self.x, self.run) * self.tan_slope
 
 
 @dataclass(frozen=True)

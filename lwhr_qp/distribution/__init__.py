@@ -135,16 +135,15 @@ class ForceDistributor:
         f = closed_form_forces(lam, p1, p2, self.theta_o)
         dt = (time.perf_counter() - t0) * 1e6
         F = self.formulation
-        frames = _frames(p1, p2, n1, n2)
         return DistributionResult(
             forces=f,
             strategy="closed-form",
             solver=None,
             status="closed-form",
             found=True,
-            wrench_residual=wrench_residual(f, lam, p1, p2),
             solve_time_us=dt,
-            cone_margins=cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
+            _wrench_residual=lambda: wrench_residual(f, lam, p1, p2),
+            _cone_margins=lambda: cone_margins(f, _frames(p1, p2, n1, n2), mu, F.facets, F.f_min, F.f_max),
         )
 
     def _qp(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
@@ -167,7 +166,7 @@ class ForceDistributor:
         residual = math.inf
         if x is not None and math.isfinite(float(np.sum(x))):
             residual = _primal_residual(problem, x)
-        ok = found and residual <= FEASIBILITY_TOL * max(1.0, float(np.abs(problem.h).max()))
+        ok = found and residual <= FEASIBILITY_TOL * max(1.0, float(problem.h.max()), -float(problem.h.min()))
         lam = self._tracked(wrench, p1, p2)
         fallback = None
         if ok:
@@ -192,9 +191,9 @@ class ForceDistributor:
             found=ok,
             iterations=iters,
             primal_residual=residual if math.isfinite(residual) else float("inf"),
-            wrench_residual=wrench_residual(f, lam, p1, p2),
             solve_time_us=dt,
-            cone_margins=cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
+            _wrench_residual=lambda: wrench_residual(f, lam, p1, p2),
+            _cone_margins=lambda: cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
             fallback=fallback,
             problem=problem,
         )

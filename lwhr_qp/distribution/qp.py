@@ -13,7 +13,8 @@ Inequalities, per wheel i with terrain normal ``n_i``, rolling direction
 ``t_i = normalise(u x n_i)`` and ``s_i = n_i x t_i``: an inscribed friction pyramid of
 N facets, ``(cos phi_k t_i + sin phi_k s_i) . f_i <= mu cos(pi/N) (n_i . f_i)`` with
 ``phi_k = 2 pi k / N`` (shrunk by ``CONE_SHRINK`` = 1e-6 relative), and
-``f_min <= n_i . f_i <= f_max``.  With torque limits, ``-tau_max <= T f <= tau_max`` where ``T`` maps GRFs to joint torques (eq. 22).
+``f_min <= n_i . f_i <= f_max``.  With torque limits, ``-tau_max <= T f <= tau_max``
+where ``T`` maps GRFs to joint torques (eq. 22).
 """
 
 from __future__ import annotations

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,12 +26,26 @@ class DistributionResult:
     found: bool
     iterations: int = 0
     primal_residual: float = 0.0
-    wrench_residual: np.ndarray = field(default_factory=lambda: np.zeros(6))
     solve_time_us: float = 0.0
-    cone_margins: np.ndarray = field(default_factory=lambda: np.zeros(2))
     fallback: str | None = None
     problem: object | None = None
     error: Exception | None = None
+    # computed on first access (the per-step closed-form path need not pay for them)
+    _wrench_residual: Callable[[], np.ndarray] | np.ndarray | None = field(default=None, repr=False)
+    _cone_margins: Callable[[], np.ndarray] | np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def wrench_residual(self) -> np.ndarray:
+        """``G_C f - lambda`` (N, N m) for the wrench the strategy tracked."""
+        if callable(self._wrench_residual):
+            self._wrench_residual = self._wrench_residual()
+        return self._wrench_residual
+
+    @property
+    def cone_margins(self) -> np.ndarray:
+        if callable(self._cone_margins):
+            self._cone_margins = self._cone_margins()
+        return self._cone_margins
 
     @property
     def inside_cones(self) -> bool:

@@ -35,13 +35,16 @@ class ProxQPWorkspace:
     name = "proxqp-native"
 
     def __init__(self, eps_abs: float = 1e-9):
+        from proxsuite import proxqp
+
+        self._proxqp = proxqp
         self.eps_abs = eps_abs
         self._qp = None
         self._dims = None
+        self._l = None
 
     def solve(self, problem):
-        from proxsuite import proxqp
-
+        proxqp = self._proxqp
         P, q = problem.P, problem.q
         n = P.shape[0]
         n_eq = 0 if problem.A is None else problem.A.shape[0]
@@ -49,20 +52,20 @@ class ProxQPWorkspace:
         A = None if n_eq == 0 else problem.A
         b = None if n_eq == 0 else problem.b
         C, u = problem.G, problem.h
-        l = None if n_in == 0 else np.full(n_in, -_BIG)
         if self._dims != (n, n_eq, n_in):
+            self._l = None if n_in == 0 else np.full(n_in, -_BIG)
             self._qp = proxqp.dense.QP(n, n_eq, n_in)
             self._qp.settings.eps_abs = self.eps_abs
             self._qp.settings.eps_rel = 0.0
             self._qp.settings.verbose = False
-            self._qp.init(P, q, A, b, C, l, u)
+            self._qp.init(P, q, A, b, C, self._l, u)
             self._dims = (n, n_eq, n_in)
         else:
-            self._qp.update(P, q, A, b, C, l, u)
+            self._qp.update(P, q, A, b, C, self._l, u)
         self._qp.solve()
         r = self._qp.results
-        status = str(r.info.status).split(".")[-1]
         found = r.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED
+        status = "solved" if found else str(r.info.status).split(".")[-1]
         return r.x.copy(), status, int(r.info.iter), bool(found)
 
 

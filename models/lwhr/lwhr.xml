@@ -15,6 +15,7 @@
       <freejoint name="root"/>
       <inertial pos="0.0 0.0 0.0" mass="15.0" diaginertia="0.65 0.5 0.25"/>
       <geom name="base_collision" class="collision" type="box" size="0.15 0.25 0.2"/>
+      <geom name="base_visual" class="visual" type="box" size="0.15 0.25 0.2" rgba="0.25 0.45 0.75 1"/>
       <site name="imu" pos="0 0 0"/>
       <body name="right_hip" pos="0.0 -0.3 -0.2">
         <joint name="right_hip_roll" type="hinge" axis="1.0 0.0 0.0" range="-0.5 0.5"/>
@@ -23,14 +24,17 @@
           <joint name="right_hip_pitch" type="hinge" axis="0.0 1.0 0.0" range="-1.6 1.6"/>
           <inertial pos="0.0 0.0 -0.25" mass="1.5" diaginertia="0.0121 0.0121 0.000938"/>
           <geom name="right_thigh_collision" class="collision" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.4"/>
+          <geom name="right_thigh_visual" class="visual" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.5"/>
           <body name="right_shank" pos="0.0 0.0 -0.5">
             <joint name="right_knee" type="hinge" axis="0.0 1.0 0.0" range="-2.6 0.0"/>
             <inertial pos="0.0 0.0 -0.25" mass="1.5" diaginertia="0.0121 0.0121 0.000938"/>
             <geom name="right_shank_collision" class="collision" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.4"/>
+            <geom name="right_shank_visual" class="visual" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.5"/>
             <body name="right_wheel" pos="0.0 0.0 -0.5">
               <joint name="right_wheel" type="hinge" axis="0.0 1.0 0.0"/>
               <inertial pos="0.0 0.0 0.0" mass="1.5" diaginertia="0.017075 0.03375 0.017075"/>
               <geom name="right_wheel_collision" class="wheel" type="cylinder" size="0.15" fromto="0 -0.02 0 0 0.02 0"/>
+              <geom name="right_wheel_visual" class="visual" type="cylinder" size="0.15" fromto="0 -0.018000000000000002 0 0 0.018000000000000002 0" rgba="0.15 0.15 0.15 1"/>
               <geom name="right_wheel_spoke" class="visual" type="box" size="0.135 0.022000000000000002 0.01" rgba="0.9 0.5 0.1 1"/>
             </body>
           </body>
@@ -43,14 +47,17 @@
           <joint name="left_hip_pitch" type="hinge" axis="0.0 1.0 0.0" range="-1.6 1.6"/>
           <inertial pos="0.0 0.0 -0.25" mass="1.5" diaginertia="0.0121 0.0121 0.000938"/>
           <geom name="left_thigh_collision" class="collision" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.4"/>
+          <geom name="left_thigh_visual" class="visual" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.5"/>
           <body name="left_shank" pos="0.0 0.0 -0.5">
             <joint name="left_knee" type="hinge" axis="0.0 1.0 0.0" range="-2.6 0.0"/>
             <inertial pos="0.0 0.0 -0.25" mass="1.5" diaginertia="0.0121 0.0121 0.000938"/>
             <geom name="left_shank_collision" class="collision" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.4"/>
+            <geom name="left_shank_visual" class="visual" type="capsule" size="0.03" fromto="0 0 0 0 0 -0.5"/>
             <body name="left_wheel" pos="0.0 0.0 -0.5">
               <joint name="left_wheel" type="hinge" axis="0.0 1.0 0.0"/>
               <inertial pos="0.0 0.0 0.0" mass="1.5" diaginertia="0.017075 0.03375 0.017075"/>
               <geom name="left_wheel_collision" class="wheel" type="cylinder" size="0.15" fromto="0 -0.02 0 0 0.02 0"/>
+              <geom name="left_wheel_visual" class="visual" type="cylinder" size="0.15" fromto="0 -0.018000000000000002 0 0 0.018000000000000002 0" rgba="0.15 0.15 0.15 1"/>
               <geom name="left_wheel_spoke" class="visual" type="box" size="0.135 0.022000000000000002 0.01" rgba="0.9 0.5 0.1 1"/>
             </body>
           </body>

@@ -1,0 +1,85 @@
+"""The CLI: bad input is one clear line on stderr and exit code 2; nothing half-written."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lwhr_qp.cli import main
+
+BAD_RUN_ARGS = {
+    "unknown strategy": (["--strategy", "magic"], "strategy"),
+    "unknown solver": (["--strategy", "qp", "--solver", "gurobo"], "installed"),
+    "missing course": (["--course", "nowhere.toml"], "nowhere.toml"),
+    "bad duration": (["--duration", "-3"], "duration"),
+    "speed not a number": (["--speed", "fast"], "speed"),
+    "friction zero": (["--friction", "0"], "friction"),
+    "unknown flag": (["--colour", "red"], "colour"),
+    "bad formulation": (["--strategy", "qp", "--formulation", "nope.toml"], "nope.toml"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_RUN_ARGS))
+def test_bad_run_arguments(case, tmp_path, capsys):
+    args, needle = BAD_RUN_ARGS[case]
+    out = tmp_path / "out"
+    code = main(["run", "--quiet", "--out", str(out), "--duration", "0.01", *args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert len(err.splitlines()) == 1 and err.startswith("error:"), err
+    assert needle in err
+    assert "Traceback" not in err
+    assert not (out / "metrics.json").exists()
+
+
+def test_bad_course_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        '[course]\nfriction = 1.0\nlength = 5.0\n'
+        '[[course.panel]]\nx = 1.0\nslope_deg = 20\nlength = 0.5\nwheels = "middle"\n'
+    )
+    code = main(["run", "--quiet", "--course", str(bad), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "wheels" in err and "middle" in err and str(bad) in err
+    assert not (tmp_path / "o" / "metrics.json").exists()
+
+
+def test_existing_metrics_survive_a_failed_run(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "metrics.json").write_text('{"completed": true}\n')
+    code = main(["run", "--quiet", "--out", str(out), "--strategy", "qp", "--solver", "nosuch"])
+    assert code == 2
+    assert (out / "metrics.json").read_text() == '{"completed": true}\n'
+
+
+def test_short_run_writes_outputs(tmp_path, capsys):
+    out = tmp_path / "o"
+    code = main(["run", "--course", "flat", "--duration", "0.2", "--out", str(out)])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "avg CoM speed" in printed and str(out) in printed
+    for name in ("log.csv", "metrics.json", "fig_orientation.png", "fig_contacts.png"):
+        assert (out / name).is_file()
+    assert len((out / "log.csv").read_text().splitlines()) == 201  # header + 200 control steps at 1 kHz
+
+
+def test_console_script_exit_code(tmp_path):
+    """Through a real process: argparse errors are one line and code 2."""
+    r = subprocess.run(
+        [sys.executable, "-m", "lwhr_qp.cli", "run", "--strategy", "nope"], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_video_flag_reports_missing_gl_clearly(tmp_path, capsys, monkeypatch):
+    """With no usable GL backend, --video fails with one clear line (and exit 2), not a traceback."""
+    monkeypatch.setenv("MUJOCO_GL", "nonexistent-backend")
+    code = main(["run", "--quiet", "--course", "flat", "--duration", "0.05", "--video", "--out", str(tmp_path / "v")])
+    err = capsys.readouterr().err
+    if code == 0:  # a GL context was available after all
+        assert Path(tmp_path / "v" / "video.mp4").is_file()
+    else:
+        assert code == 2 and "OpenGL" in err and "Traceback" not in err

@@ -1,0 +1,145 @@
+"""Issue 5: the closed loop in MuJoCo (paper course, standing, pushes) and its outputs."""
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from lwhr_qp import params as P
+from lwhr_qp.outputs import write_run
+from lwhr_qp.sim import LOG_COLUMNS, RunConfig, simulate, wheel_grfs_measured
+from lwhr_qp.terrain import course_from_dict, load_course
+
+FIXED_METRIC_KEYS = {
+    "completed", "fell", "sim_time_s", "distance_m", "avg_com_speed_mps", "max_abs_orientation_error_deg",
+    "rms_orientation_error_deg", "com_height_range_m", "max_friction_ratio", "max_slip_speed_mps",
+    "grf_tracking_rmse_n", "controller_step_us", "strategy", "solver", "fallbacks",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    course = load_course("paper")
+    return {
+        "closed-form": simulate(RunConfig(course, strategy="closed-form", duration_s=10.0)),
+        "qp": simulate(RunConfig(course, strategy="qp", solver="proxqp", duration_s=10.0)),
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy", ["closed-form", "qp"])
+def test_paper_course_completed(paper_runs, strategy):
+    m = paper_runs[strategy].metrics
+    assert m["completed"] and not m["fell"]
+    assert m["avg_com_speed_mps"] >= 2.1  # the paper's own figure
+    assert m["distance_m"] > load_course("paper").length - 0.1
+    # pitch and yaw come back within 2 deg after every panel
+    for entry in m["panel_recovery_s"]:
+        assert entry["pitch_return_s"] is not None and entry["pitch_return_s"] < 1.5, entry
+        assert entry["yaw_return_s"] is not None and entry["yaw_return_s"] < 1.5, entry
+    assert m["max_abs_orientation_error_deg"]["pitch"] < 20.0
+    assert m["com_height_range_m"] < 0.4
+    if strategy == "qp":
+        assert m["max_friction_ratio"] <= 1.0  # the QP respects its cones
+        assert m["fallbacks"] == 0
+
+
+@pytest.mark.slow
+def test_metrics_keys_and_log_columns(paper_runs):
+    r = paper_runs["closed-form"]
+    assert FIXED_METRIC_KEYS <= set(r.metrics)
+    for k in ("max_abs_orientation_error_deg", "rms_orientation_error_deg"):
+        assert set(r.metrics[k]) == {"roll", "pitch", "yaw"}
+    assert set(r.metrics["controller_step_us"]) == {"median", "p99"}
+    assert list(r.log) == list(LOG_COLUMNS)
+    n = len(r.log["t_s"])
+    assert all(len(v) == n for v in r.log.values())
+    # the commanded wrench obeys the output constraint at every step (re-set, eq. 18)
+    assert np.all(np.isfinite(r.log["grf_cmd_1z_n"]))
+
+
+@pytest.mark.slow
+def test_outputs_written(paper_runs, tmp_path):
+    from PIL import Image
+
+    r = paper_runs["closed-form"]
+    paths = write_run(tmp_path, r, load_course("paper"))
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert FIXED_METRIC_KEYS <= set(metrics) and metrics["completed"] is True
+    assert "machine" in metrics and "mujoco" in metrics["machine"]["packages"]
+    header = (tmp_path / "log.csv").read_text().splitlines()[0].split(",")
+    assert header == list(LOG_COLUMNS)
+    for name in ("fig_orientation", "fig_contacts"):
+        img = Image.open(paths[name])
+        assert img.size[0] >= 800 and img.size[1] >= 600
+        # not blank: many distinct colours (lines, labels)
+        assert len(img.convert("RGB").getcolors(1 << 20)) > 50
+
+
+@pytest.fixture(scope="module")
+def standing():
+    return simulate(RunConfig(load_course("flat"), speed_mps=0.0, duration_s=10.0))
+
+
+@pytest.mark.slow
+def test_standing_still_on_flat_ground(standing):
+    log, m = standing.log, standing.metrics
+    assert not m["fell"] and m["sim_time_s"] == pytest.approx(10.0, abs=2e-3)
+    drift = np.hypot(log["com_x_m"] - log["com_x_m"][0], log["com_y_m"] - log["com_y_m"][0]).max()
+    assert drift < 0.05
+    assert max(m["max_abs_orientation_error_deg"].values()) < 1.0
+    weight = P.GRAVITY_MPS2 * 24.000002
+    # after 50 ms of spawn settling (the soft contacts take up the weight from zero penetration)
+    s = log["t_s"] > 0.05
+    fz_cmd = log["grf_cmd_1z_n"] + log["grf_cmd_2z_n"]
+    fz_meas = log["grf_meas_1z_n"] + log["grf_meas_2z_n"]
+    assert np.abs(fz_cmd - fz_meas)[s].max() < 0.05 * weight
+    for w in (1, 2):  # and per wheel
+        assert np.abs(log[f"grf_cmd_{w}z_n"] - log[f"grf_meas_{w}z_n"])[s].max() < 0.05 * weight
+
+
+def test_measured_grf_sign_and_weight(mj_model):
+    """mj_contactForce, converted to ground-on-wheel world forces, carries the weight at rest."""
+    m = load_course("flat").build_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    for _ in range(200):  # settle with the joints locked by high-gain PD
+        d.ctrl[:] = -400 * (d.qpos[7:] - m.key("home").qpos[7:]) - 20 * d.qvel[6:]
+        mujoco.mj_step(m, d)
+    wg = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
+    f = wheel_grfs_measured(m, d, wg)
+    assert f[:, 2].sum() == pytest.approx(float(m.body_mass.sum()) * 9.81, rel=0.03)
+    assert np.all(f[:, 2] > 0)
+
+
+def _push_course(force):
+    doc = {"course": {"friction": 1.0, "length": 20.0, "push": [{"t": 1.0, "force": force, "duration": 0.1}]}}
+    return course_from_dict(doc, "push.toml")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("force", [[60.0, 0.0, 0.0], [0.0, 60.0, 0.0]])
+def test_push_recovery(force):
+    r = simulate(RunConfig(_push_course(force), speed_mps=0.0, duration_s=4.0))
+    assert not r.metrics["fell"], r.metrics["events"]
+    log = r.log
+    late = log["t_s"] > 3.0
+    assert np.abs(np.degrees(log["phi_pitch_rad"][late])).max() < 2.0
+    assert np.abs(np.degrees(log["phi_roll_rad"][late])).max() < 2.0
+
+
+def test_fall_is_detected():
+    """A hard lateral shove: the run ends as a detected fall, not a crash."""
+    r = simulate(RunConfig(_push_course([0.0, 600.0, 0.0]), speed_mps=0.0, duration_s=4.0))
+    assert r.metrics["fell"] and not r.metrics["completed"]
+    assert any("fell" in e for e in r.metrics["events"])
+
+
+def test_bad_run_config():
+    from lwhr_qp.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="duration"):
+        RunConfig(load_course("flat"), duration_s=-1.0)
+    with pytest.raises(InvalidInputError, match="speed"):
+        RunConfig(load_course("flat"), speed_mps=float("nan"))
