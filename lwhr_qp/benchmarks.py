@@ -131,3 +131,30 @@ def free_fx_coping(cases: int = 200) -> dict[str, float]:
             ok += d.last.found
         rates[s] = ok / cases
     return rates
+
+
+def controller_benchmarks(duration_s: float = 10.0) -> dict[str, dict[str, float]]:
+    """Controller step (state -> torques) and the whole paper-course simulation, per strategy."""
+    from .sim import RunConfig, simulate
+    from .terrain import load_course
+
+    rows = {}
+    course = load_course("paper")
+    for strategy, solver in (
+        ("closed-form", None),
+        ("qp", "proxqp-native"),
+        ("qp", "daqp-native"),
+        ("qp", "osqp-native"),
+        ("qp", "proxqp"),
+        ("auto", "proxqp-native"),
+    ):
+        r = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s))
+        step = np.sort(r.log["step_time_us"])
+        name = f"{strategy} {solver or ''}".strip()
+        rows[name] = {
+            "median_us": float(np.median(step)),
+            "p90_us": float(step[int(0.9 * (len(step) - 1))]),
+            "real_time_factor": r.metrics["real_time_factor"],
+            "completed": r.metrics["completed"],
+        }
+    return rows

@@ -12,3 +12,12 @@ if __name__ == "__main__":
             f"force QP, 6 variables, {2 * facets + 4} inequalities (per solve)",
             benchmarks.distribution_benchmarks(facets),
         )
+    print("\nfree_fx (7 equality rows of rank 6): success rate per solver over 200 random cases")
+    for name, rate in benchmarks.free_fx_coping().items():
+        print(f"  {name:<16} {rate:6.1%}")
+    rows = benchmarks.controller_benchmarks()
+    print("\ncontroller step on the paper course (state -> torques), and the whole simulation")
+    print(f"{'strategy':<28} {'median us':>10} {'p90 us':>10} {'x real time':>12} {'completed':>10}")
+    for name, r in rows.items():
+        rtf, done = r["real_time_factor"], r["completed"]
+        print(f"{name:<28} {r['median_us']:>10.1f} {r['p90_us']:>10.1f} {rtf:>12.2f} {done!s:>10}")

@@ -114,6 +114,11 @@ def cone_margins(forces, frames, mu: float, facets: int, f_min: float, f_max: fl
     return np.array(out)
 
 
+@functools.lru_cache(maxsize=32)
+def _squared_weights(weights: tuple[float, ...]) -> np.ndarray:
+    return np.square(np.asarray(weights, dtype=float))
+
+
 def build(
     formulation: Formulation,
     wrench,
@@ -167,12 +172,12 @@ def build_with_frames(formulation, wrench, p1, p2, n1, n2, mu=None, torque_map=N
 
     if not formulation.free_fx:
         m = uncontrollable_moment(lam, p1, p2)
-        if abs(m) > formulation.output_tolerance * max(1.0, float(np.abs(lam).max())):
+        if abs(m) > formulation.output_tolerance * max(1.0, max(map(abs, lam.tolist()))):
             raise InvalidInputError(
                 f"formulation {formulation.name!r}: tracked wrench violates the output constraint, "
                 f"mu^O_O,y = {m:.3g} N m (re-set it first, eq. 18)"
             )
-        GW = G.T * np.square(formulation.wrench_weights)  # G^T W^2
+        GW = G.T * _squared_weights(formulation.wrench_weights)  # G^T W^2
         P = GW @ G + formulation.w_int * np.outer(n_int, n_int)
         if formulation.eps:
             P += formulation.eps * np.eye(6)
