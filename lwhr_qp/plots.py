@@ -22,6 +22,10 @@ def _panel_times(log, course) -> list[tuple[float, str]]:
     return out
 
 
+def _longest(logs: dict[str, dict]) -> dict:
+    return max(logs.values(), key=lambda lg: float(lg["com_x_m"][-1]) if len(lg["com_x_m"]) else -1e9)
+
+
 def _mark_panels(ax, marks):
     for t, label in marks:
         ax.axvline(t, color="0.6", ls=":", lw=1)
@@ -48,7 +52,7 @@ def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str =
     for ax, n in zip(axes, names):
         ax.set_ylabel(f"{n} error φ (deg)")
         ax.grid(alpha=0.3)
-    marks = _panel_times(next(iter(logs.values())), course)
+    marks = _panel_times(_longest(logs), course)
     for ax in axes:
         _mark_panels(ax, marks)
     axes[-1].set_xlabel("time (s)")
@@ -77,7 +81,7 @@ def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = ""
     axes[1].set_ylabel("p_2x, left (m)")
     axes[2].set_ylabel("f_G,x (N)")
     axes[2].set_xlabel("time (s)")
-    marks = _panel_times(next(iter(logs.values())), course)
+    marks = _panel_times(_longest(logs), course)
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)

@@ -36,7 +36,7 @@ def test_bad_run_arguments(case, tmp_path, capsys):
 def test_bad_course_file(tmp_path, capsys):
     bad = tmp_path / "bad.toml"
     bad.write_text(
-        '[course]\nfriction = 1.0\nlength = 5.0\n'
+        "[course]\nfriction = 1.0\nlength = 5.0\n"
         '[[course.panel]]\nx = 1.0\nslope_deg = 20\nlength = 0.5\nwheels = "middle"\n'
     )
     code = main(["run", "--quiet", "--course", str(bad), "--out", str(tmp_path / "o")])
