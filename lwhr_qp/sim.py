@@ -189,8 +189,8 @@ def simulate(cfg: RunConfig) -> RunResult:
             if not viewer.is_running():
                 break
             viewer.sync()
-        if bar is not None:
-            bar.update(1)
+        if bar is not None and _step % 100 == 99:
+            bar.update(100)
         # termination
         com_x = float(st.com_in_world[0])
         if com_x > course.length:

@@ -111,7 +111,7 @@ class OSQPWorkspace:
             self._solver.update(
                 q=problem.q, l=l, u=u, Px=P[self._p_idx[0], self._p_idx[1]], Ax=C[self._a_idx[0], self._a_idx[1]]
             )
-        r = self._solver.solve()
+        r = self._solver.solve(raise_error=False)  # failures are reported, not raised
         found = r.info.status_val in (osqp.SolverStatus.OSQP_SOLVED, osqp.SolverStatus.OSQP_SOLVED_INACCURATE)
         x = r.x if r.x is not None else np.full(P.shape[0], np.nan)
         return np.array(x, dtype=float), str(r.info.status), int(r.info.iter), bool(found) and np.all(np.isfinite(x))
