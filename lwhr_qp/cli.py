@@ -67,6 +67,119 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _out_dir(args, name: str):
+    import datetime
+    from pathlib import Path
+
+    out = Path(args.out) if args.out else Path("runs") / f"{name}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _cmd_rank(args) -> int:
+    from .outputs import machine_info, write_json_atomic
+    from .studies.rank import rank_figure, rank_study
+
+    if args.samples < 1:
+        raise SystemExit(_fail(f"--samples {args.samples}: must be >= 1"))
+    out = _out_dir(args, "rank")
+    report, arrays = rank_study(args.samples, seed=args.seed, progress=not args.quiet)
+    fig = rank_figure(arrays, out / "rank.png")
+    report["machine"] = machine_info()
+    write_json_atomic(out / "rank.json", report)
+    if not args.quiet:
+        for k in (
+            "samples",
+            "min_rank",
+            "max_rank",
+            "max_sigma6_over_sigma1",
+            "max_null_axle_angle_deg",
+            "reformed_cond_max",
+        ):
+            print(f"{k:<26} {report[k]}")
+        print(f"outputs in {out}/: rank.json, {fig.name}")
+    return 0
+
+
+def _cmd_stress(args) -> int:
+    from .outputs import machine_info
+    from .studies.stress import (
+        build_specs,
+        parse_frictions,
+        parse_pushes,
+        parse_strategies,
+        run_sweep,
+        summarise,
+        write_stress,
+    )
+    from .terrain import load_course
+
+    frictions = parse_frictions(args.friction)
+    strategies = parse_strategies(args.strategies)
+    pushes = parse_pushes(args.push)
+    load_course(args.course)  # validate before any worker starts
+    if args.workers < 1:
+        raise SystemExit(_fail(f"--workers {args.workers}: must be >= 1"))
+    specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration)
+    records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet)
+    summary = summarise(records)
+    out = _out_dir(args, "stress")
+    meta = {"course": args.course, "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
+            "machine": machine_info()}  # fmt: skip
+    paths = write_stress(out, records, summary, meta)
+    if not args.quiet:
+        for label, s in summary.items():
+            print(f"{label:<40} lowest friction completed: {s['lowest_friction_completed']}  "
+                  f"(max friction ratio where completed: {s['max_friction_ratio_where_completed']})")  # fmt: skip
+        failed = sum(1 for r in records if r["error"])
+        print(f"{len(records)} runs, {failed} failed; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    return 0
+
+
+def _cmd_timing(args) -> int:
+    from .outputs import machine_info, write_json_atomic
+    from .studies.timing import save_problems, timing_boxplot, timing_markdown, timing_study
+
+    if args.steps < 1:
+        raise SystemExit(_fail(f"--steps {args.steps}: must be >= 1"))
+    out = _out_dir(args, "timing")
+    entries, inputs, problems = timing_study(args.steps, args.course)
+    timing_boxplot(entries, out / "timing.png")
+    save_problems(out / "problems", inputs, problems)
+    meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
+            "inactive": None, "machine": machine_info()}  # fmt: skip
+    from .studies.timing import inactive_count
+
+    meta["inactive"] = inactive_count(inputs)
+    clean = [{k: v for k, v in e.items() if k != "times_us"} for e in entries]
+    write_json_atomic(out / "timing.json", clean)
+    (out / "timing.md").write_text(timing_markdown(clean, meta))
+    if not args.quiet:
+        print(timing_markdown(clean, meta))
+        print(f"outputs in {out}/: timing.json, timing.md, timing.png, problems/ ({len(problems)} .npz)")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from .outputs import machine_info
+    from .studies.compare import compare_study, write_compare
+    from .studies.stress import parse_strategies
+    from .terrain import load_course
+
+    course = load_course(args.course)
+    if args.friction is not None:
+        course = course.with_friction(args.friction)
+    strategies = parse_strategies(args.strategies)
+    out = _out_dir(args, "compare")
+    result = compare_study(course, strategies, duration_s=args.duration)
+    paths = write_compare(out, result, course, {"course": course.name, "friction": course.friction,
+                                                "machine": machine_info()})  # fmt: skip
+    if not args.quiet:
+        print(paths["markdown"].read_text())
+        print(f"outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    return 0
+
+
 def _print_summary(m: dict) -> None:
     rows = [
         ("course", m["course"]),
@@ -150,6 +263,42 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
     run.add_argument("--quiet", action="store_true")
     run.set_defaults(func=_cmd_run)
+
+    rank = sub.add_parser("rank", help="rank of G_C on sampled reachable configurations (rank.json, rank.png)")
+    rank.add_argument("--samples", type=int, default=2000)
+    rank.add_argument("--seed", type=int, default=0)
+    rank.add_argument("--out", default=None)
+    rank.add_argument("--quiet", action="store_true")
+    rank.set_defaults(func=_cmd_rank)
+
+    stress = sub.add_parser("stress", help="friction-limit sweep over strategies (stress.csv, stress.json, stress.png)")
+    stress.add_argument("--friction", default="0.2,0.3,0.4,0.5,0.6,0.8,1.0", help="comma-separated list")
+    stress.add_argument("--strategies", default="closed-form,qp,auto", help="e.g. closed-form,qp:proxqp-native,auto")
+    stress.add_argument("--course", default="paper")
+    stress.add_argument("--push", action="append", default=None, help="fx,fy,fz (N) at t = 1 s for 0.1 s; repeatable")
+    stress.add_argument("--speed", type=_finite_float, default=5.0)
+    stress.add_argument("--duration", type=_positive_float, default=10.0)
+    stress.add_argument("--workers", type=int, default=2)
+    stress.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:port)")
+    stress.add_argument("--out", default=None)
+    stress.add_argument("--quiet", action="store_true")
+    stress.set_defaults(func=_cmd_stress)
+
+    timing = sub.add_parser("timing", help="replay recorded paper-course problems through every solver")
+    timing.add_argument("--steps", type=int, default=1000)
+    timing.add_argument("--course", default="paper")
+    timing.add_argument("--out", default=None)
+    timing.add_argument("--quiet", action="store_true")
+    timing.set_defaults(func=_cmd_timing)
+
+    compare = sub.add_parser("compare", help="closed form vs QP vs auto on one course")
+    compare.add_argument("--course", default="paper")
+    compare.add_argument("--friction", type=_positive_float, default=None)
+    compare.add_argument("--strategies", default="closed-form,qp,auto")
+    compare.add_argument("--duration", type=_positive_float, default=10.0)
+    compare.add_argument("--out", default=None)
+    compare.add_argument("--quiet", action="store_true")
+    compare.set_defaults(func=_cmd_compare)
     return p
 
 

@@ -55,6 +55,7 @@ class RunConfig:
     video_path: str | None = None
     viewer: bool = False
     progress: bool = False
+    record_distribution: bool = False  # keep every step's distribution inputs (studies/timing.py)
 
     def __post_init__(self):
         if not (math.isfinite(self.speed_mps) and abs(self.speed_mps) <= 20.0):
@@ -72,6 +73,7 @@ class RunResult:
     metrics: dict
     log: dict[str, np.ndarray]
     events: list[str] = field(default_factory=list)
+    distribution_inputs: list | None = None  # (wrench, p1, p2, n1, n2, mu) per step, if recorded
 
 
 def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int]) -> np.ndarray:
@@ -122,6 +124,8 @@ def simulate(cfg: RunConfig) -> RunResult:
     base_id = m.body("base").id
 
     distributor = make_distributor(cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
+    if cfg.record_distribution:
+        distributor.record = []
     ctrl = Controller(
         robot,
         distributor=distributor,
@@ -226,7 +230,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     if renderer is not None:
         _write_video(cfg.video_path, frames)
         renderer.close()
-    return RunResult(metrics=metrics, log=log, events=events)
+    return RunResult(metrics=metrics, log=log, events=events, distribution_inputs=distributor.record)
 
 
 def _push_force(course: Course, t: float) -> np.ndarray:

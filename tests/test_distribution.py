@@ -1,6 +1,5 @@
 """Issue 4: QP force distribution against the closed form, cones, torque limits, failures, bad files."""
 
-import math
 
 import numpy as np
 import pytest
@@ -197,10 +196,9 @@ def test_build_is_inspectable():
     assert np.linalg.eigvalsh(G.T @ G).min() < 1e-10  # singular along the internal axle force
     assert np.linalg.cond(prob.P) < 1e3  # the internal-force penalty makes it well conditioned
     # a pyramid facet row for wheel 1: tangential direction minus mu cos(pi/N) n
-    # a force on wheel 1 exactly on its first facet: tangential 1 N along t, normal 1 / (mu cos(pi/N) (1 - shrink))
-    f_on_facet = np.r_[
-        n1 / (0.7 * math.cos(math.pi / 4) * (1 - CONE_SHRINK)) + terrain_frames(p1, p2, n1, n2)[0, 0], np.zeros(3)
-    ]
+    # a force on wheel 1 exactly at the pyramid's vertex on t: tangential 1 N along t,
+    # normal 1 / (mu (1 - shrink)); it lies on the two facets that meet there
+    f_on_facet = np.r_[n1 / (0.7 * (1 - CONE_SHRINK)) + terrain_frames(p1, p2, n1, n2)[0, 0], np.zeros(3)]
     assert (prob.G[:8] @ f_on_facet).max() == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(InvalidInputError, match="output constraint"):
         build(form, np.r_[0, 0, 235.0, 0, 30, 0], p1, p2, n1, n2)
@@ -281,3 +279,20 @@ def test_shipped_formulations_load():
         f = load_formulation(name)
         assert f.name == name
     assert formulation_from_dict({"formulation": {"name": "x"}}).facets == 4
+
+
+def test_projection_into_cones_matches_qp_facets():
+    """The fallback's projection lands inside the very pyramid the QP uses, keeping the normal force."""
+    from lwhr_qp.distribution import project_into_cones
+
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        w, p1, p2, n1, n2 = random_case(rng, lateral=rng.uniform(-100, 100))
+        frames = terrain_frames(p1, p2, n1, n2)
+        f = rng.normal(size=6) * 80 + [0, 0, 120, 0, 0, 120]
+        mu, facets = rng.uniform(0.05, 1.0), int(rng.integers(3, 9))
+        g = project_into_cones(f, frames, mu, facets, 0.0, 500.0)
+        assert (cone_rows(frames, mu, facets) @ g).max() <= 1e-9
+        for i in range(2):
+            fn = frames[i, 2] @ f[3 * i : 3 * i + 3]
+            assert frames[i, 2] @ g[3 * i : 3 * i + 3] == pytest.approx(min(max(fn, 0.0), 500.0))

@@ -29,7 +29,7 @@ import qpsolvers
 from ..contact_map import closed_form_forces, reset_wrench
 from ..errors import InvalidInputError, SolverError
 from ..formulation import Formulation, load_formulation
-from .qp import _frames, build, build_with_frames, cone_margins, pyramid_apothem
+from .qp import _facet_dirs, _frames, build, build_with_frames, cone_margins, pyramid_apothem
 from .result import DistributionResult
 from .solvers import NATIVE_SOLVERS, SOLVER_OPTIONS, check_solver_name, installed_solvers
 from .workspaces import NATIVE
@@ -64,9 +64,7 @@ def project_into_cones(forces, frames, mu, facets, f_min, f_max) -> np.ndarray:
         f = out[3 * i : 3 * i + 3]
         fn = min(max(float(n @ f), f_min), f_max)
         ft, fs = float(t @ f), float(s @ f)
-        worst = max(
-            math.cos(2 * math.pi * k / facets) * ft + math.sin(2 * math.pi * k / facets) * fs for k in range(facets)
-        )
+        worst = max(ck * ft + sk * fs for ck, sk in _facet_dirs(facets))  # the same facets as the QP's
         scale = 1.0 if worst <= c * fn else max(0.0, c * fn / worst)
         out[3 * i : 3 * i + 3] = fn * n + scale * (ft * t + fs * s)
     return out
@@ -96,6 +94,7 @@ class ForceDistributor:
         self.torque_map: np.ndarray | None = None
         self.torque_limit: np.ndarray | None = None
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
+        self.record: list | None = None  # set to [] to record every solve's inputs (studies/timing.py)
 
     # -------------------------------------------------------------- switching
     def set_strategy(self, strategy: str) -> None:
@@ -110,6 +109,8 @@ class ForceDistributor:
     def solve(self, wrench, p1, p2, n1, n2, mu: float | None = None) -> np.ndarray:
         """GRFs ``[f1; f2]`` (world frame, N) for the desired wrench ``[f_G; mu_G]``."""
         mu = self.formulation.mu if mu is None else float(mu)
+        if self.record is not None:
+            self.record.append(tuple(np.array(a, dtype=float) for a in (wrench, p1, p2, n1, n2)) + (mu,))
         if self.strategy == "closed-form":
             res = self._closed_form(wrench, p1, p2, n1, n2, mu)
         elif self.strategy == "qp":

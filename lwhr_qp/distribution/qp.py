@@ -12,7 +12,9 @@ the Hessian positive definite without biasing the tracked wrench (NOTES, Solvers
 Inequalities, per wheel i with terrain normal ``n_i``, rolling direction
 ``t_i = normalise(u x n_i)`` and ``s_i = n_i x t_i``: an inscribed friction pyramid of
 N facets, ``(cos phi_k t_i + sin phi_k s_i) . f_i <= mu cos(pi/N) (n_i . f_i)`` with
-``phi_k = 2 pi k / N`` (shrunk by ``CONE_SHRINK`` = 1e-6 relative), and
+``phi_k = (2k + 1) pi / N``, so that a vertex lies on the rolling direction t (for N = 4 the
+wheel may push up to ``mu f_n`` along t, the direction it mostly uses), shrunk by
+``CONE_SHRINK`` = 1e-6 relative, and
 ``f_min <= n_i . f_i <= f_max``.  With torque limits, ``-tau_max <= T f <= tau_max``
 where ``T`` maps GRFs to joint torques (eq. 22).
 """
@@ -76,7 +78,10 @@ def pyramid_apothem(mu: float, facets: int) -> float:
 
 @functools.lru_cache(maxsize=16)
 def _facet_dirs(facets: int) -> tuple[tuple[float, float], ...]:
-    return tuple((math.cos(2.0 * math.pi * k / facets), math.sin(2.0 * math.pi * k / facets)) for k in range(facets))
+    # facet normals at phi_k = (2k + 1) pi / N: the pyramid's vertices lie at 2 pi k / N, one on t
+    return tuple(
+        (math.cos((2 * k + 1) * math.pi / facets), math.sin((2 * k + 1) * math.pi / facets)) for k in range(facets)
+    )
 
 
 def _cone_row_lists(frames, mu: float, facets: int) -> list[list[float]]:

@@ -1,0 +1,140 @@
+"""Closed form against QP (and auto) on the same course, side by side.
+
+Each strategy runs the course for its metrics and figures.  The per-step comparison is
+made on the *same inputs*: the QP run's recorded distribution problems are replayed
+through the closed form, and every step where the two answers differ by more than
+``threshold_n`` is listed with the reason, the constraints active in the QP's answer
+(a friction facet or a normal-force bound) and what the closed form violates.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from ..contact_map import closed_form_forces
+from ..distribution.qp import _facet_dirs, _frames, pyramid_apothem
+from ..formulation import load_formulation
+from ..sim import RunConfig, simulate
+
+DEFAULT_STRATEGIES = (("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native"))
+
+
+def _active(f, frames, mu, facets, f_min, f_max, tol=1e-4) -> list[str]:
+    """Names of the constraints that are active (or violated) for forces ``f``."""
+    out = []
+    c = pyramid_apothem(mu, facets)
+    for i in range(2):
+        t, s, n = (np.asarray(v) for v in frames[i])
+        fi = np.asarray(f[3 * i : 3 * i + 3])
+        ft, fs, fn = t @ fi, s @ fi, n @ fi
+        for k, (ck, sk) in enumerate(_facet_dirs(facets)):
+            if ck * ft + sk * fs - c * fn > -tol:
+                ang = round(np.degrees(np.arctan2(sk, ck)))
+                out.append(f"wheel {i + 1} friction facet {k} ({ang:+d} deg from rolling direction)")
+        if fn - f_min < tol:
+            out.append(f"wheel {i + 1} f_min")
+        if f_max - fn < tol:
+            out.append(f"wheel {i + 1} f_max")
+    return out
+
+
+def compare_study(course, strategies=DEFAULT_STRATEGIES, duration_s: float = 10.0, threshold_n: float = 1.0,
+                  formulation=None) -> dict:  # fmt: skip
+    runs = {}
+    for strategy, solver in strategies:
+        label = strategy + (f" ({solver})" if solver else "")
+        runs[label] = simulate(
+            RunConfig(
+                course,
+                strategy=strategy,
+                solver=solver,
+                formulation=formulation,
+                duration_s=duration_s,
+                record_distribution=(strategy == "qp"),
+            )  # fmt: skip
+        )
+    form = load_formulation(formulation)
+    diffs = []
+    qp_label = next((k for k in runs if k.startswith("qp")), None)
+    if qp_label is not None:
+        r = runs[qp_label]
+        t = r.log["t_s"]
+        qp_f = np.stack([r.log[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
+        for k, (w, p1, p2, n1, n2, mu) in enumerate(r.distribution_inputs or []):
+            cf = closed_form_forces(w, p1, p2)
+            d = float(np.abs(cf - qp_f[k]).max())
+            if d > threshold_n:
+                frames = _frames(p1, p2, n1, n2)
+                diffs.append(
+                    {
+                        "t_s": float(t[k]),
+                        "max_force_difference_n": d,
+                        "qp_active": "; ".join(_active(qp_f[k], frames, mu, form.facets, form.f_min, form.f_max)),
+                        "closed_form_violates": "; ".join(
+                            v for v in _active(cf, frames, mu, form.facets, form.f_min, form.f_max, tol=-1e-6)
+                        ),
+                        **{f"closed_form_{j}": float(cf[j]) for j in range(6)},
+                        **{f"qp_{j}": float(qp_f[k][j]) for j in range(6)},
+                    }
+                )
+    return {"runs": runs, "differences": diffs, "qp_label": qp_label}
+
+
+def write_compare(out_dir: Path, result: dict, course, meta: dict) -> dict[str, Path]:
+    from ..outputs import write_json_atomic
+    from ..plots import fig_grfs, fig_orientation
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runs = result["runs"]
+    logs = {k: r.log for k, r in runs.items()}
+    paths = {
+        "orientation": fig_orientation(
+            logs, out_dir / "compare_orientation.png", course, "Orientation errors by strategy"
+        ),
+        "grfs": fig_grfs(logs, out_dir / "compare_grfs.png", course, "Commanded GRFs by strategy"),
+    }
+    keys = ("completed", "fell", "sim_time_s", "distance_m", "avg_com_speed_mps", "com_height_range_m",
+            "max_friction_ratio", "max_slip_speed_mps", "grf_tracking_rmse_n", "fallbacks",
+            "qp_answered_fraction")  # fmt: skip
+    table = {k: {m: r.metrics[m] for m in keys} for k, r in runs.items()}
+    for k, r in runs.items():
+        table[k]["max_abs_orientation_error_deg"] = r.metrics["max_abs_orientation_error_deg"]
+        table[k]["controller_step_us_median"] = r.metrics["controller_step_us"]["median"]
+    diffs = result["differences"]
+    paths["differences"] = out_dir / "compare_differences.csv"
+    with open(paths["differences"], "w", newline="") as fh:
+        fields = ["t_s", "max_force_difference_n", "qp_active", "closed_form_violates"] + [
+            f"{p}_{j}" for p in ("closed_form", "qp") for j in range(6)
+        ]
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        w.writerows(diffs)
+    reasons: dict[str, int] = {}
+    for d in diffs:
+        for item in (d["qp_active"] or "none").split("; "):
+            reasons[item] = reasons.get(item, 0) + 1
+    lines = ["# Closed form vs QP", "", f"Course `{course.name}`, friction {course.friction}.", "",
+             "| metric | " + " | ".join(runs) + " |", "| --- |" + " ---: |" * len(runs)]  # fmt: skip
+    for m in keys + ("controller_step_us_median",):
+        vals = [table[k][m] for k in runs]
+        lines.append(f"| {m} | " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in vals) + " |")
+    for ax in ("roll", "pitch", "yaw"):
+        vals = [table[k]["max_abs_orientation_error_deg"][ax] for k in runs]
+        lines.append(f"| max {ax} error (deg) | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
+    lines += ["", f"Steps where the QP's and the closed form's forces, for the same inputs (replayed from the "
+              f"`{result['qp_label']}` run), differ by more than 1 N: **{len(diffs)}**.", ""]  # fmt: skip
+    if reasons:
+        lines += ["| constraint active in the QP answer | steps |", "| --- | ---: |"]
+        lines += [f"| {k} | {v} |" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])]
+    m = meta["machine"]
+    lines += ["", f"Machine: {m['platform']}, {m['cpu_count']} CPUs, Python {m['python']}; "
+              + ", ".join(f"{k} {v}" for k, v in m["packages"].items()) + "."]  # fmt: skip
+    paths["markdown"] = out_dir / "compare.md"
+    paths["markdown"].write_text("\n".join(lines) + "\n")
+    paths["json"] = out_dir / "compare.json"
+    write_json_atomic(paths["json"], {"metrics": table, "differing_steps": len(diffs), "active_constraints": reasons,
+                                      **meta})  # fmt: skip
+    return paths

@@ -1,0 +1,192 @@
+"""Solver timing on real force-distribution problems recorded from a paper-course run.
+
+A closed-form run of the paper course records every step's distribution inputs
+(re-set wrench, contacts, normals, friction).  Each is built into the ``wrench_tracking``
+QP and replayed through the closed form, every installed solver through ``qpsolvers``
+(cold, and warm with the previous solution as ``initvals``), and the native workspaces
+(cold: a fresh workspace per problem; warm: one persistent workspace).  Where the closed
+form lies inside every cone and bound the QP's answer must equal it; the largest
+deviation there is reported as ``max_dev_n``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import qpsolvers
+
+from ..contact_map import closed_form_forces
+from ..distribution.qp import _frames, build, cone_margins
+from ..distribution.solvers import SOLVER_OPTIONS, installed_solvers, qpsolvers_installed
+from ..distribution.workspaces import NATIVE
+from ..formulation import load_formulation
+
+
+def record_problems(steps: int, course_name: str = "paper") -> list[tuple]:
+    """Distribution inputs of ``steps`` control steps (evenly spread) of a closed-form course run."""
+    from ..sim import RunConfig, simulate
+    from ..terrain import load_course
+
+    r = simulate(RunConfig(load_course(course_name), strategy="closed-form", duration_s=10.0, record_distribution=True))
+    recorded = r.distribution_inputs or []
+    steps = min(steps, len(recorded))
+    idx = np.linspace(0, len(recorded) - 1, steps).round().astype(int) if steps else []
+    return [recorded[i] for i in idx]
+
+
+def save_problems(directory: Path, inputs: list[tuple], problems: list) -> None:
+    """One ``.npz`` per problem: the ``qpsolvers.Problem`` matrices plus the inputs that made it."""
+    directory.mkdir(parents=True, exist_ok=True)
+    for k, (inp, prob) in enumerate(zip(inputs, problems)):
+        w, p1, p2, n1, n2, mu = inp
+        np.savez(
+            directory / f"problem_{k:05d}.npz",
+            P=prob.P, q=prob.q, G=prob.G, h=prob.h, wrench=w, p1=p1, p2=p2, n1=n1, n2=n2, mu=mu,
+            closed_form=closed_form_forces(w, p1, p2),
+        )  # fmt: skip
+
+
+def load_problems(directory: Path) -> list[qpsolvers.Problem]:
+    """The saved problems as ``qpsolvers.Problem`` objects (for benchmarking other solvers)."""
+    out = []
+    for f in sorted(Path(directory).glob("problem_*.npz")):
+        z = np.load(f)
+        out.append(qpsolvers.Problem(z["P"], z["q"], z["G"], z["h"]))
+    return out
+
+
+def _entry(name, times_s, ok, dev) -> dict:
+    t = np.sort(np.array(times_s) * 1e6)
+    return {
+        "name": name,
+        "median_us": float(statistics.median(t)),
+        "p90_us": float(np.percentile(t, 90)),
+        "p99_us": float(np.percentile(t, 99)),
+        "max_us": float(t[-1]),
+        "success_rate": float(np.mean(ok)),
+        "max_dev_n": float(max(dev)) if dev else 0.0,
+        "samples": len(t),
+        "times_us": t.tolist(),  # for the box plot; dropped from timing.json
+    }
+
+
+def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[dict], list[tuple], list]:
+    warnings.simplefilter("ignore")
+    form = load_formulation("wrench_tracking")
+    inputs = record_problems(steps, course_name)
+    problems = [build(form, w, p1, p2, n1, n2, mu) for (w, p1, p2, n1, n2, mu) in inputs]
+    cf = [closed_form_forces(w, p1, p2) for (w, p1, p2, n1, n2, mu) in inputs]
+    inactive = [
+        bool(np.all(cone_margins(f, _frames(p1, p2, n1, n2), mu, form.facets, form.f_min, form.f_max) > 1e-6))
+        for f, (w, p1, p2, n1, n2, mu) in zip(cf, inputs)
+    ]  # the same test as inactive_count
+    entries = []
+    times = []
+    for w, p1, p2, *_rest in inputs:
+        t0 = time.perf_counter()
+        closed_form_forces(w, p1, p2)
+        times.append(time.perf_counter() - t0)
+    entries.append(_entry("closed-form", times, [True] * len(inputs), []))
+
+    def run(name, solve):
+        ts, ok, dev = [], [], []
+        for k, prob in enumerate(problems):
+            t0 = time.perf_counter()
+            try:
+                x, found = solve(k, prob)
+            except Exception:  # noqa: BLE001 - a solver failure counts against its success rate
+                x, found = None, False
+            ts.append(time.perf_counter() - t0)
+            good = bool(found) and x is not None and np.all(np.isfinite(x))
+            ok.append(good)
+            if good and inactive[k]:
+                dev.append(float(np.abs(np.asarray(x)[:6] - cf[k]).max()))
+        entries.append(_entry(name, ts, ok, dev))
+
+    for s in qpsolvers_installed():
+        opts = SOLVER_OPTIONS.get(s, {})
+
+        def cold(k, prob, s=s, opts=opts):
+            sol = qpsolvers.solve_problem(prob, s, **opts)
+            return sol.x, sol.found
+
+        run(f"qpsolvers/{s} cold", cold)
+        prev = {"x": None}
+
+        def warm(k, prob, s=s, opts=opts, prev=prev):
+            sol = qpsolvers.solve_problem(prob, s, initvals=prev["x"], **opts)
+            prev["x"] = sol.x if sol.found else None
+            return sol.x, sol.found
+
+        run(f"qpsolvers/{s} warm", warm)
+    for name, cls in NATIVE.items():
+        if name not in installed_solvers():
+            continue
+
+        def cold_native(k, prob, cls=cls):
+            x, _, _, found = cls().solve(prob)
+            return x, found
+
+        run(f"native/{name} cold", cold_native)
+        ws = cls()
+
+        def warm_native(k, prob, ws=ws):
+            x, _, _, found = ws.solve(prob)
+            return x, found
+
+        run(f"native/{name} warm", warm_native)
+    return entries, inputs, problems
+
+
+def inactive_count(inputs: list[tuple]) -> int:
+    """How many recorded problems have the closed form strictly inside every cone and bound."""
+    form = load_formulation("wrench_tracking")
+    n = 0
+    for w, p1, p2, n1, n2, mu in inputs:
+        f = closed_form_forces(w, p1, p2)
+        n += bool(np.all(cone_margins(f, _frames(p1, p2, n1, n2), mu, form.facets, form.f_min, form.f_max) > 1e-6))
+    return n
+
+
+def timing_markdown(entries: list[dict], meta: dict) -> str:
+    lines = [
+        "# Force-distribution solver timing",
+        "",
+        f"{meta['problems']} problems recorded from a closed-form run of the `{meta['course']}` course "
+        f"(6 variables, {meta['inequalities']} inequalities); {meta['inactive']} of them with no cone or bound "
+        "active, where `max_dev_n` compares against the closed form.",
+        "",
+        "| entry | median µs | p90 µs | p99 µs | max µs | success | max dev (N) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for e in entries:
+        lines.append(
+            f"| {e['name']} | {e['median_us']:.1f} | {e['p90_us']:.1f} | {e['p99_us']:.1f} | {e['max_us']:.1f} | "
+            f"{e['success_rate']:.1%} | {e['max_dev_n']:.2e} |"
+        )
+    m = meta["machine"]
+    lines += ["", f"Machine: {m['platform']}, {m['cpu_count']} CPUs, Python {m['python']}.",
+              "Packages: " + ", ".join(f"{k} {v}" for k, v in m["packages"].items()) + "."]  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def timing_boxplot(entries_times: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 0.35 * len(entries_times) + 1.5), layout="constrained")
+    names = [e["name"] for e in entries_times]
+    ax.boxplot([e["times_us"] for e in entries_times], vert=False, tick_labels=names, showfliers=False)
+    ax.set_xscale("log")
+    ax.set_xlabel("solve time per problem (µs), log scale")
+    ax.set_title("Force-distribution QP on recorded paper-course problems")
+    ax.grid(alpha=0.3, axis="x", which="both")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

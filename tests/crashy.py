@@ -1,0 +1,13 @@
+"""A worker function for the stress tests: kills its process for one friction value."""
+
+import os
+
+from lwhr_qp.studies.stress import run_one
+
+CRASH_FRICTION = 0.123
+
+
+def crash_or_run(spec):
+    if spec.friction == CRASH_FRICTION:
+        os._exit(3)  # a hard crash: the process dies, the pool breaks
+    return run_one(spec)
