@@ -115,14 +115,7 @@ def test_torque_limited_keeps_torques_within_limits(lwhr):
     free = make_distributor("qp", solver="proxqp")
     exceeded = 0
     for _ in range(60):
-        qpos = reachable_qpos(rng)
-        q, _ = lwhr.mj_to_pin(qpos, np.zeros(14))
-        st = lwhr.state(q, np.zeros(14))
-        # tau = J^_GC^T f_C = -(J^_BC - J^_BG)^T f, eq. (22); columns in actuator order
-        T = np.zeros((8, 6))
-        for i in range(2):
-            J_rel = st.J_contact_material[i][:, 6:] - st.J_com[:, 6:]
-            T[:, 3 * i : 3 * i + 3] = -J_rel[:, lwhr.v_index - 6].T
+        st, T = _torque_map(lwhr, reachable_qpos(rng))
         limit = lwhr.torque_limit * 0.3  # tight, so that limits bind
         d.set_torque_map(T, limit)
         p1, p2 = st.contact_relative_to_com
@@ -136,6 +129,7 @@ def test_torque_limited_keeps_torques_within_limits(lwhr):
 
 
 def _torque_map(lwhr, qpos):
+    """tau = J^_GC^T f_C = -(J^_BC - J^_BG)^T f, eq. (22); rows in actuator order."""
     q, _ = lwhr.mj_to_pin(qpos, np.zeros(14))
     st = lwhr.state(q, np.zeros(14))
     T = np.zeros((8, 6))
