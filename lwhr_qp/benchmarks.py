@@ -133,28 +133,46 @@ def free_fx_coping(cases: int = 200) -> dict[str, float]:
     return rates
 
 
-def controller_benchmarks(duration_s: float = 10.0) -> dict[str, dict[str, float]]:
-    """Controller step (state -> torques) and the whole paper-course simulation, per strategy."""
+def controller_benchmarks(duration_s: float = 10.0, repeats: int = 3) -> dict[str, dict[str, float]]:
+    """Controller step (state -> torques) and the whole paper-course simulation, per strategy.
+
+    Each strategy runs ``repeats`` times, interleaved with the others, after one warm-up run;
+    the table gives the median over runs of the per-run median step time and real-time factor.
+    """
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
-    rows = {}
     course = load_course("paper")
-    for strategy, solver in (
+    configs = (
         ("closed-form", None),
         ("qp", "proxqp-native"),
         ("qp", "daqp-native"),
         ("qp", "osqp-native"),
         ("qp", "proxqp"),
         ("auto", "proxqp-native"),
-    ):
-        r = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s))
-        step = np.sort(r.log["step_time_us"])
-        name = f"{strategy} {solver or ''}".strip()
-        rows[name] = {
-            "median_us": float(np.median(step)),
-            "p90_us": float(step[int(0.9 * (len(step) - 1))]),
-            "real_time_factor": r.metrics["real_time_factor"],
-            "completed": r.metrics["completed"],
+    )
+    simulate(RunConfig(course, duration_s=1.0))  # warm-up: imports, caches
+    runs: dict[str, list] = {}
+    for _ in range(repeats):
+        for strategy, solver in configs:
+            r = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s))
+            name = f"{strategy} {solver or ''}".strip()
+            step = np.sort(r.log["step_time_us"])
+            runs.setdefault(name, []).append(
+                (
+                    float(np.median(step)),
+                    float(step[int(0.9 * (len(step) - 1))]),
+                    r.metrics["real_time_factor"],
+                    r.metrics["completed"],
+                )  # fmt: skip
+            )
+    return {
+        name: {
+            "median_us": statistics.median(x[0] for x in v),
+            "p90_us": statistics.median(x[1] for x in v),
+            "real_time_factor": statistics.median(x[2] for x in v),
+            "real_time_factor_range": (min(x[2] for x in v), max(x[2] for x in v)),
+            "completed": all(x[3] for x in v),
         }
-    return rows
+        for name, v in runs.items()
+    }

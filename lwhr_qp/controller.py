@@ -67,10 +67,8 @@ def rotz(psi: float) -> np.ndarray:
 
 def euler_zyx(R: np.ndarray) -> np.ndarray:
     """ZYX Euler angles ``(phi_x, phi_y, phi_z)`` with ``R = Rz(phi_z) Ry(phi_y) Rx(phi_x)``."""
-    phi_y = math.asin(max(-1.0, min(1.0, -R[2, 0])))
-    phi_x = math.atan2(R[2, 1], R[2, 2])
-    phi_z = math.atan2(R[1, 0], R[0, 0])
-    return np.array([phi_x, phi_y, phi_z])
+    (r00, _, _), (r10, _, _), (r20, r21, r22) = R.tolist()
+    return np.array([math.atan2(r21, r22), math.asin(max(-1.0, min(1.0, -r20))), math.atan2(r10, r00)])
 
 
 @dataclass
@@ -115,6 +113,7 @@ class Controller:
         self._kp_o, self._kd_o = np.asarray(g.kp_o), np.asarray(g.kd_o)
         self._kp_i, self._kd_i = np.asarray(g.kp_i), np.asarray(g.kd_i)
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.accel_filter_hz * self.dt)
+        self._neg_limit = -self.model.torque_limit
 
     def reset(self) -> None:
         self._accel = 0.0
@@ -143,7 +142,8 @@ class Controller:
         mu_G = mu_local if ident else R_L @ mu_local
 
         # eq. (18): set and re-set
-        p1, p2 = st.contact_relative_to_com
+        p_rel = st.contact_relative_to_com
+        p1, p2 = p_rel
         wrench_set = np.array([0.0, 0.0, f_Gz, mu_G[0], mu_G[1], mu_G[2]])
         wrench = reset_wrench(wrench_set, p1, p2)
 
@@ -155,10 +155,10 @@ class Controller:
         f = self.distributor.solve(dist_wrench, p1, p2, n1, n2, self.mu)
         res = self.distributor.last
 
-        # eq. (22): tau_G = J^_GC^T f_C, f_C = -f, J^_GC = J^_BC - J^_BG,v (material points)
-        J_com_q = st.J_com[:, 6:]
-        Jm = st.J_contact_material
-        tau_G = (J_com_q - Jm[0][:, 6:]).T @ f[:3] + (J_com_q - Jm[1][:, 6:]).T @ f[3:]
+        # eq. (22): tau_G = J^_GC^T f_C, f_C = -f, J^_GC = J^_BC - J^_BG,v (material points):
+        # tau_G = -sum_i (J^_BCi - J^_BG)^T f_i = J^_BG^T (f_1 + f_2) - [J^_BC1; J^_BC2]^T f
+        Jm6 = st.J_contact_material.reshape(6, -1)  # a view: (2, 3, 14) -> (6, 14)
+        tau_G = st.J_com[:, 6:].T @ (f[:3] + f[3:]) - Jm6[:, 6:].T @ f
 
         # Sec. IV-B forward command, with a low-pass CoM x-acceleration estimate ("earned recursively")
         vx = float(vcom[0])
@@ -184,8 +184,8 @@ class Controller:
             p_x_star = np.array([q1[0], q2[0]])
 
         # eqs. (26), (27), (32): position task through the Generalized Jacobian (geometric points)
-        J_geo = np.concatenate(st.J_contact_geometric, axis=0)  # (6, 14)
-        v_rel = (J_geo @ st.v).reshape(2, 3) - st.J_com @ st.v  # contact velocities relative to the CoM
+        J_geo = st.J_contact_geometric.reshape(6, -1)  # a view: (6, 14)
+        v_rel = (J_geo @ st.v).reshape(2, 3) - vcom  # contact velocities relative to the CoM
         v_rel_l = v_rel if ident else (RLT @ v_rel.T).T
         err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
         f_p_local = self._kp_i * err - self._kd_i * v_rel_l  # eq. (32)
@@ -193,7 +193,7 @@ class Controller:
         # eq. (27) with J_C,g = J^_BC - B_C^T M_bb^-1 M_bq (26):
         # J_C,g^T f_p = J^_BC^T f_p - M_qb M_bb^-1 (B_C f_p)
         tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
-        tau = np.clip(tau_v[self._v_idx], -self.model.torque_limit, self.model.torque_limit)
+        tau = np.minimum(np.maximum(tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
 
         diag = StepDiagnostics(
             phi=phi,
@@ -201,7 +201,7 @@ class Controller:
             wrench=wrench,
             fGx_desired=f_star,
             grf=f,
-            p_rel=np.array([q1, q2]),
+            p_rel=p_rel if ident else np.array([q1, q2]),
             p_x_desired=p_x_star,
             tau=tau,
             strategy=res.strategy,

@@ -58,7 +58,7 @@ class RobotState:
     com_velocity_in_world: np.ndarray
     J_com: np.ndarray  # (3, 14)
     M: np.ndarray  # (14, 14), symmetric
-    nle: np.ndarray  # (14,)
+    nle: np.ndarray | None  # (14,), or None when state() was asked to skip it
     wheel_centre_in_world: np.ndarray  # (2, 3)
     wheel_axis_in_world: np.ndarray  # (2, 3)
     contact_in_world: np.ndarray  # (2, 3) geometric contact points (eq. 5, Table I last row)
@@ -125,8 +125,13 @@ class LwhrModel:
         q[0:3] = qpos[0:3]
         w, x, y, z = qpos[3:7].tolist()
         q[3:7] = (x, y, z, w)  # quaternion wxyz -> xyzw
-        R = pin.Quaternion(w, x, y, z).normalized().toRotationMatrix()
-        v[0:3] = R.T @ qvel[0:3]  # world -> local linear velocity
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w * n, x * n, y * n, z * n
+        vx, vy, vz = qvel[0:3].tolist()
+        # v_local = R^T v_world, R from the unit quaternion (w, x, y, z)
+        v[0] = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz
+        v[1] = 2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz
+        v[2] = 2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz
         v[3:6] = qvel[3:6]  # both engines: local angular velocity
         q[self._rev_q] = qpos[self._rev_mj]
         angles = qpos[self._cont_mj]
@@ -202,8 +207,14 @@ class LwhrModel:
         cx, cy, cz = wheel_centre.tolist()
         return np.array([cx + s * dx, cy + s * dy, cz + s * dz])
 
-    def state(self, q: np.ndarray, v: np.ndarray, slopes: tuple[float, float] = (0.0, 0.0)) -> RobotState:
-        """All Pinocchio quantities for one control step. ``slopes`` are theta_g per wheel (rad)."""
+    def state(
+        self, q: np.ndarray, v: np.ndarray, slopes: tuple[float, float] = (0.0, 0.0), with_nle: bool = True
+    ) -> RobotState:
+        """All Pinocchio quantities for one control step. ``slopes`` are theta_g per wheel (rad).
+
+        ``with_nle=False`` skips the nonlinear effects (``nle`` is then ``None``): the paper's
+        controller does not use them.
+        """
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, v)
         pin.computeJointJacobians(model, data, q)
@@ -211,7 +222,7 @@ class LwhrModel:
         M = data.M.copy()
         if M[6, 0] == 0.0 and M[0, 6] != 0.0:  # Pinocchio < 4 fills only the upper triangle
             M = np.triu(M) + np.triu(M, 1).T
-        nle = pin.nonLinearEffects(model, data, q, v).copy()
+        nle = pin.nonLinearEffects(model, data, q, v).copy() if with_nle else None
         com = pin.centerOfMass(model, data, q, v, False).copy()
         vcom = data.vcom[0].copy()
         J_com = pin.jacobianCenterOfMass(model, data, q, False).copy()

@@ -79,19 +79,17 @@ class RunResult:
 def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int]) -> np.ndarray:
     """GRFs on each wheel from MuJoCo's contact solver (``mj_contactForce``), world frame, (2, 3)."""
     out = np.zeros((2, 3))
-    if d.ncon == 0:
+    ncon = d.ncon
+    if ncon == 0:
         return out
-    res = np.zeros(6)
-    g1, g2 = d.contact.geom1.tolist(), d.contact.geom2.tolist()
-    frames = d.contact.frame
+    g1, g2 = d.contact.geom1, d.contact.geom2
+    res = np.empty(6)
     w0, w1 = wheel_geoms
-    for k in range(d.ncon):
-        a, b = g1[k], g2[k]
-        i = 0 if w0 in (a, b) else 1 if w1 in (a, b) else -1
-        if i < 0:
-            continue
+    for k in np.flatnonzero((g1 == w0) | (g2 == w0) | (g1 == w1) | (g2 == w1)).tolist():
         mujoco.mj_contactForce(m, d, k, res)
-        f = res[:3] @ frames[k].reshape(3, 3)  # frame^T res: force of geom1 on geom2, world frame
+        f = res[:3] @ d.contact.frame[k].reshape(3, 3)  # frame^T res: force of geom1 on geom2, world frame
+        a, b = int(g1[k]), int(g2[k])
+        i = 0 if w0 in (a, b) else 1
         if b == wheel_geoms[i]:
             out[i] += f
         else:
@@ -148,7 +146,7 @@ def simulate(cfg: RunConfig) -> RunResult:
 
     rows: list[list] = []
     events: list[str] = []
-    centres = st.wheel_centre_in_world
+    centres = st.wheel_centre_in_world.tolist()
     fell = completed = False
     fall_reason = ""
     n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
@@ -161,10 +159,11 @@ def simulate(cfg: RunConfig) -> RunResult:
         q, v = robot.mj_to_pin(d.qpos, d.qvel)
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
         # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
-        slopes = tuple(course.slope(c[0], c[1]) for c in centres)
-        st = robot.state(q, v, slopes)
-        centres = st.wheel_centre_in_world
-        ground = 0.5 * sum(course.height(p[0], p[1]) for p in st.contact_in_world)
+        slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
+        st = robot.state(q, v, slopes, with_nle=False)
+        centres = st.wheel_centre_in_world.tolist()
+        (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
+        ground = 0.5 * (course.height(c1x, c1y) + course.height(c2x, c2y))
         tau, diag = ctrl.step(st, ground)
         d.ctrl[:] = tau
         if course.pushes:

@@ -16,8 +16,12 @@ if __name__ == "__main__":
     for name, rate in benchmarks.free_fx_coping().items():
         print(f"  {name:<16} {rate:6.1%}")
     rows = benchmarks.controller_benchmarks()
-    print("\ncontroller step on the paper course (state -> torques), and the whole simulation")
-    print(f"{'strategy':<28} {'median us':>10} {'p90 us':>10} {'x real time':>12} {'completed':>10}")
+    print("\ncontroller step on the paper course (state -> torques), and the whole simulation (median of 3 runs)")
+    print(f"{'strategy':<24} {'median us':>10} {'p90 us':>10} {'x real time':>12} {'(range)':>14} {'completed':>10}")
     for name, r in rows.items():
-        rtf, done = r["real_time_factor"], r["completed"]
-        print(f"{name:<28} {r['median_us']:>10.1f} {r['p90_us']:>10.1f} {rtf:>12.2f} {done!s:>10}")
+        lo, hi = r["real_time_factor_range"]
+        rng = f"{lo:.1f}-{hi:.1f}"
+        print(
+            f"{name:<24} {r['median_us']:>10.1f} {r['p90_us']:>10.1f} {r['real_time_factor']:>12.2f} {rng:>14} "
+            f"{r['completed']!s:>10}"
+        )

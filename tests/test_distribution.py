@@ -1,6 +1,5 @@
 """Issue 4: QP force distribution against the closed form, cones, torque limits, failures, bad files."""
 
-
 import numpy as np
 import pytest
 
