@@ -252,7 +252,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--formulation", default=None, help="wrench_tracking, torque_limited, free_fx, or a TOML path")
     run.add_argument(
-        "--gains", default="tuned", choices=["tuned", "minimal", "paper"], help="'paper' is eq. (33) as printed"
+        "--gains",
+        default="tuned",
+        choices=["tuned", "minimal", "paper", "stiff-height"],
+        help="'paper' is eq. (33) as printed; see docs/REPRODUCTION.md",
     )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")
     run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s)")

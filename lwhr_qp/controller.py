@@ -39,6 +39,10 @@ from .params import Gains
 #   It completes, but with 35 deg of pitch error and (QP) 36 deg of roll.
 # * "tuned" (default): more orientation damping and a softer position task,
 #   K_P,o 30 -> 100, K_D,o 10 -> 30, K_P,i 500 -> 200, K_D,i 30 -> 60; the "- a" term is kept.
+# * "stiff-height": "tuned" with K_P,z 100 -> 800.  The soft height loop lets the robot crouch
+#   by up to 16 cm while the position task accelerates it; on the long uphill (slope.toml) the
+#   crouch trips the 60 % base-height fall limit.  Stiffer height gains climb it, at the price
+#   of more roll on the one-wheel panels (19 deg with the QP on the paper course).
 GAIN_SETS: dict[str, Gains] = {
     "paper": P.PAPER_GAINS,
     "minimal": replace(P.PAPER_GAINS, kd_i=(60.0, 0.0, 0.0)),
@@ -50,6 +54,7 @@ GAIN_SETS: dict[str, Gains] = {
         kd_i=(60.0, 0.0, 0.0),
     ),
 }
+GAIN_SETS["stiff-height"] = replace(GAIN_SETS["tuned"], kp_z=800.0)
 
 
 def gains_by_name(name: str | Gains) -> Gains:

@@ -143,3 +143,11 @@ def test_bad_run_config():
         RunConfig(load_course("flat"), duration_s=-1.0)
     with pytest.raises(InvalidInputError, match="speed"):
         RunConfig(load_course("flat"), speed_mps=float("nan"))
+
+
+@pytest.mark.slow
+def test_long_uphill_with_stiff_height_gains():
+    """slope.toml (10 deg, 4 m): the default height loop crouches past the fall limit; K_P,z = 800 climbs it."""
+    r = simulate(RunConfig(load_course("slope"), gains="stiff-height", duration_s=10.0))
+    assert r.metrics["completed"] and not r.metrics["fell"]
+    assert r.metrics["com_height_range_m"] > 0.6  # it really went up the 0.69 m rise
