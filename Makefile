@@ -4,7 +4,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-EXTRAS := solvers,dask,video,progress,test,dev
+EXTRAS := solvers,dask,video,test,dev
 
 .PHONY: run test bench lint clean models
 

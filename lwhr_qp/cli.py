@@ -56,6 +56,11 @@ def _cmd_run(args) -> int:
     out = Path(args.out) if args.out else Path("runs") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     if args.video:
+        try:
+            import imageio  # noqa: F401
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise SystemExit(_fail("--video needs the 'video' extra: pip install 'lwhr_qp[video]'")) from None
         cfg.video_path = str(out / "video.mp4")
     result = simulate(cfg)
     paths = write_run(out, result, cfg.course)
