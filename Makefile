@@ -21,7 +21,7 @@ run: $(STAMP)
 	@echo "figures: runs/paper/fig_orientation.png (Fig. 7), runs/paper/fig_contacts.png (Fig. 8)" 
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench.py

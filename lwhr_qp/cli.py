@@ -311,6 +311,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import warnings
+
+    # GLFW reports a missing display through warnings before MuJoCo raises; the error we print says it all
+    warnings.filterwarnings("ignore", module=r"glfw(\..*)?")
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)

@@ -420,13 +420,16 @@ def _track_camera(m, d):
 def _open_video(m):
     import os
 
-    os.environ.setdefault("MUJOCO_GL", "egl")
     try:
         renderer = mujoco.Renderer(m, height=480, width=640)
     except Exception as exc:  # noqa: BLE001 - no GL context on this machine
         from .errors import LwhrError
 
-        raise LwhrError(f"--video: no OpenGL available for offscreen rendering (MUJOCO_GL=egl): {exc}") from None
+        backend = os.environ.get("MUJOCO_GL", "MuJoCo's default (glfw)")
+        raise LwhrError(
+            f"--video: no OpenGL available for offscreen rendering with MUJOCO_GL={backend} "
+            f"(try MUJOCO_GL=egl or osmesa): {str(exc).splitlines()[0]}"
+        ) from None
     return renderer, []
 
 

@@ -1,8 +1,8 @@
 """The CLI: bad input is one clear line on stderr and exit code 2; nothing half-written."""
 
+import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -74,12 +74,33 @@ def test_console_script_exit_code(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
 
 
-def test_video_flag_reports_missing_gl_clearly(tmp_path, capsys, monkeypatch):
-    """With no usable GL backend, --video fails with one clear line (and exit 2), not a traceback."""
-    monkeypatch.setenv("MUJOCO_GL", "nonexistent-backend")
-    code = main(["run", "--quiet", "--course", "flat", "--duration", "0.05", "--video", "--out", str(tmp_path / "v")])
-    err = capsys.readouterr().err
-    if code == 0:  # a GL context was available after all
-        assert Path(tmp_path / "v" / "video.mp4").is_file()
-    else:
-        assert code == 2 and "OpenGL" in err and "Traceback" not in err
+def test_video_is_written_or_the_missing_gl_is_one_clear_line(tmp_path):
+    """--video renders offscreen (EGL on a headless machine); without GL it is one line and exit 2."""
+    out = tmp_path / "v"
+    r = subprocess.run(
+        [sys.executable, "-m", "lwhr_qp.cli", "run", "--quiet", "--course", "flat", "--duration", "0.3", "--video",
+         "--out", str(out)],  # fmt: skip
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    if r.returncode == 2 and "OpenGL" in r.stderr:
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        pytest.skip(f"no OpenGL on this machine: {r.stderr.strip()}")
+    assert r.returncode == 0, r.stderr
+    import imageio.v2 as imageio
+
+    frames = imageio.get_reader(out / "video.mp4").count_frames()
+    assert frames >= 8  # 30 fps over 0.3 s
+    assert (out / "metrics.json").is_file()
+
+
+def test_missing_gl_backend_is_one_clear_line(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "lwhr_qp.cli", "run", "--quiet", "--course", "flat", "--duration", "0.1", "--video",
+         "--out", str(tmp_path / "g")],  # fmt: skip
+        capture_output=True, text=True, timeout=120, env={**os.environ, "MUJOCO_GL": "glfw", "DISPLAY": ""},
+    )  # fmt: skip
+    if r.returncode == 0:
+        pytest.skip("a display was available to GLFW")
+    assert r.returncode == 2 and "OpenGL" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "g" / "metrics.json").exists()
