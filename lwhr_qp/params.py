@@ -10,7 +10,7 @@ Every value the paper does not give is marked ``CHOICE`` and is documented in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 GRAVITY_MPS2 = 9.81  # CHOICE: MuJoCo's default |g| is 9.81; Pinocchio is set to match.
 
@@ -88,7 +88,6 @@ class Gains:
     kd_x: float = 10.0  # Sec. IV-B k_D,x
     accel_feedback: float = 1.0  # Sec. IV-B: the "- a" term, literally (N per m/s^2)
     accel_filter_hz: float = 10.0  # CHOICE: low-pass on the CoM x-acceleration estimate
-    extra: dict = field(default_factory=dict)
 
 
 PAPER_GAINS = Gains()

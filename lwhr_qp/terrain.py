@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +97,6 @@ class Course:
     name: str = "course"
     description: str = ""
     source: str = "<memory>"
-    extra: dict = field(default_factory=dict)
 
     # ------------------------------------------------------------ queries
     def height(self, x: float, y: float) -> float:
