@@ -126,7 +126,7 @@ def _executor(workers: int, dask_address: str | None):
     except ImportError:
         raise InvalidInputError("--dask needs the 'dask' extra: pip install 'lwhr_qp[dask]'") from None
     try:
-        client = Client(dask_address, timeout="5s")
+        client = Client(dask_address, timeout="3s")
     except Exception as exc:  # noqa: BLE001 - unreachable scheduler
         raise InvalidInputError(
             f"--dask {dask_address}: cannot reach the Dask scheduler ({type(exc).__name__})"
