@@ -120,10 +120,6 @@ class Controller:
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.accel_filter_hz * self.dt)
         self._neg_limit = -self.model.torque_limit
 
-    def reset(self) -> None:
-        self._accel = 0.0
-        self._prev_vx = None
-
     # ------------------------------------------------------------------ the step
     def step(self, st: RobotState, ground_height_m: float = 0.0) -> tuple[np.ndarray, StepDiagnostics]:
         t0 = time.perf_counter()

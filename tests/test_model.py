@@ -90,7 +90,8 @@ def test_home_posture_matches_notes(lwhr):
     c = lwhr.joint_placements(q)["right_wheel"]
     np.testing.assert_allclose(c, [0.0, -0.3, -1.0776], atol=1e-4)
     # our home posture: wheel centre straight below the base's depth formula, CoM above the axle
-    qpos = np.r_[0, 0, P.HOME_BASE_HEIGHT, 1, 0, 0, 0, P.HOME_LEG_Q * 2]
+    qpos = lwhr.neutral_home()
+    np.testing.assert_array_equal(qpos, np.r_[0, 0, P.HOME_BASE_HEIGHT, 1, 0, 0, 0, P.HOME_LEG_Q * 2])
     q, v = lwhr.mj_to_pin(qpos, np.zeros(14))
     st = lwhr.state(q, v)
     assert st.contact_in_world[:, 2] == pytest.approx([0.0, 0.0], abs=1e-12)
