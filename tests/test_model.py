@@ -92,6 +92,8 @@ def test_home_posture_matches_notes(lwhr):
     # our home posture: wheel centre straight below the base's depth formula, CoM above the axle
     qpos = lwhr.neutral_home()
     np.testing.assert_array_equal(qpos, np.r_[0, 0, P.HOME_BASE_HEIGHT, 1, 0, 0, 0, P.HOME_LEG_Q * 2])
+    key = mujoco.MjModel.from_xml_path(str(MODEL_DIR / "lwhr.xml")).key("home").qpos
+    np.testing.assert_allclose(key, qpos, atol=1e-12)  # the MJCF keyframe is the same posture
     q, v = lwhr.mj_to_pin(qpos, np.zeros(14))
     st = lwhr.state(q, v)
     assert st.contact_in_world[:, 2] == pytest.approx([0.0, 0.0], abs=1e-12)
