@@ -25,6 +25,15 @@ from ..contact_map import contact_map, reformed_map
 from ..model import LwhrModel
 
 THETA_O_GRID_DEG = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
+# the fixed keys of rank.json (issue 6)
+RANK_KEYS = (
+    "samples",
+    "min_rank",
+    "max_rank",
+    "max_sigma6_over_sigma1",
+    "max_null_axle_angle_deg",
+    "reformed_cond_max",
+)
 MAX_SLOPE_DEG = 30.0
 MAX_ATTITUDE_DEG = 30.0
 
