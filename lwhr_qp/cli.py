@@ -83,7 +83,7 @@ def _out_dir(args, name: str):
 
 def _cmd_rank(args) -> int:
     from .outputs import machine_info, write_json_atomic
-    from .studies.rank import rank_figure, rank_study
+    from .studies.rank import RANK_KEYS, rank_figure, rank_study
 
     if args.samples < 1:
         raise SystemExit(_fail(f"--samples {args.samples}: must be >= 1"))
@@ -93,14 +93,7 @@ def _cmd_rank(args) -> int:
     report["machine"] = machine_info()
     write_json_atomic(out / "rank.json", report)
     if not args.quiet:
-        for k in (
-            "samples",
-            "min_rank",
-            "max_rank",
-            "max_sigma6_over_sigma1",
-            "max_null_axle_angle_deg",
-            "reformed_cond_max",
-        ):
+        for k in RANK_KEYS:
             print(f"{k:<26} {report[k]}")
         print(f"outputs in {out}/: rank.json, {fig.name}")
     return 0
