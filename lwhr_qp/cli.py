@@ -141,14 +141,11 @@ def _cmd_timing(args) -> int:
     if args.steps < 1:
         raise SystemExit(_fail(f"--steps {args.steps}: must be >= 1"))
     out = _out_dir(args, "timing")
-    entries, inputs, problems = timing_study(args.steps, args.course)
+    entries, inputs, problems, inactive = timing_study(args.steps, args.course)
     timing_boxplot(entries, out / "timing.png")
     save_problems(out / "problems", inputs, problems)
     meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
-            "inactive": None, "machine": machine_info()}  # fmt: skip
-    from .studies.timing import inactive_count
-
-    meta["inactive"] = inactive_count(inputs)
+            "inactive": sum(inactive), "machine": machine_info()}  # fmt: skip
     clean = [{k: v for k, v in e.items() if k != "times_us"} for e in entries]
     write_json_atomic(out / "timing.json", clean)
     (out / "timing.md").write_text(timing_markdown(clean, meta))

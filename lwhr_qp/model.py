@@ -36,10 +36,6 @@ def terrain_normal(theta_g: float) -> np.ndarray:
     return np.array([-math.sin(theta_g), 0.0, math.cos(theta_g)])
 
 
-def skew(p: np.ndarray) -> np.ndarray:
-    return pin.skew(np.asarray(p, dtype=float))
-
-
 @dataclass
 class RobotState:
     """Kinematic and dynamic quantities at one instant; computed by :meth:`LwhrModel.state`.

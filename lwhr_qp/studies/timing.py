@@ -74,7 +74,8 @@ def _entry(name, times_s, ok, dev) -> dict:
     }
 
 
-def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[dict], list[tuple], list]:
+def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[dict], list[tuple], list, list[bool]]:
+    """Returns (entries, recorded inputs, problems, per-problem "no cone or bound active" flags)."""
     warnings.simplefilter("ignore")
     form = load_formulation("wrench_tracking")
     inputs = record_problems(steps, course_name)
@@ -83,7 +84,7 @@ def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[di
     inactive = [
         bool(np.all(cone_margins(f, _frames(p1, p2, n1, n2), mu, form.facets, form.f_min, form.f_max) > 1e-6))
         for f, (w, p1, p2, n1, n2, mu) in zip(cf, inputs)
-    ]  # the same test as inactive_count
+    ]
     entries = []
     times = []
     for w, p1, p2, *_rest in inputs:
@@ -139,17 +140,7 @@ def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[di
             return x, found
 
         run(f"native/{name} warm", warm_native)
-    return entries, inputs, problems
-
-
-def inactive_count(inputs: list[tuple]) -> int:
-    """How many recorded problems have the closed form strictly inside every cone and bound."""
-    form = load_formulation("wrench_tracking")
-    n = 0
-    for w, p1, p2, n1, n2, mu in inputs:
-        f = closed_form_forces(w, p1, p2)
-        n += bool(np.all(cone_margins(f, _frames(p1, p2, n1, n2), mu, form.facets, form.f_min, form.f_max) > 1e-6))
-    return n
+    return entries, inputs, problems, inactive
 
 
 def timing_markdown(entries: list[dict], meta: dict) -> str:
