@@ -1,9 +1,19 @@
+import os
+
 import mujoco
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from lwhr_qp import params as P
 from lwhr_qp.model import SCENE_PATH, LwhrModel
+
+# Hypothesis draws the same examples on every run and machine (derandomize: the seed comes from
+# each test's source), and keeps no example database between runs.  HYPOTHESIS_PROFILE=explore
+# draws fresh random examples instead, for hunting new counterexamples by hand.
+settings.register_profile("repeatable", derandomize=True, database=None, deadline=None)
+settings.register_profile("explore", derandomize=False, deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 
 @pytest.fixture(scope="session")

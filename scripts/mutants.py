@@ -1,0 +1,133 @@
+"""Hand-written mutants of the library, each applied to a scratch copy and run against tests.
+
+    python scripts/mutants.py                      # every mutant against its catching tests
+    python scripts/mutants.py --tests tests        # ... against the whole suite
+    python scripts/mutants.py --only rms-no-sqrt --tests tests/test_sim.py
+
+A mutant is one exact text replacement in one file (it must occur exactly once).  For
+each, the repository's ``lwhr_qp``, ``models``, ``formulations``, ``tests`` and
+``pyproject.toml`` are copied to a temporary folder, the replacement is made there,
+and pytest runs in that folder (so it imports the mutated copy).  A mutant is
+*killed* when at least one test fails.  ``docs/MUTANTS.md`` lists the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Mutant:
+    name: str
+    path: str
+    old: str
+    new: str
+    tests: tuple[str, ...]  # the tests written to catch it
+
+
+MUTANTS = (
+    Mutant("orientation-D-uses-KPo", "lwhr_qp/controller.py",
+           "self._kp_o * phi - self._kd_o * omega_local", "self._kp_o * phi - self._kp_o * omega_local",
+           ("tests/test_controller.py",)),
+    Mutant("minus-a-sign", "lwhr_qp/controller.py",
+           "- g.accel_feedback * self._accel", "+ g.accel_feedback * self._accel",
+           ("tests/test_controller.py",)),
+    Mutant("grf-to-torque-sign", "lwhr_qp/controller.py",
+           "T[:, 3 * i : 3 * i + 3] = -J_GC[:, self._v_idx].T", "T[:, 3 * i : 3 * i + 3] = J_GC[:, self._v_idx].T",
+           ("tests/test_controller.py",)),
+    Mutant("auto-ignores-torque-limits", "lwhr_qp/distribution/__init__.py",
+           "if not (res.inside_cones and self._within_torque(res.forces)):", "if not res.inside_cones:",
+           ("tests/test_distribution_policy.py",)),
+    Mutant("fallback-no-fmax-clamp", "lwhr_qp/distribution/__init__.py",
+           "fn = min(max(float(n @ f), f_min), f_max)", "fn = max(float(n @ f), f_min)",
+           ("tests/test_distribution_policy.py",)),
+    Mutant("ok-found-or-residual", "lwhr_qp/distribution/__init__.py",
+           "ok = found and residual <=", "ok = found or residual <=",
+           ("tests/test_distribution_policy.py",)),
+    Mutant("slope-on-level-top", "lwhr_qp/terrain.py",
+           "if p.covers(x, y) and x < p.x + p.run:", "if p.covers(x, y):",
+           ("tests/test_course_geometry.py", "tests/test_log.py")),
+    Mutant("rms-no-sqrt", "lwhr_qp/sim.py",
+           "{k: float(np.sqrt(np.mean(v**2))) for k, v in deg.items()}",
+           "{k: float(np.mean(v**2)) for k, v in deg.items()}",
+           ("tests/test_metrics.py",)),
+    Mutant("max-slip-ignores-wheel-2", "lwhr_qp/sim.py",
+           'float(max(log["slip_1_mps"].max(), log["slip_2_mps"].max()))', 'float(log["slip_1_mps"].max())',
+           ("tests/test_metrics.py",)),
+    Mutant("friction-ratio-wheel-1-slope", "lwhr_qp/sim.py",
+           'th = log[f"theta_g{w + 1}_rad"]', 'th = log["theta_g1_rad"]',
+           ("tests/test_metrics.py",)),
+    Mutant("log-csv-header-shifted", "lwhr_qp/outputs.py",
+           "w.writerow(LOG_COLUMNS)", "w.writerow(LOG_COLUMNS[1:] + LOG_COLUMNS[:1])",
+           ("tests/test_log.py",)),
+    Mutant("log-columns-p1x-p2x-swapped", "lwhr_qp/sim.py",
+           'out["p1x_m"], out["p2x_m"] = p_rel[:, 0, 0], p_rel[:, 1, 0]',
+           'out["p1x_m"], out["p2x_m"] = p_rel[:, 1, 0], p_rel[:, 0, 0]',
+           ("tests/test_log.py",)),
+    Mutant("log-columns-slip-swapped", "lwhr_qp/sim.py",
+           'out["slip_1_mps"], out["slip_2_mps"] = slip[:, 0], slip[:, 1]',
+           'out["slip_1_mps"], out["slip_2_mps"] = slip[:, 1], slip[:, 0]',
+           ("tests/test_log.py",)),
+)  # fmt: skip
+
+COPIED = ("lwhr_qp", "models", "formulations", "tests", "pyproject.toml")
+
+
+def run_mutant(mutant: Mutant, tests: list[str] | None, python: str) -> tuple[str, list[str]]:
+    """``("killed" | "survived" | "not applicable", failing test ids)``."""
+    source = (ROOT / mutant.path).read_text()
+    if source.count(mutant.old) != 1:
+        return "not applicable", [f"{mutant.path}: the text to replace occurs {source.count(mutant.old)} times"]
+    with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.name}-") as tmp:
+        for name in COPIED:
+            src, dst = ROOT / name, Path(tmp) / name
+            if src.is_dir():
+                shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__"))
+            else:
+                shutil.copy2(src, dst)
+        (Path(tmp) / mutant.path).write_text(source.replace(mutant.old, mutant.new))
+        env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+        cmd = [python, "-m", "pytest", "-q", "-p", "no:cacheprovider", *(tests or mutant.tests)]
+        proc = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
+        failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", proc.stdout, flags=re.M)
+        if proc.returncode == 0:
+            return "survived", []
+        return "killed", failed or [proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else "pytest failed"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="+", help="mutant names (default: all)")
+    ap.add_argument("--tests", nargs="+", help="test paths to run (default: each mutant's catching tests)")
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    args = ap.parse_args(argv)
+    names = {m.name for m in MUTANTS}
+    for n in args.only or ():
+        if n not in names:
+            print(f"unknown mutant {n!r}; choose from: {', '.join(sorted(names))}", file=sys.stderr)
+            return 2
+    chosen = [m for m in MUTANTS if not args.only or m.name in args.only]
+    if args.list:
+        for m in chosen:
+            print(f"{m.name:<32} {m.path}: {m.old!r} -> {m.new!r}")
+        return 0
+    survivors = 0
+    for m in chosen:
+        verdict, failed = run_mutant(m, args.tests, sys.executable)
+        survivors += verdict != "killed"
+        print(f"{m.name:<32} {verdict:<15} {' '.join(failed)}", flush=True)
+    return 1 if survivors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""``metrics.json`` recomputed from ``log.csv`` by independent code, on a course where it matters.
+
+The run goes over ``tests/mixed_course.py`` (one ramp and level top per wheel, two
+slopes).  Every value below is recomputed from the CSV text with plain numpy, from
+the definitions in ``docs/OUTPUTS.md``; the friction ratio uses each wheel's own
+slope and the course's mu as written in the TOML.
+"""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from lwhr_qp.outputs import write_run
+from lwhr_qp.sim import RunConfig, simulate
+from lwhr_qp.terrain import load_course
+
+from .mixed_course import write_course
+
+MU = 0.8  # course.friction in the TOML
+DT = 1e-3
+
+
+def read_log_csv(path):
+    """log.csv -> {column: array}; numeric columns as floats, the rest as strings."""
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    out = {}
+    for k, name in enumerate(header):
+        col = [r[k] for r in body]
+        try:
+            out[name] = np.array([float(x) for x in col])
+        except ValueError:
+            out[name] = np.array(col, dtype=object)
+    return header, out
+
+
+@pytest.fixture(scope="module")
+def mixed_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("mixed")
+    course = load_course(write_course(tmp))
+    result = simulate(RunConfig(course, strategy="closed-form", duration_s=5.0))
+    write_run(tmp / "out", result, course)
+    header, log = read_log_csv(tmp / "out" / "log.csv")
+    metrics = json.loads((tmp / "out" / "metrics.json").read_text())
+    return log, metrics
+
+
+def _friction_ratio(log, wheel, slope_column):
+    f = np.stack([log[f"grf_cmd_{wheel}{a}_n"] for a in "xyz"], axis=1)
+    th = log[slope_column]
+    n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)  # the ramp rises along +x
+    fn = np.sum(f * n, axis=1)
+    ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
+    assert np.all(fn > 1e-6)  # no pulling command on this course: no capped ratios
+    return ft / (MU * fn)
+
+
+def test_course_exercises_both_wheels_slopes_and_tops(mixed_run):
+    log, m = mixed_run
+    assert m["completed"] and not m["fell"]
+    for w, deg in ((1, 12.0), (2, 22.0)):
+        th = log[f"theta_g{w}_rad"]
+        assert np.abs(th - math.radians(deg)).min() < 1e-5  # the wheel met its ramp ...
+        other = {1: 22.0, 2: 12.0}[w]
+        assert np.abs(th - math.radians(other)).min() > 0.1  # ... and not the other one
+    # the distinctions the metrics must keep
+    assert log["slip_2_mps"].max() > 1.1 * log["slip_1_mps"].max()
+    own = max(_friction_ratio(log, 1, "theta_g1_rad").max(), _friction_ratio(log, 2, "theta_g2_rad").max())
+    wrong = max(_friction_ratio(log, 1, "theta_g1_rad").max(), _friction_ratio(log, 2, "theta_g1_rad").max())
+    assert abs(own - wrong) > 0.05
+
+
+def test_metrics_recomputed_from_log_csv(mixed_run):
+    log, m = mixed_run
+    t, x = log["t_s"], log["com_x_m"]
+    rel = 1e-4  # log.csv keeps 6 significant digits
+    assert m["sim_time_s"] == pytest.approx(t[-1] + DT, abs=1e-6)
+    assert m["distance_m"] == pytest.approx(x[-1] - x[0], rel=rel)
+    assert m["avg_com_speed_mps"] == pytest.approx((x[-1] - x[0]) / (t[-1] + DT), rel=rel)
+    for axis in ("roll", "pitch", "yaw"):
+        deg = log[f"phi_{axis}_rad"] * 180.0 / math.pi
+        assert m["max_abs_orientation_error_deg"][axis] == pytest.approx(np.abs(deg).max(), rel=rel)
+        assert m["rms_orientation_error_deg"][axis] == pytest.approx(math.sqrt(np.mean(deg * deg)), rel=rel)
+    assert m["com_height_range_m"] == pytest.approx(np.ptp(log["com_z_m"]), rel=rel)
+    ratio = max(_friction_ratio(log, w, f"theta_g{w}_rad").max() for w in (1, 2))
+    assert m["max_friction_ratio"] == pytest.approx(ratio, rel=rel)
+    assert m["nonpositive_normal_command_steps"] == 0
+    assert m["max_slip_speed_mps"] == pytest.approx(max(log["slip_1_mps"].max(), log["slip_2_mps"].max()), rel=rel)
+    sq = [(log[f"grf_cmd_{w}{a}_n"] - log[f"grf_meas_{w}{a}_n"]) ** 2 for w in (1, 2) for a in "xyz"]
+    assert m["grf_tracking_rmse_n"] == pytest.approx(math.sqrt(np.mean(np.concatenate(sq))), rel=rel)
+    assert m["controller_step_us"]["median"] == pytest.approx(np.median(log["step_time_us"]), rel=1e-3)
+    assert m["controller_step_us"]["p99"] == pytest.approx(np.percentile(log["step_time_us"], 99), rel=1e-3)
+    assert m["qp_answered_fraction"] == 0.0 and m["fallbacks"] == 0
+    assert m["strategy"] == "closed-form" and m["solver"] is None and m["friction"] == MU
