@@ -38,24 +38,34 @@ def record_problems(steps: int, course_name: str = "paper") -> list[tuple]:
     return [recorded[i] for i in idx]
 
 
+# every field of a qpsolvers.Problem, as qpsolvers' own Problem.save names them
+PROBLEM_FIELDS = ("P", "q", "G", "h", "A", "b", "lb", "ub")
+
+
 def save_problems(directory: Path, inputs: list[tuple], problems: list) -> None:
-    """One ``.npz`` per problem: the ``qpsolvers.Problem`` matrices plus the inputs that made it."""
+    """One ``.npz`` per problem: the whole ``qpsolvers.Problem`` plus the inputs that made it.
+
+    The problem's fields are stored under the names ``qpsolvers.Problem.save`` uses
+    (``P, q, G, h, A, b, lb, ub``); a field that is ``None`` is left out rather than
+    pickled, so the files load with ``allow_pickle=False``.  The equality rows ``A, b``
+    of ``free_fx`` problems are kept.
+    """
     directory.mkdir(parents=True, exist_ok=True)
     for k, (inp, prob) in enumerate(zip(inputs, problems)):
         w, p1, p2, n1, n2, mu = inp
+        fields = {f: np.asarray(getattr(prob, f)) for f in PROBLEM_FIELDS if getattr(prob, f) is not None}
         np.savez(
             directory / f"problem_{k:05d}.npz",
-            P=prob.P, q=prob.q, G=prob.G, h=prob.h, wrench=w, p1=p1, p2=p2, n1=n1, n2=n2, mu=mu,
-            closed_form=closed_form_forces(w, p1, p2),
+            **fields, wrench=w, p1=p1, p2=p2, n1=n1, n2=n2, mu=mu, closed_form=closed_form_forces(w, p1, p2),
         )  # fmt: skip
 
 
 def load_problems(directory: Path) -> list[qpsolvers.Problem]:
-    """The saved problems as ``qpsolvers.Problem`` objects (for benchmarking other solvers)."""
+    """The saved problems as ``qpsolvers.Problem`` objects, every field as saved (for other solvers)."""
     out = []
     for f in sorted(Path(directory).glob("problem_*.npz")):
-        z = np.load(f)
-        out.append(qpsolvers.Problem(z["P"], z["q"], z["G"], z["h"]))
+        with np.load(f, allow_pickle=False) as z:
+            out.append(qpsolvers.Problem(**{k: (z[k] if k in z.files else None) for k in PROBLEM_FIELDS}))
     return out
 
 
