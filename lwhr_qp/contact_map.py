@@ -1,6 +1,6 @@
 """The contact-map algebra of Sec. III-A: eqs. (13)-(21).
 
-Conventions (fixed by issue 3):
+Conventions (fixed, public):
 
 * numpy arrays in, numpy arrays out; every vector in the world frame;
 * ``p1``, ``p2`` are the contact points relative to the CoM, ``p_i = p_GCi``;
@@ -16,10 +16,10 @@ what the tests compare the fast paths against.
 
 Interpretations (see ``docs/REPRODUCTION.md``):
 
-* eq. (14)/(19) use ``delta_p = (p2 - p1) / 2`` (NOTES erratum 2);
+* eq. (14)/(19) use ``delta_p = (p2 - p1) / 2`` (``docs/PAPER_NOTES.md``, erratum 2);
 * eq. (16): ``o_x = o_y x e_z`` is normalised so that ``R_O`` is a rotation;
 * eq. (18) re-set uses ``f^O_G,x = (mu^O_G,y + p^O_GO,x f^O_G,z) / p^O_GO,z``
-  (NOTES erratum 1);
+  (``docs/PAPER_NOTES.md``, erratum 1);
 * eq. (20): ``R_theta_o`` is the rotation that takes the unit force difference
   ``f_hat`` to the unit moment ``mu_hat`` (90 deg about ``f_hat x mu_hat``); the
   printed composition ``R(p_hat, 90) R(mu_hat, 90 - theta_o)`` leaves ``mu_hat``
@@ -180,7 +180,7 @@ def uncontrollable_moment(wrench, p1, p2) -> float:
 
 
 def reset_wrench(wrench, p1, p2) -> np.ndarray:
-    """Eq. (18), "set and re-set", corrected (NOTES erratum 1).
+    """Eq. (18), "set and re-set", corrected (``docs/PAPER_NOTES.md``, erratum 1).
 
     *Set*: keep ``f_G,z`` and ``mu_G``, zero the horizontal force.  In {O}, the
     first entry of the force is then 0 because ``o_x`` is horizontal.

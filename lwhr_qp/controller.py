@@ -12,7 +12,7 @@ One step, in the paper's order:
 8. position task ``f_p = K_P,i (p* - p) - K_D,i v`` in the local frame       eq. (32)
 9. ``tau = tau_G + J_C,g^T f_p`` with the Generalized Jacobian              eqs. (26)-(27)
 
-Two contact points are kept apart (NOTES, "Control loop"): the force map (22) uses
+Two contact points are kept apart (docs/PAPER_NOTES.md, "Pitfalls"): the force map (22) uses
 the wheel's *material* point at the contact; the position task (23), (26), (27),
 (32) uses the *geometric* contact point, whose Jacobian has a zero wheel column.
 """
@@ -36,7 +36,7 @@ from .params import Gains
 # Gain sets (see docs/REPRODUCTION.md for the evidence behind each):
 # * "paper": eq. (33) and Sec. IV-B as printed.  Stands still; falls after the first panel.
 # * "minimal": the smallest change we found that completes the paper course: K_D,i 30 -> 60.
-#   It completes, but with 35 deg of pitch error and (QP) 36 deg of roll.
+#   It completes, but with 35 deg of pitch error and (QP) 42 deg of roll.
 # * "tuned" (default): more orientation damping and a softer position task,
 #   K_P,o 30 -> 100, K_D,o 10 -> 30, K_P,i 500 -> 200, K_D,i 30 -> 60; the "- a" term is kept.
 # * "stiff-height": "tuned" with K_P,z 100 -> 800.  The soft height loop lets the robot crouch

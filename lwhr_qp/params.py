@@ -34,20 +34,20 @@ I_B = (0.65, 0.5, 0.25)  # diag, body frame
 I_L_AXIAL = 0.000938
 I_L_TRANSVERSE = 0.0121
 # Fig. 4 gives I_w = diag(0.0004, 0.0004, 0.03375), z the wheel axis.  The
-# transverse values violate A + B >= C (NOTES erratum 3).  CHOICE: keep the axial
+# transverse values violate A + B >= C (docs/PAPER_NOTES.md, erratum 3).  CHOICE: keep the axial
 # value m_w R^2 (a ring) and use the transverse inertia of a ring of width
 # WHEEL_WIDTH: m R^2 / 2 + m w^2 / 12.
 I_W_AXIAL = 0.03375
 I_W_TRANSVERSE = M_W * R**2 / 2.0 + M_W * WHEEL_WIDTH**2 / 12.0
 
-# --- Table I (decoded in shared/paper/NOTES.md) --------------------------------
+# --- Table I (decoded in docs/PAPER_NOTES.md) ----------------------------------
 # sgn(1) = -1: leg 1 is the right leg (y < 0).
 LEG_SIGN = {"right": -1.0, "left": +1.0}
 HIP_OFFSET_IN_BASE = {side: (0.0, s * W_B / 2.0, -H_B / 2.0) for side, s in LEG_SIGN.items()}
 
 SIDES = ("right", "left")
 JOINT_KINDS = ("hip_roll", "hip_pitch", "knee", "wheel")
-JOINT_NAMES = tuple(f"{s}_{j}" for s in SIDES for j in JOINT_KINDS)  # fixed order (issue 2)
+JOINT_NAMES = tuple(f"{s}_{j}" for s in SIDES for j in JOINT_KINDS)  # fixed, public order
 LINK_KINDS = ("hip", "thigh", "shank", "wheel")
 
 # --- CHOICE: joint ranges (rad) and motor torque limits (N m) -----------------
@@ -60,8 +60,8 @@ JOINT_RANGE_RAD = {
 TORQUE_LIMIT_NM = {"hip_roll": 80.0, "hip_pitch": 120.0, "knee": 120.0, "wheel": 40.0}
 
 # CHOICE: nominal (home) posture per leg: (roll, pitch, knee, wheel).  The knee angle puts the
-# CoM 1.3 mm from above the axle, so the robot starts statically balanced (with NOTES' (0, 0.5, -1.0)
-# the CoM is 3 cm behind the axle and the re-set commands -7.6 N from the first step).
+# CoM within about 1 mm of the axle, so the robot starts statically balanced (with (0, 0.5, -1.0)
+# the CoM is 3 cm behind the axle: docs/PAPER_NOTES.md, "Home posture").
 HOME_LEG_Q = (0.0, 0.5, -0.92, 0.0)
 
 

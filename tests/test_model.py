@@ -1,4 +1,4 @@
-"""Issue 2: both robot descriptions against Table I, and the two engines against each other."""
+"""Both robot descriptions against Table I, and the two engines against each other."""
 
 import mujoco
 import numpy as np
@@ -83,8 +83,8 @@ def test_table1_both_models(lwhr, mj_model):
     assert worst < 1e-9
 
 
-def test_home_posture_matches_notes(lwhr):
-    # NOTES: right leg q = (0, 0.5, -1.0, 0) puts the wheel centre at (0, -0.3, -1.0776)
+def test_home_posture_and_table_i_example(lwhr):
+    # Table I decoded (docs/PAPER_NOTES.md): right leg q = (0, 0.5, -1.0, 0) puts the wheel centre at (0, -0.3, -1.0776)
     qpos = np.r_[0, 0, 0, 1, 0, 0, 0, (0.0, 0.5, -1.0, 0.0) * 2]
     q, _ = lwhr.mj_to_pin(qpos, np.zeros(14))
     c = lwhr.joint_placements(q)["right_wheel"]

@@ -7,7 +7,8 @@ Variables ``x = f = [f1; f2]`` (GRFs, world frame, N), or ``x = [f; lambda]`` fo
 
 with ``n = [-u; u] / sqrt(2)``, ``u = (p2 - p1)/|p2 - p1|``: the null space of
 ``G_C``, the internal force along the axle.  Penalising exactly that direction makes
-the Hessian positive definite without biasing the tracked wrench (NOTES, Solvers).
+the Hessian positive definite without biasing the tracked wrench (docs/PAPER_NOTES.md,
+"Regularising the force QP").
 
 Inequalities, per wheel i with terrain normal ``n_i``, rolling direction
 ``t_i = normalise(u x n_i)`` and ``s_i = n_i x t_i``: an inscribed friction pyramid of

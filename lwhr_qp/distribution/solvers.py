@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-# OSQP retries backend imports on every OSQP() unless told which one (NOTES, Solvers).
+# Without a named backend each OSQP() costs about 100 us instead of 2 us (docs/PAPER_NOTES.md).
 os.environ.setdefault("OSQP_ALGEBRA_BACKEND", "builtin")
 
 import qpsolvers  # noqa: E402
@@ -33,8 +33,9 @@ def check_solver_name(name, source: str | None = None, key: str = "solver") -> s
     raise UnknownSolverError(f"{name!r}: {why}")
 
 
-# Tolerances per solver (qpsolvers keyword arguments).  OSQP's default eps = 1e-3
-# gave force errors up to 9 N (NOTES): use eps_abs = 1e-6, eps_rel = 0.
+# Tolerances per solver (qpsolvers keyword arguments).  With OSQP's defaults the recorded
+# paper-course problems miss the closed form by up to 1.6e-4 N, with these by 2.4e-10 N
+# (docs/PAPER_NOTES.md, "OSQP tolerances").
 SOLVER_OPTIONS: dict[str, dict] = {
     "osqp": {"eps_abs": 1e-7, "eps_rel": 0.0, "polishing": False, "max_iter": 20000, "verbose": False},
     "proxqp": {"eps_abs": 1e-9, "eps_rel": 0.0},

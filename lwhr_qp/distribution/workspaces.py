@@ -1,10 +1,10 @@
 """Persistent native solver workspaces: set up once, then update (the fast path).
 
 Each ``solve(problem)`` takes the same ``qpsolvers.Problem`` the qpsolvers path
-takes and returns ``(x, status, iterations, found)``.  Pitfalls respected (NOTES):
-ProxSuite uses its default initial guess (``WARM_START_WITH_PREVIOUS_RESULT``
-returned wrong answers in 0.8.0); OSQP runs at ``eps_abs = 1e-6, eps_rel = 0`` with
-warm start, on a dense sparsity pattern so that ``update(Px=, Ax=)`` is valid.
+takes and returns ``(x, status, iterations, found)``.  ProxSuite keeps its default
+initial guess (``docs/PAPER_NOTES.md``, "ProxSuite's initial guess"); OSQP runs at
+``eps_abs = 1e-6, eps_rel = 0`` with warm start, on a dense sparsity pattern so that
+``update(Px=, Ax=)`` is valid.
 """
 
 from __future__ import annotations

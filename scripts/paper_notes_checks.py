@@ -1,0 +1,180 @@
+"""Measure the facts ``docs/PAPER_NOTES.md`` relies on, on this machine, and print them.
+
+    python scripts/paper_notes_checks.py            # all checks (about a minute)
+    python scripts/paper_notes_checks.py inertia home material-point
+
+Each check prints one line: its name and the measured numbers.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import numpy as np
+
+
+def check_inertia() -> str:
+    """Erratum: Fig. 4's wheel inertia diag(0.0004, 0.0004, 0.03375) is not physical."""
+    import mujoco
+
+    xml = """<mujoco><worldbody><body><freejoint/>
+      <inertial pos="0 0 0" mass="1.5" diaginertia="0.0004 0.0004 0.03375"/></body></worldbody></mujoco>"""
+    try:
+        mujoco.MjModel.from_xml_string(xml)
+        return "inertia: MuJoCo ACCEPTED the printed wheel inertia"
+    except ValueError as exc:
+        return f"inertia: MuJoCo refuses the printed wheel inertia: {str(exc).splitlines()[0]!r}"
+
+
+def check_home() -> str:
+    """The CoM's x-offset from the wheel axle at the printed-example posture and at ours."""
+    from lwhr_qp import params as P
+    from lwhr_qp.model import LwhrModel
+
+    robot = LwhrModel()
+    out = []
+    for label, leg in (("(0, 0.5, -1.0, 0)", (0.0, 0.5, -1.0, 0.0)), ("home", P.HOME_LEG_Q)):
+        qpos = robot.neutral_home()
+        qpos[7:15] = leg * 2
+        q, v = robot.mj_to_pin(qpos, np.zeros(14))
+        st = robot.state(q, v)
+        depth = float(st.base_position_in_world[2] - st.wheel_centre_in_world[0, 2])
+        offset = float(st.com_in_world[0] - st.wheel_centre_in_world[:, 0].mean())
+        out.append(f"{label}: wheel centre {depth:.4f} m below the base, CoM {1000 * offset:+.1f} mm from the axle")
+    return "home: " + "; ".join(out)
+
+
+def check_material_point() -> str:
+    """The position task on the wheel's material point instead of the geometric point: standing still."""
+    import lwhr_qp.sim as sim
+    from lwhr_qp.model import LwhrModel
+    from lwhr_qp.terrain import load_course
+
+    class MaterialPointModel(LwhrModel):
+        def state(self, *args, **kwargs):
+            st = super().state(*args, **kwargs)
+            st.J_contact_geometric = st.J_contact_material.copy()
+            return st
+
+    out = []
+    for label, cls in (("geometric point", LwhrModel), ("material point", MaterialPointModel)):
+        sim.LwhrModel = cls
+        try:
+            r = sim.simulate(sim.RunConfig(load_course("flat"), speed_mps=0.0, duration_s=5.0))
+        finally:
+            sim.LwhrModel = LwhrModel
+        m = r.metrics
+        what = f"fell at {m['sim_time_s']:.2f} s" if m["fell"] else f"stood {m['sim_time_s']:.1f} s"
+        out.append(f"{label}: {what}, peak pitch {m['max_abs_orientation_error_deg']['pitch']:.2f} deg")
+    return "material-point (standing, tuned gains): " + "; ".join(out)
+
+
+def _recorded(steps: int = 300):
+    from lwhr_qp.studies.timing import record_problems
+
+    return record_problems(steps)
+
+
+def check_osqp_tolerance(inputs=None) -> str:
+    """OSQP's default tolerances against ours, on recorded paper-course problems (no cone active)."""
+    import qpsolvers
+
+    from lwhr_qp.contact_map import closed_form_forces
+    from lwhr_qp.distribution import build
+    from lwhr_qp.distribution.solvers import SOLVER_OPTIONS
+    from lwhr_qp.formulation import load_formulation
+
+    warnings.simplefilter("ignore")
+    inputs = inputs or _recorded()
+    form = load_formulation("wrench_tracking")
+    dev = {"default": [], "ours": []}
+    for w, p1, p2, n1, n2, mu in inputs:
+        prob = build(form, w, p1, p2, n1, n2, mu)
+        cf = closed_form_forces(w, p1, p2)
+        for label, opts in (("default", {}), ("ours", SOLVER_OPTIONS["osqp"])):
+            x = qpsolvers.solve_problem(prob, "osqp", **opts).x
+            dev[label].append(np.abs(x - cf).max() if x is not None else np.inf)
+    return (
+        f"osqp-tolerance ({len(inputs)} recorded problems): max |f - closed form| {max(dev['default']):.3g} N "
+        f"with OSQP's defaults, {max(dev['ours']):.3g} N with eps_abs 1e-7, eps_rel 0"
+    )
+
+
+def check_regularisation(inputs=None) -> str:
+    """A uniform 1e-9 |f|^2 regulariser against the penalty on the internal force along the axle."""
+    import qpsolvers
+
+    from lwhr_qp.contact_map import closed_form_forces
+    from lwhr_qp.distribution import build
+    from lwhr_qp.distribution.solvers import SOLVER_OPTIONS
+    from lwhr_qp.formulation import Formulation, load_formulation
+
+    warnings.simplefilter("ignore")
+    inputs = inputs or _recorded()
+    base = load_formulation("wrench_tracking")
+    forms = {
+        "uniform 1e-9": Formulation(**{**base.__dict__, "w_int": 0.0, "eps": 1e-9}),
+        "axle penalty": base,
+    }
+    out = []
+    for label, form in forms.items():
+        for solver in ("osqp", "proxqp"):
+            failed, dev = 0, []
+            for w, p1, p2, n1, n2, mu in inputs:
+                x = qpsolvers.solve_problem(build(form, w, p1, p2, n1, n2, mu), solver, **SOLVER_OPTIONS[solver]).x
+                if x is None or not np.all(np.isfinite(x)):
+                    failed += 1
+                    continue
+                cf = closed_form_forces(w, p1, p2)
+                dev.append(np.abs(x - cf).max() / np.abs(cf).max())
+            worst = f"{max(dev):.2g}" if dev else "-"
+            out.append(f"{label}/{solver}: {failed} of {len(inputs)} without a solution, max rel. dev. {worst}")
+    return "regularisation: " + "; ".join(out)
+
+
+def check_osqp_backend() -> str:
+    """Time of 20 ``osqp.OSQP()`` constructions, with and without OSQP_ALGEBRA_BACKEND=builtin."""
+    code = textwrap.dedent("""
+        import time, osqp
+        osqp.OSQP()
+        t0 = time.perf_counter()
+        for _ in range(20):
+            osqp.OSQP()
+        print((time.perf_counter() - t0) / 20 * 1e6)
+    """)
+    out = []
+    for label, env in (("unset", {}), ("builtin", {"OSQP_ALGEBRA_BACKEND": "builtin"})):
+        import os
+
+        e = {k: v for k, v in os.environ.items() if k != "OSQP_ALGEBRA_BACKEND"} | env
+        r = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True)
+        out.append(f"{label}: {float(r.stdout.strip()):.0f} us" if r.returncode == 0 else f"{label}: failed")
+    return "osqp-backend: OSQP() construction, OSQP_ALGEBRA_BACKEND " + ", ".join(out)
+
+
+CHECKS = {
+    "inertia": check_inertia,
+    "home": check_home,
+    "material-point": check_material_point,
+    "osqp-tolerance": check_osqp_tolerance,
+    "regularisation": check_regularisation,
+    "osqp-backend": check_osqp_backend,
+}
+
+
+def main(argv=None) -> int:
+    names = (argv if argv is not None else sys.argv[1:]) or list(CHECKS)
+    unknown = [n for n in names if n not in CHECKS]
+    if unknown:
+        print(f"unknown check(s) {unknown}; choose from: {', '.join(CHECKS)}", file=sys.stderr)
+        return 2
+    for n in names:
+        print(CHECKS[n](), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
