@@ -10,7 +10,7 @@ Conventions
 * MuJoCo coordinates ``(qpos, qvel)``: free joint xyz + quaternion wxyz, linear
   velocity *in the world frame*, angular velocity in the base frame.
 * Leg index 0 is the right leg (the paper's leg 1, y < 0), index 1 the left leg.
-* ``JOINT_NAMES`` (the fixed order of issue 2) is the order of torques and actuators.
+* ``JOINT_NAMES`` (a fixed, public order) is the order of torques and actuators.
 """
 
 from __future__ import annotations

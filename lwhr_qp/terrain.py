@@ -1,6 +1,6 @@
 """Courses: TOML files -> MuJoCo scenes, plus the height and slope queries the controller uses.
 
-A course file (fields fixed by issue 2; ``name``, ``description``, ``top_length``
+A course file (fields fixed by the public format; ``name``, ``description``, ``top_length``
 and ``[[course.push]]`` are our additions)::
 
     [course]

@@ -1,4 +1,4 @@
-"""Issue 3: the contact-map algebra against independent computations (SVD, pinv, finite sums)."""
+"""The contact-map algebra against independent computations (SVD, pinv, finite sums)."""
 
 import math
 

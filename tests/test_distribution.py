@@ -1,4 +1,4 @@
-"""Issue 4: QP force distribution against the closed form, cones, torque limits, failures, bad files."""
+"""QP force distribution against the closed form, cones, torque limits, failures, bad files."""
 
 import numpy as np
 import pytest

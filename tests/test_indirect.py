@@ -1,4 +1,4 @@
-"""Issue 3: eq. (23) and the Generalized Jacobian (26) on the real model."""
+"""Eq. (23) and the Generalized Jacobian (26) on the real model."""
 
 import numpy as np
 import pinocchio as pin

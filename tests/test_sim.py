@@ -1,4 +1,4 @@
-"""Issue 5: the closed loop in MuJoCo (paper course, standing, pushes) and its outputs."""
+"""The closed loop in MuJoCo (paper course, standing, pushes) and its outputs."""
 
 import json
 

@@ -1,4 +1,4 @@
-"""Issue 6: the four studies, through the CLI and the library."""
+"""The four studies, through the CLI and the library."""
 
 import json
 import subprocess

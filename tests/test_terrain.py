@@ -1,4 +1,4 @@
-"""Issue 2: courses build real scenes; height and slope queries agree with MuJoCo; bad files are refused."""
+"""Courses build real scenes; height and slope queries agree with MuJoCo; bad files are refused."""
 
 import math
 

@@ -235,5 +235,5 @@ def _primal_residual(problem, x) -> float:
 
 
 def make_distributor(strategy: str, solver: str | None = None, formulation=None) -> ForceDistributor:
-    """The fixed entry point (issue 4): ``.solve(wrench, p1, p2, n1, n2, mu)`` -> (6,) GRFs; ``.last``."""
+    """The fixed entry point: ``.solve(wrench, p1, p2, n1, n2, mu)`` -> (6,) GRFs; ``.last``."""
     return ForceDistributor(strategy, solver=solver, formulation=formulation)

@@ -25,7 +25,7 @@ from ..contact_map import contact_map, reformed_map
 from ..model import LwhrModel
 
 THETA_O_GRID_DEG = (15.0, 30.0, 45.0, 60.0, 75.0, 90.0)
-# the fixed keys of rank.json (issue 6)
+# the fixed keys of rank.json (external checks read them)
 RANK_KEYS = (
     "samples",
     "min_rank",
