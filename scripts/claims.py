@@ -1,0 +1,82 @@
+"""Runs behind three statements of docs/REPRODUCTION.md; prints one line per run.
+
+    python scripts/claims.py long-course       # the paper course's panels on a 20 m course
+    python scripts/claims.py mass-scaled-a     # Sec. IV-B's "- a" scaled by the mass, printed gains, standing
+    python scripts/claims.py facet-alignment   # QP pyramid with facets (not a vertex) on the rolling direction
+    python scripts/claims.py                   # all three (a few minutes on 2 cores)
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import replace
+
+from lwhr_qp import params as P
+from lwhr_qp.sim import RunConfig, simulate
+from lwhr_qp.terrain import load_course
+
+
+def _line(label: str, m: dict) -> str:
+    peak = m["max_abs_orientation_error_deg"]
+    outcome = "completed" if m["completed"] else ("fell" if m["fell"] else "time limit")
+    return (f"{label:<48} {outcome:<10} t = {m['sim_time_s']:6.3f} s  x = {m['distance_m']:6.2f} m  "
+            f"v = {m['avg_com_speed_mps']:.2f} m/s  peak roll/pitch/yaw {peak['roll']:.1f}/{peak['pitch']:.1f}/"
+            f"{peak['yaw']:.1f} deg")  # fmt: skip
+
+
+def long_course() -> None:
+    """The paper course's three panels, with the finish moved from 12 m to 20 m (tuned gains)."""
+    course = replace(load_course("paper"), length=20.0, name="paper-20m")
+    for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
+        m = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
+        print(_line(f"20 m course, tuned, {strategy}", m), flush=True)
+
+
+def mass_scaled_a() -> None:
+    """Printed gains, standing on flat ground: the "- a" term as printed (1 N s^2/m) and scaled by the mass."""
+    mass = 24.000002  # kg, models/lwhr/README.md
+    for label, k in (("-a as printed (1 N s^2/m)", 1.0), (f"-m a (m = {mass:.1f} kg)", mass)):
+        gains = replace(P.PAPER_GAINS, accel_feedback=k)
+        m = simulate(RunConfig(load_course("flat"), gains=gains, speed_mps=0.0, duration_s=5.0)).metrics
+        print(_line(f"standing, printed gains, {label}", m), flush=True)
+    for label, k in (("-a as printed", 1.0), ("-m a", mass)):
+        gains = replace(P.PAPER_GAINS, accel_feedback=k)
+        m = simulate(RunConfig(load_course("paper"), gains=gains, duration_s=10.0)).metrics
+        print(_line(f"paper course, printed gains, {label}", m), flush=True)
+
+
+def facet_alignment(mu: float = 0.5) -> None:
+    """The shipped pyramid (a vertex on the rolling direction t) against one rotated by pi/N (a facet on t)."""
+    import lwhr_qp.distribution as dist
+    import lwhr_qp.distribution.qp as qp
+
+    shipped = qp._facet_dirs
+
+    def facets_on_t(facets: int) -> tuple[tuple[float, float], ...]:
+        return tuple((math.cos(2 * k * math.pi / facets), math.sin(2 * k * math.pi / facets)) for k in range(facets))
+
+    course = load_course("paper")
+    m = simulate(RunConfig(course, strategy="closed-form", friction=mu, duration_s=10.0)).metrics
+    print(_line(f"mu = {mu}, closed form", m), flush=True)
+    for label, dirs in (("vertex on t (shipped)", shipped), ("facet on t", facets_on_t)):
+        qp._facet_dirs = dist._facet_dirs = dirs
+        try:
+            m = simulate(RunConfig(course, strategy="qp", solver="proxqp", friction=mu, duration_s=10.0)).metrics
+        finally:
+            qp._facet_dirs = dist._facet_dirs = shipped
+        print(_line(f"mu = {mu}, QP, {label}", m) + f"  max friction ratio {m['max_friction_ratio']:.3f}", flush=True)
+    n = 4
+    print(f"forward force available along t with {n} facets: vertex on t {mu:.2f} f_n, facet on t "
+          f"{mu * math.cos(math.pi / n):.3f} f_n (= mu cos(pi/N))")  # fmt: skip
+
+
+CLAIMS = {"long-course": long_course, "mass-scaled-a": mass_scaled_a, "facet-alignment": facet_alignment}
+
+if __name__ == "__main__":
+    names = sys.argv[1:] or list(CLAIMS)
+    bad = [n for n in names if n not in CLAIMS]
+    if bad:
+        sys.exit(f"unknown claim(s) {bad}; choose from: {', '.join(CLAIMS)}")
+    for n in names:
+        CLAIMS[n]()
