@@ -19,7 +19,7 @@ LOG_DOC = {
     "t_s": "simulation time at the control step",
     "com_*": "CoM position (m) and velocity (m/s), world frame",
     "phi_*_rad": "orientation error (roll, pitch, yaw): ZYX Euler angles of eq. (30)",
-    "fGx_desired_n": "f*_G,x = k_D,x (v_d - v) - m a (Sec. IV-B)",
+    "fGx_desired_n": "f*_G,x = k_D,x (v_d - v) - a (Sec. IV-B, a in m/s^2 subtracted literally)",
     "fGx_command_n": "f_G,x of the re-set wrench (18), the one the GRFs produce",
     "fGx_measured_n": "sum of the x components of the MuJoCo-measured wheel GRFs",
     "p{1,2}x_desired_m / p{1,2}x_m": "desired (eq. 23) and actual contact x relative to the CoM, local frame",

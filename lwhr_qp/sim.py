@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from . import params as P
+from .claim_metrics import claim_metrics
 from .controller import Controller, euler_zyx, gains_by_name
 from .distribution import make_distributor
 from .errors import InvalidInputError
@@ -343,6 +344,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
         "nonpositive_normal_command_steps": int(sum(nonpositive)),
         "panel_recovery_s": recovery,
+        **claim_metrics(log, course),  # settle_time_s, fGx_tracking_rmse_n, contact_x_error_rms_m
     }
 
 

@@ -2,7 +2,7 @@
 
 A 12 deg ramp with a level top under the right wheel (wheel 1), then a steeper
 22 deg ramp with a level top under the left wheel (wheel 2).  On it, with the
-default gains and mu = 0.8, the closed form completes in about 3 s; wheel 2 lands
+default gains and mu = 0.8, the closed form completes in about 3.6 s; wheel 2 lands
 the harder (the larger slip), and wheel 2 on its ramp sets the largest friction
 ratio, so a metric that forgets wheel 2 or its slope changes value.
 """
@@ -12,7 +12,7 @@ COURSE_TOML = """\
 name = "mixed"
 description = "right-wheel 12 deg ramp and top, then left-wheel 22 deg ramp and top"
 friction = 0.8
-length = 6.0
+length = 8.0
 
 [[course.panel]]
 x = 1.5

@@ -55,9 +55,10 @@ def recorded(tmp_path_factory):
     def spy(self, st, *args, **kwargs):
         tau, diag = original(self, st, *args, **kwargs)
         steps.append({
-            "q": st.q.copy(), "v": st.v.copy(), "centres": st.wheel_centre_in_world.copy(),
-            "contacts": st.contact_in_world.copy(), "J_mat": st.J_contact_material.copy(),
-            "normals": st.contact_normal_in_world.copy(), "tau": np.array(tau, float),
+            "q": st.q.copy(), "v": st.v.copy(), "com": st.com_in_world.copy(),
+            "centres": st.wheel_centre_in_world.copy(), "contacts": st.contact_in_world.copy(),
+            "J_mat": st.J_contact_material.copy(), "normals": st.contact_normal_in_world.copy(),
+            "tau": np.array(tau, float),
             "grf": np.array(diag.grf, float), "p_x_desired": np.array(diag.p_x_desired, float),
             "fGx_command": float(diag.wrench[0]), "solve_us": diag.solve_time_us, "step_us": diag.step_time_us,
             "height_desired": self.com_height_desired_m, "ground": args[0] if args else kwargs["ground_height_m"],
@@ -146,12 +147,11 @@ def test_force_columns(recorded, lwhr):
 
 def test_contact_and_torque_columns(recorded, lwhr):
     rows, steps, _ = recorded
-    com_x = _floats(rows, "com_x_m")
     for i in range(2):
         np.testing.assert_allclose(_floats(rows, f"p{i + 1}x_desired_m"), [s["p_x_desired"][i] for s in steps],
                                    rtol=1e-5, atol=1e-6)  # fmt: skip
-        rel = np.array([s["contacts"][i, 0] for s in steps]) - com_x
-        np.testing.assert_allclose(_floats(rows, f"p{i + 1}x_m"), rel, rtol=1e-4, atol=2e-6)
+        rel = np.array([s["contacts"][i, 0] - s["com"][0] for s in steps])
+        np.testing.assert_allclose(_floats(rows, f"p{i + 1}x_m"), rel, rtol=1e-5, atol=1e-8)
     # wheel 1 is the right wheel (y < 0): its contact lies on the right of the CoM
     assert all(s["contacts"][0, 1] < s["contacts"][1, 1] for s in steps)
     limits = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])

@@ -96,3 +96,65 @@ def test_metrics_recomputed_from_log_csv(mixed_run):
     assert m["controller_step_us"]["p99"] == pytest.approx(np.percentile(log["step_time_us"], 99), rel=1e-3)
     assert m["qp_answered_fraction"] == 0.0 and m["fallbacks"] == 0
     assert m["strategy"] == "closed-form" and m["solver"] is None and m["friction"] == MU
+
+
+# the panels of tests/mixed_course.py, written out: (x start, slope deg, length along the slope, top length)
+PANELS = ((1.5, 12.0, 0.4, 0.3), (3.5, 22.0, 0.5, 0.4))
+LANDING_M = 0.3  # docs/OUTPUTS.md: a panel's landing counts as on the panel
+
+
+def _rms(a):
+    a = np.asarray(a, float).ravel()
+    return math.sqrt(float(np.sum(a**2)) / a.size)
+
+
+def test_fgx_and_contact_tracking_recomputed(mixed_run):
+    log, m = mixed_run
+    ends = [x0 + length * math.cos(math.radians(deg)) + top for x0, deg, length, top in PANELS]
+    on = np.zeros(len(log["t_s"]), dtype=bool)
+    for w in (1, 2):
+        cx = log["com_x_m"] + log[f"p{w}x_m"]
+        for (x0, *_), x1 in zip(PANELS, ends):
+            on |= (cx >= x0) & (cx <= x1 + LANDING_M)
+    assert 0.1 < on.mean() < 0.6
+    assert m["on_panel_fraction"] == pytest.approx(on.mean(), abs=2e-3)  # 6-digit CSV at the edges
+    for key, other in (("command", "fGx_command_n"), ("measured", "fGx_measured_n")):
+        err = log["fGx_desired_n"] - log[other]
+        got = m["fGx_tracking_rmse_n"][key]
+        assert got["all"] == pytest.approx(_rms(err), rel=1e-3)
+        assert got["on_panels"] == pytest.approx(_rms(err[on]), rel=1e-2)
+        assert got["off_panels"] == pytest.approx(_rms(err[~on]), rel=1e-2)
+    err = np.concatenate([log["p1x_desired_m"] - log["p1x_m"], log["p2x_desired_m"] - log["p2x_m"]])
+    both_on = np.concatenate([on, on])
+    got = m["contact_x_error_rms_m"]
+    assert got["all"] == pytest.approx(_rms(err), rel=1e-3)
+    assert got["on_panels"] == pytest.approx(_rms(err[both_on]), rel=1e-2)
+    assert got["off_panels"] == pytest.approx(_rms(err[~both_on]), rel=1e-2)
+    # wheel 2 alone would give another number: both wheels are in the RMS
+    assert abs(got["all"] - _rms(log["p2x_desired_m"] - log["p2x_m"])) > 1e-3 * got["all"]
+
+
+def test_settle_time_recomputed(mixed_run):
+    """From the CoM leaving the last panel to the start of the first 0.5 s inside |error| <= 0.5 deg."""
+    log, m = mixed_run
+    t = log["t_s"]
+    i0 = int(np.argmax(log["com_x_m"] >= max(x0 + length * math.cos(math.radians(deg)) + top
+                                             for x0, deg, length, top in PANELS)))  # fmt: skip
+    settled = 0
+    for axis in ("roll", "pitch", "yaw"):
+        inside = np.abs(log[f"phi_{axis}_rad"][i0:]) * 180.0 / math.pi <= 0.5
+        expected = None
+        # run starts: an inside step after an outside one (or the first step)
+        starts = np.flatnonzero(inside & ~np.r_[False, inside[:-1]])
+        for s in starts:
+            end = s + np.argmin(inside[s:]) if not inside[s:].all() else len(inside)
+            if t[i0 + end - 1] - t[i0 + s] >= 0.5:
+                expected = t[i0 + s] - t[i0]
+                break
+        got = m["settle_time_s"][axis]
+        if expected is None:
+            assert got is None, axis
+        else:
+            settled += 1
+            assert got == pytest.approx(expected, abs=1.5e-3), axis
+    assert settled >= 1  # the course is long enough for at least one axis to settle

@@ -1,0 +1,83 @@
+"""Metrics for the paper's Fig. 7 and Fig. 8 claims, computed from a run's log columns.
+
+* ``settle_time_s``: per axis (roll, pitch, yaw), the time from the CoM leaving the last
+  panel until the start of the first stretch of at least ``SETTLE_HOLD_S`` during which
+  ``|error| <= SETTLE_BAND_DEG``; ``None`` when the log ends first (the run is not extended
+  past the finish: the course must be long enough).
+* ``fGx_tracking_rmse_n``: RMS of ``f*_G,x`` (Sec. IV-B) minus the re-set ``f_G,x`` of (18)
+  (``"command"``) and minus the measured sum of the wheels' x-forces (``"measured"``).
+* ``contact_x_error_rms_m``: RMS over both wheels of ``p*_ix - p_ix`` (eq. 23 against the
+  actual contact x relative to the CoM, local frame).
+
+The last two are split by ``"all"``, ``"on_panels"`` and ``"off_panels"``: a step is on a
+panel when either wheel's contact x (CoM x plus ``p_ix``) lies between the panel's start
+and ``PANEL_LANDING_M`` past its end (the drop's landing).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SETTLE_BAND_DEG = 0.5
+SETTLE_HOLD_S = 0.5
+PANEL_LANDING_M = 0.3  # CHOICE: the landing after a panel's drop counts as on the panel
+
+
+def on_panel_mask(log, course) -> np.ndarray:
+    """Steps where either wheel's contact is on a panel or its landing (x only: a wheel's own track)."""
+    x = log["com_x_m"]
+    mask = np.zeros(x.shape, dtype=bool)
+    for w in (1, 2):
+        cx = x + log[f"p{w}x_m"]
+        for p in course.panels:
+            mask |= (cx >= p.x) & (cx <= p.x_end + PANEL_LANDING_M)
+    return mask
+
+
+def _rms(values: np.ndarray) -> float | None:
+    return float(math.sqrt(np.mean(values * values))) if values.size else None
+
+
+def _split(err: np.ndarray, on: np.ndarray) -> dict:
+    """RMS of ``err`` over all steps, on panels and off them; ``err`` may have a trailing wheel axis."""
+    return {"all": _rms(err.ravel()), "on_panels": _rms(err[on].ravel()), "off_panels": _rms(err[~on].ravel())}
+
+
+def settle_times(log, course, band_deg: float = SETTLE_BAND_DEG, hold_s: float = SETTLE_HOLD_S) -> dict:
+    t, x = log["t_s"], log["com_x_m"]
+    out: dict = {k: None for k in ("roll", "pitch", "yaw")}
+    if not course.panels:
+        return out
+    left = np.flatnonzero(x >= max(p.x_end for p in course.panels))
+    if left.size == 0:
+        return out
+    i0 = int(left[0])
+    for axis in out:
+        inside = np.abs(np.degrees(log[f"phi_{axis}_rad"][i0:])) <= band_deg
+        start = None
+        for k, ok in enumerate(inside.tolist()):  # the first stretch inside the band lasting hold_s
+            if not ok:
+                start = None
+                continue
+            start = k if start is None else start
+            if t[i0 + k] - t[i0 + start] >= hold_s:
+                out[axis] = float(t[i0 + start] - t[i0])
+                break
+    return out
+
+
+def claim_metrics(log, course) -> dict:
+    on = on_panel_mask(log, course)
+    f_star = log["fGx_desired_n"]
+    contact_err = np.stack([log["p1x_desired_m"] - log["p1x_m"], log["p2x_desired_m"] - log["p2x_m"]], axis=1)
+    return {
+        "settle_time_s": settle_times(log, course),
+        "fGx_tracking_rmse_n": {
+            "command": _split(f_star - log["fGx_command_n"], on),
+            "measured": _split(f_star - log["fGx_measured_n"], on),
+        },
+        "contact_x_error_rms_m": _split(contact_err, on),
+        "on_panel_fraction": float(np.mean(on)),
+    }
