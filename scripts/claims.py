@@ -3,6 +3,7 @@
     python scripts/claims.py long-course       # the paper course's panels on a 20 m course
     python scripts/claims.py mass-scaled-a     # Sec. IV-B's "- a" scaled by the mass, printed gains, standing
     python scripts/claims.py facet-alignment   # QP pyramid with facets (not a vertex) on the rolling direction
+    python scripts/claims.py tracking          # settle_time_s, fGx_tracking_rmse_n, contact_x_error_rms_m: 12 and 25 m
     python scripts/claims.py                   # all three (a few minutes on 2 cores)
 """
 
@@ -71,7 +72,28 @@ def facet_alignment(mu: float = 0.5) -> None:
           f"{mu * math.cos(math.pi / n):.3f} f_n (= mu cos(pi/N))")  # fmt: skip
 
 
-CLAIMS = {"long-course": long_course, "mass-scaled-a": mass_scaled_a, "facet-alignment": facet_alignment}
+def tracking() -> None:
+    """Fig. 7 and Fig. 8 metrics (``lwhr_qp/claim_metrics.py``) on the paper course and on a 25 m copy of it."""
+    for length in (12.0, 25.0):
+        course = replace(load_course("paper"), length=length, name=f"paper-{length:g}m")
+        for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
+            m = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
+            settle = {k: (None if v is None else round(v, 3)) for k, v in m["settle_time_s"].items()}
+            f, c = m["fGx_tracking_rmse_n"], m["contact_x_error_rms_m"]
+            print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s, settle_time_s {settle}; "
+                  f"fGx RMS command {f['command']['all']:.1f} N (panels {f['command']['on_panels']:.1f}, "
+                  f"away {f['command']['off_panels']:.1f}), measured {f['measured']['all']:.1f} N (panels "
+                  f"{f['measured']['on_panels']:.1f}, away {f['measured']['off_panels']:.1f}); contact x RMS "
+                  f"{100 * c['all']:.1f} cm (panels {100 * c['on_panels']:.1f}, away {100 * c['off_panels']:.1f})",
+                  flush=True)  # fmt: skip
+
+
+CLAIMS = {
+    "long-course": long_course,
+    "mass-scaled-a": mass_scaled_a,
+    "facet-alignment": facet_alignment,
+    "tracking": tracking,
+}
 
 if __name__ == "__main__":
     names = sys.argv[1:] or list(CLAIMS)
