@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import __version__
 from .errors import LwhrError
 
 
@@ -233,6 +234,7 @@ def _finite_float(text: str) -> float:
 
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="lwhr-qp", description="Balance control of a legged-wheel hybrid robot (LWHR).")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     demo = sub.add_parser("demo", help="model demo: the paper course under gravity-compensating torques")
     demo.add_argument("--course", default="paper")

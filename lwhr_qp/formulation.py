@@ -34,13 +34,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import ConfigError
+from .resources import formulations_dir
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-FORMULATION_DIR = Path(__file__).resolve().parent.parent / "formulations"
+FORMULATION_DIR = formulations_dir()
 SHIPPED_FORMULATIONS = ("wrench_tracking", "torque_limited", "free_fx")
 
 _SCHEMA = {

@@ -24,8 +24,9 @@ import pinocchio as pin
 
 from . import params as P
 from .errors import DegenerateGeometryError, InvalidInputError
+from .resources import models_dir
 
-MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "lwhr"
+MODEL_DIR = models_dir() / "lwhr"
 URDF_PATH = MODEL_DIR / "lwhr.urdf"
 MJCF_PATH = MODEL_DIR / "lwhr.xml"
 SCENE_PATH = MODEL_DIR / "scene.xml"

@@ -12,8 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import params as P
+from .resources import models_dir
 
-MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "lwhr"
+MODEL_DIR = models_dir() / "lwhr"
 
 # Frames (both files): every joint frame is parallel to the base frame at q = 0.
 #   hip_roll  : about +x at (0, sgn*W_B/2, -H_B/2)                  Table I row 1

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from . import __version__
 from . import params as P
 from .controller import Controller, euler_zyx, gains_by_name
 from .distribution import make_distributor
@@ -343,6 +344,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
         "nonpositive_normal_command_steps": int(sum(nonpositive)),
         "panel_recovery_s": recovery,
+        "version": __version__,
     }
 
 

@@ -32,13 +32,14 @@ import numpy as np
 
 from . import params as P
 from .errors import ConfigError
+from .resources import models_dir
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-COURSE_DIR = Path(__file__).resolve().parent.parent / "models" / "courses"
+COURSE_DIR = models_dir() / "courses"
 SHIPPED_COURSES = ("paper", "flat", "slope")
 TRACK_HALF_WIDTH = 0.2  # m, half width of a one-wheel panel, centred on the wheel track (CHOICE)
 BOTH_HALF_WIDTH = P.W_B / 2.0 + TRACK_HALF_WIDTH  # m, half width of a two-wheel panel
