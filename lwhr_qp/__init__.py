@@ -1,6 +1,19 @@
-"""lwhr_qp: balance control of a legged-wheel hybrid robot by regulating its ground reaction forces."""
+"""lwhr_qp: balance control of a legged-wheel hybrid robot by regulating its ground reaction forces.
+
+The public API (documented in README.md, "Python API"; defined in :mod:`lwhr_qp.api`)::
+
+    run(course, strategy, solver, formulation, gains, friction, speed, duration) -> RunResult
+    load_course(name | path | dict) -> Course
+    make_distributor(strategy, solver, formulation) -> ForceDistributor
+    make_controller(strategy, solver, formulation, gains, speed, friction) -> Controller
+
+They load lazily, so ``import lwhr_qp`` (and ``lwhr-qp --version``) stays cheap.
+"""
+
+from __future__ import annotations
 
 import os as _os
+from typing import TYPE_CHECKING
 
 # Offscreen rendering (--video) needs a GL backend chosen before MuJoCo is imported.  On a
 # headless machine (no DISPLAY) default to EGL, which works here; an explicit MUJOCO_GL wins.
@@ -8,3 +21,52 @@ if "MUJOCO_GL" not in _os.environ and not _os.environ.get("DISPLAY"):
     _os.environ["MUJOCO_GL"] = "egl"
 
 __version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    "run",
+    "RunResult",
+    "load_course",
+    "Course",
+    "make_distributor",
+    "ForceDistributor",
+    "make_controller",
+    "Controller",
+    "Gains",
+    "LwhrError",
+]
+
+_LAZY = {
+    "run": "api",
+    "RunResult": "api",
+    "make_controller": "api",
+    "load_course": "terrain",
+    "Course": "terrain",
+    "make_distributor": "distribution",
+    "ForceDistributor": "distribution",
+    "Controller": "controller",
+    "Gains": "params",
+    "LwhrError": "errors",
+}
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .api import RunResult, make_controller, run
+    from .controller import Controller
+    from .distribution import ForceDistributor, make_distributor
+    from .errors import LwhrError
+    from .params import Gains
+    from .terrain import Course, load_course
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'lwhr_qp' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -270,7 +270,7 @@ def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
             raise ConfigError(source, pre + "force", force, "must be a list of 3 finite numbers (N)")
         dur = _check_positive(source, pre + "duration", rq["duration"])
         pushes.append(Push(t=t, force=tuple(float(f) for f in force), duration=dur))
-    name = c.get("name", Path(source).stem if source != "<memory>" else "course")
+    name = c.get("name", Path(source).stem if not source.startswith("<") else "course")
     if not isinstance(name, str):
         raise ConfigError(source, "course.name", name, "must be a string")
     desc = c.get("description", "")
@@ -279,8 +279,16 @@ def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
     return Course(friction, length, tuple(panels), tuple(pushes), name, desc, source)
 
 
-def load_course(name_or_path: str | Path) -> Course:
-    """Load a shipped course by name (``paper``, ``flat``, ``slope``) or a TOML file by path."""
+def load_course(name_or_path: str | Path | dict | Course) -> Course:
+    """A course: a shipped one by name (``paper``, ``flat``, ``slope``), a TOML file by path, or a dict.
+
+    A dict holds what a course file holds, ``{"course": {"friction": ..., "length": ..., "panel": [...]}}``,
+    and is validated like a file (the errors name ``<dict>`` as the source).  A ``Course`` is returned as is.
+    """
+    if isinstance(name_or_path, Course):
+        return name_or_path
+    if isinstance(name_or_path, dict):
+        return course_from_dict(name_or_path, "<dict>")
     s = str(name_or_path)
     path = COURSE_DIR / f"{s}.toml" if s in SHIPPED_COURSES else Path(s)
     if not path.is_file():

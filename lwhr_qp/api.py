@@ -1,0 +1,222 @@
+"""The public Python API: run the closed loop, load a course, make a distributor or a controller.
+
+Everything here is importable from ``lwhr_qp`` itself::
+
+    import lwhr_qp
+
+    result = lwhr_qp.run(course="paper", strategy="qp", solver="proxqp-native", duration=2.0)
+    result.metrics["max_friction_ratio"]      # the keys of metrics.json (docs/OUTPUTS.md)
+    result.log["grf_cmd_1z_n"]                # numpy arrays, one per log.csv column
+    result.to_dataframe()                     # the same log as a pandas DataFrame (extra: dataframe)
+
+Units are SI throughout: metres, seconds, newtons, radians (degrees only where a name says
+``_deg``).  The CLI (``lwhr-qp run``) is a thin layer over :func:`run`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .controller import GAIN_SETS, Controller, gains_by_name
+from .distribution import ForceDistributor, check_strategy, make_distributor
+from .errors import InvalidInputError, LwhrError
+from .model import LwhrModel
+from .params import Gains
+from .sim import RunConfig, simulate
+from .sim import RunResult as _SimResult
+from .terrain import Course, load_course
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pandas
+
+__all__ = ["RunResult", "run", "load_course", "make_distributor", "make_controller", "resolve_gains"]
+
+
+class MissingDependencyError(LwhrError, ImportError):
+    """An optional dependency (an extra) is needed for what was asked."""
+
+
+@dataclasses.dataclass
+class RunResult(_SimResult):
+    """One closed-loop run.
+
+    Attributes:
+        metrics: the keys of ``metrics.json`` (docs/OUTPUTS.md), e.g. ``completed``, ``fell``,
+            ``max_friction_ratio``, ``rms_orientation_error_deg`` and ``version``.
+        log: one numpy array per ``log.csv`` column (``t_s``, ``com_x_m``, ``grf_cmd_1z_n``, ...),
+            one entry per control step.
+        events: what ended the run (completion, a fall and its reason).
+        course: the course the run used, after any friction override.
+        out: the folder the outputs were written to, or ``None`` when ``run(out=None)``.
+    """
+
+    course: Course | None = None
+    out: Path | None = None
+
+    def to_dataframe(self) -> pandas.DataFrame:
+        """The log as a ``pandas.DataFrame``, one row per control step, columns as in ``log.csv``.
+
+        Raises:
+            MissingDependencyError: pandas is not installed (``pip install 'lwhr_qp[dataframe]'``).
+        """
+        try:
+            import pandas
+        except ImportError:
+            raise MissingDependencyError(
+                "RunResult.to_dataframe needs pandas: pip install 'lwhr_qp[dataframe]' (or use .log, a dict of arrays)"
+            ) from None
+        return pandas.DataFrame({k: np.asarray(v) for k, v in self.log.items()})
+
+
+def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
+    """A gain set: a name (``tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, or a dict.
+
+    A dict overrides fields of the ``tuned`` set, e.g. ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``
+    (fields of :class:`lwhr_qp.params.Gains`: ``kp_z`` N/m, ``kd_z`` N s/m, ``kp_o`` N m/rad,
+    ``kd_o`` N m s/rad, ``kp_i`` N/m, ``kd_i`` N s/m, ``kd_x`` N s/m, ``accel_feedback`` N s^2/m,
+    ``accel_filter_hz`` Hz).
+    """
+    if isinstance(gains, dict):
+        base = GAIN_SETS["tuned"]
+        fields = {f.name for f in dataclasses.fields(Gains)}
+        norm = {}
+        for k, v in gains.items():
+            if k not in fields:
+                raise InvalidInputError(f"unknown gain {k!r}; gains are: {', '.join(sorted(fields))}")
+            shape = np.shape(getattr(base, k))
+            try:
+                arr = np.asarray(v, dtype=float)
+            except (TypeError, ValueError):
+                arr = None
+            if arr is None or arr.shape != shape or not np.all(np.isfinite(arr)):
+                raise InvalidInputError(f"gain {k!r} = {v!r}: must be {max(1, int(np.prod(shape)))} finite number(s)")
+            norm[k] = tuple(arr.tolist()) if arr.ndim else float(arr)
+        return dataclasses.replace(base, **norm)
+    return gains_by_name(gains)
+
+
+def run(
+    course: str | Path | dict | Course = "paper",
+    strategy: str = "closed-form",
+    solver: str | None = None,
+    formulation: str | Path | None = None,
+    gains: str | Gains | dict[str, Any] = "tuned",
+    friction: float | None = None,
+    speed: float = 5.0,
+    duration: float = 10.0,
+    control_rate: float = 1000.0,
+    out: str | Path | None = None,
+    progress: bool = False,
+) -> RunResult:
+    """Run the balance controller on a course in MuJoCo, as ``lwhr-qp run`` does.
+
+    Args:
+        course: a shipped course name (``paper``, ``flat``, ``slope``), a course TOML path, a dict
+            with the file's content, or a :class:`Course` (see :func:`load_course`).
+        strategy: force distribution, ``closed-form`` (eqs. 19-21), ``qp`` or ``auto``.
+        solver: QP solver for ``qp``/``auto`` (a qpsolvers name, or ``proxqp-native``,
+            ``osqp-native``, ``daqp-native``); ``None`` takes the formulation's default.
+        formulation: ``wrench_tracking`` (default), ``torque_limited``, ``free_fx``, or a TOML path.
+        gains: a gain-set name, a :class:`lwhr_qp.params.Gains`, or a dict of overrides of
+            ``tuned`` (see :func:`resolve_gains`).  A custom set is recorded in
+            ``metrics["gains"]`` as a dict of its values.
+        friction: ground friction coefficient (dimensionless), replacing the course's; ``None`` keeps it.
+        speed: desired forward speed ``v_d`` (m/s); the paper's is 5.
+        duration: time limit of the run (s of simulated time).
+        control_rate: control rate (Hz); the MuJoCo step is 1 ms.
+        out: when given, write ``log.csv``, ``metrics.json`` and the Fig. 7 / Fig. 8 PNGs there.
+        progress: show a progress bar.
+
+    Returns:
+        A :class:`RunResult` with ``metrics`` (dict), ``log`` (dict of numpy arrays) and
+        ``to_dataframe()``.
+
+    Raises:
+        lwhr_qp.errors.LwhrError: a bad course, strategy, solver, formulation or gain
+            (the message names it).
+    """
+    c = load_course(course)
+    check_strategy(strategy)
+    g = resolve_gains(gains)
+    custom = not isinstance(gains, str)
+    cfg = RunConfig(
+        course=c,
+        strategy=strategy,
+        solver=solver,
+        formulation=None if formulation is None else str(formulation),
+        gains=g if custom else gains,
+        speed_mps=float(speed),
+        duration_s=float(duration),
+        control_dt_s=1.0 / float(control_rate),
+        friction=friction,
+        quiet=True,
+        progress=progress,
+    )
+    r = simulate(cfg)
+    metrics = dict(r.metrics)
+    if custom:
+        metrics["gains"] = dataclasses.asdict(g)
+    fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
+    fields["metrics"] = metrics
+    result = RunResult(**fields, course=cfg.course)
+    if out is not None:
+        from .outputs import write_run
+
+        result.out = Path(out)
+        write_run(result.out, result, cfg.course)
+    return result
+
+
+def make_controller(
+    strategy: str = "closed-form",
+    solver: str | None = None,
+    formulation: str | Path | None = None,
+    gains: str | Gains | dict[str, Any] = "tuned",
+    speed: float = 5.0,
+    friction: float = 1.0,
+    control_rate: float = 1000.0,
+    com_height: float | None = None,
+    model: LwhrModel | None = None,
+) -> Controller:
+    """The Sec. III controller, assembled as the simulator assembles it, for your own loop.
+
+    ``controller.step(state, ground_height_m)`` takes a :class:`lwhr_qp.model.RobotState`
+    (``model.state(q, v)``, Pinocchio coordinates) and returns ``(tau, diagnostics)``: torques
+    (N m) in actuator order (``lwhr_qp.params.JOINT_NAMES``) and a ``StepDiagnostics``.
+
+    Args:
+        strategy, solver, formulation: the force distribution, as in :func:`run`.
+        gains: as in :func:`run`.
+        speed: desired forward speed ``v_d`` (m/s).
+        friction: friction coefficient given to the distributor (dimensionless).
+        control_rate: rate at which ``step`` will be called (Hz); sets the acceleration filter.
+        com_height: desired CoM height above the ground (m); ``None`` takes the home posture's,
+            which is what the simulator uses.
+        model: a :class:`LwhrModel` to share; ``None`` builds one.
+    """
+    check_strategy(strategy)
+    robot = model if model is not None else LwhrModel()
+    distributor: ForceDistributor = make_distributor(
+        strategy, solver=solver, formulation=None if formulation is None else str(formulation)
+    )
+    if not (float(control_rate) > 0 and np.isfinite(control_rate)):
+        raise InvalidInputError(f"control_rate {control_rate}: must be > 0 Hz")
+    if not (float(friction) > 0 and np.isfinite(friction)):
+        raise InvalidInputError(f"friction {friction}: must be > 0")
+    ctrl = Controller(
+        robot,
+        distributor=distributor,
+        gains=resolve_gains(gains),
+        v_desired_mps=float(speed),
+        mu=float(friction),
+        dt=1.0 / float(control_rate),
+    )
+    if com_height is None:
+        q, v = robot.mj_to_pin(robot.neutral_home(), np.zeros(robot.nv))
+        com_height = float(robot.state(q, v).com_in_world[2])
+    ctrl.com_height_desired_m = float(com_height)
+    return ctrl
