@@ -69,7 +69,8 @@ def test_load_course_dict_equals_file(tmp_path):
     assert dataclasses.replace(from_dict, name="x", source="s") == dataclasses.replace(from_file, name="x", source="s")
     assert from_file.name == "mine" and from_dict.name == "course" and from_dict.source == "<dict>"
     # the geometry came through: 12 deg over 0.4 m of slope, on the right track only
-    assert from_dict.height(1.0 + 0.4 * np.cos(np.radians(12)), -P.W_B / 2) == pytest.approx(0.4 * np.sin(np.radians(12)))
+    s = np.radians(12.0)
+    assert from_dict.height(1.0 + 0.4 * np.cos(s), -P.W_B / 2) == pytest.approx(0.4 * np.sin(s))
     assert from_dict.height(1.2, +P.W_B / 2) == 0.0
     assert lwhr_qp.load_course(from_dict) is from_dict
 
