@@ -27,7 +27,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check lwhr_qp tests scripts
+	$(BIN)/ruff check lwhr_qp tests scripts examples
 
 models: $(STAMP)
 	$(BIN)/python scripts/generate_models.py

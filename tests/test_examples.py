@@ -1,0 +1,90 @@
+"""The scripts in examples/ run (short durations) and write their figures and outputs."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+import lwhr_qp
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+pytestmark = pytest.mark.slow
+
+ARGS = {
+    "closed_form_vs_qp.py": ["--duration", "0.5"],
+    "friction_sweep.py": ["--duration", "0.2"],
+    "benchmark_solver.py": ["--steps", "30", "--solver", "proxqp"],
+}
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory):
+    """Run the three examples at once, each from its own folder; their --out folders by script."""
+    root = tmp_path_factory.mktemp("examples")
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    procs = {}
+    for script, args in ARGS.items():
+        out = root / script.removesuffix(".py")
+        cmd = [sys.executable, str(EXAMPLES / script), *args, "--out", str(out)]
+        procs[script] = (out, subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                               text=True))  # fmt: skip
+    results = {}
+    for script, (out, proc) in procs.items():
+        stdout, stderr = proc.communicate(timeout=300)
+        results[script] = (out, proc.returncode, stdout, stderr)
+    return results
+
+
+def _ok(outputs, script) -> Path:
+    out, code, stdout, stderr = outputs[script]
+    assert code == 0, f"{script} failed ({code}):\n{stdout[-2000:]}\n{stderr[-4000:]}"
+    return out
+
+
+def _png(path: Path) -> tuple[int, int]:
+    with Image.open(path) as im:
+        assert im.format == "PNG"
+        return im.size
+
+
+def test_every_example_is_tested():
+    assert sorted(p.name for p in EXAMPLES.glob("*.py")) == sorted(ARGS)
+
+
+def test_closed_form_vs_qp(outputs):
+    out = _ok(outputs, "closed_form_vs_qp.py")
+    for fig in ("fig_orientation.png", "fig_grfs.png"):
+        w, h = _png(out / fig)
+        assert w > 400 and h > 300, fig
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert sorted(metrics) == ["QP (proxqp-native)", "closed form"]
+    for m in metrics.values():
+        assert m["version"] == lwhr_qp.__version__ and not m["fell"]
+
+
+def test_friction_sweep(outputs):
+    out = _ok(outputs, "friction_sweep.py")
+    _png(out / "sweep.png")
+    rows = json.loads((out / "sweep.json").read_text())
+    assert [(r["strategy"], r["friction"]) for r in rows] == [
+        (s, mu) for s in ("closed-form", "auto") for mu in (0.3, 0.4, 0.6, 1.0)
+    ]
+    assert all(not r["fell"] and r["max_friction_ratio"] >= 0 for r in rows)
+
+
+def test_benchmark_solver(outputs):
+    out = _ok(outputs, "benchmark_solver.py")
+    _png(out / "benchmark.png")
+    report = json.loads((out / "benchmark.json").read_text())
+    assert report["solver"] == "proxqp" and report["problems"] == 30
+    assert len(list((out / "problems").glob("problem_*.npz"))) == 30
+    assert report["success_rate"] == 1.0
+    assert report["max_violation"] <= 1e-6
+    # early in the paper course no cone binds: there the QP must reproduce the closed form
+    assert report["inactive_problems"] >= 10
+    assert report["max_dev_from_closed_form_n"] < 1e-4
