@@ -1,4 +1,9 @@
-"""The scripts in examples/ run (short durations) and write their figures and outputs."""
+"""The scripts in examples/ run and write their figures and outputs.
+
+The commands are the README's own lines (``.venv/bin/python examples/...``), shortened the
+way tests/test_readme.py shortens the CLI's (``readme_commands.shorten``), with ``--out``
+moved into a temporary folder; they run at once, each from that folder.
+"""
 
 import json
 import os
@@ -11,26 +16,30 @@ from PIL import Image
 
 import lwhr_qp
 
+from .readme_commands import sh_commands, shorten
+
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+REPO = EXAMPLES.parent
 
 pytestmark = pytest.mark.slow
 
-ARGS = {
-    "closed_form_vs_qp.py": ["--duration", "0.5"],
-    "friction_sweep.py": ["--duration", "0.2"],
-    "benchmark_solver.py": ["--steps", "30", "--solver", "proxqp"],
-}
+
+def _readme_example_lines() -> dict[str, list[str]]:
+    """script name -> the README's arguments for it."""
+    lines = [a for a in sh_commands() if a[0] == ".venv/bin/python" and a[1].startswith("examples/")]
+    return {Path(a[1]).name: a[2:] for a in lines}
 
 
 @pytest.fixture(scope="module")
 def outputs(tmp_path_factory):
-    """Run the three examples at once, each from its own folder; their --out folders by script."""
+    """Run the README's example lines at once; their --out folders by script."""
     root = tmp_path_factory.mktemp("examples")
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     procs = {}
-    for script, args in ARGS.items():
-        out = root / script.removesuffix(".py")
-        cmd = [sys.executable, str(EXAMPLES / script), *args, "--out", str(out)]
+    for script, args in _readme_example_lines().items():
+        argv = shorten(args, out_dir=root)
+        out = Path(argv[argv.index("--out") + 1])
+        cmd = [sys.executable, str(REPO / "examples" / script), *argv]
         procs[script] = (out, subprocess.Popen(cmd, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                                text=True))  # fmt: skip
     results = {}
@@ -52,8 +61,8 @@ def _png(path: Path) -> tuple[int, int]:
         return im.size
 
 
-def test_every_example_is_tested():
-    assert sorted(p.name for p in EXAMPLES.glob("*.py")) == sorted(ARGS)
+def test_every_example_is_in_the_readme():
+    assert sorted(p.name for p in EXAMPLES.glob("*.py")) == sorted(_readme_example_lines())
 
 
 def test_closed_form_vs_qp(outputs):
@@ -81,10 +90,12 @@ def test_benchmark_solver(outputs):
     out = _ok(outputs, "benchmark_solver.py")
     _png(out / "benchmark.png")
     report = json.loads((out / "benchmark.json").read_text())
-    assert report["solver"] == "proxqp" and report["problems"] == 30
-    assert len(list((out / "problems").glob("problem_*.npz"))) == 30
+    args = _readme_example_lines()["benchmark_solver.py"]
+    steps = int(shorten(args)[args.index("--steps") + 1])
+    assert report["solver"] == args[args.index("--solver") + 1] and report["problems"] == steps
+    assert len(list((out / "problems").glob("problem_*.npz"))) == steps
     assert report["success_rate"] == 1.0
     assert report["max_violation"] <= 1e-6
     # early in the paper course no cone binds: there the QP must reproduce the closed form
-    assert report["inactive_problems"] >= 10
+    assert report["inactive_problems"] >= steps // 3
     assert report["max_dev_from_closed_form_n"] < 1e-4

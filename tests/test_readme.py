@@ -1,0 +1,122 @@
+"""Every command in README.md's code blocks works as written (with short durations).
+
+* ``.venv/bin/lwhr-qp ...`` lines run through ``lwhr_qp.cli.main`` (the console script's
+  entry point) from a temporary folder, so relative ``--out`` paths land there, with
+  ``--duration``, ``--samples`` and ``--steps`` shortened (``readme_commands.SHORT``) and
+  ``--duration 0.2`` added to runs that rely on the 10 s default.  Each run's outputs are
+  read back and checked against the flags the README gives.
+* ``tcp://scheduler:8786`` stands for a Dask scheduler: the test starts a local one.
+* Skipped here, run elsewhere: ``make run`` and ``make test`` (the main job and this suite;
+  ``make run`` is the README's first ``lwhr-qp run`` line at full length), ``pip install .``
+  (tests/test_packaging.py installs the wheel into a fresh environment and runs the CLI) and
+  ``.venv/bin/python examples/...`` (tests/test_examples.py runs exactly these lines).
+* Python blocks run as they are, with ``duration=`` shortened.
+"""
+
+import importlib.metadata
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+import lwhr_qp
+from lwhr_qp.cli import main
+
+from .readme_commands import SHORT, code_blocks, sh_commands, shorten
+
+pytestmark = pytest.mark.slow
+
+CLI = ".venv/bin/lwhr-qp"  # what `make` installs (Makefile: VENV := .venv)
+ELSEWHERE = {"make": "the main job and this suite", "pip": "tests/test_packaging.py",
+             ".venv/bin/python": "tests/test_examples.py"}  # fmt: skip
+DASK_PLACEHOLDER = "tcp://scheduler:8786"
+
+
+def _cli_lines() -> list[list[str]]:
+    return [a for a in sh_commands() if a[0] in (CLI, "lwhr-qp")]
+
+
+def test_every_readme_command_is_covered():
+    cmds = sh_commands()
+    assert len(cmds) >= 12
+    for args in cmds:
+        assert args[0] in (CLI, "lwhr-qp") or args[0] in ELSEWHERE, f"README command nobody runs: {args}"
+    assert {tuple(a) for a in cmds if a[0] == "make"} == {("make", "run"), ("make", "test")}
+    # the console script the README calls is this package's entry point
+    (ep,) = [e for e in importlib.metadata.entry_points(group="console_scripts") if e.name == "lwhr-qp"]
+    assert ep.value == "lwhr_qp.cli:main"
+
+
+@pytest.fixture(scope="module")
+def dask_address():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cl:
+        yield cl.scheduler_address
+
+
+def _flag(args, name, default=None):
+    return args[args.index(name) + 1] if name in args else default
+
+
+@pytest.mark.parametrize("args", _cli_lines(), ids=lambda a: " ".join(a[1:]))
+def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
+    monkeypatch.chdir(tmp_path)
+    argv = shorten(args[1:])
+    if argv[0] in ("run", "stress", "compare") and "--duration" not in argv:
+        argv += ["--duration", SHORT["--duration"]]
+    if DASK_PLACEHOLDER in argv:
+        argv[argv.index(DASK_PLACEHOLDER)] = request.getfixturevalue("dask_address")
+    code = main(argv)
+    captured = capsys.readouterr()
+    if code == 2 and "--video" in argv and "OpenGL" in captured.err:
+        pytest.skip(f"no OpenGL on this machine: {captured.err.strip()}")
+    assert code == 0, captured.err
+    if argv[0] == "--version":
+        assert captured.out.strip() == f"lwhr-qp {lwhr_qp.__version__}"
+        return
+    out = Path(_flag(argv, "--out")) if "--out" in argv else None
+    if out is None:  # the default: runs/<timestamp> or runs/<study>-<timestamp>
+        (out,) = Path("runs").iterdir()
+    if argv[0] == "run":
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["strategy"] == _flag(argv, "--strategy", "closed-form")
+        assert m["course"] == _flag(argv, "--course", "paper")
+        assert m["gains"] == _flag(argv, "--gains", "tuned")
+        assert m["speed_desired_mps"] == float(_flag(argv, "--speed", 5.0))
+        if "--friction" in argv:
+            assert m["friction"] == float(_flag(argv, "--friction"))
+        if "--solver" in argv:
+            assert m["solver"] == _flag(argv, "--solver")
+        assert m["sim_time_s"] == pytest.approx(float(SHORT["--duration"]), abs=2e-3)
+        assert m["version"] == lwhr_qp.__version__
+        for f in ("log.csv", "fig_orientation.png", "fig_contacts.png") + (("video.mp4",) if "--video" in argv else ()):
+            assert (out / f).stat().st_size > 0, f
+    elif argv[0] == "rank":
+        report = json.loads((out / "rank.json").read_text())
+        assert report["samples"] == int(SHORT["--samples"]) and report["min_rank"] == 5
+    elif argv[0] == "stress":
+        runs = json.loads((out / "stress.json").read_text())["runs"]
+        frictions = [float(x) for x in _flag(argv, "--friction").split(",")]
+        strategies = _flag(argv, "--strategies", "closed-form,qp,auto").split(",")
+        assert sorted((r["strategy"], r["friction"]) for r in runs) == sorted(
+            (s, mu) for s in strategies for mu in frictions
+        )
+        assert not any(r["error"] for r in runs)
+    elif argv[0] == "timing":
+        assert len(list((out / "problems").glob("problem_*.npz"))) == int(SHORT["--steps"])
+        assert json.loads((out / "timing.json").read_text())
+    elif argv[0] == "compare":
+        assert any(p.suffix == ".png" for p in out.iterdir()) and any(p.suffix == ".md" for p in out.iterdir())
+    else:
+        pytest.fail(f"no check for README command {argv[0]!r}")
+
+
+@pytest.mark.parametrize("code", code_blocks("python"), ids=lambda c: c.splitlines()[0][:40])
+def test_readme_python_block(code, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    short = re.sub(r"duration=[0-9.]+", f"duration={SHORT['--duration']}", code)
+    ns: dict = {}
+    exec(compile(short, "README.md", "exec"), ns)  # noqa: S102 - the README's own code
+    if "result" in ns:
+        assert ns["result"].metrics["sim_time_s"] == pytest.approx(float(SHORT["--duration"]), abs=2e-3)
