@@ -11,7 +11,7 @@ EXTRAS := solvers,dask,video,test,dev
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
-$(STAMP): pyproject.toml | $(BIN)/python
+$(STAMP): pyproject.toml setup.py | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[$(EXTRAS)]"
 	touch $(STAMP)
@@ -27,7 +27,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check lwhr_qp tests scripts examples
+	$(BIN)/ruff check lwhr_qp tests scripts examples setup.py
 
 models: $(STAMP)
 	$(BIN)/python scripts/generate_models.py

@@ -71,7 +71,7 @@ def test_wheel_contents(dists):
         assert data[name] == content, f"{name} in the wheel differs from the repository's"
     repo_modules = {p.relative_to(REPO).as_posix(): p.read_bytes() for p in (REPO / "lwhr_qp").rglob("*.py")}
     missing = sorted(set(repo_modules) - set(modules))
-    assert not missing, f"modules missing from the wheel (add the subpackage to pyproject.toml): {missing}"
+    assert not missing, f"modules missing from the wheel (see setup.py): {missing}"
     assert all(modules[n] == b for n, b in repo_modules.items())
     assert "lwhr_qp/py.typed" in names
 
