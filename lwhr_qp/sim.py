@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from . import __version__
 from . import params as P
 from .claim_metrics import claim_metrics
 from .controller import Controller, euler_zyx, gains_by_name
@@ -345,6 +346,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "nonpositive_normal_command_steps": int(sum(nonpositive)),
         "panel_recovery_s": recovery,
         **claim_metrics(log, course),  # settle_time_s, fGx_tracking_rmse_n, contact_x_error_rms_m
+        "version": __version__,
     }
 
 
