@@ -66,7 +66,7 @@ def _geometry(p1, p2) -> tuple[list[float], list[float], float, float, float, fl
     b = _floats(p2, 3, "p2")
     _finite(a + b, "contact points p1, p2")
     dx, dy, dz = (b[0] - a[0]) * 0.5, (b[1] - a[1]) * 0.5, (b[2] - a[2]) * 0.5
-    nd = math.sqrt(dx * dx + dy * dy + dz * dz)
+    nd = math.hypot(dx, dy, dz)  # no overflow for |p| up to ~1e308
     if 2.0 * nd < MIN_CONTACT_SEPARATION_M:
         raise DegenerateGeometryError(
             f"contacts are {2.0 * nd:.3g} m apart (< {MIN_CONTACT_SEPARATION_M} m): the axle line is undefined"
@@ -129,9 +129,21 @@ def contact_map_in_o_frame(p1, p2) -> np.ndarray:
     return R6.T @ O_C @ R6
 
 
+def _direction(v, name: str) -> np.ndarray:
+    """A validated, finite, non-zero 3-vector, normalised."""
+    a = _floats(v, 3, name)
+    _finite(a, name)
+    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    if not math.isfinite(n):
+        raise InvalidInputError(f"{name} overflows")
+    if n < _EPS:
+        raise DegenerateGeometryError(f"{name} = {a} is (near) zero: it has no direction")
+    return np.array(a) / n
+
+
 def rotation_theta_o(f_hat: np.ndarray, mu_hat: np.ndarray) -> np.ndarray:
     """``R_theta_o`` of eq. (20): the 90 deg rotation about ``f_hat x mu_hat`` taking ``f_hat`` to ``mu_hat``."""
-    axis = np.cross(f_hat, mu_hat)
+    axis = np.cross(_direction(f_hat, "f_hat"), _direction(mu_hat, "mu_hat"))
     n = np.linalg.norm(axis)
     if n < _EPS:
         raise DegenerateGeometryError("f_hat and mu_hat are parallel: R_theta_o undefined")
@@ -147,12 +159,15 @@ def reformed_map(p1, p2, mu_hat, theta_o: float = math.pi / 2) -> np.ndarray:
     invertible iff ``|delta_p| sin(theta_o) != 0``.
     """
     _, _, dx, dy, dz, nd = _geometry(p1, p2)
+    theta_o = _theta(theta_o)
     s = math.sin(theta_o)
-    if not math.isfinite(theta_o) or abs(s) < _EPS:
+    if abs(s) < _EPS:
         raise DegenerateGeometryError(f"sin(theta_o) = {s:.3g}: the reformed map (20) is singular")
     p_hat = np.array([dx, dy, dz]) / nd
-    mu_hat = np.asarray(mu_hat, dtype=float)
+    mu_hat = _direction(mu_hat, "mu_hat")
     mu_hat = mu_hat - np.dot(mu_hat, p_hat) * p_hat
+    if np.linalg.norm(mu_hat) < 1e-6:
+        raise DegenerateGeometryError("mu_hat is along the axle p2 - p1: its direction normal to the axle is undefined")
     mu_hat /= np.linalg.norm(mu_hat)
     f_hat = math.cos(theta_o) * p_hat + s * np.cross(mu_hat, p_hat)
     Lp = np.eye(6)
@@ -176,7 +191,10 @@ def uncontrollable_moment(wrench, p1, p2) -> float:
     mox = mx - (gy * fz - gz * fy)
     moy = my - (gz * fx - gx * fz)
     moz = mz - (gx * fy - gy * fx)
-    return (mox * dx + moy * dy + moz * dz) / nd
+    out = (mox * dx + moy * dy + moz * dz) / nd
+    if not math.isfinite(out):
+        raise InvalidInputError(f"uncontrollable_moment overflows: wrench or p1, p2 too large (wrench = {w})")
+    return out
 
 
 def reset_wrench(wrench, p1, p2) -> np.ndarray:
@@ -209,6 +227,8 @@ def reset_wrench(wrench, p1, p2) -> np.ndarray:
     mu_o_y = oy0 * mx + oy1 * my + oy2 * mz  # mu^O_G,y
     f_o_z = oz2 * fz  # f^O_G,z of the set wrench [0, 0, f_G,z]
     f_o_x = (mu_o_y + p_o_x * f_o_z) / p_o_z  # eq. (18), corrected
+    if not math.isfinite(f_o_x):
+        raise InvalidInputError(f"reset_wrench overflows: wrench or p1, p2 too large (wrench = {w})")
     return np.array([f_o_x * ox0, f_o_x * ox1, fz, mx, my, mz])
 
 
@@ -230,13 +250,7 @@ def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarr
     w = _floats(wrench, 6, "wrench")
     a, b, dx, dy, dz, nd = _geometry(p1, p2)
     _finite(w, "wrench")
-    if type(theta_o) is not float:
-        try:
-            theta_o = float(theta_o)
-        except (TypeError, ValueError):
-            raise InvalidInputError(f"theta_o must be a number, got {theta_o!r}") from None
-    if not math.isfinite(theta_o):
-        raise InvalidInputError(f"theta_o must be finite, got {theta_o}")
+    theta_o = _theta(theta_o)
     s = math.sin(theta_o)
     if abs(s) < _EPS:
         raise DegenerateGeometryError(f"sin(theta_o) = {s:.3g}: the reformed map (20) is singular")
@@ -258,6 +272,18 @@ def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarr
         c = math.cos(theta_o) * mnorm / (nd * s)
         qx, qy, qz = qx + c * px, qy + c * py, qz + c * pz
     # eq. (21): f1 = (f_O - delta_f)/2, f2 = (f_O + delta_f)/2
-    return np.array(
-        [(fx - qx) * 0.5, (fy - qy) * 0.5, (fz - qz) * 0.5, (fx + qx) * 0.5, (fy + qy) * 0.5, (fz + qz) * 0.5]
-    )
+    out = [(fx - qx) * 0.5, (fy - qy) * 0.5, (fz - qz) * 0.5, (fx + qx) * 0.5, (fy + qy) * 0.5, (fz + qz) * 0.5]
+    if not math.isfinite(out[0] + out[1] + out[2] + out[3] + out[4] + out[5]):
+        raise InvalidInputError(f"closed_form_forces overflows: wrench or p1, p2 too large (wrench = {w})")
+    return np.array(out)
+
+
+def _theta(theta_o) -> float:
+    if type(theta_o) is not float:
+        try:
+            theta_o = float(theta_o)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"theta_o must be a number, got {theta_o!r}") from None
+    if not math.isfinite(theta_o):
+        raise InvalidInputError(f"theta_o must be finite, got {theta_o}")
+    return theta_o

@@ -108,7 +108,7 @@ class ForceDistributor:
     # -------------------------------------------------------------- solving
     def solve(self, wrench, p1, p2, n1, n2, mu: float | None = None) -> np.ndarray:
         """GRFs ``[f1; f2]`` (world frame, N) for the desired wrench ``[f_G; mu_G]``."""
-        mu = self.formulation.mu if mu is None else float(mu)
+        mu = self.formulation.mu if mu is None else _check_mu(mu)
         if self.record is not None:
             self.record.append(tuple(np.array(a, dtype=float) for a in (wrench, p1, p2, n1, n2)) + (mu,))
         if self.strategy == "closed-form":
@@ -135,6 +135,7 @@ class ForceDistributor:
         lam = self._tracked(wrench, p1, p2)
         f = closed_form_forces(lam, p1, p2, self.theta_o)
         dt = (time.perf_counter() - t0) * 1e6
+        frames = _frames(p1, p2, n1, n2)  # validates the normals n1, n2 as the QP path does
         F = self.formulation
         return DistributionResult(
             forces=f,
@@ -144,7 +145,7 @@ class ForceDistributor:
             found=True,
             solve_time_us=dt,
             _wrench_residual=lambda: wrench_residual(f, lam, p1, p2),
-            _cone_margins=lambda: cone_margins(f, _frames(p1, p2, n1, n2), mu, F.facets, F.f_min, F.f_max),
+            _cone_margins=lambda: cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
         )
 
     def _qp(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
@@ -200,6 +201,16 @@ class ForceDistributor:
         )
         res.error = error
         return res
+
+
+def _check_mu(mu) -> float:
+    try:
+        mu = float(mu)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"mu must be a number, got {mu!r}") from None
+    if not (math.isfinite(mu) and mu > 0):
+        raise InvalidInputError(f"mu must be > 0, got {mu}")
+    return mu
 
 
 def wrench_residual(forces, wrench, p1, p2) -> np.ndarray:
