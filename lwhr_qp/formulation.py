@@ -15,9 +15,16 @@ Schema (every key optional except ``formulation.name``)::
 
     [friction]
     mu = 1.0                      # default friction coefficient (solve(mu=...) overrides)
-    facets = 4                    # friction pyramid facets, >= 3
-    f_min = 0.0                   # N, bounds on each wheel's normal force
-    f_max = 500.0
+    facets = 4                    # friction pyramid facets, 3 ... 64
+    f_min = 0.0                   # N, bounds on each wheel's normal force (0 <= f_min, 2 f_min <= weight)
+    f_max = 500.0                 # N (2 f_max >= the robot's weight)
+
+A formulation that cannot produce a supporting force is refused at load, naming the key:
+``cost.wrench_weights[2]`` (the weight on f_G,z) must be > 0, and ``cost.eps`` at most
+``MAX_EPS_RATIO`` times its square.  Unconstrained, the cost's vertical part
+``w_z^2 (f_1z + f_2z - f_G,z)^2 + eps (f_1z^2 + f_2z^2)`` is least at
+``f_1z + f_2z = f_G,z / (1 + eps / (2 w_z^2))`` (and at ``1 / (1 + 1.5 eps / w_z^2)`` with the
+wrench among the variables), so ``eps <= 0.005 w_z^2`` keeps at least 99.2 % of the support.
 
     [torque]
     limits = false                # add |tau| <= model limits, tau = J^_GC^T f_C
@@ -33,6 +40,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import params as P
 from .errors import ConfigError
 
 if sys.version_info >= (3, 11):
@@ -42,6 +50,9 @@ else:  # pragma: no cover
 
 FORMULATION_DIR = Path(__file__).resolve().parent.parent / "formulations"
 SHIPPED_FORMULATIONS = ("wrench_tracking", "torque_limited", "free_fx")
+MAX_FACETS = 64  # friction pyramid facets (each is one inequality per wheel)
+MAX_EPS_RATIO = 0.005  # cost.eps <= MAX_EPS_RATIO * wrench_weights[2]**2 (see the module docstring)
+ROBOT_WEIGHT_N = (P.M_B + 2 * (2 * P.M_L + P.M_W + P.M_HIP)) * 9.81
 
 _SCHEMA = {
     "formulation": {"name", "description", "variables", "solver"},
@@ -75,13 +86,27 @@ class Formulation:
 
 
 def _num(src, key, v, *, positive=False, nonneg=False) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-        raise ConfigError(src, key, v, "must be a finite number")
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(_as_float(v)):
+        raise ConfigError(src, key, v if isinstance(v, float) else _short(v), "must be a finite number")
     if positive and v <= 0:
         raise ConfigError(src, key, v, "must be > 0")
     if nonneg and v < 0:
         raise ConfigError(src, key, v, "must be >= 0 (a negative weight)")
     return float(v)
+
+
+def _as_float(v) -> float:
+    try:
+        return float(v)
+    except OverflowError:  # an integer too large for a float
+        return math.inf
+
+
+def _short(v):
+    """An integer with thousands of digits, shortened for the message."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 10**30:
+        return f"<integer with {len(str(abs(v)))} digits>"
+    return v
 
 
 def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers=None) -> Formulation:
@@ -127,8 +152,8 @@ def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers
         kw["mu"] = _num(source, "friction.mu", fr["mu"], positive=True)
     if "facets" in fr:
         n = fr["facets"]
-        if not isinstance(n, int) or isinstance(n, bool) or n < 3:
-            raise ConfigError(source, "friction.facets", n, "must be an integer >= 3")
+        if not isinstance(n, int) or isinstance(n, bool) or not 3 <= n <= MAX_FACETS:
+            raise ConfigError(source, "friction.facets", _short(n), f"must be an integer in [3, {MAX_FACETS}]")
         kw["facets"] = n
     for key in ("f_min", "f_max"):
         if key in fr:
@@ -136,6 +161,22 @@ def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers
     fmin, fmax = kw.get("f_min", Formulation.f_min), kw.get("f_max", Formulation.f_max)
     if fmin > fmax:
         raise ConfigError(source, "friction.f_min", fmin, f"f_min > f_max = {fmax}")
+    if fmin < 0:
+        raise ConfigError(source, "friction.f_min", fmin, "must be >= 0: a wheel cannot pull on the ground")
+    if 2 * fmin > ROBOT_WEIGHT_N:
+        raise ConfigError(source, "friction.f_min", fmin, f"two wheels would push at least {2 * fmin:g} N, more "
+                          f"than the robot's weight {ROBOT_WEIGHT_N:.0f} N: it cannot stand still")  # fmt: skip
+    if 2 * fmax < ROBOT_WEIGHT_N:
+        raise ConfigError(source, "friction.f_max", fmax, f"two wheels carry at most {2 * fmax:g} N, less than "
+                          f"the robot's weight {ROBOT_WEIGHT_N:.0f} N: no supporting force")  # fmt: skip
+    wz = kw.get("wrench_weights", Formulation.wrench_weights)[2]
+    if wz <= 0:
+        raise ConfigError(source, "cost.wrench_weights[2]", wz, "the weight on f_G,z must be > 0: with it 0 the "
+                          "cost does not ask for a supporting force")  # fmt: skip
+    eps = kw.get("eps", Formulation.eps)
+    if eps > MAX_EPS_RATIO * wz**2:
+        raise ConfigError(source, "cost.eps", eps, f"must be <= {MAX_EPS_RATIO} * wrench_weights[2]^2 = "
+                          f"{MAX_EPS_RATIO * wz**2:g}: a larger regulariser pulls the normal forces to 0")  # fmt: skip
     if "limits" in tq:
         if not isinstance(tq["limits"], bool):
             raise ConfigError(source, "torque.limits", tq["limits"], "must be true or false")
@@ -153,8 +194,20 @@ def load_formulation(name_or_path: str | Path | Formulation | None) -> Formulati
     path = FORMULATION_DIR / f"{s}.toml" if s in SHIPPED_FORMULATIONS else Path(s)
     if not path.is_file():
         raise ConfigError(str(path), "<file>", s, f"no such formulation (shipped: {', '.join(SHIPPED_FORMULATIONS)})")
+    return formulation_from_dict(read_toml(path), str(path))
+
+
+def read_toml(path: Path) -> dict:
+    """A TOML file as a dict; an unreadable or pathological file is a :class:`ConfigError` naming it."""
     try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(str(path), "<file>", None, f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
         raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
-    return formulation_from_dict(doc, str(path))
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(str(path), "<toml>", None, "nested too deeply to parse") from None

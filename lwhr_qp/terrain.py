@@ -24,7 +24,6 @@ optionally stays level for ``top_length``, then drops vertically back to the gro
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -32,11 +31,6 @@ import numpy as np
 
 from . import params as P
 from .errors import ConfigError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 COURSE_DIR = Path(__file__).resolve().parent.parent / "models" / "courses"
 SHIPPED_COURSES = ("paper", "flat", "slope")
@@ -171,7 +165,16 @@ class Course:
         return spec
 
     def build_model(self):
-        return self.build_spec().compile()
+        """The compiled MuJoCo model; a scene MuJoCo rejects is a :class:`ConfigError` naming the panel."""
+        import re
+
+        try:
+            return self.build_spec().compile()
+        except ValueError as exc:
+            msg = " ".join(str(exc).split())
+            hit = re.search(r"panel(\d+)", msg)
+            key = f"course.panel[{hit.group(1)}]" if hit else "course"
+            raise ConfigError(self.source, key, None, f"MuJoCo rejects the scene: {msg}") from None
 
 
 # ---------------------------------------------------------------- loading
@@ -181,12 +184,16 @@ _PUSH_KEYS = {"t", "force", "duration"}
 
 
 def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    from .formulation import _as_float
+
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(_as_float(value))
 
 
 def _number(source: str, key: str, value) -> float:
     if not _is_number(value):
-        raise ConfigError(source, key, value, "must be a finite number")
+        from .formulation import _short
+
+        raise ConfigError(source, key, _short(value), "must be a finite number")
     return float(value)
 
 
@@ -286,11 +293,9 @@ def load_course(name_or_path: str | Path) -> Course:
         raise ConfigError(
             str(path), "<file>", s, f"no such course file (shipped courses: {', '.join(SHIPPED_COURSES)})"
         )
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
-    return course_from_dict(doc, str(path))
+    from .formulation import read_toml
+
+    return course_from_dict(read_toml(path), str(path))
 
 
 def ray_height(model, data, x: float, y: float, z_top: float = 10.0) -> float:
