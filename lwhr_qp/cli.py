@@ -1,4 +1,10 @@
-"""`lwhr-qp`: thin argument parsing and error reporting over the library."""
+"""`lwhr-qp`: thin argument parsing and error reporting over the library.
+
+Exit codes: 0 a result was written (completed, fell or timed out); 2 bad input, an OS or
+library error (one line on stderr, nothing mixed into ``--out``), an interrupted run (its
+partial outputs written, ``completed: false``) or an unstable simulation (outputs written,
+reported as a fall).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +12,8 @@ import argparse
 import sys
 
 from .errors import LwhrError
+
+FALLBACK_WARNING_FRACTION = 0.10  # more QP fallbacks than this (of the control steps) -> a warning line
 
 
 class _Parser(argparse.ArgumentParser):
@@ -32,7 +40,7 @@ def _cmd_run(args) -> int:
     from pathlib import Path
 
     from .distribution import check_strategy, make_distributor
-    from .outputs import write_run
+    from .outputs import _temp_in, output_folder, write_run
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
@@ -54,54 +62,74 @@ def _cmd_run(args) -> int:
         progress=not args.quiet,
     )
     out = Path(args.out) if args.out else Path("runs") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    out.mkdir(parents=True, exist_ok=True)
     if args.video:
         try:
             import imageio  # noqa: F401
             import imageio_ffmpeg  # noqa: F401
         except ImportError:
             raise SystemExit(_fail("--video needs the 'video' extra: pip install 'lwhr_qp[video]'")) from None
-        cfg.video_path = str(out / "video.mp4")
-    result = simulate(cfg)
-    paths = write_run(out, result, cfg.course)
+    with output_folder(out):
+        video = _temp_in(out, "video.mp4") if args.video else None
+        try:
+            if video is not None:
+                cfg.video_path = str(video)
+            result = simulate(cfg)
+            paths = write_run(out, result, cfg.course, video=video)
+        finally:
+            if video is not None:
+                video.unlink(missing_ok=True)  # published (renamed) already, or a failed run's
+    m = result.metrics
     if not args.quiet:
-        _print_summary(result.metrics)
-        print(
-            f"\noutputs in {out}/: " + ", ".join(p.name for p in paths.values()) + (", video.mp4" if args.video else "")
-        )
+        _print_summary(m)
+        print(f"\noutputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    if m["fallback_fraction"] > FALLBACK_WARNING_FRACTION:
+        print(f"warning: {m['fallbacks']} QP fallbacks in {len(result.log['t_s'])} control steps "
+              f"({100 * m['fallback_fraction']:.0f}%): the formulation is infeasible or the solver fails; "
+              "see the status column of log.csv", file=sys.stderr)  # fmt: skip
+    last = m["events"][-1] if m["events"] else ""
+    if m["unstable"] or m["interrupted"]:
+        return _fail(f"{last} (outputs in {out}/, completed: false)")
     return 0
 
 
 def _out_dir(args, name: str):
+    """The command's output folder (created and locked for the command: a context manager)."""
     import datetime
     from pathlib import Path
 
-    out = Path(args.out) if args.out else Path("runs") / f"{name}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    from .outputs import output_folder
+
+    default = Path("runs") / f"{name}-{datetime.datetime.now():%Y%m%d-%H%M%S}"
+    return output_folder(Path(args.out) if args.out else default)
 
 
 def _cmd_rank(args) -> int:
-    from .outputs import machine_info, write_json_atomic
+    from .outputs import Staged, _write_json, machine_info
     from .studies.rank import RANK_KEYS, rank_figure, rank_study
 
     if args.samples < 1:
         raise SystemExit(_fail(f"--samples {args.samples}: must be >= 1"))
-    out = _out_dir(args, "rank")
-    report, arrays = rank_study(args.samples, seed=args.seed, progress=not args.quiet)
-    fig = rank_figure(arrays, out / "rank.png")
-    report["machine"] = machine_info()
-    write_json_atomic(out / "rank.json", report)
+    if args.seed < 0:
+        raise SystemExit(_fail(f"--seed {args.seed}: must be >= 0"))
+    with _out_dir(args, "rank") as out:
+        report, arrays = rank_study(args.samples, seed=args.seed, progress=not args.quiet)
+        report["machine"] = machine_info()
+        with Staged(out, marker="rank.json") as st:
+            rank_figure(arrays, st.path("rank.png"))
+            _write_json(st.path("rank.json"), report)
+            st.publish()
     if not args.quiet:
         for k in RANK_KEYS:
             print(f"{k:<26} {report[k]}")
-        print(f"outputs in {out}/: rank.json, {fig.name}")
+        print(f"outputs in {out}/: rank.json, rank.png")
     return 0
 
 
 def _cmd_stress(args) -> int:
     from .outputs import machine_info
+    from .sim import check_run_options
     from .studies.stress import (
+        JOURNAL_NAME,
         build_specs,
         parse_frictions,
         parse_pushes,
@@ -115,40 +143,49 @@ def _cmd_stress(args) -> int:
     frictions = parse_frictions(args.friction)
     strategies = parse_strategies(args.strategies)
     pushes = parse_pushes(args.push)
-    load_course(args.course)  # validate before any worker starts
+    load_course(args.course).build_model()  # validate (file and MuJoCo scene) before any worker starts
+    check_run_options(args.speed, args.duration)
     if args.workers < 1:
         raise SystemExit(_fail(f"--workers {args.workers}: must be >= 1"))
     specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration)
-    records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet)
-    summary = summarise(records)
-    out = _out_dir(args, "stress")
-    meta = {"course": args.course, "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
-            "machine": machine_info()}  # fmt: skip
-    paths = write_stress(out, records, summary, meta)
+    with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
+        records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
+                            journal=out / JOURNAL_NAME, resume=args.resume)  # fmt: skip
+        summary = summarise(records)
+        meta = {"course": args.course, "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
+                "machine": machine_info()}  # fmt: skip
+        paths = write_stress(out, records, summary, meta)
     if not args.quiet:
         for label, s in summary.items():
             print(f"{label:<40} lowest friction completed: {s['lowest_friction_completed']}  "
                   f"(max friction ratio where completed: {s['max_friction_ratio_where_completed']})")  # fmt: skip
         failed = sum(1 for r in records if r["error"])
         print(f"{len(records)} runs, {failed} failed; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    unstable = [r for r in records if r.get("unstable")]
+    if unstable:
+        u = unstable[0]
+        return _fail(f"{len(unstable)} of {len(records)} runs became unstable (reported as falls, unstable = True "
+                     f"in {out / 'stress.csv'}), e.g. friction {u['friction']}, push {u['push']}")  # fmt: skip
     return 0
 
 
 def _cmd_timing(args) -> int:
-    from .outputs import machine_info, write_json_atomic
+    from .outputs import atomic_path, machine_info, write_json_atomic
     from .studies.timing import save_problems, timing_boxplot, timing_markdown, timing_study
 
     if args.steps < 1:
         raise SystemExit(_fail(f"--steps {args.steps}: must be >= 1"))
-    out = _out_dir(args, "timing")
-    entries, inputs, problems, inactive = timing_study(args.steps, args.course)
-    timing_boxplot(entries, out / "timing.png")
-    save_problems(out / "problems", inputs, problems)
-    meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
-            "inactive": sum(inactive), "machine": machine_info()}  # fmt: skip
-    clean = [{k: v for k, v in e.items() if k != "times_us"} for e in entries]
-    write_json_atomic(out / "timing.json", clean)
-    (out / "timing.md").write_text(timing_markdown(clean, meta))
+    with _out_dir(args, "timing") as out:
+        entries, inputs, problems, inactive = timing_study(args.steps, args.course)
+        meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
+                "inactive": sum(inactive), "machine": machine_info()}  # fmt: skip
+        clean = [{k: v for k, v in e.items() if k != "times_us"} for e in entries]
+        (out / "timing.json").unlink(missing_ok=True)  # timing.json last: its presence means a complete study
+        timing_boxplot(entries, out / "timing.png")
+        save_problems(out / "problems", inputs, problems)
+        with atomic_path(out / "timing.md") as tmp:
+            tmp.write_text(timing_markdown(clean, meta))
+        write_json_atomic(out / "timing.json", clean)
     if not args.quiet:
         print(timing_markdown(clean, meta))
         print(f"outputs in {out}/: timing.json, timing.md, timing.png, problems/ ({len(problems)} .npz)")
@@ -165,10 +202,14 @@ def _cmd_compare(args) -> int:
     if args.friction is not None:
         course = course.with_friction(args.friction)
     strategies = parse_strategies(args.strategies)
-    out = _out_dir(args, "compare")
-    result = compare_study(course, strategies, duration_s=args.duration)
-    paths = write_compare(out, result, course, {"course": course.name, "friction": course.friction,
-                                                "machine": machine_info()})  # fmt: skip
+    from .sim import check_run_options
+
+    check_run_options(5.0, args.duration)
+    with _out_dir(args, "compare") as out:
+        (out / "compare.json").unlink(missing_ok=True)  # compare.json last: its presence means a complete study
+        result = compare_study(course, strategies, duration_s=args.duration)
+        paths = write_compare(out, result, course, {"course": course.name, "friction": course.friction,
+                                                    "machine": machine_info()})  # fmt: skip
     if not args.quiet:
         print(paths["markdown"].read_text())
         print(f"outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
@@ -253,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="'paper' is eq. (33) as printed; see docs/REPRODUCTION.md",
     )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")
-    run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s)")
+    run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s), at most 600")
     run.add_argument("--control-rate", type=_positive_float, default=1000.0, help="control rate (Hz); default 1 kHz")
     run.add_argument("--friction", type=_positive_float, default=None, help="override the course's friction")
     run.add_argument("--out", default=None, help="output folder; default runs/<timestamp>")
@@ -264,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rank = sub.add_parser("rank", help="rank of G_C on sampled reachable configurations (rank.json, rank.png)")
     rank.add_argument("--samples", type=int, default=2000)
-    rank.add_argument("--seed", type=int, default=0)
+    rank.add_argument("--seed", type=int, default=0, help="random seed, >= 0")
     rank.add_argument("--out", default=None)
     rank.add_argument("--quiet", action="store_true")
     rank.set_defaults(func=_cmd_rank)
@@ -279,6 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--workers", type=int, default=2)
     stress.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:port)")
     stress.add_argument("--out", default=None)
+    stress.add_argument("--resume", action="store_true",
+                        help="keep the finished runs in OUT/records.jsonl and run only the others")  # fmt: skip
     stress.add_argument("--quiet", action="store_true")
     stress.set_defaults(func=_cmd_stress)
 
@@ -300,20 +343,55 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _os_error(exc: OSError) -> str:
+    """One line naming the file and the cause of an OS error."""
+    cause = exc.strerror or str(exc) or type(exc).__name__
+    names = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
+    return f"{' -> '.join(names)}: {cause}" if names else f"{type(exc).__name__}: {cause}"
+
+
+def _library_error(exc: Exception) -> str | None:
+    """MuJoCo's own errors, as one line; None for anything else."""
+    mj = sys.modules.get("mujoco")
+    kinds = tuple(k for k in (getattr(mj, "FatalError", None), getattr(mj, "UnexpectedError", None)) if k)
+    if kinds and isinstance(exc, kinds):
+        return "MuJoCo: " + " ".join(str(exc).split())
+    return None
+
+
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt  # the same clean-up as Ctrl-C: temporary files removed, workers stopped
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+    import threading
     import warnings
 
     # GLFW reports a missing display through warnings before MuJoCo raises; the error we print says it all
     warnings.filterwarnings("ignore", module=r"glfw(\..*)?")
+    old_term = None
+    if threading.current_thread() is threading.main_thread():
+        old_term = signal.signal(signal.SIGTERM, _sigterm)
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except SystemExit as exc:
         return int(exc.code) if isinstance(exc.code, int) else 2
     except LwhrError as exc:
-        return _fail(str(exc))
+        return _fail(" ".join(str(exc).split()))
+    except OSError as exc:
+        return _fail(_os_error(exc))
     except KeyboardInterrupt:
         return _fail("interrupted")
+    except Exception as exc:
+        line = _library_error(exc)
+        if line is None:
+            raise
+        return _fail(line)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 if __name__ == "__main__":

@@ -1,18 +1,32 @@
-"""Run outputs: ``log.csv``, ``metrics.json`` (written atomically) and the figures."""
+"""Run outputs: ``log.csv``, ``metrics.json`` and the figures, published all together or not at all.
+
+Every file of a command is written under a unique temporary name in its output folder and
+renamed into place only once all of them are written, ``metrics.json`` last (see
+:class:`Staged`); the folder is held by a lock file for the command's duration
+(:func:`output_folder`), so two commands never write into one folder at once.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
 import platform
+import signal
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .errors import LwhrError
 from .sim import LOG_COLUMNS, RunResult
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no advisory locks, the folder is not guarded
+    fcntl = None
 
 # log.csv columns, documented (units in the names: _m, _mps, _rad, _n, _nm, _us)
 LOG_DOC = {
@@ -33,19 +47,169 @@ LOG_DOC = {
 }
 
 
-def write_json_atomic(path: Path, obj) -> None:
-    """Write JSON to a temporary file in the same folder, then rename: never half-written."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+LOCK_NAME = ".lwhr-qp.lock"
+
+
+def _temp_in(folder: Path, name: str) -> Path:
+    """A fresh, unique temporary file next to ``folder / name`` (hidden; same suffix, for matplotlib)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{Path(name).suffix}", dir=folder)
+    os.close(fd)
+    return Path(tmp)
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT/SIGTERM while files are renamed into place (delivered right after)."""
+    sigs = {signal.SIGINT, signal.SIGTERM}
     try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(_finite(obj), fh, indent=2, sort_keys=False)
-            fh.write("\n")
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, sigs)
+    except (AttributeError, OSError, ValueError):  # pragma: no cover - not POSIX
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path):
+    """Yield a unique temporary path next to ``path``; rename it onto ``path`` when the block succeeds.
+
+    On any exception (a full disk, a Ctrl-C) the temporary file is removed and ``path`` is untouched.
+    """
+    path = Path(path)
+    tmp = _temp_in(path.parent, path.name)
+    try:
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+class Staged:
+    """The files of one command, written under temporary names in the output folder and published together.
+
+    ``path(name)`` gives the temporary path to write ``name`` to; ``publish()`` removes a stale
+    ``marker`` (``metrics.json`` of an earlier run) before the first file lands, renames every file
+    into place and the marker last, so a folder holding the marker holds one complete set of
+    outputs.  Leaving the ``with`` block by an exception removes every temporary file and leaves
+    the earlier outputs as they were.
+    """
+
+    def __init__(self, folder: Path, marker: str):
+        self.folder, self.marker = Path(folder), marker
+        self._files: dict[str, Path] = {}
+
+    def path(self, name: str) -> Path:
+        if name not in self._files:
+            self._files[name] = _temp_in(self.folder, name)
+        return self._files[name]
+
+    def adopt(self, name: str, tmp: Path) -> None:
+        """Publish an already written temporary file (e.g. the video) as ``name``."""
+        self._files[name] = Path(tmp)
+
+    def publish(self) -> dict[str, Path]:
+        order = sorted(self._files, key=lambda n: n == self.marker)  # the marker last
+        with _signals_held():
+            (self.folder / self.marker).unlink(missing_ok=True)
+            for name in order:
+                os.replace(self._files[name], self.folder / name)
+        self._files_published = {n: self.folder / n for n in order}
+        self._files = {}
+        return self._files_published
+
+    def discard(self) -> None:
+        for tmp in self._files.values():
+            tmp.unlink(missing_ok=True)
+        self._files = {}
+
+    def __enter__(self) -> Staged:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.discard()  # after publish() there is nothing left to discard
+
+
+class OutputFolderBusy(LwhrError):
+    """Another lwhr-qp command holds the output folder."""
+
+
+@contextlib.contextmanager
+def output_folder(path: Path):
+    """Create ``path`` if needed and hold it for one command (an exclusive ``flock`` on ``.lwhr-qp.lock``).
+
+    A second command on the same folder is refused with :class:`OutputFolderBusy` instead of mixing
+    its files with the first's.  Creating the lock file is also the check that the folder is
+    writable, so it fails before any work starts.  A folder this command created is removed again
+    if the command fails and leaves it empty.
+    """
+    path = Path(path)
+    created = not path.exists()
+    if path.exists() and not path.is_dir():
+        raise OutputError(path, "exists and is not a folder")
+    path.mkdir(parents=True, exist_ok=True)
+    lock = path / LOCK_NAME
+    fd = _acquire(lock, path)
+    ok = False
+    try:
+        yield path
+        ok = True
+    finally:
+        try:
+            lock.unlink(missing_ok=True)
+        finally:
+            os.close(fd)
+        if created and not ok:
+            try:
+                path.rmdir()  # only if empty
+            except OSError:
+                pass
+
+
+def _acquire(lock: Path, folder: Path) -> int:
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        if fcntl is None:  # pragma: no cover
+            return fd
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise OutputFolderBusy(
+                f"{folder}: another lwhr-qp command is writing to this folder; wait for it or choose another --out"
+            ) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:  # not a lock file that its previous holder unlinked while we opened it
+            return fd
+        os.close(fd)
+
+
+class OutputError(LwhrError, OSError):
+    """An output path cannot be used (the message names it)."""
+
+    def __init__(self, path, why: str):
+        super().__init__(f"{path}: {why}")
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    """Write JSON to a temporary file in the same folder, then rename: never half-written."""
+    with atomic_path(path) as tmp:
+        _write_json(tmp, obj)
+
+
+def _write_json(path: Path, obj) -> None:
+    with open(path, "w") as fh:
+        json.dump(_finite(obj), fh, indent=2, sort_keys=False)
+        fh.write("\n")
 
 
 def _finite(obj):
@@ -62,16 +226,19 @@ def _finite(obj):
 
 
 def write_log_csv(path: Path, log: dict[str, np.ndarray]) -> None:
-    path = Path(path)
+    """``log.csv``, written atomically."""
+    with atomic_path(path) as tmp:
+        _write_log_csv(tmp, log)
+
+
+def _write_log_csv(path: Path, log: dict[str, np.ndarray]) -> None:
     n = len(log["t_s"])
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as fh:
+    with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(LOG_COLUMNS)
         cols = [log[c] for c in LOG_COLUMNS]
         for k in range(n):
             w.writerow([c[k] if isinstance(c[k], str) else f"{c[k]:.6g}" for c in cols])
-    os.replace(tmp, path)
 
 
 def machine_info() -> dict:
@@ -103,17 +270,27 @@ def machine_info() -> dict:
     }
 
 
-def write_run(out_dir: Path, result: RunResult, course) -> dict[str, Path]:
+def write_run(out_dir: Path, result: RunResult, course, video: Path | None = None) -> dict[str, Path]:
+    """All files of one run, published together; ``metrics.json`` last (its presence means one complete run).
+
+    ``video``: an already written temporary ``video.mp4`` to publish with the rest.
+    """
     from .plots import fig_contacts, fig_orientation
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {"log": out_dir / "log.csv", "metrics": out_dir / "metrics.json"}
-    write_log_csv(paths["log"], result.log)
     label = result.metrics["strategy"] + (f" ({result.metrics['solver']})" if result.metrics["solver"] else "")
-    paths["fig_orientation"] = fig_orientation({label: result.log}, out_dir / "fig_orientation.png", course)
-    paths["fig_contacts"] = fig_contacts({label: result.log}, out_dir / "fig_contacts.png", course)
     metrics = dict(result.metrics)
     metrics["machine"] = machine_info()
-    write_json_atomic(paths["metrics"], metrics)  # last: its presence means the run is complete
-    return paths
+    with Staged(out_dir, marker="metrics.json") as st:
+        if video is not None:
+            st.adopt("video.mp4", video)
+        _write_log_csv(st.path("log.csv"), result.log)
+        fig_orientation({label: result.log}, st.path("fig_orientation.png"), course)
+        fig_contacts({label: result.log}, st.path("fig_contacts.png"), course)
+        _write_json(st.path("metrics.json"), metrics)
+        published = st.publish()
+    order = ("log.csv", "metrics.json", "fig_orientation.png", "fig_contacts.png", "video.mp4")
+    keys = {"log.csv": "log", "metrics.json": "metrics", "fig_orientation.png": "fig_orientation",
+            "fig_contacts.png": "fig_contacts", "video.mp4": "video"}  # fmt: skip
+    return {keys[n]: published[n] for n in order if n in published}

@@ -2,14 +2,22 @@
 
 The run ends when the CoM passes the course end (``completed``), at the time limit,
 or at a fall: base height above the ground below 60 % of nominal, |roll| or |pitch|
-above 45 deg, or any non-wheel robot geom touching the ground.
+above 45 deg, or any non-wheel robot geom touching the ground.  A simulation that
+becomes unstable (a MuJoCo bad-qpos/qvel/qacc warning, a non-finite state, or the
+time going backwards after MuJoCo's automatic reset) ends as a fall with an
+``unstable`` event; the step that blew up is not logged.  SIGINT or SIGTERM during the
+run ends it after the current step with an ``interrupted`` event: what was simulated
+is returned, never ``completed``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -26,6 +34,11 @@ from .terrain import Course
 FALL_HEIGHT_FRACTION = 0.6
 FALL_TILT_DEG = 45.0
 FRICTION_RATIO_CAP = 1000.0
+MAX_DURATION_S = 600.0  # longest --duration accepted
+MAX_SPEED_MPS = 20.0
+# MuJoCo warnings that mean the integration blew up (MuJoCo resets the state after BADQACC)
+UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                     mujoco.mjtWarning.mjWARN_BADQACC)  # fmt: skip
 
 LOG_COLUMNS = (
     ["t_s", "com_x_m", "com_y_m", "com_z_m", "com_vx_mps", "com_vy_mps", "com_vz_mps"]
@@ -58,14 +71,19 @@ class RunConfig:
     record_distribution: bool = False  # keep every step's distribution inputs (studies/timing.py)
 
     def __post_init__(self):
-        if not (math.isfinite(self.speed_mps) and abs(self.speed_mps) <= 20.0):
-            raise InvalidInputError(f"--speed {self.speed_mps}: must be a finite speed with |v| <= 20 m/s")
-        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise InvalidInputError(f"--duration {self.duration_s}: must be > 0 s")
+        check_run_options(self.speed_mps, self.duration_s)
         if not (math.isfinite(self.control_dt_s) and 1e-4 <= self.control_dt_s <= 0.02):
             raise InvalidInputError(f"control period {self.control_dt_s}: must be in [1e-4, 0.02] s")
         if self.friction is not None:
             self.course = self.course.with_friction(self.friction)
+
+
+def check_run_options(speed_mps: float, duration_s: float) -> None:
+    """The limits on ``--speed`` and ``--duration`` (also checked up front by ``stress``)."""
+    if not (math.isfinite(speed_mps) and abs(speed_mps) <= MAX_SPEED_MPS):
+        raise InvalidInputError(f"--speed {speed_mps}: must be a finite speed with |v| <= {MAX_SPEED_MPS:g} m/s")
+    if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_DURATION_S):
+        raise InvalidInputError(f"--duration {duration_s}: must be in (0, {MAX_DURATION_S:g}] s")
 
 
 @dataclass
@@ -102,7 +120,49 @@ def _tilt_deg(R: np.ndarray) -> tuple[float, float]:
     return math.degrees(phi[0]), math.degrees(phi[1])
 
 
+class _StopRequest:
+    """SIGINT/SIGTERM during a run: set a flag the loop checks once per control step."""
+
+    def __init__(self):
+        self.signal: str | None = None
+
+    def __call__(self, signum, frame):
+        self.signal = signal.Signals(signum).name
+
+
+@contextlib.contextmanager
+def _stop_on_signals():
+    stop = _StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop  # signal handlers can only be installed in the main thread
+        return
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def simulate(cfg: RunConfig) -> RunResult:
+    """Run ``cfg``; SIGINT/SIGTERM end the run early with what was simulated (``interrupted``)."""
+    with _stop_on_signals() as stop:
+        return _simulate(cfg, stop)
+
+
+def _unstable(m, d, t_before: float) -> str:
+    """Why the state is no longer a valid simulation ('' if it is)."""
+    for w in UNSTABLE_WARNINGS:
+        if d.warning[w].number:
+            return f"MuJoCo warning {mujoco.mjtWarning(w).name} (the simulation blew up and MuJoCo reset it)"
+    if d.time < t_before:
+        return f"simulation time went back from {t_before:.4f} s to {d.time:.4f} s (MuJoCo reset the state)"
+    if not (math.isfinite(float(np.sum(d.qpos))) and math.isfinite(float(np.sum(d.qvel)))):
+        return "non-finite qpos/qvel"
+    return ""
+
+
+def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     course = cfg.course
     robot = LwhrModel()
     m = course.build_model()
@@ -147,7 +207,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     rows: list[list] = []
     events: list[str] = []
     centres = st.wheel_centre_in_world.tolist()
-    fell = completed = False
+    fell = completed = unstable = interrupted = False
     fall_reason = ""
     n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
@@ -156,6 +216,10 @@ def simulate(cfg: RunConfig) -> RunResult:
     wall0 = time.perf_counter()
     for _step in range(n_steps):
         t = d.time
+        if stop.signal:
+            interrupted = True
+            events.append(f"interrupted by {stop.signal} at t = {t:.3f} s: the log holds the steps simulated so far")
+            break
         q, v = robot.mj_to_pin(d.qpos, d.qvel)
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
         # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
@@ -170,6 +234,11 @@ def simulate(cfg: RunConfig) -> RunResult:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         for _ in range(substeps):
             mujoco.mj_step(m, d)
+        why = _unstable(m, d, t)
+        if why:
+            fell = unstable = True
+            events.append(f"unstable at t = {t:.3f} s: {why}; reported as a fall")
+            break
         grf_meas = wheel_grfs_measured(m, d, wheel_geoms)
         # references only (no copies): the columns are built after the run
         rows.append(
@@ -225,6 +294,9 @@ def simulate(cfg: RunConfig) -> RunResult:
         viewer.close()
     log = _columns(rows)
     metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, distributor.fallbacks, course)
+    metrics["unstable"] = unstable
+    metrics["interrupted"] = interrupted
+    metrics["fallback_fraction"] = distributor.fallbacks / max(1, len(rows))
     metrics["events"] = events
     if renderer is not None:
         _write_video(cfg.video_path, frames)
@@ -420,6 +492,15 @@ def _track_camera(m, d):
 def _open_video(m):
     import os
 
+    from . import UNUSABLE_MUJOCO_GL
+
+    if UNUSABLE_MUJOCO_GL is not None:
+        from .errors import LwhrError
+
+        raise LwhrError(
+            f"--video: MUJOCO_GL={UNUSABLE_MUJOCO_GL!r} is not a usable OpenGL backend here "
+            "(try MUJOCO_GL=egl or osmesa)"
+        )
     try:
         renderer = mujoco.Renderer(m, height=480, width=640)
     except Exception as exc:  # noqa: BLE001 - no GL context on this machine
@@ -443,6 +524,11 @@ def _write_video(path, frames) -> None:
 
 def _open_viewer(m, d):
     try:
+        import glfw
+
+        # MuJoCo's viewer initialises GLFW in a thread and aborts the process when that fails
+        if not glfw.init():
+            raise RuntimeError("GLFW cannot initialise (no display?)")
         import mujoco.viewer
 
         return mujoco.viewer.launch_passive(m, d)

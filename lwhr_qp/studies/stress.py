@@ -5,13 +5,20 @@ default, or a Dask distributed cluster (``dask_address``), whose ``Client.get_ex
 is the same interface.  A run that raises in a worker is recorded with its error and the
 sweep goes on; a worker process that dies takes its pool down, so the runs still pending
 on it are recorded as failed and the sweep goes on with a fresh pool.
+
+Each finished record is appended to a journal (``records.jsonl`` in the output folder) as it
+completes, so a killed sweep keeps what it finished; ``resume=True`` reuses the journal's
+records that have no error and runs only the rest.  An exception in the parent (Ctrl-C, or
+SIGTERM, which the CLI turns into one) kills the pool's worker processes before it propagates.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
+import dataclasses
 import itertools
+import json
 import math
 import traceback
 from dataclasses import dataclass
@@ -21,8 +28,9 @@ import numpy as np
 
 from ..errors import InvalidInputError
 
+JOURNAL_NAME = "records.jsonl"
 RECORD_FIELDS = (
-    "friction", "strategy", "solver", "push", "completed", "fell", "max_friction_ratio",
+    "friction", "strategy", "solver", "push", "completed", "fell", "unstable", "max_friction_ratio",
     "max_slip_speed_mps", "avg_com_speed_mps", "fallbacks", "sim_time_s", "error",
 )  # fmt: skip
 
@@ -109,9 +117,11 @@ def run_one(spec: RunSpec) -> dict:
                 duration_s=spec.duration_s,
             )  # fmt: skip
         ).metrics
-        for k in ("completed", "fell", "max_friction_ratio", "max_slip_speed_mps", "avg_com_speed_mps", "fallbacks",
-                  "sim_time_s"):  # fmt: skip
+        for k in ("completed", "fell", "unstable", "max_friction_ratio", "max_slip_speed_mps", "avg_com_speed_mps",
+                  "fallbacks", "sim_time_s"):  # fmt: skip
             rec[k] = m[k]
+        if m["interrupted"]:
+            rec["error"] = "interrupted"  # not a finished run: --resume runs it again
     except Exception as exc:  # noqa: BLE001 - a failed run is a record, not the end of the sweep
         rec["error"] = f"{type(exc).__name__}: {exc}"
         rec["traceback"] = traceback.format_exc(limit=5)
@@ -134,19 +144,74 @@ def _executor(workers: int, dask_address: str | None):
     return client.get_executor(pure=False), client
 
 
+def _spec_key(spec: RunSpec) -> str:
+    return json.dumps(dataclasses.asdict(spec), sort_keys=True)
+
+
+def read_journal(path: Path, specs: list[RunSpec]) -> dict[int, dict]:
+    """The finished records (no error) of ``specs`` found in the journal at ``path``, by spec index.
+
+    A line cut short by a kill is skipped; so is a record of a spec not in ``specs``.
+    """
+    index = {_spec_key(s): i for i, s in enumerate(specs)}
+    done: dict[int, dict] = {}
+    if not Path(path).is_file():
+        return done
+    for line in Path(path).read_text().splitlines():
+        try:
+            entry = json.loads(line)
+            key, rec = json.dumps(entry["spec"], sort_keys=True), entry["record"]
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue
+        if key in index and isinstance(rec, dict) and not rec.get("error"):
+            done[index[key]] = rec
+    return done
+
+
+def _journal(path: Path | None, spec: RunSpec, rec: dict) -> None:
+    if path is None:
+        return
+    with open(path, "a") as fh:  # one line per record, flushed as it completes
+        fh.write(json.dumps({"spec": dataclasses.asdict(spec), "record": rec}) + "\n")
+
+
+def _kill_workers(ex) -> None:
+    """Kill a process pool's workers now (``shutdown`` would wait for the runs in progress)."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    for p in procs:
+        try:
+            p.kill()
+        except (OSError, AttributeError):
+            pass
+    for p in procs:
+        try:
+            p.join(2.0)
+        except (OSError, AttributeError, AssertionError):
+            pass
+
+
 def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None = None, progress: bool = True,
-              client=None, runner=None) -> list[dict]:  # fmt: skip
+              client=None, runner=None, journal: Path | None = None, resume: bool = False) -> list[dict]:  # fmt: skip
     """Run every spec; results in the order of ``specs``.
 
     ``client``: an existing ``distributed.Client`` (tests pass a ``LocalCluster``'s).
     ``runner``: the picklable worker function, :func:`run_one` by default.
+    ``journal``: a ``records.jsonl`` each finished record is appended to; ``resume``: keep the
+    records already there (those without an error) and run only the other specs.
     """
     runner = runner or run_one
     if workers < 1:
         raise InvalidInputError(f"--workers {workers}: must be >= 1")
-    results: dict[int, dict] = {}
+    results: dict[int, dict] = read_journal(journal, specs) if (resume and journal is not None) else {}
+    if journal is not None:
+        with open(journal, "w") as fh:  # rewrite: the kept records, then the new ones as they finish
+            for i in sorted(results):
+                fh.write(json.dumps({"spec": dataclasses.asdict(specs[i]), "record": results[i]}) + "\n")
+    todo = [i for i in range(len(specs)) if i not in results]
     suspects: list[int] = []
     own_client = None
+    if not todo:
+        return [results[i] for i in range(len(specs))]
     if client is not None:
         ex = client.get_executor(pure=False)
     else:
@@ -155,9 +220,10 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(specs), unit="run", desc="stress sweep")
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", desc="stress sweep")
+    futures = {}
     try:
-        futures = {ex.submit(runner, spec): i for i, spec in enumerate(specs)}
+        futures = {ex.submit(runner, specs[i]): i for i in todo}
         for fut in cf.as_completed(futures):
             i = futures[fut]
             try:
@@ -167,19 +233,32 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
                 continue
             except Exception as exc:  # noqa: BLE001 - e.g. a Dask worker killed while running it
                 results[i] = _failed_record(specs[i], f"worker died: {type(exc).__name__}: {exc}")
+            _journal(journal, specs[i], results[i])
             if bar is not None:
                 bar.update(1)
+    except BaseException:  # Ctrl-C / SIGTERM / an error here: no worker may outlive the sweep
+        for fut in futures:
+            fut.cancel()
+        if own_client is None and client is None:
+            _kill_workers(ex)
+        raise
     finally:
         if own_client is not None:
             own_client.close()
         elif client is None:
             ex.shutdown(wait=True, cancel_futures=True)
     for i in sorted(suspects):  # isolate the run that killed its worker
-        with cf.ProcessPoolExecutor(max_workers=1) as solo:
-            try:
-                results[i] = solo.submit(runner, specs[i]).result()
-            except Exception as exc:  # noqa: BLE001
-                results[i] = _failed_record(specs[i], f"worker process died: {type(exc).__name__}: {exc}")
+        solo = cf.ProcessPoolExecutor(max_workers=1)
+        try:
+            results[i] = solo.submit(runner, specs[i]).result()
+        except cf.process.BrokenProcessPool as exc:
+            results[i] = _failed_record(specs[i], f"worker process died: {type(exc).__name__}: {exc}")
+        except BaseException:
+            _kill_workers(solo)
+            raise
+        finally:
+            solo.shutdown(wait=True, cancel_futures=True)
+        _journal(journal, specs[i], results[i])
         if bar is not None:
             bar.update(1)
     if bar is not None:
@@ -188,11 +267,12 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
 
 
 def _failed_record(spec: RunSpec, error: str) -> dict:
+    """A run without a result: its outcome fields are None (empty in ``stress.csv``, null in JSON)."""
     return {
         "friction": spec.friction, "strategy": spec.strategy, "solver": spec.solver or "",
         "push": "" if spec.push is None else ",".join(f"{x:g}" for x in spec.push), "completed": False,
-        "fell": False, "max_friction_ratio": float("nan"), "max_slip_speed_mps": float("nan"),
-        "avg_com_speed_mps": float("nan"), "fallbacks": 0, "sim_time_s": 0.0, "error": error,
+        "fell": False, "unstable": False, "max_friction_ratio": None, "max_slip_speed_mps": None,
+        "avg_com_speed_mps": None, "fallbacks": 0, "sim_time_s": 0.0, "error": error,
     }  # fmt: skip
 
 
@@ -222,19 +302,20 @@ def summarise(records: list[dict]) -> dict:
 
 
 def write_stress(out_dir: Path, records: list[dict], summary: dict, meta: dict) -> dict[str, Path]:
-    from ..outputs import write_json_atomic
+    """``stress.csv``, ``stress.png`` and ``stress.json``, published together (``stress.json`` last)."""
+    from ..outputs import Staged, _write_json
 
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {"csv": out_dir / "stress.csv", "json": out_dir / "stress.json", "figure": out_dir / "stress.png"}
-    tmp = paths["csv"].with_name(".stress.csv.tmp")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=RECORD_FIELDS, extrasaction="ignore")
-        w.writeheader()
-        w.writerows(records)
-    tmp.replace(paths["csv"])
-    stress_figure(records, paths["figure"])
-    write_json_atomic(paths["json"], {"runs": records, "summary": summary, **meta})
-    return paths
+    with Staged(out_dir, marker="stress.json") as st:
+        with open(st.path("stress.csv"), "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=RECORD_FIELDS, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(records)  # None (a run without a result) is written as an empty field
+        stress_figure(records, st.path("stress.png"))
+        _write_json(st.path("stress.json"), {"runs": records, "summary": summary, **meta})
+        st.publish()
+    return {"csv": out_dir / "stress.csv", "json": out_dir / "stress.json", "figure": out_dir / "stress.png"}
 
 
 def stress_figure(records: list[dict], path: Path) -> Path:
@@ -251,7 +332,8 @@ def stress_figure(records: list[dict], path: Path) -> Path:
         mu = [r["friction"] for r in rows]
         label = s + (f" ({sv})" if sv else "") + (f", push {p} N" if p else "")
         a1.plot(mu, [1.0 if r["completed"] else 0.0 for r in rows], "o-", label=label)
-        a2.plot(mu, [r["max_slip_speed_mps"] for r in rows], "o-", label=label)
+        slip = [math.nan if r["max_slip_speed_mps"] is None else r["max_slip_speed_mps"] for r in rows]
+        a2.plot(mu, slip, "o-", label=label)
     a1.set_ylabel("completed (1) / not (0)")
     a1.set_yticks([0, 1])
     a2.set_ylabel("max contact slip speed (m/s)")
@@ -270,7 +352,7 @@ def records_equal(a: list[dict], b: list[dict]) -> bool:
     keys = [k for k in RECORD_FIELDS if k != "error"]
     for x, y in zip(a, b):
         for k in keys:
-            u, v = x[k], y[k]
+            u, v = x.get(k), y.get(k)
             if isinstance(u, float) and isinstance(v, float):
                 if not (u == v or (np.isnan(u) and np.isnan(v))):
                     return False
