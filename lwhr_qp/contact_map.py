@@ -191,7 +191,7 @@ def uncontrollable_moment(wrench, p1, p2) -> float:
     mox = mx - (gy * fz - gz * fy)
     moy = my - (gz * fx - gx * fz)
     moz = mz - (gx * fy - gy * fx)
-    out = (mox * dx + moy * dy + moz * dz) / nd
+    out = mox * (dx / nd) + moy * (dy / nd) + moz * (dz / nd)
     if not math.isfinite(out):
         raise InvalidInputError(f"uncontrollable_moment overflows: wrench or p1, p2 too large (wrench = {w})")
     return out
@@ -264,8 +264,8 @@ def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarr
     along = mox * px + moy * py + moz * pz  # mu^O_O,y: not controllable, dropped
     mox, moy, moz = mox - along * px, moy - along * py, moz - along * pz
     # theta_o = 90 deg: delta_f = (mu_O x delta_p) / |delta_p|^2
-    k = 1.0 / (nd * nd)
-    qx, qy, qz = (moy * dz - moz * dy) * k, (moz * dx - mox * dz) * k, (mox * dy - moy * dx) * k
+    # (mu_O x p_hat) / |delta_p|: no 1/|delta_p|^2, which underflows to 0 for huge contacts
+    qx, qy, qz = (moy * pz - moz * py) / nd, (moz * px - mox * pz) / nd, (mox * py - moy * px) / nd
     if s != 1.0:
         # general theta_o: delta_f = |mu_O|/(|dp| sin) (sin (mu_hat x p_hat) + cos p_hat)
         mnorm = math.sqrt(mox * mox + moy * moy + moz * moz)

@@ -11,3 +11,13 @@ def crash_or_run(spec):
     if spec.friction == CRASH_FRICTION:
         os._exit(3)  # a hard crash: the process dies, the pool breaks
     return run_one(spec)
+
+
+def must_not_run(spec):
+    raise AssertionError(f"ran {spec} although its record was finished")
+
+
+def tagged_run(spec):
+    rec = run_one(spec)
+    rec["rerun"] = True
+    return rec
