@@ -149,6 +149,7 @@ def _cmd_stress(args) -> int:
         raise SystemExit(_fail(f"--workers {args.workers}: must be >= 1"))
     specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration)
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
+        (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
                             journal=out / JOURNAL_NAME, resume=args.resume)  # fmt: skip
         summary = summarise(records)

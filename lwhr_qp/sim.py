@@ -39,6 +39,7 @@ MAX_SPEED_MPS = 20.0
 # MuJoCo warnings that mean the integration blew up (MuJoCo resets the state after BADQACC)
 UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                      mujoco.mjtWarning.mjWARN_BADQACC)  # fmt: skip
+_UNSTABLE_IDX = tuple(int(w) for w in UNSTABLE_WARNINGS)
 
 LOG_COLUMNS = (
     ["t_s", "com_x_m", "com_y_m", "com_z_m", "com_vx_mps", "com_vy_mps", "com_vz_mps"]
@@ -152,12 +153,13 @@ def simulate(cfg: RunConfig) -> RunResult:
 
 def _unstable(m, d, t_before: float) -> str:
     """Why the state is no longer a valid simulation ('' if it is)."""
-    for w in UNSTABLE_WARNINGS:
-        if d.warning[w].number:
+    counts = d.warning.number.tolist()  # one array read: this runs every control step
+    for w in _UNSTABLE_IDX:
+        if counts[w]:
             return f"MuJoCo warning {mujoco.mjtWarning(w).name} (the simulation blew up and MuJoCo reset it)"
     if d.time < t_before:
         return f"simulation time went back from {t_before:.4f} s to {d.time:.4f} s (MuJoCo reset the state)"
-    if not (math.isfinite(float(np.sum(d.qpos))) and math.isfinite(float(np.sum(d.qvel)))):
+    if not math.isfinite(d.qpos.sum() + d.qvel.sum()):
         return "non-finite qpos/qvel"
     return ""
 

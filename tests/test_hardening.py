@@ -324,7 +324,7 @@ def test_stress_signal_leaves_no_worker_alive(sig, tmp_path):
     assert len(kids) >= 2, "the workers never started"
     time.sleep(0.5)
     p.send_signal(sig)
-    assert p.wait(timeout=10) == 2
+    assert p.wait(timeout=5) == 2  # the parent is gone within 5 s, and with it every worker (below)
     one_line_error(p.stderr.read(), "interrupted")
     time.sleep(0.2)
     alive = [k for k in kids if psutil.pid_exists(k) and psutil.Process(k).status() != psutil.STATUS_ZOMBIE]
