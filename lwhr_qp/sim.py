@@ -27,7 +27,7 @@ import numpy as np
 from . import params as P
 from .controller import Controller, euler_zyx, gains_by_name
 from .distribution import make_distributor
-from .errors import InvalidInputError
+from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .terrain import Course
 
@@ -85,6 +85,10 @@ def check_run_options(speed_mps: float, duration_s: float) -> None:
         raise InvalidInputError(f"--speed {speed_mps}: must be a finite speed with |v| <= {MAX_SPEED_MPS:g} m/s")
     if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_DURATION_S):
         raise InvalidInputError(f"--duration {duration_s}: must be in (0, {MAX_DURATION_S:g}] s")
+
+
+class SimulationError(LwhrError, RuntimeError):
+    """The simulation ended before producing a single control step (unstable or interrupted)."""
 
 
 @dataclass
@@ -294,6 +298,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         bar.close()
     if viewer is not None:
         viewer.close()
+    if not rows and events:  # unstable or interrupted before the first control step completed
+        raise SimulationError(f"{events[-1]}; no control step completed, nothing to write")
     log = _columns(rows)
     metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, distributor.fallbacks, course)
     metrics["unstable"] = unstable

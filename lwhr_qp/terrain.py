@@ -37,6 +37,7 @@ SHIPPED_COURSES = ("paper", "flat", "slope")
 TRACK_HALF_WIDTH = 0.2  # m, half width of a one-wheel panel, centred on the wheel track (CHOICE)
 BOTH_HALF_WIDTH = P.W_B / 2.0 + TRACK_HALF_WIDTH  # m, half width of a two-wheel panel
 MAX_SLOPE_DEG = 60.0
+MAX_FRICTION = 10.0  # larger coefficients make MuJoCo's contact solver blow up (1e300: unstable at t = 0)
 WHEEL_TRACK_Y = {"right": -P.W_B / 2.0, "left": P.W_B / 2.0}
 
 
@@ -108,7 +109,7 @@ class Course:
         return 0.0
 
     def with_friction(self, friction: float) -> Course:
-        _check_positive(self.source, "course.friction", friction)
+        _check_friction(self.source, "course.friction", friction)
         return replace(self, friction=float(friction))
 
     def with_pushes(self, pushes: tuple[Push, ...]) -> Course:
@@ -204,6 +205,13 @@ def _check_positive(source: str, key: str, value) -> float:
     return v
 
 
+def _check_friction(source: str, key: str, value) -> float:
+    v = _check_positive(source, key, value)
+    if v > MAX_FRICTION:
+        raise ConfigError(source, key, value, f"must be <= {MAX_FRICTION:g} (a friction coefficient, not a force)")
+    return v
+
+
 def _unknown(source: str, prefix: str, table: dict, allowed: set[str]) -> None:
     for k in table:
         if k not in allowed:
@@ -219,7 +227,7 @@ def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
     for required in ("friction", "length"):
         if required not in c:
             raise ConfigError(source, f"course.{required}", None, "is required")
-    friction = _check_positive(source, "course.friction", c["friction"])
+    friction = _check_friction(source, "course.friction", c["friction"])
     length = _check_positive(source, "course.length", c["length"])
     panels = []
     raw_panels = c.get("panel", [])

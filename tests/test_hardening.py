@@ -440,6 +440,25 @@ HOSTILE = {
         ],
         "course.panel[0]",
     ),  # fmt: skip
+    "friction 1e300": lambda t: (["run", "--friction", "1e300", "--out", str(t / "o")], "must be <= 10"),
+    "stress friction 1e300": lambda t: (["stress", "--friction", "1e300", "--out", str(t / "o")], "(0, 10]"),
+    "unstable before the first step": lambda t: (
+        [
+            "run",
+            "--course",
+            str(
+                _write(
+                    t,
+                    "b.toml",
+                    "[course]\nfriction = 1\nlength = 5\n[[course.push]]\nt = 0\n"
+                    "force = [1e308, 1e308, 1e308]\nduration = 1\n",
+                )
+            ),
+            "--out",
+            str(t / "o"),
+        ],
+        "unstable at t = 0.000 s",
+    ),  # fmt: skip
     "negative seed": lambda t: (["rank", "--samples", "3", "--seed", "-1", "--out", str(t / "o")], "--seed -1"),
     "duration above the bound": lambda t: (["run", "--duration", "601", "--out", str(t / "o")], "600"),
     "compare duration above the bound": lambda t: (["compare", "--duration", "1e9", "--out", str(t / "o")], "600"),

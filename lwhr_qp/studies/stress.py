@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..terrain import MAX_FRICTION
 
 JOURNAL_NAME = "records.jsonl"
 RECORD_FIELDS = (
@@ -73,8 +74,8 @@ def parse_frictions(text: str) -> list[float]:
             v = float(t)
         except ValueError:
             raise InvalidInputError(f"--friction: {t!r} is not a number") from None
-        if not (math.isfinite(v) and v > 0):
-            raise InvalidInputError(f"--friction: {t!r} must be > 0")
+        if not (math.isfinite(v) and 0 < v <= MAX_FRICTION):
+            raise InvalidInputError(f"--friction: {t!r} must be in (0, {MAX_FRICTION:g}]")
         vals.append(v)
     if not vals:
         raise InvalidInputError("--friction: the friction list is empty")
