@@ -28,7 +28,9 @@ def _fail(message: str) -> int:
 
 def _cmd_demo(args) -> int:
     from .demo import gravity_compensation_demo
+    from .sim import check_run_options
 
+    check_run_options(0.0, args.duration)
     summary = gravity_compensation_demo(args.course, args.duration)
     for k, v in summary.items():
         print(f"{k:>18}: {v}")
@@ -207,7 +209,6 @@ def _cmd_compare(args) -> int:
 
     check_run_options(5.0, args.duration)
     with _out_dir(args, "compare") as out:
-        (out / "compare.json").unlink(missing_ok=True)  # compare.json last: its presence means a complete study
         result = compare_study(course, strategies, duration_s=args.duration)
         paths = write_compare(out, result, course, {"course": course.name, "friction": course.friction,
                                                     "machine": machine_info()})  # fmt: skip
@@ -385,6 +386,8 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(_os_error(exc))
     except KeyboardInterrupt:
         return _fail("interrupted")
+    except MemoryError:
+        return _fail("out of memory")
     except Exception as exc:
         line = _library_error(exc)
         if line is None:

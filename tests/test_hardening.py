@@ -568,3 +568,27 @@ def test_reformed_map_and_rotation_reject_degenerate_input():
     # non-unit but valid directions are normalised: R takes f_hat to mu_hat (90 deg about f x mu)
     R = rotation_theta_o(np.array([2.0, 0.0, 0.0]), np.array([0.0, 0.0, 5.0]))
     assert np.allclose(R @ [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]) and np.allclose(R.T @ R, np.eye(3))
+
+
+def test_compare_outputs_are_all_or_nothing(tmp_path, monkeypatch, capsys):
+    import lwhr_qp.plots
+
+    out = tmp_path / "c"
+    out.mkdir()
+    (out / "compare.json").write_text('{"old": true}\n')
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device", "compare_grfs.png")
+
+    monkeypatch.setattr(lwhr_qp.plots, "fig_grfs", full)
+    args = ["compare", "--quiet", "--course", "flat", "--strategies", "closed-form,qp", "--duration", "0.05"]
+    assert main([*args, "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, "No space left on device")
+    assert sorted(p.name for p in out.iterdir()) == ["compare.json"]  # the earlier study, untouched
+    assert (out / "compare.json").read_text() == '{"old": true}\n'
+    monkeypatch.undo()
+    assert main([*args, "--out", str(out)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["compare.json", "compare.md", "compare_differences.csv", "compare_grfs.png",
+                     "compare_orientation.png"]  # fmt: skip
+    assert set(json.loads((out / "compare.json").read_text())["metrics"]) == {"closed-form", "qp (proxqp-native)"}

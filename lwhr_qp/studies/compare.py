@@ -84,18 +84,27 @@ def compare_study(course, strategies=DEFAULT_STRATEGIES, duration_s: float = 10.
 
 
 def write_compare(out_dir: Path, result: dict, course, meta: dict) -> dict[str, Path]:
-    from ..outputs import write_json_atomic
+    """The comparison's files, published together (``compare.json`` last)."""
+    from ..outputs import Staged
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with Staged(out_dir, marker="compare.json") as st:
+        names = _write_compare(st, result, course, meta)
+        published = st.publish()
+    return {key: published[name] for key, name in names.items()}
+
+
+def _write_compare(st, result: dict, course, meta: dict) -> dict[str, str]:
+    from ..outputs import _write_json
     from ..plots import fig_grfs, fig_orientation
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     runs = result["runs"]
     logs = {k: r.log for k, r in runs.items()}
-    paths = {
-        "orientation": fig_orientation(
-            logs, out_dir / "compare_orientation.png", course, "Orientation errors by strategy"
-        ),
-        "grfs": fig_grfs(logs, out_dir / "compare_grfs.png", course, "Commanded GRFs by strategy"),
-    }
+    names = {"orientation": "compare_orientation.png", "grfs": "compare_grfs.png",
+             "differences": "compare_differences.csv", "markdown": "compare.md", "json": "compare.json"}  # fmt: skip
+    fig_orientation(logs, st.path(names["orientation"]), course, "Orientation errors by strategy")
+    fig_grfs(logs, st.path(names["grfs"]), course, "Commanded GRFs by strategy")
     keys = ("completed", "fell", "sim_time_s", "distance_m", "avg_com_speed_mps", "com_height_range_m",
             "max_friction_ratio", "max_slip_speed_mps", "grf_tracking_rmse_n", "fallbacks",
             "qp_answered_fraction")  # fmt: skip
@@ -104,8 +113,7 @@ def write_compare(out_dir: Path, result: dict, course, meta: dict) -> dict[str, 
         table[k]["max_abs_orientation_error_deg"] = r.metrics["max_abs_orientation_error_deg"]
         table[k]["controller_step_us_median"] = r.metrics["controller_step_us"]["median"]
     diffs = result["differences"]
-    paths["differences"] = out_dir / "compare_differences.csv"
-    with open(paths["differences"], "w", newline="") as fh:
+    with open(st.path(names["differences"]), "w", newline="") as fh:
         fields = ["t_s", "max_force_difference_n", "qp_active", "closed_form_violates"] + [
             f"{p}_{j}" for p in ("closed_form", "qp") for j in range(6)
         ]
@@ -132,9 +140,7 @@ def write_compare(out_dir: Path, result: dict, course, meta: dict) -> dict[str, 
     m = meta["machine"]
     lines += ["", f"Machine: {m['platform']}, {m['cpu_count']} CPUs, Python {m['python']}; "
               + ", ".join(f"{k} {v}" for k, v in m["packages"].items()) + "."]  # fmt: skip
-    paths["markdown"] = out_dir / "compare.md"
-    paths["markdown"].write_text("\n".join(lines) + "\n")
-    paths["json"] = out_dir / "compare.json"
-    write_json_atomic(paths["json"], {"metrics": table, "differing_steps": len(diffs), "active_constraints": reasons,
-                                      **meta})  # fmt: skip
-    return paths
+    st.path(names["markdown"]).write_text("\n".join(lines) + "\n")
+    _write_json(st.path(names["json"]), {"metrics": table, "differing_steps": len(diffs),
+                                         "active_constraints": reasons, **meta})  # fmt: skip
+    return names
