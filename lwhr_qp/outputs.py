@@ -117,9 +117,8 @@ class Staged:
             (self.folder / self.marker).unlink(missing_ok=True)
             for name in order:
                 os.replace(self._files[name], self.folder / name)
-        self._files_published = {n: self.folder / n for n in order}
         self._files = {}
-        return self._files_published
+        return {n: self.folder / n for n in order}
 
     def discard(self) -> None:
         for tmp in self._files.values():
@@ -152,16 +151,18 @@ def output_folder(path: Path):
         raise OutputError(path, "exists and is not a folder")
     path.mkdir(parents=True, exist_ok=True)
     lock = path / LOCK_NAME
-    fd = _acquire(lock, path)
     ok = False
     try:
-        yield path
-        ok = True
-    finally:
+        fd = _acquire(lock, path)
         try:
-            lock.unlink(missing_ok=True)
+            yield path
+            ok = True
         finally:
-            os.close(fd)
+            try:
+                lock.unlink(missing_ok=True)
+            finally:
+                os.close(fd)
+    finally:
         if created and not ok:
             try:
                 path.rmdir()  # only if empty

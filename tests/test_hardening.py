@@ -66,6 +66,17 @@ def test_output_folder_is_exclusive(tmp_path):
         pass
 
 
+def test_unwritable_folder_fails_before_work_and_leaves_nothing(tmp_path, monkeypatch):
+    def denied(lock, folder):
+        raise PermissionError(errno.EACCES, "Permission denied", str(lock))
+
+    monkeypatch.setattr(outputs, "_acquire", denied)
+    with pytest.raises(PermissionError):
+        with outputs.output_folder(tmp_path / "new" / "deeper"):
+            raise AssertionError("the command ran")
+    assert not (tmp_path / "new" / "deeper").exists()
+
+
 def test_concurrent_runs_into_one_out(tmp_path):
     """The second run is refused with one line while the first holds the folder; the first's log is whole."""
     out = tmp_path / "same"
