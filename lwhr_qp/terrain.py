@@ -24,7 +24,6 @@ optionally stays level for ``top_length``, then drops vertically back to the gro
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -34,16 +33,12 @@ from . import params as P
 from .errors import ConfigError
 from .resources import models_dir
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 COURSE_DIR = models_dir() / "courses"
 SHIPPED_COURSES = ("paper", "flat", "slope")
 TRACK_HALF_WIDTH = 0.2  # m, half width of a one-wheel panel, centred on the wheel track (CHOICE)
 BOTH_HALF_WIDTH = P.W_B / 2.0 + TRACK_HALF_WIDTH  # m, half width of a two-wheel panel
 MAX_SLOPE_DEG = 60.0
+MAX_FRICTION = 10.0  # larger coefficients make MuJoCo's contact solver blow up (1e300: unstable at t = 0)
 WHEEL_TRACK_Y = {"right": -P.W_B / 2.0, "left": P.W_B / 2.0}
 
 
@@ -115,7 +110,7 @@ class Course:
         return 0.0
 
     def with_friction(self, friction: float) -> Course:
-        _check_positive(self.source, "course.friction", friction)
+        _check_friction(self.source, "course.friction", friction)
         return replace(self, friction=float(friction))
 
     def with_pushes(self, pushes: tuple[Push, ...]) -> Course:
@@ -172,7 +167,16 @@ class Course:
         return spec
 
     def build_model(self):
-        return self.build_spec().compile()
+        """The compiled MuJoCo model; a scene MuJoCo rejects is a :class:`ConfigError` naming the panel."""
+        import re
+
+        try:
+            return self.build_spec().compile()
+        except ValueError as exc:
+            msg = " ".join(str(exc).split())
+            hit = re.search(r"panel(\d+)", msg)
+            key = f"course.panel[{hit.group(1)}]" if hit else "course"
+            raise ConfigError(self.source, key, None, f"MuJoCo rejects the scene: {msg}") from None
 
 
 # ---------------------------------------------------------------- loading
@@ -182,12 +186,16 @@ _PUSH_KEYS = {"t", "force", "duration"}
 
 
 def _is_number(value) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    from .formulation import _as_float
+
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(_as_float(value))
 
 
 def _number(source: str, key: str, value) -> float:
     if not _is_number(value):
-        raise ConfigError(source, key, value, "must be a finite number")
+        from .formulation import _short
+
+        raise ConfigError(source, key, _short(value), "must be a finite number")
     return float(value)
 
 
@@ -195,6 +203,13 @@ def _check_positive(source: str, key: str, value) -> float:
     v = _number(source, key, value)
     if v <= 0.0:
         raise ConfigError(source, key, value, "must be > 0")
+    return v
+
+
+def _check_friction(source: str, key: str, value) -> float:
+    v = _check_positive(source, key, value)
+    if v > MAX_FRICTION:
+        raise ConfigError(source, key, value, f"must be <= {MAX_FRICTION:g} (a friction coefficient, not a force)")
     return v
 
 
@@ -213,7 +228,7 @@ def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
     for required in ("friction", "length"):
         if required not in c:
             raise ConfigError(source, f"course.{required}", None, "is required")
-    friction = _check_positive(source, "course.friction", c["friction"])
+    friction = _check_friction(source, "course.friction", c["friction"])
     length = _check_positive(source, "course.length", c["length"])
     panels = []
     raw_panels = c.get("panel", [])
@@ -295,11 +310,9 @@ def load_course(name_or_path: str | Path | dict | Course) -> Course:
         raise ConfigError(
             str(path), "<file>", s, f"no such course file (shipped courses: {', '.join(SHIPPED_COURSES)})"
         )
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
-    return course_from_dict(doc, str(path))
+    from .formulation import read_toml
+
+    return course_from_dict(read_toml(path), str(path))
 
 
 def ray_height(model, data, x: float, y: float, z_top: float = 10.0) -> float:
