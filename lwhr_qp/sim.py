@@ -149,10 +149,27 @@ def _stop_on_signals():
             signal.signal(s, h)
 
 
+@contextlib.contextmanager
+def _mujoco_warnings():
+    """Collect MuJoCo's warnings instead of letting it print them and write ``MUJOCO_LOG.TXT`` in the cwd."""
+    seen: list[str] = []
+    old = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(seen.append)
+    try:
+        yield seen
+    finally:
+        mujoco.set_mju_user_warning(old)
+
+
 def simulate(cfg: RunConfig) -> RunResult:
-    """Run ``cfg``; SIGINT/SIGTERM end the run early with what was simulated (``interrupted``)."""
-    with _stop_on_signals() as stop:
-        return _simulate(cfg, stop)
+    """Run ``cfg``; SIGINT/SIGTERM end the run early with what was simulated (``interrupted``).
+
+    MuJoCo's own warnings during the run are kept as ``MuJoCo: ...`` events.
+    """
+    with _stop_on_signals() as stop, _mujoco_warnings() as seen:
+        result = _simulate(cfg, stop)
+    result.events.extend(f"MuJoCo: {w}" for w in dict.fromkeys(seen))  # the same list as metrics["events"]
+    return result
 
 
 def _unstable(m, d, t_before: float) -> str:

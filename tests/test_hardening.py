@@ -105,14 +105,17 @@ def blow_up_course(tmp_path_factory):
     return path
 
 
-def test_blow_up_is_an_unstable_fall(blow_up_course):
+def test_blow_up_is_an_unstable_fall(blow_up_course, tmp_path, monkeypatch, capfd):
+    monkeypatch.chdir(tmp_path)
     r = simulate(RunConfig(load_course(blow_up_course), duration_s=0.2))
     m = r.metrics
     assert m["unstable"] and m["fell"] and not m["completed"]
     assert any(e.startswith("unstable at t = 0.02") and "mjWARN_BADQACC" in e for e in m["events"])
+    assert any(e.startswith("MuJoCo: Nan, Inf or huge value in QACC") for e in m["events"])  # kept, not printed
     t = r.log["t_s"]
     assert np.all(np.diff(t) > 0) and t[-1] < 0.021  # no restart at 0 after MuJoCo's reset, nothing after
     assert np.all(np.isfinite(r.log["com_x_m"]))
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists() and "QACC" not in capfd.readouterr().out
 
 
 def test_unstable_state_detection():
