@@ -14,6 +14,9 @@ import sys
 from .errors import LwhrError
 
 FALLBACK_WARNING_FRACTION = 0.10  # more QP fallbacks than this (of the control steps) -> a warning line
+MAX_SAMPLES = 1_000_000  # rank --samples
+MAX_STEPS = 600_000  # timing --steps: 600 s at 1 kHz, the --duration bound
+MAX_WORKERS = 256  # stress --workers
 
 
 class _Parser(argparse.ArgumentParser):
@@ -109,8 +112,8 @@ def _cmd_rank(args) -> int:
     from .outputs import Staged, _write_json, machine_info
     from .studies.rank import RANK_KEYS, rank_figure, rank_study
 
-    if args.samples < 1:
-        raise SystemExit(_fail(f"--samples {args.samples}: must be >= 1"))
+    if not 1 <= args.samples <= MAX_SAMPLES:
+        raise SystemExit(_fail(f"--samples {args.samples}: must be in [1, {MAX_SAMPLES}]"))
     if args.seed < 0:
         raise SystemExit(_fail(f"--seed {args.seed}: must be >= 0"))
     with _out_dir(args, "rank") as out:
@@ -147,8 +150,8 @@ def _cmd_stress(args) -> int:
     pushes = parse_pushes(args.push)
     load_course(args.course).build_model()  # validate (file and MuJoCo scene) before any worker starts
     check_run_options(args.speed, args.duration)
-    if args.workers < 1:
-        raise SystemExit(_fail(f"--workers {args.workers}: must be >= 1"))
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
     specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration)
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
         (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
@@ -176,8 +179,8 @@ def _cmd_timing(args) -> int:
     from .outputs import atomic_path, machine_info, write_json_atomic
     from .studies.timing import save_problems, timing_boxplot, timing_markdown, timing_study
 
-    if args.steps < 1:
-        raise SystemExit(_fail(f"--steps {args.steps}: must be >= 1"))
+    if not 1 <= args.steps <= MAX_STEPS:
+        raise SystemExit(_fail(f"--steps {args.steps}: must be in [1, {MAX_STEPS}]"))
     with _out_dir(args, "timing") as out:
         entries, inputs, problems, inactive = timing_study(args.steps, args.course)
         meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),

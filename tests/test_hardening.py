@@ -473,6 +473,9 @@ HOSTILE = {
         ],
         "unstable at t = 0.000 s",
     ),  # fmt: skip
+    "rank samples 1e12": lambda t: (["rank", "--samples", str(10**12), "--out", str(t / "o")], "--samples"),
+    "timing steps 1e12": lambda t: (["timing", "--steps", str(10**12), "--out", str(t / "o")], "--steps"),
+    "stress workers 1e6": lambda t: (["stress", "--workers", str(10**6), "--out", str(t / "o")], "--workers"),
     "negative seed": lambda t: (["rank", "--samples", "3", "--seed", "-1", "--out", str(t / "o")], "--seed -1"),
     "duration above the bound": lambda t: (["run", "--duration", "601", "--out", str(t / "o")], "600"),
     "compare duration above the bound": lambda t: (["compare", "--duration", "1e9", "--out", str(t / "o")], "600"),
