@@ -200,6 +200,7 @@ def _cmd_timing(args) -> int:
 
 def _cmd_compare(args) -> int:
     from .outputs import machine_info
+    from .sim import check_run_options
     from .studies.compare import compare_study, write_compare
     from .studies.stress import parse_strategies
     from .terrain import load_course
@@ -208,8 +209,6 @@ def _cmd_compare(args) -> int:
     if args.friction is not None:
         course = course.with_friction(args.friction)
     strategies = parse_strategies(args.strategies)
-    from .sim import check_run_options
-
     check_run_options(5.0, args.duration)
     with _out_dir(args, "compare") as out:
         result = compare_study(course, strategies, duration_s=args.duration)
@@ -218,6 +217,9 @@ def _cmd_compare(args) -> int:
     if not args.quiet:
         print(paths["markdown"].read_text())
         print(f"outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    unstable = [k for k, r in result["runs"].items() if r.metrics["unstable"]]
+    if unstable:
+        return _fail(f"the {', '.join(unstable)} run became unstable (reported as a fall); outputs in {out}/")
     return 0
 
 

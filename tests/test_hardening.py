@@ -151,6 +151,15 @@ def test_stress_push_blow_up_is_unstable_and_exits_nonzero(tmp_path):
     assert row["unstable"] == "True" and row["completed"] == "False" and row["fell"] == "True"
 
 
+def test_compare_with_an_unstable_run_exits_nonzero(blow_up_course, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "c"
+    args = ["compare", "--quiet", "--course", str(blow_up_course), "--strategies", "closed-form", "--duration", "0.1"]
+    assert main([*args, "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, "the closed-form run became unstable")
+    assert json.loads((out / "compare.json").read_text())["metrics"]["closed-form"]["fell"] is True
+
+
 # ---------------------------------------------------------------- all or nothing
 @pytest.fixture(scope="module")
 def short_result():
