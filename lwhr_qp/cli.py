@@ -15,6 +15,9 @@ from . import __version__
 from .errors import LwhrError
 
 FALLBACK_WARNING_FRACTION = 0.10  # more QP fallbacks than this (of the control steps) -> a warning line
+MAX_SAMPLES = 1_000_000  # rank --samples
+MAX_STEPS = 600_000  # timing --steps: 600 s at 1 kHz, the --duration bound
+MAX_WORKERS = 256  # stress --workers
 
 
 class _Parser(argparse.ArgumentParser):
@@ -110,8 +113,8 @@ def _cmd_rank(args) -> int:
     from .outputs import Staged, _write_json, machine_info
     from .studies.rank import RANK_KEYS, rank_figure, rank_study
 
-    if args.samples < 1:
-        raise SystemExit(_fail(f"--samples {args.samples}: must be >= 1"))
+    if not 1 <= args.samples <= MAX_SAMPLES:
+        raise SystemExit(_fail(f"--samples {args.samples}: must be in [1, {MAX_SAMPLES}]"))
     if args.seed < 0:
         raise SystemExit(_fail(f"--seed {args.seed}: must be >= 0"))
     with _out_dir(args, "rank") as out:
@@ -148,8 +151,8 @@ def _cmd_stress(args) -> int:
     pushes = parse_pushes(args.push)
     load_course(args.course).build_model()  # validate (file and MuJoCo scene) before any worker starts
     check_run_options(args.speed, args.duration)
-    if args.workers < 1:
-        raise SystemExit(_fail(f"--workers {args.workers}: must be >= 1"))
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
     specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration)
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
         (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
@@ -177,8 +180,8 @@ def _cmd_timing(args) -> int:
     from .outputs import atomic_path, machine_info, write_json_atomic
     from .studies.timing import save_problems, timing_boxplot, timing_markdown, timing_study
 
-    if args.steps < 1:
-        raise SystemExit(_fail(f"--steps {args.steps}: must be >= 1"))
+    if not 1 <= args.steps <= MAX_STEPS:
+        raise SystemExit(_fail(f"--steps {args.steps}: must be in [1, {MAX_STEPS}]"))
     with _out_dir(args, "timing") as out:
         entries, inputs, problems, inactive = timing_study(args.steps, args.course)
         meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
@@ -198,6 +201,7 @@ def _cmd_timing(args) -> int:
 
 def _cmd_compare(args) -> int:
     from .outputs import machine_info
+    from .sim import check_run_options
     from .studies.compare import compare_study, write_compare
     from .studies.stress import parse_strategies
     from .terrain import load_course
@@ -206,8 +210,6 @@ def _cmd_compare(args) -> int:
     if args.friction is not None:
         course = course.with_friction(args.friction)
     strategies = parse_strategies(args.strategies)
-    from .sim import check_run_options
-
     check_run_options(5.0, args.duration)
     with _out_dir(args, "compare") as out:
         result = compare_study(course, strategies, duration_s=args.duration)
@@ -216,6 +218,9 @@ def _cmd_compare(args) -> int:
     if not args.quiet:
         print(paths["markdown"].read_text())
         print(f"outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    unstable = [k for k, r in result["runs"].items() if r.metrics["unstable"]]
+    if unstable:
+        return _fail(f"the {', '.join(unstable)} run became unstable (reported as a fall); outputs in {out}/")
     return 0
 
 

@@ -105,14 +105,17 @@ def blow_up_course(tmp_path_factory):
     return path
 
 
-def test_blow_up_is_an_unstable_fall(blow_up_course):
+def test_blow_up_is_an_unstable_fall(blow_up_course, tmp_path, monkeypatch, capfd):
+    monkeypatch.chdir(tmp_path)
     r = simulate(RunConfig(load_course(blow_up_course), duration_s=0.2))
     m = r.metrics
     assert m["unstable"] and m["fell"] and not m["completed"]
     assert any(e.startswith("unstable at t = 0.02") and "mjWARN_BADQACC" in e for e in m["events"])
+    assert any(e.startswith("MuJoCo: Nan, Inf or huge value in QACC") for e in m["events"])  # kept, not printed
     t = r.log["t_s"]
     assert np.all(np.diff(t) > 0) and t[-1] < 0.021  # no restart at 0 after MuJoCo's reset, nothing after
     assert np.all(np.isfinite(r.log["com_x_m"]))
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists() and "QACC" not in capfd.readouterr().out
 
 
 def test_unstable_state_detection():
@@ -146,6 +149,15 @@ def test_stress_push_blow_up_is_unstable_and_exits_nonzero(tmp_path):
     one_line_error(r.stderr, "unstable")
     (row,) = list(csv.DictReader(open(out / "stress.csv")))
     assert row["unstable"] == "True" and row["completed"] == "False" and row["fell"] == "True"
+
+
+def test_compare_with_an_unstable_run_exits_nonzero(blow_up_course, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "c"
+    args = ["compare", "--quiet", "--course", str(blow_up_course), "--strategies", "closed-form", "--duration", "0.1"]
+    assert main([*args, "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, "the closed-form run became unstable")
+    assert json.loads((out / "compare.json").read_text())["metrics"]["closed-form"]["fell"] is True
 
 
 # ---------------------------------------------------------------- all or nothing
@@ -470,6 +482,9 @@ HOSTILE = {
         ],
         "unstable at t = 0.000 s",
     ),  # fmt: skip
+    "rank samples 1e12": lambda t: (["rank", "--samples", str(10**12), "--out", str(t / "o")], "--samples"),
+    "timing steps 1e12": lambda t: (["timing", "--steps", str(10**12), "--out", str(t / "o")], "--steps"),
+    "stress workers 1e6": lambda t: (["stress", "--workers", str(10**6), "--out", str(t / "o")], "--workers"),
     "negative seed": lambda t: (["rank", "--samples", "3", "--seed", "-1", "--out", str(t / "o")], "--seed -1"),
     "duration above the bound": lambda t: (["run", "--duration", "601", "--out", str(t / "o")], "600"),
     "compare duration above the bound": lambda t: (["compare", "--duration", "1e9", "--out", str(t / "o")], "600"),
