@@ -11,6 +11,7 @@ from lwhr_qp.formulation import Formulation, formulation_from_dict, load_formula
 from lwhr_qp.model import terrain_normal
 
 from .conftest import reachable_qpos
+from .geometry import circular_cone_slack, frames_from_geometry, pyramid4_slack
 
 SOLVERS = installed_solvers()
 # per-solver tolerance (relative) against the closed form when no cone binds
@@ -61,11 +62,11 @@ def test_cones_active(solver):
     for _ in range(50):
         w, p1, p2, n1, n2 = sideways_case(rng)
         cf = closed_form_forces(w, p1, p2)
-        C = cone_rows(terrain_frames(p1, p2, n1, n2), mu, 4)
-        assert (C @ cf).max() > 1e-3  # the closed form violates a cone
+        frames = frames_from_geometry(p1, p2, n1, n2)
+        assert pyramid4_slack(cf, frames, mu).min() < -1e-3  # the closed form violates a cone
         f = d.solve(w, p1, p2, n1, n2, mu)
         assert d.last.found
-        assert (C @ f).max() <= 1e-6
+        assert pyramid4_slack(f, frames, mu).min() >= -1e-6
         assert np.linalg.norm(d.last.wrench_residual) > 1.0  # reported: the wrench cannot be met
         np.testing.assert_allclose(d.last.wrench_residual, contact_map(p1, p2) @ f - w, atol=1e-9)
         auto.solve(w, p1, p2, n1, n2, mu)
@@ -86,9 +87,11 @@ def test_auto_switches_exactly_when_closed_form_leaves_cones():
         w = contact_map(p1, p2) @ closed_form_forces(reset_wrench(w, p1, p2), p1, p2)
         mu = rng.uniform(0.2, 1.0)
         cf = closed_form_forces(w, p1, p2)
-        C = cone_rows(terrain_frames(p1, p2, n1, n2), mu, 4)
+        # inside the shipped pyramid (shrunk by CONE_SHRINK) and the normal-force bounds [0, 500]
+        frames = frames_from_geometry(p1, p2, n1, n2)
         normals = [n1 @ cf[:3], n2 @ cf[3:]]
-        inside = (C @ cf).max() <= 1e-6 and min(normals) >= 0.0 and max(normals) <= 500.0
+        inside = pyramid4_slack(cf, frames, mu * (1 - CONE_SHRINK)).min() >= -1e-6
+        inside = inside and min(normals) >= 0.0 and max(normals) <= 500.0
         auto.solve(w, p1, p2, n1, n2, mu)
         assert auto.last.strategy == ("closed-form" if inside else "qp")
         switched += not inside
@@ -158,8 +161,7 @@ def test_infeasible_f_min_too_high_falls_back(lwhr, solver):
         assert d.last.error is not None and d.last.error.problem is d.last.problem
         assert d.fallbacks == k + 1
         # the fallback honours the cones and bounds it can: normal force clamped to f_min
-        C = cone_rows(terrain_frames(p1, p2, n, n), 1.0, 4)
-        assert (C @ f).max() <= 1e-6
+        assert pyramid4_slack(f, frames_from_geometry(p1, p2, n, n), 1.0).min() >= -1e-6
         assert f[2] == pytest.approx(2000.0) and f[5] == pytest.approx(2000.0)
 
 
@@ -172,8 +174,8 @@ def test_tiny_mu_never_nan_and_failures_are_counted():
             w, p1, p2, n1, n2 = random_case(rng)
             f = d.solve(w, p1, p2, n1, n2, mu=1e-9)
             assert np.all(np.isfinite(f))
-            C = cone_rows(terrain_frames(p1, p2, n1, n2), 1e-9, 4)
-            assert (C @ f).max() <= 1e-5  # forces along the normals only
+            frames = frames_from_geometry(p1, p2, n1, n2)
+            assert pyramid4_slack(f, frames, 1e-9).min() >= -1e-5  # forces along the normals only
             assert np.linalg.norm(d.last.wrench_residual) > 1.0
             failures += not d.last.found
         assert d.fallbacks == failures
@@ -286,6 +288,8 @@ def test_projection_into_cones_matches_qp_facets():
         mu, facets = rng.uniform(0.05, 1.0), int(rng.integers(3, 9))
         g = project_into_cones(f, frames, mu, facets, 0.0, 500.0)
         assert (cone_rows(frames, mu, facets) @ g).max() <= 1e-9
+        # and inside the true, circular cone (every inscribed pyramid is), judged from the geometry
+        assert circular_cone_slack(g, frames_from_geometry(p1, p2, n1, n2), mu).min() >= -1e-9
         for i in range(2):
             fn = frames[i, 2] @ f[3 * i : 3 * i + 3]
             assert frames[i, 2] @ g[3 * i : 3 * i + 3] == pytest.approx(min(max(fn, 0.0), 500.0))

@@ -1,9 +1,8 @@
 """The failure and switching policy of ``ForceDistributor``, judged from the geometry.
 
-Cone and bound checks here are written from the contact geometry (rolling direction
-``t = u x n``, lateral ``s = n x t``, the 4-facet pyramid inscribed with a vertex on
-``t``: ``|f.t| + |f.s| <= mu f.n``), and torques from eq. (22) written out on the
-Pinocchio Jacobians; the package's cone rows, margins and torque maps are not used.
+Cone and bound checks use ``tests/geometry.py`` (written from the contact geometry), and
+torques eq. (22) written out on the Pinocchio Jacobians; the package's cone rows, margins
+and torque maps are not used.
 """
 
 import numpy as np
@@ -15,31 +14,10 @@ from lwhr_qp.distribution import make_distributor, project_into_cones
 from lwhr_qp.formulation import Formulation, load_formulation
 
 from .conftest import reachable_qpos
-
-
-def _unit(a):
-    a = np.asarray(a, float)
-    return a / np.linalg.norm(a)
-
-
-def _frames_from_geometry(p1, p2, n1, n2):
-    u = _unit(np.asarray(p2) - np.asarray(p1))
-    out = []
-    for n in (n1, n2):
-        n = _unit(n)
-        t = _unit(np.cross(u, n))
-        out.append((t, np.cross(n, t), n))
-    return out
-
-
-def _pyramid4_slack(f, frames, mu):
-    """Per wheel, ``mu f.n - |f.t| - |f.s|`` (N): >= 0 inside the 4-facet pyramid with a vertex on t."""
-    return np.array([mu * (n @ f[3 * i : 3 * i + 3]) - abs(t @ f[3 * i : 3 * i + 3]) - abs(s @ f[3 * i : 3 * i + 3])
-                     for i, (t, s, n) in enumerate(frames)])  # fmt: skip
-
-
-def _normals(f, frames):
-    return np.array([n @ f[3 * i : 3 * i + 3] for i, (_, _, n) in enumerate(frames)])
+from .geometry import frames_from_geometry as _frames_from_geometry
+from .geometry import normal_forces as _normals
+from .geometry import pyramid4_slack as _pyramid4_slack
+from .geometry import unit as _unit
 
 
 def _state_and_torque_map(lwhr, qpos):
