@@ -17,4 +17,5 @@ def test_hypothesis_runs_derandomized():
     for test in (test_contact_map.test_property_reset, test_contact_map.test_property_closed_form):
         s = test._hypothesis_internal_use_settings
         assert s.derandomize is True and s.database is None and s.max_examples >= 200
-    assert any(getattr(f, "_hypothesis_internal_use_settings", None) for f in vars(test_indirect).values())
+    decorated = [f for f in vars(test_indirect).values() if hasattr(f, "_hypothesis_internal_use_settings")]
+    assert decorated and all(f._hypothesis_internal_use_settings.derandomize for f in decorated)
