@@ -4,6 +4,7 @@
     python scripts/claims.py mass-scaled-a     # Sec. IV-B's "- a" scaled by the mass, printed gains, standing
     python scripts/claims.py facet-alignment   # QP pyramid with facets (not a vertex) on the rolling direction
     python scripts/claims.py tracking          # settle_time_s, fGx_tracking_rmse_n, contact_x_error_rms_m: 12 and 25 m
+    python scripts/claims.py uphill            # slope.toml with the tuned and stiff-height gains; stiff-height's roll
     python scripts/claims.py                   # all three (a few minutes on 2 cores)
 """
 
@@ -88,11 +89,23 @@ def tracking() -> None:
                   flush=True)  # fmt: skip
 
 
+def uphill() -> None:
+    """slope.toml with the default and the stiff-height gains; stiff-height on the paper course."""
+    slope = load_course("slope")
+    for gains in ("tuned", "stiff-height"):
+        r = simulate(RunConfig(slope, gains=gains, duration_s=10.0))
+        print(_line(f"slope.toml, {gains}, closed-form", r.metrics) + f"  {r.metrics['events'][-1]}", flush=True)
+    for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
+        m = simulate(RunConfig(load_course("paper"), gains="stiff-height", strategy=strategy, solver=solver)).metrics
+        print(_line(f"paper course, stiff-height, {strategy}", m), flush=True)
+
+
 CLAIMS = {
     "long-course": long_course,
     "mass-scaled-a": mass_scaled_a,
     "facet-alignment": facet_alignment,
     "tracking": tracking,
+    "uphill": uphill,
 }
 
 if __name__ == "__main__":
