@@ -297,7 +297,7 @@ def _columns(rows: list[tuple]) -> dict[str, np.ndarray]:
 
 
 def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallbacks, course) -> dict:
-    """The fixed keys of ``metrics.json`` (issue 5) plus a few of our own."""
+    """The fixed keys of ``metrics.json`` (docs/OUTPUTS.md) plus a few of our own."""
     t = log["t_s"]
     if t.size == 0:
         raise InvalidInputError("the run produced no control steps")
