@@ -27,8 +27,10 @@ import numpy as np
 
 from . import params as P
 from .contact_map import reset_wrench
+from .contact_state import ContactState
 from .distribution import ForceDistributor, make_distributor
 from .errors import DegenerateGeometryError, InvalidInputError
+from .flight import AirborneLegs, landing_damping_force, lost_contact_torques
 from .indirect import eq23_solve
 from .model import LwhrModel, RobotState
 from .params import Gains
@@ -119,9 +121,14 @@ class Controller:
         self._kp_i, self._kd_i = np.asarray(g.kp_i), np.asarray(g.kd_i)
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.accel_filter_hz * self.dt)
         self._neg_limit = -self.model.torque_limit
+        self._airborne_legs = AirborneLegs()  # takeoff postures of airborne legs (lwhr_qp.flight)
 
     # ------------------------------------------------------------------ the step
-    def step(self, st: RobotState, ground_height_m: float = 0.0) -> tuple[np.ndarray, StepDiagnostics]:
+    def step(
+        self, st: RobotState, ground_height_m: float = 0.0, contact: ContactState | None = None
+    ) -> tuple[np.ndarray, StepDiagnostics]:
+        """One control step.  ``contact`` (default: both wheels in contact) is the contact estimate;
+        with a wheel airborne or landing the step continues in :mod:`lwhr_qp.flight`."""
         t0 = time.perf_counter()
         g = self.gains
         R_L = self._R_L
@@ -147,6 +154,8 @@ class Controller:
         p1, p2 = p_rel
         wrench_set = np.array([0.0, 0.0, f_Gz, mu_G[0], mu_G[1], mu_G[2]])
         wrench = reset_wrench(wrench_set, p1, p2)
+        if contact is not None and not contact.full:  # one or no wheel on the ground, or landing
+            return self._step_lost_contact(st, contact, t0, phi, wrench_set, wrench, z_d)
 
         # eqs. (19)-(21) or a QP: the strategy
         n1, n2 = st.contact_normal_in_world
@@ -161,14 +170,7 @@ class Controller:
         Jm6 = st.J_contact_material.reshape(6, -1)  # a view: (2, 3, 14) -> (6, 14)
         tau_G = st.J_com[:, 6:].T @ (f[:3] + f[3:]) - Jm6[:, 6:].T @ f
 
-        # Sec. IV-B forward command, with a low-pass CoM x-acceleration estimate ("earned recursively")
-        vx = float(vcom[0])
-        if self._prev_vx is not None:
-            a_raw = (vx - self._prev_vx) / self.dt
-            self._accel += self._alpha * (a_raw - self._accel)
-        self._prev_vx = vx
-        # the paper writes "- a" literally (a in m/s^2 subtracted from a force): accel_feedback = 1 N s^2/m
-        f_star = g.kd_x * (self.v_desired_mps - vx) - g.accel_feedback * self._accel
+        f_star = self._forward_command(float(vcom[0]))
 
         # eq. (23): desired contact x-positions (local frame), delta*_x = 0 (wheels side by side)
         RLT = R_L.T
@@ -204,6 +206,45 @@ class Controller:
             grf=f,
             p_rel=p_rel if ident else np.array([q1, q2]),
             p_x_desired=p_x_star,
+            tau=tau,
+            strategy=res.strategy,
+            solver=res.solver,
+            status=res.status,
+            solve_time_us=res.solve_time_us,
+            step_time_us=(time.perf_counter() - t0) * 1e6,
+        )
+        return tau, diag
+
+    def _forward_command(self, vx: float) -> float:
+        """Sec. IV-B forward command, with a low-pass CoM x-acceleration estimate ("earned recursively")."""
+        g = self.gains
+        if self._prev_vx is not None:
+            a_raw = (vx - self._prev_vx) / self.dt
+            self._accel += self._alpha * (a_raw - self._accel)
+        self._prev_vx = vx
+        # the paper writes "- a" literally (a in m/s^2 subtracted from a force): accel_feedback = 1 N s^2/m
+        return g.kd_x * (self.v_desired_mps - vx) - g.accel_feedback * self._accel
+
+    def _step_lost_contact(self, st, contact, t0, phi, wrench_set, wrench, z_d) -> tuple[np.ndarray, StepDiagnostics]:
+        """Steps 4-9 with a wheel airborne or landing: :func:`lwhr_qp.flight.lost_contact_torques`."""
+        f_star = self._forward_command(float(st.com_velocity_in_world[0]))
+        if contact.landing > 0.0:  # landing: extra vertical damping on f_G,z, then the re-set again
+            wrench_set = wrench_set.copy()
+            com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
+            wrench_set[2] += landing_damping_force(contact.landing, z_d - com_z, com_vz)
+            p1, p2 = st.contact_relative_to_com
+            wrench = reset_wrench(wrench_set, p1, p2)
+        out = lost_contact_torques(self, st, contact, wrench_set, wrench, f_star)
+        tau = np.minimum(np.maximum(out.tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
+        res = out.result
+        diag = StepDiagnostics(
+            phi=phi,
+            wrench_set=wrench_set,
+            wrench=wrench,
+            fGx_desired=f_star,
+            grf=out.grf,
+            p_rel=out.p_rel_local,
+            p_x_desired=out.p_x_desired,
             tau=tau,
             strategy=res.strategy,
             solver=res.solver,

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from . import params as P
+from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
 from .controller import Controller, euler_zyx, gains_by_name
 from .distribution import make_distributor
 from .errors import InvalidInputError
@@ -37,7 +38,10 @@ LOG_COLUMNS = (
     + [f"tau_{n}_nm" for n in P.JOINT_NAMES]
     + ["slip_1_mps", "slip_2_mps", "theta_g1_rad", "theta_g2_rad"]
     + ["strategy", "solver", "status", "solve_time_us", "step_time_us"]
+    + ["contact_est_1", "contact_est_2", "contact_true_1", "contact_true_2"]
+    + ["clearance_1_m", "clearance_2_m", "contact_weight_1", "contact_weight_2"]
 )
+LANDING_WINDOW_S = 0.1  # landing_slip_mps: the worst slip within this time after a touchdown
 
 
 @dataclass
@@ -56,6 +60,12 @@ class RunConfig:
     viewer: bool = False
     progress: bool = False
     record_distribution: bool = False  # keep every step's distribution inputs (studies/timing.py)
+    # True: the controller sees the contact estimate (lwhr_qp.contact_state) and handles flight
+    # and landing (lwhr_qp.flight).  False (default): the paper's two contacts at every step; the
+    # estimate is still computed, logged and scored.  See docs/REPRODUCTION.md for why it is opt-in.
+    flight_handling: bool = False
+    spawn_height_m: float = 0.0  # the home posture is spawned this far above the ground
+    initial_wheel_speed_radps: float = 0.0  # both wheels spin at this rate at spawn (base at rest)
 
     def __post_init__(self):
         if not (math.isfinite(self.speed_mps) and abs(self.speed_mps) <= 20.0):
@@ -64,6 +74,12 @@ class RunConfig:
             raise InvalidInputError(f"--duration {self.duration_s}: must be > 0 s")
         if not (math.isfinite(self.control_dt_s) and 1e-4 <= self.control_dt_s <= 0.02):
             raise InvalidInputError(f"control period {self.control_dt_s}: must be in [1e-4, 0.02] s")
+        if not (math.isfinite(self.spawn_height_m) and 0.0 <= self.spawn_height_m <= 1.0):
+            raise InvalidInputError(f"spawn height {self.spawn_height_m}: must be in [0, 1] m")
+        if not (math.isfinite(self.initial_wheel_speed_radps) and abs(self.initial_wheel_speed_radps) <= 200.0):
+            raise InvalidInputError(
+                f"initial wheel speed {self.initial_wheel_speed_radps}: must be finite with |w| <= 200 rad/s"
+            )
         if self.friction is not None:
             self.course = self.course.with_friction(self.friction)
 
@@ -97,6 +113,17 @@ def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int]) -> np.ndarray:
     return out
 
 
+def wheel_contacts_true(m, d, wheel_geoms: tuple[int, int]) -> tuple[bool, bool]:
+    """Ground truth for the contact estimate: does MuJoCo's contact list hold a penetrating
+    contact (``dist < 0``) of each wheel geom?  Scoring only; never a controller input."""
+    out = [False, False]
+    if d.ncon:
+        g1, g2, dist = d.contact.geom1, d.contact.geom2, d.contact.dist
+        for i, g in enumerate(wheel_geoms):
+            out[i] = bool(np.any(((g1 == g) | (g2 == g)) & (dist < 0.0)))
+    return out[0], out[1]
+
+
 def _tilt_deg(R: np.ndarray) -> tuple[float, float]:
     phi = euler_zyx(R)
     return math.degrees(phi[0]), math.degrees(phi[1])
@@ -115,6 +142,13 @@ def simulate(cfg: RunConfig) -> RunResult:
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
     d.qpos[2] += course.height(0.0, 0.0)
     mujoco.mj_forward(m, d)
+    q, v = robot.mj_to_pin(d.qpos, d.qvel)
+    com_height_home = float(robot.state(q, v).com_in_world[2] - course.height(0.0, 0.0))  # before any lift
+    if cfg.spawn_height_m or cfg.initial_wheel_speed_radps:
+        d.qpos[2] += cfg.spawn_height_m
+        for side in P.SIDES:
+            d.qvel[m.jnt_dofadr[m.joint(f"{side}_wheel").id]] = cfg.initial_wheel_speed_radps
+        mujoco.mj_forward(m, d)
 
     wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
     wheel_body_ids = (m.body("right_wheel").id, m.body("left_wheel").id)
@@ -134,7 +168,10 @@ def simulate(cfg: RunConfig) -> RunResult:
     )
     q, v = robot.mj_to_pin(d.qpos, d.qvel)
     st = robot.state(q, v)
-    ctrl.com_height_desired_m = float(st.com_in_world[2] - course.height(0.0, 0.0))
+    ctrl.com_height_desired_m = com_height_home
+    estimator = ContactEstimator(course.heights)
+    weights = ContactWeights(ctrl.dt)
+    weights.reset(estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
     nominal_base_height = P.HOME_BASE_HEIGHT
 
     renderer = frames = None
@@ -164,13 +201,16 @@ def simulate(cfg: RunConfig) -> RunResult:
         centres = st.wheel_centre_in_world.tolist()
         (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
         ground = 0.5 * (course.height(c1x, c1y) + course.height(c2x, c2y))
-        tau, diag = ctrl.step(st, ground)
+        est = estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
+        contact = ContactState(weights.update(est), tuple(estimator.clearance_m), weights.landing)
+        tau, diag = ctrl.step(st, ground, contact if cfg.flight_handling else None)
         d.ctrl[:] = tau
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         for _ in range(substeps):
             mujoco.mj_step(m, d)
         grf_meas = wheel_grfs_measured(m, d, wheel_geoms)
+        truth = wheel_contacts_true(m, d, wheel_geoms)  # contacts of the state the step saw
         # references only (no copies): the columns are built after the run
         rows.append(
             (
@@ -183,6 +223,9 @@ def simulate(cfg: RunConfig) -> RunResult:
                 diag,
                 grf_meas,
                 slopes,
+                est,
+                truth,
+                contact,
             )
         )
         if renderer is not None and len(frames) < int(d.time * 30):
@@ -291,6 +334,19 @@ def _columns(rows: list[tuple]) -> dict[str, np.ndarray]:
     out["status"] = np.array([d.status for d in dg], dtype=object)
     out["solve_time_us"] = np.array([d.solve_time_us for d in dg])
     out["step_time_us"] = np.array([d.step_time_us for d in dg])
+    est = np.array([r[9] for r in rows], dtype=int)
+    truth = np.array([r[10] for r in rows], dtype=int)
+    cs = [r[11] for r in rows]
+    clear = np.array([c.clearance_m for c in cs])
+    w = np.array([c.weights for c in cs])
+    for i in range(2):
+        out[f"contact_est_{i + 1}"] = est[:, i]
+    for i in range(2):
+        out[f"contact_true_{i + 1}"] = truth[:, i]
+    for i in range(2):
+        out[f"clearance_{i + 1}_m"] = clear[:, i]
+    for i in range(2):
+        out[f"contact_weight_{i + 1}"] = w[:, i]
     assert list(out) == LOG_COLUMNS, "log columns out of sync with LOG_COLUMNS"
     return out
 
@@ -343,6 +399,27 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
         "nonpositive_normal_command_steps": int(sum(nonpositive)),
         "panel_recovery_s": recovery,
+        **contact_metrics(log, cfg.control_dt_s),
+    }
+
+
+def contact_metrics(log, dt: float) -> dict:
+    """``airborne_time_s`` (per wheel, from MuJoCo's truth), ``landing_slip_mps`` (the worst slip
+    within ``LANDING_WINDOW_S`` after a true touchdown; ``None`` without touchdowns) and
+    ``contact_estimate_accuracy`` (fraction of steps where both wheels' estimates equal the truth)."""
+    t = log["t_s"]
+    est = np.stack([log["contact_est_1"], log["contact_est_2"]], axis=1).astype(bool)
+    truth = np.stack([log["contact_true_1"], log["contact_true_2"]], axis=1).astype(bool)
+    worst = None
+    for i in range(2):
+        slip = log[f"slip_{i + 1}_mps"]
+        for k in touchdowns(truth[:, i]):
+            s = float(slip[(t >= t[k]) & (t <= t[k] + LANDING_WINDOW_S)].max())
+            worst = s if worst is None else max(worst, s)
+    return {
+        "airborne_time_s": {str(i + 1): airborne_time(truth[:, i], dt) for i in range(2)},
+        "landing_slip_mps": worst,
+        "contact_estimate_accuracy": float(np.mean(np.all(est == truth, axis=1))),
     }
 
 

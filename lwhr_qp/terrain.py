@@ -106,6 +106,22 @@ class Course:
                 return p.height(x)
         return 0.0
 
+    def heights(self, x, y) -> np.ndarray:
+        """:meth:`height` over arrays of points (same shape as ``x``): the terrain map, vectorised."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        h = np.zeros(np.broadcast(x, y).shape)
+        if not self.panels or h.size == 0:
+            return h
+        x_lo, x_hi, y_lo, y_hi = float(x.min()), float(x.max()), float(y.min()), float(y.max())
+        for p in reversed(self.panels):  # reversed: the first covering panel wins, as in height()
+            y0, y1 = p.y_range
+            if x_hi < p.x or x_lo > p.x_end or y_hi < y0 or y_lo > y1:
+                continue  # no point near this panel
+            covers = (x >= p.x) & (x <= p.x_end) & (y >= y0) & (y <= y1)
+            h = np.where(covers, np.minimum(x - p.x, p.run) * p.tan_slope, h)
+        return h
+
     def slope(self, x: float, y: float) -> float:
         """Slope theta_g (rad) of the surface at (x, y): the panel's slope on a ramp face, else 0."""
         for p in self.panels:

@@ -31,6 +31,7 @@ from ..errors import InvalidInputError, SolverError
 from ..formulation import Formulation, load_formulation
 from .qp import _facet_dirs, _frames, build, build_with_frames, cone_margins, pyramid_apothem
 from .result import DistributionResult
+from .single import build_single, qpsolvers_name, single_contact_forces
 from .solvers import NATIVE_SOLVERS, SOLVER_OPTIONS, check_solver_name, installed_solvers
 from .workspaces import NATIVE
 
@@ -121,6 +122,73 @@ class ForceDistributor:
                 res = self._qp(wrench, p1, p2, n1, n2, mu)
         self.last = res
         return res.forces
+
+    def solve_single(self, wrench, p1, p2, n1, n2, mu: float | None, wheel: int) -> np.ndarray:
+        """GRFs ``[f1; f2]`` with ``wheel`` (0 or 1) the only contact, for the *set* wrench.
+
+        The other wheel is airborne and gets zero force; see :mod:`.single` for what one
+        contact can realise.  ``last`` and ``fallbacks`` behave as in :meth:`solve`.
+        """
+        mu = self.formulation.mu if mu is None else float(mu)
+        F = self.formulation
+        t0 = time.perf_counter()
+        f = single_contact_forces(wrench, p1 if wheel == 0 else p2, wheel)
+        frames = _frames(p1, p2, n1, n2)
+        margins = cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max)
+        res = DistributionResult(
+            forces=f,
+            strategy="closed-form",
+            solver=None,
+            status=f"single contact (wheel {wheel + 1})",
+            found=True,
+            solve_time_us=(time.perf_counter() - t0) * 1e6,
+        )
+        if self.strategy == "qp" or (
+            self.strategy == "auto" and not (margins[wheel] >= -1e-6 and self._within_torque(f))
+        ):
+            res = self._qp_single(wrench, p1, p2, n1, n2, mu, wheel, f, frames)
+        self.last = res
+        return res.forces
+
+    def _qp_single(self, wrench, p1, p2, n1, n2, mu, wheel, f_closed, frames) -> DistributionResult:
+        F = self.formulation
+        problem = build_single(F, wrench, p1, p2, n1, n2, wheel, mu, self.torque_map, self.torque_limit)
+        solver = qpsolvers_name(self.solver)
+        t0 = time.perf_counter()
+        x, found, error = None, False, None
+        try:
+            sol = qpsolvers.solve_problem(problem, solver=solver, **SOLVER_OPTIONS.get(solver, {}))
+            x, found = sol.x, bool(sol.found)
+        except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
+            error = SolverError(f"{solver} raised {type(exc).__name__}: {exc}", problem=problem)
+        dt = (time.perf_counter() - t0) * 1e6
+        residual = _primal_residual(problem, x) if x is not None and math.isfinite(float(np.sum(x))) else math.inf
+        ok = found and residual <= FEASIBILITY_TOL * max(1.0, float(np.abs(problem.h).max()), abs(float(problem.b[0])))
+        f = np.zeros(6)
+        if ok:
+            f[3 * wheel : 3 * wheel + 3] = x
+        else:
+            if error is None:
+                error = SolverError(f"{solver}: single-contact QP not solved, residual {residual:.3g}", problem=problem)
+            if self.strict:
+                raise error
+            self.fallbacks += 1
+            f[3 * wheel : 3 * wheel + 3] = project_into_cones(f_closed, frames, mu, F.facets, F.f_min, F.f_max)[
+                3 * wheel : 3 * wheel + 3
+            ]
+        res = DistributionResult(
+            forces=f,
+            strategy="qp",
+            solver=self.solver,
+            status=f"single contact (wheel {wheel + 1})" + ("" if ok else " (fallback)"),
+            found=ok,
+            primal_residual=residual if math.isfinite(residual) else float("inf"),
+            solve_time_us=dt,
+            fallback=None if ok else "projected-closed-form",
+            problem=problem,
+        )
+        res.error = error
+        return res
 
     def _tracked(self, wrench, p1, p2):
         return reset_wrench(wrench, p1, p2) if self.formulation.free_fx else wrench

@@ -1,0 +1,210 @@
+"""The controller step when a wheel has left the ground, or is landing (contact weight < 1).
+
+The paper is silent on flight; these are the project's choices (evidence in
+docs/REPRODUCTION.md, "Flight and landing").  With contact weights ``w_1, w_2`` in [0, 1]
+(:class:`~lwhr_qp.contact_state.ContactWeights`: 0 airborne, 1 in contact, a ramp after each
+touchdown), every quantity is blended over the three contact modes:
+
+* both wheels, weight ``w_1 w_2``: the two-contact distribution (19)-(21) or the QP, and the
+  position task of (23), (32);
+* wheel ``j`` alone, weight ``w_j (1 - w_k)``: the single-contact distribution of
+  :mod:`lwhr_qp.distribution.single` (zero force on the other wheel), and only the damping part
+  of (32) on wheel ``j``: the position target (23) needs two contacts;
+* no contact: zero GRFs.
+
+Each airborne part of a wheel (weight ``1 - w_i``) gets two tasks instead of ground forces:
+
+* **spin servo**: the wheel rate is servoed to the rate at which its contact material point
+  would have zero velocity along the rolling direction, ``omega* = omega - (t . v_m) / (t . J_m,w)``
+  (``v_m = J_m v``, the material point of eq. 22; ``t . J_m,w`` is ``-+R``): ``v / R`` of the
+  ground speed, including the leg's own motion.  ``tau_w = K_SPIN (omega* - omega)``, a rate
+  servo; an airborne wheel is a free reaction wheel, so nothing else may use its motor.
+* **leg task**: a PD on the geometric contact point through the leg joints only (base held
+  fixed, ``tau_leg = J_leg^T f``).  It holds the point where it was at takeoff, relative to the
+  base (the posture).  While the other wheel is on the ground, its vertical part instead drives
+  the rim clearance to ``-TOUCHDOWN_PRESS_M``: an airborne leg does not come down by itself
+  (with zero force the leg holds its height above the drop), so it is extended to the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import params as P
+from .contact_state import ContactState
+from .distribution import DistributionResult
+from .errors import DegenerateGeometryError
+from .indirect import eq23_solve
+
+K_SPIN_NMS = 4.0  # CHOICE: N m per rad/s; time constant I_w / K = 8.4 ms for I_w = 0.03375 kg m^2
+KP_LEG_NPM = 4000.0  # CHOICE: leg task stiffness, N/m
+KD_LEG_NSPM = 80.0  # CHOICE: leg task damping, N s/m (about 0.5 of critical for 3 kg of leg)
+LEG_FORCE_MAX_N = 400.0  # CHOICE: bound on the leg task's force, both wheels airborne
+LEG_FORCE_ONE_N = 100.0  # CHOICE: ... and with the other wheel on the ground
+TOUCHDOWN_PRESS_M = 0.01  # CHOICE: the extended leg aims 1 cm into the ground
+KP_SWING_NPM = 1000.0  # CHOICE: fore-aft hold of an airborne leg while the other wheel supports
+KD_SWING_NSPM = 60.0
+KD_LANDING_NSPM = 800.0  # CHOICE: landing damper on the CoM's downward speed, N s/m
+KP_LANDING_NPM = 800.0  # CHOICE: landing stiffness on the CoM height error, N/m
+
+
+def leg_swing_torque(st, wheel: int, leg_cols, target_x_in_base: float) -> np.ndarray:
+    """Generalized force (14,) holding the contact point's fore-aft place in the base frame (a PD)."""
+    J = st.J_contact_geometric[wheel]
+    R_B = st.base_rotation
+    x = float(R_B[:, 0] @ (st.contact_in_world[wheel] - st.base_position_in_world))
+    vx = float(R_B[:, 0] @ (J[:, 6:] @ st.v[6:]))
+    f = (KP_SWING_NPM * (target_x_in_base - x) - KD_SWING_NSPM * vx) * R_B[:, 0]
+    tau = np.zeros(st.v.shape[0])
+    tau[leg_cols] = J[:, leg_cols].T @ f
+    return tau
+
+
+def landing_damping_force(landing: float, height_error_m: float, com_vz: float) -> float:
+    """Extra upward ``f_G,z`` (N) after a touchdown, a one-sided PD faded by ``landing`` (1 -> 0).
+
+    ``landing * (KP_LANDING max(0, z_d - z) + KD_LANDING max(0, -v_z))``.  The height loop (29)
+    with the shipped ``K_P,z = 100`` N/m and ``K_D,z = 50`` N s/m stops a 1.5 m/s landing only
+    after a crouch of a quarter of a metre and takes seconds to stand up again; this term absorbs
+    the landing within the legs' stroke.  It only pushes up (never pulls), and fades out over
+    ``LANDING_DAMPING_S`` so that it ends without a step.
+    """
+    return landing * (KP_LANDING_NPM * max(0.0, height_error_m) + KD_LANDING_NSPM * max(0.0, -com_vz))
+
+
+@dataclass
+class LostContactOutput:
+    tau_v: np.ndarray  # (8,) joint part of the generalized force, Pinocchio v order
+    grf: np.ndarray  # (6,) commanded GRFs
+    result: DistributionResult
+    p_x_desired: np.ndarray  # (2,)
+    p_rel_local: np.ndarray  # (2, 3)
+
+
+@dataclass
+class AirborneLegs:
+    """Per leg, the fore-aft place (base frame x, m) of the geometric contact point at takeoff."""
+
+    targets: list = field(default_factory=lambda: [None, None])
+
+
+def _rolling_direction(p1, p2, n) -> np.ndarray:
+    t = np.cross(p2 - p1, n)
+    nt = np.linalg.norm(t)
+    if nt < 1e-9:
+        raise DegenerateGeometryError("terrain normal parallel to the axle: no rolling direction")
+    return t / nt
+
+
+def spin_servo_torque(st, wheel: int, wheel_v_index: int, rolling_direction, k_spin: float | None = None) -> float:
+    """Wheel torque that servos the rim speed to the ground: ``K (omega* - omega)``."""
+    J = st.J_contact_material[wheel]
+    t = rolling_direction
+    v_t = float(t @ (J @ st.v))  # tangential velocity of the contact material point
+    k = float(t @ J[:, wheel_v_index])  # d(v_t)/d(omega) = -+R
+    if abs(k) < 1e-9:
+        return 0.0
+    return (K_SPIN_NMS if k_spin is None else k_spin) * (-v_t / k)
+
+
+def hip_in_world(st, wheel: int) -> np.ndarray:
+    """Hip joint origin of leg ``wheel`` (Table I: ``(0, sgn W_B / 2, -H_B / 2)`` in the base frame)."""
+    return st.base_position_in_world + st.base_rotation @ np.asarray(P.HIP_OFFSET_IN_BASE[P.SIDES[wheel]])
+
+
+def leg_length_torque(st, wheel: int, leg_cols, clearance: float, force_max_n: float) -> np.ndarray:
+    """Generalized force (14,) of the touchdown task: extend the leg along its hip-to-contact line.
+
+    A force along the line through the hip and the geometric contact point, applied through the
+    leg joints with the base held fixed, has no moment about the hip: it lengthens the leg (knee)
+    without swinging it, so the body is not pitched or rolled by it.  Its size is a PD that drives
+    the rim clearance to ``-TOUCHDOWN_PRESS_M``, bounded by ``LEG_FORCE_MAX_N``.
+    """
+    J = st.J_contact_geometric[wheel]
+    d = st.contact_in_world[wheel] - hip_in_world(st, wheel)
+    u = d / np.linalg.norm(d)  # hip -> contact, pointing down the leg
+    rate = float(u @ (J[:, 6:] @ st.v[6:]))  # leg lengthening rate from the leg joints
+    f_len = KP_LEG_NPM * (clearance + TOUCHDOWN_PRESS_M) - KD_LEG_NSPM * rate
+    f_len = min(max(f_len, -force_max_n), force_max_n)
+    tau = np.zeros(st.v.shape[0])
+    tau[leg_cols] = J[:, leg_cols].T @ (f_len * u)
+    return tau
+
+
+def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_star) -> LostContactOutput:
+    """The blended step of the module docstring; ``ctrl`` is the :class:`~lwhr_qp.controller.Controller`."""
+    w1, w2 = contact.weights
+    dist = ctrl.distributor
+    R_L = ctrl._R_L
+    RLT = R_L.T
+    p_rel = st.contact_relative_to_com
+    p1, p2 = p_rel
+    n1, n2 = st.contact_normal_in_world
+    if dist.formulation.torque_limits:
+        dist.set_torque_map(ctrl._grf_to_torque(st), ctrl.model.torque_limit)
+    both, only = w1 * w2, (w1 * (1.0 - w2), (1.0 - w1) * w2)
+
+    f = np.zeros(6)
+    f_two = None
+    res, best = None, 0.0
+    if both > 0.0:
+        dist_wrench = wrench_set if dist.formulation.free_fx else wrench
+        f_two = dist.solve(dist_wrench, p1, p2, n1, n2, ctrl.mu)
+        f += both * f_two
+        res, best = dist.last, both
+    for j in (0, 1):
+        if only[j] > 0.0:
+            f += only[j] * dist.solve_single(wrench_set, p1, p2, n1, n2, ctrl.mu, j)
+            if only[j] > best:
+                res, best = dist.last, only[j]
+    if res is None:
+        res = DistributionResult(forces=f, strategy="none", solver=None, status="airborne", found=True)
+
+    # eq. (22) with the blended forces
+    Jm6 = st.J_contact_material.reshape(6, -1)
+    tau_G = st.J_com[:, 6:].T @ (f[:3] + f[3:]) - Jm6[:, 6:].T @ f
+
+    # position task, eqs. (23), (32): full on the two-contact part, damping only on one contact
+    q1, q2 = RLT @ p1, RLT @ p2
+    p_x_star = np.array([q1[0], q2[0]])
+    if f_two is not None:
+        fl = (RLT @ f_two.reshape(2, 3).T).T.ravel().tolist()
+        mu_l = (RLT @ wrench[3:]).tolist()
+        try:
+            x_star = eq23_solve(f_star, 0.0, mu_l[1], mu_l[2], -fl[2], -fl[5], fl[1], fl[4], q1[2], q2[2], q1[1], q2[1])
+            p_x_star = np.array(x_star[2:])
+        except DegenerateGeometryError:
+            pass
+    J_geo = st.J_contact_geometric.reshape(6, -1)
+    v_rel = (J_geo @ st.v).reshape(2, 3) - st.com_velocity_in_world
+    v_rel_l = (RLT @ v_rel.T).T
+    err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
+    f_p_two = ctrl._kp_i * err - ctrl._kd_i * v_rel_l
+    f_p_damp = -ctrl._kd_i * v_rel_l
+    w = (w1, w2)
+    f_p_local = np.array([w[i] * (w[1 - i] * f_p_two[i] + (1.0 - w[1 - i]) * f_p_damp[i]) for i in range(2)])
+    f_p = (R_L @ f_p_local.T).T.ravel()
+    tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
+
+    # airborne parts: spin servo and touchdown (leg length) task
+    v_index = ctrl.model.v_index
+    legs = ctrl._airborne_legs
+    for i in (0, 1):
+        if w[i] >= 1.0:
+            legs.targets[i] = None
+            continue
+        a = 1.0 - w[i]
+        t = _rolling_direction(p1, p2, st.contact_normal_in_world[i])
+        wheel_col = int(ctrl.model.wheel_v_index[i])  # tau_v holds the joint part: column - 6
+        tau_v[wheel_col - 6] += a * spin_servo_torque(st, i, wheel_col, t)
+        leg_cols = v_index[4 * i : 4 * i + 3]
+        f_max = LEG_FORCE_MAX_N if w[1 - i] <= 0.0 else LEG_FORCE_ONE_N
+        tau_v += a * leg_length_torque(st, i, leg_cols, contact.clearance_m[i], f_max)[6:]
+        rel_base = st.base_rotation.T @ (st.contact_in_world[i] - st.base_position_in_world)
+        if legs.targets[i] is None:  # takeoff: keep the leg's fore-aft place under the body
+            legs.targets[i] = float(rel_base[0])
+        if w[1 - i] > 0.0:  # the other wheel supports the body: hold the leg from swinging
+            tau_v += a * w[1 - i] * leg_swing_torque(st, i, leg_cols, legs.targets[i])[6:]
+    return LostContactOutput(tau_v=tau_v, grf=f, result=res, p_x_desired=p_x_star, p_rel_local=np.array([q1, q2]))

@@ -1,0 +1,235 @@
+"""Contact-state estimate (rim clearance, hysteresis, landing ramp) and the single-contact distribution."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from lwhr_qp import params as P
+from lwhr_qp.contact_state import (
+    CLEARANCE_OFF_M,
+    CLEARANCE_ON_M,
+    ContactEstimator,
+    ContactState,
+    ContactWeights,
+    airborne_time,
+    rim_clearance,
+    rim_clearances,
+    touchdowns,
+)
+from lwhr_qp.distribution import make_distributor
+from lwhr_qp.distribution.qp import terrain_frames
+from lwhr_qp.distribution.single import build_single, single_contact_forces
+from lwhr_qp.formulation import load_formulation
+from lwhr_qp.model import terrain_normal
+from lwhr_qp.terrain import course_from_dict, load_course
+
+R, HALF = P.R, P.WHEEL_WIDTH / 2.0
+AXLE = np.array([0.0, 1.0, 0.0])
+
+
+def _step_course(x_edge=1.0, height=0.2):
+    """A level-topped panel (50 deg ramp at x = 0) whose top ends in a vertical drop at ``x_edge``."""
+    th = math.radians(50.0)
+    run = height / math.tan(th)
+    doc = {
+        "course": {
+            "friction": 1.0,
+            "length": 5.0,
+            "panel": [
+                {"x": 0.0, "slope_deg": 50.0, "length": height / math.sin(th), "wheels": "both",
+                 "top_length": x_edge - run}
+            ],
+        }
+    }  # fmt: skip
+    return course_from_dict(doc, "step.toml")
+
+
+def test_heights_match_the_scalar_map():
+    course = load_course("paper")
+    rng = np.random.default_rng(0)
+    x = rng.uniform(0.0, 8.0, 500)
+    y = rng.uniform(-0.6, 0.6, 500)
+    expected = np.array([course.height(a, b) for a, b in zip(x, y)])
+    assert np.array_equal(course.heights(x, y), expected)
+
+
+@pytest.mark.parametrize("gap", [0.0, 0.004, 0.05, -0.002])
+def test_clearance_over_flat_ground_is_the_gap(gap):
+    flat = load_course("flat")
+    centre = np.array([0.3, -0.3, R + gap])
+    assert rim_clearance(centre, AXLE, flat.heights) == pytest.approx(gap, abs=1e-12)
+
+
+def test_clearance_of_a_tilted_wheel_uses_the_lower_edge():
+    """Rolled by phi about x, the lower rim edge sits (w/2) sin(phi) lower than the mid-plane bottom."""
+    flat = load_course("flat")
+    phi = math.radians(10.0)
+    axis = np.array([0.0, math.cos(phi), math.sin(phi)])
+    z = 0.3
+    # lowest point of the mid-plane circle is R cos(phi) below the centre; the lower edge adds HALF sin(phi)
+    expected = z - R * math.cos(phi) - HALF * math.sin(phi)
+    assert rim_clearance(np.array([0.0, -0.3, z]), axis, flat.heights) == pytest.approx(expected, abs=1e-6)
+
+
+def test_clearance_on_a_slope_is_the_vertical_gap_to_the_plane():
+    """Wheel resting on a 20 deg ramp: the rim touches the plane (vertical gap 0); lifted along the
+    normal by d, the smallest vertical gap is d / cos(slope)."""
+    course = load_course("paper")  # panel 1: 20 deg from x = 2.0, both wheels
+    th = math.radians(20.0)
+    n = terrain_normal(th)
+    foot = np.array([2.2, -0.3, 0.2 * math.tan(th)])
+    for d in (0.0, 0.003, 0.02):
+        centre = foot + (R + d) * n
+        assert rim_clearance(centre, AXLE, course.heights) == pytest.approx(d / math.cos(th), abs=5e-6)
+
+
+def test_clearance_sees_the_corner_of_a_drop():
+    """Wheel pivoting on a panel edge, its centre past the drop: the terrain below the centre is far
+    down, but the rim touches the corner.  A centre-point test calls this airborne; the rim does not."""
+    h = 0.2
+    course = _step_course(x_edge=1.0, height=h)
+    corner = np.array([1.0, -0.3, h])
+    for alpha_deg in (5.0, 20.0, 40.0):  # centre angle past the vertical above the corner
+        a = math.radians(alpha_deg)
+        for d in (0.0, 0.002):
+            centre = corner + (R + d) * np.array([math.sin(a), 0.0, math.cos(a)])
+            below_centre = centre[2] - R - course.height(centre[0], centre[1])
+            assert below_centre > 0.15  # what a test at the point below the centre sees
+            # the exact vertical gap between the rim and the corner: the rim is a circle of R + ... about the centre
+            dx = corner[0] - centre[0]
+            exact = centre[2] - math.sqrt(R * R - dx * dx) - h if abs(dx) < R else math.inf
+            got = rim_clearance(centre, AXLE, course.heights)
+            assert got == pytest.approx(exact, abs=3e-4), (alpha_deg, d)
+            if d == 0.0:
+                assert abs(got) < 3e-4 and got < CLEARANCE_ON_M  # touching the corner: in contact
+
+
+def test_rim_clearances_matches_one_at_a_time():
+    course = load_course("paper")
+    c = np.array([[2.3, -0.3, 0.3], [4.4, 0.3, 0.16]])
+    axes = np.array([[0.0, 1.0, 0.0], [0.1, 0.99, 0.05]])
+    both = rim_clearances(c, axes, course.heights)
+    assert both[0] == rim_clearance(c[0], axes[0], course.heights)
+    assert both[1] == rim_clearance(c[1], axes[1], course.heights)
+
+
+def test_clearance_matches_mujoco_contact_distance():
+    """The clearance computed from the geometry agrees with MuJoCo's own wheel-floor distance."""
+    m = load_course("flat").build_model()
+    m.geom_margin[:] = 0.1  # make MuJoCo report contacts up to 10 cm apart
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    d.qpos[2] += 0.012
+    d.qpos[3:7] = [math.cos(0.05), math.sin(0.05), 0.0, 0.0]  # 5.7 deg of roll
+    mujoco.mj_forward(m, d)
+    g = m.geom("right_wheel_collision").id
+    dist = min(d.contact.dist[k] for k in range(d.ncon) if g in (d.contact.geom1[k], d.contact.geom2[k]))
+    centre = d.geom_xpos[g]
+    axis = d.geom_xmat[g].reshape(3, 3)[:, 2]  # MuJoCo cylinder axis: the geom's local z
+    assert rim_clearance(centre, axis, load_course("flat").heights) == pytest.approx(dist, abs=2e-4)
+
+
+def test_hysteresis():
+    est = ContactEstimator(load_course("flat").heights)
+    seq = [0.0, 0.5 * (CLEARANCE_ON_M + CLEARANCE_OFF_M), CLEARANCE_OFF_M + 1e-4, 0.5 * (CLEARANCE_ON_M + CLEARANCE_OFF_M)]
+    seq += [CLEARANCE_ON_M - 1e-4]
+    states = []
+    for c in seq:
+        centres = np.array([[0.0, -0.3, R + c], [0.0, 0.3, R]])
+        states.append(est.update(centres, np.array([AXLE, AXLE]))[0])
+    # in contact; inside the band: stays; above OFF: airborne; inside the band: stays airborne; below ON: contact
+    assert states == [True, True, False, False, True]
+    assert est.update(np.array([[0, -0.3, R], [0, 0.3, R]]), np.array([AXLE, AXLE]))[1] is True
+
+
+def test_contact_weights_ramp_and_landing():
+    dt = 1e-3
+    w = ContactWeights(dt, ramp_s=0.005, landing_s=0.01)
+    w.reset((True, True))
+    assert w.update((True, True)) == (1.0, 1.0) and w.landing == 0.0
+    assert w.update((False, True)) == (0.0, 1.0)  # takeoff: no ramp, the ground is gone
+    ramp = [w.update((True, True))[0] for _ in range(6)]
+    assert ramp == pytest.approx([0.2, 0.4, 0.6, 0.8, 1.0, 1.0])  # 5 steps of 1 ms over 5 ms
+    assert w.landing == pytest.approx(0.5)  # 5 ms after the touchdown step, of a 10 ms window
+    assert ContactState((1.0, 1.0), landing=0.4).full is False
+    assert ContactState((1.0, 1.0)).full is True and ContactState((1.0, 0.99)).full is False
+
+
+def test_touchdowns_and_airborne_time():
+    s = np.array([1, 1, 0, 0, 0, 1, 1, 0, 1], dtype=bool)
+    assert touchdowns(s).tolist() == [5, 8]
+    assert airborne_time(s, 0.001) == pytest.approx(0.004)
+
+
+# ------------------------------------------------------------------ single contact
+def _random_case(rng):
+    p = np.array([rng.uniform(-0.2, 0.2), rng.choice([-0.3, 0.3]) + rng.uniform(-0.05, 0.05), rng.uniform(-1.1, -0.7)])
+    lam = np.array([rng.uniform(-20, 20), rng.uniform(-5, 5), rng.uniform(150, 300)] + list(rng.uniform(-30, 30, 3)))
+    return p, lam
+
+
+def test_single_contact_against_constrained_least_squares():
+    """Independent: min |p x f - mu|^2 subject to f_z = f_G,z, by a KKT system built with np.cross."""
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        p, lam = _random_case(rng)
+        wheel = int(rng.integers(2))
+        got = single_contact_forces(lam, p, wheel)
+        f = got[3 * wheel : 3 * wheel + 3]
+        assert np.all(got[3 * (1 - wheel) : 3 * (2 - wheel)] == 0.0)
+        Px = np.array([np.cross(p, e) for e in np.eye(3)]).T  # columns p x e_k
+        K = np.zeros((4, 4))
+        K[:3, :3] = Px.T @ Px + 1e-12 * np.eye(3)
+        K[:3, 3] = K[3, :3] = [0.0, 0.0, 1.0]
+        rhs = np.r_[Px.T @ lam[3:], lam[2]]
+        ref = np.linalg.solve(K, rhs)[:3]
+        assert f == pytest.approx(ref, abs=1e-6)
+        assert f[2] == pytest.approx(lam[2], abs=1e-9)
+        # the realised moment is the set moment minus its component along p (uncontrollable)
+        mu_perp = lam[3:] - (lam[3:] @ p) / (p @ p) * p
+        assert np.cross(p, f) == pytest.approx(mu_perp, abs=1e-9)
+
+
+def test_single_contact_qp_equals_closed_form_inside_the_cone():
+    F = load_formulation("wrench_tracking")
+    rng = np.random.default_rng(2)
+    n = np.array([0.0, 0.0, 1.0])
+    checked = 0
+    for _ in range(100):
+        p, lam = _random_case(rng)
+        lam[3:] *= 0.2  # small moments: the closed form stays inside the cones
+        wheel = int(rng.integers(2))
+        p1 = p if wheel == 0 else p + np.array([0.0, -0.6, 0.0])
+        p2 = p if wheel == 1 else p + np.array([0.0, 0.6, 0.0])
+        closed = single_contact_forces(lam, p, wheel)
+        d = make_distributor("qp", solver="proxqp")
+        got = d.solve_single(lam, p1, p2, n, n, 1.0, wheel)
+        assert d.last.found and d.last.strategy == "qp"
+        assert got == pytest.approx(closed, abs=1e-4)
+        problem = build_single(F, lam, p1, p2, n, n, wheel, 1.0)
+        assert problem.P.shape == (3, 3) and problem.A.tolist() == [[0.0, 0.0, 1.0]]
+        checked += 1
+    assert checked == 100
+
+
+def test_single_contact_qp_respects_the_cone():
+    """A large roll moment needs more lateral force than mu = 0.3 allows: the QP keeps f_z and stays in the cone."""
+    p1, p2 = np.array([0.0, -0.3, -0.94]), np.array([0.0, 0.3, -0.94])
+    n = np.array([0.0, 0.0, 1.0])
+    lam = np.array([0.0, 0.0, 235.0, 0.0, 0.0, 0.0])
+    closed = single_contact_forces(lam, p2, 1)
+    assert abs(closed[4]) / closed[5] > 0.3  # balancing the roll needs |f_y| / f_z = 0.3 / 0.94
+    for strategy in ("qp", "auto"):
+        d = make_distributor(strategy, solver="proxqp")
+        f = d.solve_single(lam, p1, p2, n, n, 0.3, 1)
+        assert d.last.strategy == "qp" and d.last.found
+        assert f[5] == pytest.approx(235.0, abs=1e-6)
+        frames = terrain_frames(p1, p2, n, n)
+        t, s, nn = frames[1]
+        ft = np.array([t @ f[3:], s @ f[3:]])
+        assert np.abs(ft).sum() <= 0.3 * (nn @ f[3:]) + 1e-6  # inside the 4-facet pyramid (a diamond)
+        assert np.all(f[:3] == 0.0)
+    d = make_distributor("closed-form")
+    assert d.solve_single(lam, p1, p2, n, n, 0.3, 1) == pytest.approx(closed)
