@@ -1,4 +1,7 @@
-"""Figures: the paper's Fig. 7 (orientation errors) and Fig. 8 (contact x-positions and f_G,x)."""
+"""Figures: the paper's Fig. 7 (orientation errors) and Fig. 8 (contact x-positions and f_G,x).
+
+Where the log has the contact columns, each wheel's airborne intervals (MuJoCo's truth) are shaded.
+"""
 
 from __future__ import annotations
 
@@ -42,6 +45,31 @@ def _mark_panels(ax, marks):
         )
 
 
+AIRBORNE_COLOURS = {1: "tab:orange", 2: "tab:purple"}
+
+
+def airborne_intervals(log, wheel: int) -> list[tuple[float, float]]:
+    """``(t_start, t_end)`` of each interval in which MuJoCo has wheel ``wheel`` (1 or 2) off the ground."""
+    key = f"contact_true_{wheel}"
+    if key not in log or len(log[key]) == 0:
+        return []
+    t = np.asarray(log["t_s"], dtype=float)
+    air = np.asarray(log[key]) == 0
+    edges = np.diff(np.r_[0, air.astype(int), 0])
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    dt = float(t[1] - t[0]) if t.size > 1 else 0.0
+    return [(float(t[a]), float(t[b - 1]) + dt) for a, b in zip(starts, ends)]
+
+
+def _shade_airborne(axes, log) -> None:
+    """Shade each wheel's airborne intervals (MuJoCo's truth) on every axis; one legend entry per wheel."""
+    for w, side in ((1, "right"), (2, "left")):
+        for k, (t0, t1) in enumerate(airborne_intervals(log, w)):
+            for j, ax in enumerate(axes):
+                label = f"wheel {w} ({side}) airborne" if k == 0 and j == 0 else None
+                ax.axvspan(t0, t1, color=AIRBORNE_COLOURS[w], alpha=0.18, lw=0, label=label)
+
+
 def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
     """Fig. 7: roll, pitch, yaw errors (ZYX Euler of eq. 30) against time; one line per run."""
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, layout="constrained")
@@ -55,6 +83,7 @@ def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str =
     marks = _panel_times(_longest(logs), course)
     for ax in axes:
         _mark_panels(ax, marks)
+    _shade_airborne(axes, _longest(logs))
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(loc="upper right", fontsize=8)
     fig.suptitle(title or "Orientation errors (paper Fig. 7)")
@@ -82,6 +111,7 @@ def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = ""
     axes[2].set_ylabel("f_G,x (N)")
     axes[2].set_xlabel("time (s)")
     marks = _panel_times(_longest(logs), course)
+    _shade_airborne(axes, _longest(logs))
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)

@@ -133,8 +133,8 @@ def test_clearance_matches_mujoco_contact_distance():
 
 def test_hysteresis():
     est = ContactEstimator(load_course("flat").heights)
-    seq = [0.0, 0.5 * (CLEARANCE_ON_M + CLEARANCE_OFF_M), CLEARANCE_OFF_M + 1e-4, 0.5 * (CLEARANCE_ON_M + CLEARANCE_OFF_M)]
-    seq += [CLEARANCE_ON_M - 1e-4]
+    band = 0.5 * (CLEARANCE_ON_M + CLEARANCE_OFF_M)
+    seq = [0.0, band, CLEARANCE_OFF_M + 1e-4, band, CLEARANCE_ON_M - 1e-4]
     states = []
     for c in seq:
         centres = np.array([[0.0, -0.3, R + c], [0.0, 0.3, R]])

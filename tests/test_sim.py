@@ -151,3 +151,91 @@ def test_long_uphill_with_stiff_height_gains():
     r = simulate(RunConfig(load_course("slope"), gains="stiff-height", duration_s=10.0))
     assert r.metrics["completed"] and not r.metrics["fell"]
     assert r.metrics["com_height_range_m"] > 0.6  # it really went up the 0.69 m rise
+
+
+# ---------------------------------------------------------------- contact state, flight, landing
+@pytest.mark.slow
+def test_contact_estimate_on_the_paper_course(paper_runs):
+    """The rim-clearance estimate agrees with MuJoCo's contact list on >= 99 % of the steps, and
+    the new metrics are computed from the log as documented."""
+    from lwhr_qp.sim import LANDING_WINDOW_S
+
+    r = paper_runs["closed-form"]
+    m, log = r.metrics, r.log
+    assert m["contact_estimate_accuracy"] >= 0.99
+    est = np.stack([log["contact_est_1"], log["contact_est_2"]], axis=1)
+    true = np.stack([log["contact_true_1"], log["contact_true_2"]], axis=1)
+    assert m["contact_estimate_accuracy"] == pytest.approx(np.mean((est == true).all(axis=1)))
+    t = log["t_s"]
+    worst = 0.0
+    for w in (1, 2):
+        s = log[f"contact_true_{w}"]
+        assert m["airborne_time_s"][str(w)] == pytest.approx(np.sum(s == 0) * 1e-3)
+        for k in range(1, len(s)):  # touchdowns, found by a plain loop
+            if s[k] and not s[k - 1]:
+                window = (t >= t[k]) & (t <= t[k] + LANDING_WINDOW_S)
+                worst = max(worst, float(log[f"slip_{w}_mps"][window].max()))
+    assert m["airborne_time_s"]["1"] > 0.1 and m["airborne_time_s"]["2"] > 0.1  # every panel ends in a drop
+    assert m["landing_slip_mps"] == pytest.approx(worst)
+    assert m["landing_slip_mps"] == pytest.approx(
+        m["max_slip_speed_mps"]
+    )  # the paper's two-contact loop slips on landing
+
+
+def _drop(flight: bool):
+    cfg = RunConfig(
+        load_course("flat"),
+        speed_mps=0.0,
+        duration_s=1.0,
+        spawn_height_m=0.05,
+        initial_wheel_speed_radps=20.0,
+        flight_handling=flight,
+    )
+    return simulate(cfg)
+
+
+@pytest.mark.slow
+def test_drop_on_flat_ground_lands_without_slip():
+    """Spawned 5 cm up with both wheels at 20 rad/s (3 m/s of rim speed) and the body at rest:
+    with the flight handling the wheels are servoed to the ground speed before touchdown."""
+    r = _drop(True)
+    m, log = r.metrics, r.log
+    assert not m["fell"], m["events"]
+    assert log["contact_true_1"][0] == 0 and log["contact_est_1"][0] == 0  # it starts in the air
+    assert m["landing_slip_mps"] is not None and m["landing_slip_mps"] <= 0.5
+    assert 0.02 < m["airborne_time_s"]["1"] < 0.15
+    # in flight the commanded GRFs are zero and the wheels spin down towards 0 rad/s
+    air = (log["contact_weight_1"] == 0.0) & (log["contact_weight_2"] == 0.0)
+    assert air.sum() > 20
+    assert np.all(log["grf_cmd_1z_n"][air] == 0.0) and np.all(log["grf_cmd_2z_n"][air] == 0.0)
+    assert np.all(log["tau_right_wheel_nm"][air][:5] < 0.0)  # braking a forward-spinning wheel
+    # without it the same drop lands slipping at several m/s
+    assert _drop(False).metrics["landing_slip_mps"] > 2.0
+
+
+@pytest.mark.slow
+def test_flight_handling_is_bit_identical_with_two_contacts():
+    """On flat ground both wheels stay in contact: the step with the contact estimate is the paper's."""
+    cfg = dict(course=load_course("flat"), duration_s=1.0)
+    a = simulate(RunConfig(**cfg, flight_handling=True)).log
+    b = simulate(RunConfig(**cfg)).log
+    assert np.all(a["contact_weight_1"] == 1.0) and np.all(a["contact_weight_2"] == 1.0)
+    for k in ("tau_right_knee_nm", "tau_left_wheel_nm", "grf_cmd_1x_n", "com_x_m", "phi_pitch_rad"):
+        assert np.array_equal(a[k], b[k]), k
+
+
+def test_bad_spawn_options():
+    from lwhr_qp.errors import InvalidInputError
+
+    with pytest.raises(InvalidInputError, match="spawn height"):
+        RunConfig(load_course("flat"), spawn_height_m=-0.1)
+    with pytest.raises(InvalidInputError, match="initial wheel speed"):
+        RunConfig(load_course("flat"), initial_wheel_speed_radps=float("inf"))
+
+
+def test_airborne_intervals_for_the_figures():
+    from lwhr_qp.plots import airborne_intervals
+
+    log = {"t_s": np.arange(8) * 1e-3, "contact_true_1": np.array([1, 0, 0, 1, 1, 0, 1, 1])}
+    assert np.allclose(airborne_intervals(log, 1), [(0.001, 0.003), (0.005, 0.006)])
+    assert airborne_intervals(log, 2) == []
