@@ -52,6 +52,9 @@ def _cmd_run(args) -> int:
         quiet=args.quiet,
         viewer=args.viewer,
         progress=not args.quiet,
+        flight_handling=args.flight_handling,
+        spawn_height_m=args.spawn_height,
+        initial_wheel_speed_radps=args.wheel_speed,
     )
     out = Path(args.out) if args.out else Path("runs") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
@@ -256,6 +259,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s)")
     run.add_argument("--control-rate", type=_positive_float, default=1000.0, help="control rate (Hz); default 1 kHz")
     run.add_argument("--friction", type=_positive_float, default=None, help="override the course's friction")
+    run.add_argument(
+        "--flight-handling",
+        action="store_true",
+        help="let the controller see the per-wheel contact estimate and handle flight and landing",
+    )
+    run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
+    run.add_argument("--wheel-speed", type=_finite_float, default=0.0, help="initial wheel rate of both wheels (rad/s)")
     run.add_argument("--out", default=None, help="output folder; default runs/<timestamp>")
     run.add_argument("--video", action="store_true", help="write video.mp4 (offscreen, MUJOCO_GL=egl)")
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
