@@ -231,7 +231,9 @@ class Controller:
         if contact.landing > 0.0:  # landing: extra vertical damping on f_G,z, then the re-set again
             wrench_set = wrench_set.copy()
             com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
-            wrench_set[2] += landing_damping_force(contact.landing, z_d - com_z, com_vz)
+            # faded in with the landing wheel's contact weight, so that it adds no torque step
+            fade = contact.landing * min(contact.weights)
+            wrench_set[2] += landing_damping_force(fade, z_d - com_z, com_vz)
             p1, p2 = st.contact_relative_to_com
             wrench = reset_wrench(wrench_set, p1, p2)
         out = lost_contact_torques(self, st, contact, wrench_set, wrench, f_star)
