@@ -121,7 +121,7 @@ class Controller:
         self._kp_i, self._kd_i = np.asarray(g.kp_i), np.asarray(g.kd_i)
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.accel_filter_hz * self.dt)
         self._neg_limit = -self.model.torque_limit
-        self._airborne_legs = AirborneLegs()  # takeoff postures of airborne legs (lwhr_qp.flight)
+        self._airborne_legs = AirborneLegs()  # fore-aft places of airborne legs at takeoff (lwhr_qp.flight)
 
     # ------------------------------------------------------------------ the step
     def step(
@@ -231,7 +231,7 @@ class Controller:
         if contact.landing > 0.0:  # landing: extra vertical damping on f_G,z, then the re-set again
             wrench_set = wrench_set.copy()
             com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
-            # faded in with the landing wheel's contact weight, so that it adds no torque step
+            # faded in with the smaller contact weight (the landing wheel's ramp): no torque step
             fade = contact.landing * min(contact.weights)
             wrench_set[2] += landing_damping_force(fade, z_d - com_z, com_vz)
             p1, p2 = st.contact_relative_to_com
