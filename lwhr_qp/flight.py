@@ -19,11 +19,14 @@ Each airborne part of a wheel (weight ``1 - w_i``) gets two tasks instead of gro
   (``v_m = J_m v``, the material point of eq. 22; ``t . J_m,w`` is ``-+R``): ``v / R`` of the
   ground speed, including the leg's own motion.  ``tau_w = K_SPIN (omega* - omega)``, a rate
   servo; an airborne wheel is a free reaction wheel, so nothing else may use its motor.
-* **leg task**: a PD on the geometric contact point through the leg joints only (base held
-  fixed, ``tau_leg = J_leg^T f``).  It holds the point where it was at takeoff, relative to the
-  base (the posture).  While the other wheel is on the ground, its vertical part instead drives
-  the rim clearance to ``-TOUCHDOWN_PRESS_M``: an airborne leg does not come down by itself
-  (with zero force the leg holds its height above the drop), so it is extended to the ground.
+* **touchdown task**: the leg is lengthened along its hip-to-contact line (no moment about the
+  hip, so the body is not pitched by it), a PD driving the rim clearance to
+  ``-TOUCHDOWN_PRESS_M``: an airborne leg does not come down by itself.  While the other wheel
+  is on the ground, the leg's fore-aft place under the body is also held (it would swing back).
+
+With no contact at all, the orientation PD (31) acts through the hips: the body is turned
+against the legs, the only thing it can push on in flight.  A landing adds a one-sided PD on
+the CoM height to ``f_G,z`` (:func:`landing_damping_force`).
 """
 
 from __future__ import annotations
@@ -39,9 +42,9 @@ from .errors import DegenerateGeometryError
 from .indirect import eq23_solve
 
 K_SPIN_NMS = 4.0  # CHOICE: N m per rad/s; time constant I_w / K = 8.4 ms for I_w = 0.03375 kg m^2
-KP_LEG_NPM = 4000.0  # CHOICE: leg task stiffness, N/m
-KD_LEG_NSPM = 80.0  # CHOICE: leg task damping, N s/m (about 0.5 of critical for 3 kg of leg)
-LEG_FORCE_MAX_N = 400.0  # CHOICE: bound on the leg task's force, both wheels airborne
+KP_LEG_NPM = 4000.0  # CHOICE: touchdown task stiffness, N/m
+KD_LEG_NSPM = 80.0  # CHOICE: touchdown task damping, N s/m (about 0.4 of critical for 3 kg of leg)
+LEG_FORCE_MAX_N = 400.0  # CHOICE: bound on the touchdown force, both wheels airborne
 LEG_FORCE_ONE_N = 100.0  # CHOICE: ... and with the other wheel on the ground
 TOUCHDOWN_PRESS_M = 0.01  # CHOICE: the extended leg aims 1 cm into the ground
 KP_SWING_NPM = 1000.0  # CHOICE: fore-aft hold of an airborne leg while the other wheel supports
@@ -207,4 +210,12 @@ def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_
             legs.targets[i] = float(rel_base[0])
         if w[1 - i] > 0.0:  # the other wheel supports the body: hold the leg from swinging
             tau_v += a * w[1 - i] * leg_swing_torque(st, i, leg_cols, legs.targets[i])[6:]
+    # no contact: the orientation PD (31) acts on the body through the hips (roll and pitch),
+    # half per hip; the reaction swings the legs, whose pitch inertia exceeds the body's
+    none = (1.0 - w1) * (1.0 - w2)
+    if none > 0.0:
+        mu_body = st.base_rotation.T @ np.asarray(wrench_set[3:])
+        for i in (0, 1):
+            tau_v[v_index[4 * i] - 6] -= none * 0.5 * mu_body[0]  # hip roll: body x
+            tau_v[v_index[4 * i + 1] - 6] -= none * 0.5 * mu_body[1]  # hip pitch: body y
     return LostContactOutput(tau_v=tau_v, grf=f, result=res, p_x_desired=p_x_star, p_rel_local=np.array([q1, q2]))
