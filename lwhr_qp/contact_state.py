@@ -18,10 +18,10 @@ corner.  The search is a coarse grid (``COARSE_STEP_DEG``) refined around its mi
 
 **Hysteresis.**  A wheel becomes *airborne* when its clearance exceeds ``CLEARANCE_OFF_M`` and
 comes back *in contact* when it falls below ``CLEARANCE_ON_M``; between the two it keeps its
-state.  No time debounce: at the takeoffs and touchdowns of the shipped courses the rim moves by
-the hysteresis band within 1-3 control steps, and a debounce would delay each touchdown by its
-length.  The thresholds sit around MuJoCo's resting penetration (about -0.3 mm under half the
-robot's weight); see docs/REPRODUCTION.md for the measured accuracy.
+state.  No time debounce: a debounce would delay each touchdown by its length, and the
+hysteresis alone scores >= 0.99 against MuJoCo on the paper course.  Both thresholds lie above
+MuJoCo's resting penetration (the clearance reads about -0.5 mm on level ground between the
+panels of the paper course); see docs/REPRODUCTION.md for the measured accuracy.
 
 **Landing ramp.**  :class:`ContactWeights` turns the boolean estimate into a weight per wheel in
 ``[0, 1]``: 0 as soon as a wheel is airborne, then a linear ramp back to 1 over
