@@ -102,6 +102,13 @@ def rim_clearances(centres, axes, heights, radius: float = P.R, half_width: floa
     return np.minimum(flat.min(axis=1), fine.min(axis=1))
 
 
+def level_clearance(centre, axis, ground_height: float, radius: float = P.R, half_width: float = P.WHEEL_WIDTH / 2.0):
+    """Exact rim clearance over level ground: ``c_z - (w/2)|a_z| - R sqrt(1 - a_z^2) - h``."""
+    ax, ay, az = (float(c) for c in axis)
+    az /= math.sqrt(ax * ax + ay * ay + az * az)
+    return float(centre[2]) - half_width * abs(az) - radius * math.sqrt(max(0.0, 1.0 - az * az)) - ground_height
+
+
 def rim_clearance(centre, axis, heights, radius: float = P.R, half_width: float = P.WHEEL_WIDTH / 2.0) -> float:
     """:func:`rim_clearances` for one wheel."""
     return float(rim_clearances([centre], [axis], heights, radius, half_width)[0])
@@ -130,6 +137,9 @@ class ContactEstimator:
     """Per-wheel contact state from rim clearance with hysteresis (see the module docstring)."""
 
     heights: object  # callable (x, y) -> heights, e.g. Course.heights
+    # optional callable (x_lo, x_hi, y_lo, y_hi) -> height or None, e.g. Course.level_height: where
+    # the map is level under a wheel, the clearance is computed exactly without sampling
+    level_height: object = None
     clearance_on_m: float = CLEARANCE_ON_M
     clearance_off_m: float = CLEARANCE_OFF_M
     in_contact: list[bool] | None = None  # None until the first update
@@ -139,9 +149,18 @@ class ContactEstimator:
         if not self.clearance_on_m < self.clearance_off_m:
             raise ValueError("clearance_on_m must be below clearance_off_m (the hysteresis band)")
 
+    def _clearance(self, centre, axis) -> float:
+        if self.level_height is not None:
+            r = P.R + P.WHEEL_WIDTH / 2.0
+            x, y = float(centre[0]), float(centre[1])
+            h = self.level_height(x - r, x + r, y - r, y + r)
+            if h is not None:
+                return level_clearance(centre, axis, h)
+        return rim_clearance(centre, axis, self.heights)
+
     def update(self, wheel_centres, wheel_axes) -> tuple[bool, bool]:
         """New estimate from the wheel centres and axes (world frame, (2, 3) each)."""
-        c = rim_clearances(wheel_centres, wheel_axes, self.heights).tolist()
+        c = [self._clearance(wheel_centres[i], wheel_axes[i]) for i in range(2)]
         self.clearance_m = c
         if self.in_contact is None:  # first call: no history, use the lower threshold
             self.in_contact = [ci < self.clearance_on_m for ci in c]
@@ -208,6 +227,7 @@ __all__ = [
     "ContactState",
     "ContactWeights",
     "airborne_time",
+    "level_clearance",
     "rim_clearance",
     "rim_clearances",
     "touchdowns",

@@ -169,7 +169,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     q, v = robot.mj_to_pin(d.qpos, d.qvel)
     st = robot.state(q, v)
     ctrl.com_height_desired_m = com_height_home
-    estimator = ContactEstimator(course.heights)
+    estimator = ContactEstimator(course.heights, level_height=course.level_height)
     weights = ContactWeights(ctrl.dt)
     weights.reset(estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
     nominal_base_height = P.HOME_BASE_HEIGHT

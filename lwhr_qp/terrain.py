@@ -122,6 +122,14 @@ class Course:
             h = np.where(covers, np.minimum(x - p.x, p.run) * p.tan_slope, h)
         return h
 
+    def level_height(self, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> float | None:
+        """The ground height if the map is level (no panel) over the box, else ``None`` (a fast path)."""
+        for p in self.panels:
+            y0, y1 = p.y_range
+            if not (x_hi < p.x or x_lo > p.x_end or y_hi < y0 or y_lo > y1):
+                return None
+        return 0.0
+
     def slope(self, x: float, y: float) -> float:
         """Slope theta_g (rad) of the surface at (x, y): the panel's slope on a ramp face, else 0."""
         for p in self.panels:

@@ -106,6 +106,20 @@ def test_clearance_sees_the_corner_of_a_drop():
                 assert abs(got) < 3e-4 and got < CLEARANCE_ON_M  # touching the corner: in contact
 
 
+def test_level_fast_path_equals_the_sampled_rim():
+    """Over level ground the estimator uses the exact formula; it agrees with the sampled rim."""
+    course = load_course("paper")
+    est = ContactEstimator(course.heights, level_height=course.level_height)
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        phi, psi = rng.uniform(-0.3, 0.3, 2)
+        axis = np.array([-math.sin(psi) * math.cos(phi), math.cos(psi) * math.cos(phi), math.sin(phi)])
+        centre = np.array([rng.uniform(0.0, 1.5), rng.choice([-0.3, 0.3]), R + rng.uniform(-0.002, 0.05)])
+        assert course.level_height(centre[0] - 0.2, centre[0] + 0.2, centre[1] - 0.2, centre[1] + 0.2) == 0.0
+        assert est._clearance(centre, axis) == pytest.approx(rim_clearance(centre, axis, course.heights), abs=2e-6)
+    assert course.level_height(1.9, 2.3, -0.5, -0.1) is None  # panel 1 is there
+
+
 def test_rim_clearances_matches_one_at_a_time():
     course = load_course("paper")
     c = np.array([[2.3, -0.3, 0.3], [4.4, 0.3, 0.16]])
