@@ -1,0 +1,258 @@
+"""The whole-body QP of one control step: tasks and constraints over a named variable layout.
+
+Variables ``x = [v_dot (14); f1 (3); f2 (3)]``: Pinocchio's generalized acceleration and the
+two GRFs (ground on wheel, world frame, N).  The joint torques are eliminated through the
+actuated rows of the dynamics, ``tau = M_a v_dot + h_a - J_m,a^T f`` (docs/WBC.md).
+
+Each task returns least-squares rows ``(A, b, w)`` for ``w |A x - b|^2``; each constraint
+returns ``(A, b)`` for ``A x = b`` or ``(G, h)`` for ``G x <= h``.  :func:`build_wbc` stacks
+them into one ``qpsolvers.Problem`` and a list of row labels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import qpsolvers
+
+from .. import params as P
+from ..contact_map import contact_map
+from ..distribution.qp import _cone_row_lists, _frames
+from ..errors import InvalidInputError
+from .formulation import WbcFormulation
+from .terms import DynamicsTerms
+
+NV = 14
+NX = NV + 6
+V_DOT = slice(0, NV)
+FORCE = (slice(NV, NV + 3), slice(NV + 3, NV + 6))
+FORCES = slice(NV, NV + 6)
+
+
+class Layout:
+    """Named slices of ``x = [v_dot (14, Pinocchio order); f1 (3); f2 (3)]``."""
+
+    v_dot = V_DOT
+    f1 = FORCE[0]
+    f2 = FORCE[1]
+    forces = FORCES
+    n = NX
+
+
+LAYOUT = Layout()
+
+
+@dataclass(frozen=True)
+class TaskReferences:
+    """What the paper's task layer asks of the actuation layer (world frame unless named).
+
+    ``wrench`` is the re-set CoM wrench (18) ``[f_G; mu_G]``; ``contact_force_task_in_world``
+    the position task (32) per wheel (N), which the whole-body QP turns into a contact
+    acceleration relative to the CoM; ``contact_active`` the contact state per wheel;
+    ``ground_height_m`` the terrain height under each wheel (for an airborne leg's
+    touchdown task); ``heading_in_world`` the unit local x axis.
+    """
+
+    wrench: np.ndarray
+    contact_force_task_in_world: np.ndarray  # (2, 3)
+    contact_active: tuple[bool, bool] = (True, True)
+    ground_height_m: tuple[float, float] = (0.0, 0.0)
+    heading_in_world: tuple[float, float, float] = (1.0, 0.0, 0.0)
+
+
+def _rows(n: int) -> np.ndarray:
+    return np.zeros((n, NX))
+
+
+# ------------------------------------------------------------------ constraints
+def floating_base_dynamics(t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
+    """The unactuated rows of ``M v_dot + h = S^T tau + sum_i J_m,i^T f_i``: 6 equalities."""
+    A = _rows(6)
+    A[:, V_DOT] = t.M[:6]
+    for i, c in enumerate(t.contacts):
+        A[:, FORCE[i]] = -c.J_material[:, :6].T
+    return A, -t.h[:6]
+
+
+def rolling(t: DynamicsTerms, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """Wheel ``i`` rolls without slip: ``J_m v_dot + J_m_dot v = -w x g_dot`` (3 equalities)."""
+    c = t.contacts[i]
+    A = _rows(3)
+    A[:, V_DOT] = c.J_material
+    return A, c.rolling_acceleration - c.drift_material
+
+
+def no_force(i: int) -> tuple[np.ndarray, np.ndarray]:
+    """An airborne wheel carries no force: ``f_i = 0``."""
+    A = _rows(3)
+    A[:, FORCE[i]] = np.eye(3)
+    return A, np.zeros(3)
+
+
+def friction_and_normal_bounds(t: DynamicsTerms, F: WbcFormulation, mu: float, active) -> tuple[np.ndarray, np.ndarray]:
+    """Inscribed friction pyramid and ``f_min <= n . f <= f_max`` for each wheel in contact."""
+    p1, p2 = (c.point_in_world for c in t.contacts)
+    frames = _frames(p1, p2, t.contacts[0].normal_in_world, t.contacts[1].normal_in_world)
+    cone = np.array(_cone_row_lists(frames, mu, F.facets))  # (2 N, 6), wheel 1 first
+    rows, h = [], []
+    for i in range(2):
+        if not active[i]:
+            continue
+        G = _rows(F.facets + 2)
+        G[: F.facets, FORCES] = cone[i * F.facets : (i + 1) * F.facets]
+        n = np.array(frames[i][2])
+        G[F.facets, FORCE[i]] = n
+        G[F.facets + 1, FORCE[i]] = -n
+        rows.append(G)
+        h.append(np.concatenate([np.zeros(F.facets), [F.f_max, -F.f_min]]))
+    if not rows:
+        return _rows(0), np.zeros(0)
+    return np.vstack(rows), np.concatenate(h)
+
+
+def torque_rows(t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
+    """``tau = M_a v_dot + h_a - J_m,a^T f`` as rows over ``x`` (Pinocchio's joint order)."""
+    A = _rows(NV - 6)
+    A[:, V_DOT] = t.M[6:]
+    for i, c in enumerate(t.contacts):
+        A[:, FORCE[i]] = -c.J_material[:, 6:].T
+    return A, t.h[6:]
+
+
+def torque_limits(t: DynamicsTerms, limit_in_v_order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``-tau_max <= tau <= tau_max``: 16 inequalities."""
+    T, h_a = torque_rows(t)
+    return np.vstack([T, -T]), np.concatenate([limit_in_v_order - h_a, limit_in_v_order + h_a])
+
+
+def joint_position_limits(t: DynamicsTerms, limits, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``lo <= q + v T + a T^2 / 2 <= hi`` for each limited joint: ``limits`` is [(v_index, q_index, lo, hi)]."""
+    k = 2.0 / horizon_s**2
+    G = _rows(2 * len(limits))
+    h = np.zeros(2 * len(limits))
+    for r, (iv, iq, lo, hi) in enumerate(limits):
+        qj, vj = float(t.q[iq]), float(t.v[iv])
+        G[2 * r, iv], h[2 * r] = 1.0, k * (hi - qj - vj * horizon_s)
+        G[2 * r + 1, iv], h[2 * r + 1] = -1.0, -k * (lo - qj - vj * horizon_s)
+    return G, h
+
+
+# ------------------------------------------------------------------ tasks
+def wrench_tracking(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation):
+    """``G_C f = lambda`` (eq. 13) with the re-set wrench (18), weighted per force and moment."""
+    p1 = t.contacts[0].point_in_world - t.com_in_world
+    p2 = t.contacts[1].point_in_world - t.com_in_world
+    A = _rows(6)
+    A[:, FORCES] = contact_map(p1, p2)
+    w = np.array([F.wrench_force] * 3 + [F.wrench_moment] * 3)
+    rows = [(A, np.asarray(refs.wrench, float), w)]
+    # the internal force along the axle spans null(G_C): regularised on its own (docs/WBC.md)
+    u = p2 - p1
+    u = u / np.linalg.norm(u)
+    Ai = _rows(1)
+    Ai[0, FORCE[0]], Ai[0, FORCE[1]] = -u / math.sqrt(2), u / math.sqrt(2)
+    rows.append((Ai, np.zeros(1), np.array([F.w_int])))
+    return rows
+
+
+def contact_x_acceleration(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i: int):
+    """Eq. (32) as an acceleration: ``d . (a_c,i - a_com) = d . f_p,i / m_task`` along the heading ``d``."""
+    c = t.contacts[i]
+    d = np.asarray(refs.heading_in_world, float)
+    A = _rows(1)
+    A[0, V_DOT] = d @ (c.J_centre - t.J_com)
+    b = d @ np.asarray(refs.contact_force_task_in_world[i], float) / F.task_mass_kg - d @ (c.drift_centre - t.drift_com)
+    return A, np.array([b]), np.array([F.contact_x])
+
+
+def base_orientation(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, inertia_diag: np.ndarray):
+    """Base angular acceleration (world) ``R_B v_dot[3:6] = mu_G / diag(I_G)`` (eqs. 30-31)."""
+    A = _rows(3)
+    A[:, 3:6] = t.base_rotation  # d/dt (R_B w_local) = R_B w_dot_local
+    b = np.asarray(refs.wrench, float)[3:] / inertia_diag
+    return A, b, np.full(3, F.orientation)
+
+
+def leg_posture(t: DynamicsTerms, F: WbcFormulation, joints):
+    """Leg joints PD towards home (a regulariser in the legs' null space): ``joints`` = [(v_index, q_index, q_home)]."""
+    A = _rows(len(joints))
+    b = np.zeros(len(joints))
+    for r, (iv, iq, q_home) in enumerate(joints):
+        A[r, iv] = 1.0
+        b[r] = F.posture_kp * (q_home - float(t.q[iq])) - F.posture_kd * float(t.v[iv])
+    return A, b, np.full(len(joints), F.posture)
+
+
+def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i: int):
+    """An airborne wheel: rim speed servo to the ground it lands on, and a touchdown PD on its height.
+
+    Rim: the material point under the centre should move like the ground (at rest):
+    ``d . (J_m v_dot + drift) = -k d . (J_m v)``.  Without it the QP uses the free wheel as a
+    reaction wheel and it lands slipping (docs/WBC.md).
+    """
+    c = t.contacts[i]
+    d = np.asarray(refs.heading_in_world, float)
+    A = _rows(2)
+    A[0, V_DOT] = d @ c.J_material
+    b0 = -F.wheel_spin_k * float(d @ (c.J_material @ t.v)) - float(d @ c.drift_material)
+    A[1, V_DOT] = c.J_centre[2]
+    z_target = refs.ground_height_m[i] + P.R
+    zc = float(c.centre_in_world[2])
+    b1 = (
+        F.touchdown_kp * (z_target - zc)
+        - F.touchdown_kd * float(c.centre_velocity_in_world[2])
+        - float(c.drift_centre[2])
+    )
+    return A, np.array([b0, b1]), np.array([F.wheel_spin, F.touchdown])
+
+
+# ------------------------------------------------------------------ the builder
+def build_wbc(
+    t: DynamicsTerms,
+    refs: TaskReferences,
+    F: WbcFormulation,
+    mu: float,
+    *,
+    inertia_diag: np.ndarray,
+    posture_joints,
+    limited_joints,
+    torque_limit_in_v_order: np.ndarray,
+) -> tuple[qpsolvers.Problem, list[str]]:
+    """Stack every task and constraint of one step into a ``qpsolvers.Problem`` (and row labels)."""
+    if not (math.isfinite(mu) and mu > 0):
+        raise InvalidInputError(f"mu must be > 0, got {mu}")
+    active = tuple(bool(a) for a in refs.contact_active)
+    tasks = list(wrench_tracking(t, refs, F))
+    tasks.append(base_orientation(t, refs, F, inertia_diag))
+    tasks.append(leg_posture(t, F, posture_joints))
+    for i in range(2):
+        tasks.append(contact_x_acceleration(t, refs, F, i) if active[i] else airborne_wheel(t, refs, F, i))
+    Pm = F.regularisation * np.eye(NX)
+    qv = np.zeros(NX)
+    for A, b, w in tasks:
+        Aw = A.T * w
+        Pm += Aw @ A
+        qv -= Aw @ b
+    eq = [floating_base_dynamics(t)]
+    labels = ["dynamics"] * 6
+    for i in range(2):
+        eq.append(rolling(t, i) if active[i] else no_force(i))
+        labels += [f"rolling_{i + 1}" if active[i] else f"no_force_{i + 1}"] * 3
+    ineq = [friction_and_normal_bounds(t, F, mu, active)]
+    ilabels = []
+    for i in range(2):
+        if active[i]:
+            ilabels += [f"cone_{i + 1}"] * F.facets + [f"f_max_{i + 1}", f"f_min_{i + 1}"]
+    if F.torque_limits:
+        ineq.append(torque_limits(t, torque_limit_in_v_order))
+        ilabels += ["tau_max"] * (NV - 6) + ["tau_min"] * (NV - 6)
+    if limited_joints:
+        ineq.append(joint_position_limits(t, limited_joints, F.joint_horizon_s))
+        ilabels += ["q_limit"] * (2 * len(limited_joints))
+    A = np.vstack([a for a, _ in eq])
+    b = np.concatenate([b for _, b in eq])
+    G = np.vstack([g for g, _ in ineq])
+    h = np.concatenate([h for _, h in ineq])
+    return qpsolvers.Problem(0.5 * (Pm + Pm.T), qv, G, h, A, b), labels + ilabels

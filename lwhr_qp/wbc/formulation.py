@@ -1,0 +1,162 @@
+"""The whole-body QP's weights and limits as data: ``formulations/wbc.toml``, validated on load."""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from ..errors import ConfigError
+from ..formulation import FORMULATION_DIR
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+_COST_KEYS = (
+    "wrench_force",
+    "wrench_moment",
+    "w_int",
+    "contact_x",
+    "task_mass_kg",
+    "orientation",
+    "posture",
+    "posture_kp",
+    "posture_kd",
+    "wheel_spin",
+    "wheel_spin_k",
+    "touchdown",
+    "touchdown_kp",
+    "touchdown_kd",
+    "regularisation",
+)
+_SCHEMA = {
+    "formulation": {"name", "description", "solver"},
+    "cost": set(_COST_KEYS),
+    "friction": {"mu", "facets", "f_min", "f_max"},
+    "limits": {"torque", "joint_horizon_s"},
+}
+MAX_FACETS = 64
+
+
+@dataclass(frozen=True)
+class WbcFormulation:
+    """Weights (each on a squared residual) and limits of the whole-body QP; see ``formulations/wbc.toml``."""
+
+    name: str = "wbc"
+    description: str = ""
+    solver: str = "proxqp-native"
+    wrench_force: float = 1.0
+    wrench_moment: float = 10.0
+    w_int: float = 1.0
+    contact_x: float = 100.0
+    task_mass_kg: float = 5.0
+    orientation: float = 10.0
+    posture: float = 1.0
+    posture_kp: float = 100.0
+    posture_kd: float = 20.0
+    wheel_spin: float = 10.0
+    wheel_spin_k: float = 50.0
+    touchdown: float = 1.0
+    touchdown_kp: float = 200.0
+    touchdown_kd: float = 30.0
+    regularisation: float = 1e-4
+    mu: float = 1.0
+    facets: int = 4
+    f_min: float = 0.0
+    f_max: float = 500.0
+    torque_limits: bool = True
+    joint_horizon_s: float = 0.05
+    source: str = "<memory>"
+
+
+def _num(src: str, key: str, v, *, positive: bool = False) -> float:
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        raise ConfigError(src, key, v, "must be a number")
+    try:
+        x = float(v)
+    except OverflowError:
+        raise ConfigError(src, key, v, "must be a finite number") from None
+    if not math.isfinite(x):
+        raise ConfigError(src, key, v, "must be a finite number")
+    if x < 0 or (positive and x == 0):
+        raise ConfigError(src, key, v, "must be > 0" if positive else "must be >= 0 (a negative weight)")
+    if x > 1e9:
+        raise ConfigError(src, key, v, "must be <= 1e9 (a weight that large swamps every other term)")
+    return x
+
+
+def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormulation:
+    if not isinstance(doc, dict):
+        raise ConfigError(source, "<top level>", doc, "must be a table")
+    for table, body in doc.items():
+        if table not in _SCHEMA:
+            raise ConfigError(source, table, body, f"unknown table (allowed: {', '.join(_SCHEMA)})")
+        if not isinstance(body, dict):
+            raise ConfigError(source, table, body, "must be a table")
+        for k in body:
+            if k not in _SCHEMA[table]:
+                raise ConfigError(
+                    source, f"{table}.{k}", body[k], f"unknown key (allowed: {', '.join(sorted(_SCHEMA[table]))})"
+                )
+    f, c, fr, lim = (doc.get(t, {}) for t in ("formulation", "cost", "friction", "limits"))
+    if "name" not in f or not isinstance(f["name"], str) or not f["name"]:
+        raise ConfigError(source, "formulation.name", f.get("name"), "is required (a non-empty string)")
+    kw: dict = {"name": f["name"], "source": source, "description": str(f.get("description", ""))}
+    if "solver" in f:
+        from ..distribution.solvers import check_solver_name
+
+        kw["solver"] = check_solver_name(f["solver"], source=source, key="formulation.solver")
+    positive = {"task_mass_kg", "regularisation"}
+    for k in _COST_KEYS:
+        if k in c:
+            kw[k] = _num(source, f"cost.{k}", c[k], positive=k in positive)
+    if "wrench_force" in kw and "wrench_moment" in kw and kw["wrench_force"] == kw["wrench_moment"] == 0:
+        raise ConfigError(
+            source, "cost.wrench_force", 0, "wrench_force and wrench_moment are both 0: no support asked for"
+        )
+    if "mu" in fr:
+        kw["mu"] = _num(source, "friction.mu", fr["mu"], positive=True)
+    if "facets" in fr:
+        n = fr["facets"]
+        if not isinstance(n, int) or isinstance(n, bool) or not 3 <= n <= MAX_FACETS:
+            raise ConfigError(source, "friction.facets", n, f"must be an integer in [3, {MAX_FACETS}]")
+        kw["facets"] = n
+    for key in ("f_min", "f_max"):
+        if key in fr:
+            kw[key] = _num(source, f"friction.{key}", fr[key])
+    fmin, fmax = kw.get("f_min", WbcFormulation.f_min), kw.get("f_max", WbcFormulation.f_max)
+    if fmax <= 0 or fmin > fmax:
+        raise ConfigError(source, "friction.f_max", fmax, f"must be > 0 and >= f_min = {fmin}")
+    if "torque" in lim:
+        if not isinstance(lim["torque"], bool):
+            raise ConfigError(source, "limits.torque", lim["torque"], "must be true or false")
+        kw["torque_limits"] = lim["torque"]
+    if "joint_horizon_s" in lim:
+        T = _num(source, "limits.joint_horizon_s", lim["joint_horizon_s"], positive=True)
+        if not 1e-3 <= T <= 1.0:
+            raise ConfigError(source, "limits.joint_horizon_s", T, "must be in [0.001, 1] s")
+        kw["joint_horizon_s"] = T
+    return WbcFormulation(**kw)
+
+
+def load_wbc_formulation(name_or_path: str | Path | WbcFormulation | None = None) -> WbcFormulation:
+    """``formulations/wbc.toml`` (``None`` or ``"wbc"``), another TOML path, or a ready object."""
+    if isinstance(name_or_path, WbcFormulation):
+        return name_or_path
+    s = "wbc" if name_or_path is None else str(name_or_path)
+    path = FORMULATION_DIR / "wbc.toml" if s == "wbc" else Path(s)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(str(path), "<file>", s, f"cannot read the whole-body formulation: {exc}") from None
+    try:
+        doc = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
+        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
+    return wbc_formulation_from_dict(doc, str(path))
+
+
+WBC_FIELDS = tuple(f.name for f in fields(WbcFormulation))

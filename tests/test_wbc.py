@@ -1,0 +1,250 @@
+"""The whole-body QP: rigid-body terms against finite differences and RNEA, the rolling
+constraint against a rolling wheel, the static limit against the closed form, one step
+against MuJoCo, and the formulation file's validation."""
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from lwhr_qp import params as P
+from lwhr_qp.contact_map import closed_form_forces, reset_wrench
+from lwhr_qp.errors import ConfigError
+from lwhr_qp.sim import wheel_grfs_measured
+from lwhr_qp.terrain import load_course
+from lwhr_qp.wbc import LAYOUT, TaskReferences, WholeBodyQP, dynamics_terms, wbc_formulation_from_dict
+
+
+def _trajectory(robot, q0, v0, a0, T, n=400):
+    """(q, v) at time T under constant v_dot = a0 in Pinocchio's v (midpoint steps on the manifold)."""
+    q, v, dt = q0.copy(), v0.copy(), T / n
+    for _ in range(n):
+        q = pin.integrate(robot.model, q, (v + 0.5 * dt * a0) * dt)
+        v = v + a0 * dt
+    return q, v
+
+
+def _point_velocities(robot, q, v, points_in_wheel):
+    """World velocity of points fixed to each wheel body, from Pinocchio's joint velocities."""
+    pin.forwardKinematics(robot.model, robot.data, q, v)
+    out = []
+    for i, jid in enumerate(robot.wheel_joint_id):
+        oMi = robot.data.oMi[jid]
+        vj = robot.data.v[jid]  # local spatial velocity
+        r_local = points_in_wheel[i]
+        out.append(oMi.rotation @ (vj.linear + np.cross(vj.angular, r_local)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_drift_terms_match_finite_differences(lwhr, seed):
+    """J v_dot + drift is each point's acceleration: material contact point, wheel centre, CoM."""
+    rng = np.random.default_rng(seed)
+    q0, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    q0 = pin.integrate(lwhr.model, q0, rng.normal(size=14) * 0.3)
+    v0, a0 = rng.normal(size=14) * 2.0, rng.normal(size=14)
+    st = lwhr.state(q0, v0)
+    terms = dynamics_terms(lwhr, st)
+    material = lwhr.points_in_wheel_frame(q0, st.contact_in_world)
+    centres = np.zeros((2, 3))
+    h = 1e-4
+    qp, vp = _trajectory(lwhr, q0, v0, a0, h)
+    qm, vm = _trajectory(lwhr, q0, v0, a0, -h)
+    for pts, name in ((material, "material"), (centres, "centre")):
+        fd = (_point_velocities(lwhr, qp, vp, pts) - _point_velocities(lwhr, qm, vm, pts)) / (2 * h)
+        for i, c in enumerate(terms.contacts):
+            J, drift = (c.J_material, c.drift_material) if name == "material" else (c.J_centre, c.drift_centre)
+            an = J @ a0 + drift
+            assert np.abs(an - fd[i]).max() <= 1e-6 * np.abs(an).max(), (name, i, an, fd[i])
+
+    def vcom(q, v):
+        pin.centerOfMass(lwhr.model, lwhr.data, q, v, False)
+        return lwhr.data.vcom[0].copy()
+
+    fd = (vcom(qp, vp) - vcom(qm, vm)) / (2 * h)
+    an = terms.J_com @ a0 + terms.drift_com
+    assert np.abs(an - fd).max() <= 1e-6 * np.abs(an).max()
+
+
+@pytest.mark.parametrize("speed", [1.0, 3.0])
+def test_rolling_acceleration_is_centripetal(lwhr, speed):
+    """A robot rolling straight at constant speed on flat ground: the material point in contact
+    accelerates at omega^2 R towards the wheel centre, and the constraint's target says so."""
+    qpos = lwhr.neutral_home()
+    qvel = np.zeros(14)
+    qvel[0] = speed  # world-frame base velocity
+    omega = speed / P.R
+    for k, name in enumerate(P.JOINT_NAMES):
+        if name.endswith("wheel"):
+            qvel[6 + k] = omega  # about +y: rolling towards +x
+    q, v = lwhr.mj_to_pin(qpos, qvel)
+    st = lwhr.state(q, v)
+    terms = dynamics_terms(lwhr, st)
+    for c in terms.contacts:
+        np.testing.assert_allclose(c.J_material @ v, 0.0, atol=1e-12)  # rolls: no slip velocity
+        expected = omega**2 * P.R * np.array([0.0, 0.0, 1.0])  # up, towards the centre
+        np.testing.assert_allclose(c.drift_material, expected, rtol=1e-9, atol=1e-12)  # v_dot = 0 keeps rolling
+        np.testing.assert_allclose(c.rolling_acceleration, expected, rtol=1e-9, atol=1e-12)
+        assert abs(np.linalg.norm(expected) - 6.6667 * (speed**2)) < 1e-3 * speed**2  # 6.7 m/s^2 at 1 m/s
+
+
+def _home(course_name="flat"):
+    course = load_course(course_name)
+    m = course.build_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    mujoco.mj_forward(m, d)
+    return m, d
+
+
+def _standing_refs(st):
+    p1, p2 = st.contact_relative_to_com
+    wrench = reset_wrench(np.array([0.0, 0.0, st.mass_kg * P.GRAVITY_MPS2, 0.0, 0.0, 0.0]), p1, p2)
+    return wrench, TaskReferences(wrench=wrench, contact_force_task_in_world=np.zeros((2, 3)))
+
+
+def test_static_limit_is_the_closed_form(lwhr):
+    """At home, at rest, the whole-body QP's GRFs are the closed form's (within 0.5 N)."""
+    m, d = _home()
+    q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
+    st = lwhr.state(q, v)
+    wrench, refs = _standing_refs(st)
+    res = WholeBodyQP(lwhr).solve(st, refs, 1.0)
+    assert res.found, res.status
+    p1, p2 = st.contact_relative_to_com
+    np.testing.assert_allclose(res.forces, closed_form_forces(wrench, p1, p2), atol=0.5)
+    assert abs(res.forces[2] + res.forces[5] - st.mass_kg * P.GRAVITY_MPS2) < 0.5
+
+
+def test_solution_satisfies_rnea_and_rolling(lwhr):
+    """tau, f and v_dot from the QP satisfy the full dynamics computed by RNEA, independently of M and h."""
+    rng = np.random.default_rng(3)
+    m, d = _home()
+    qvel = np.zeros(14)
+    qvel[0] = 1.5
+    for k, name in enumerate(P.JOINT_NAMES):
+        qvel[6 + k] = 1.5 / P.R if name.endswith("wheel") else rng.normal() * 0.3
+    q, v = lwhr.mj_to_pin(d.qpos, qvel)
+    st = lwhr.state(q, v)
+    _, refs = _standing_refs(st)
+    refs = TaskReferences(wrench=refs.wrench, contact_force_task_in_world=np.array([[20.0, 0, 0], [-10.0, 0, 0]]))
+    res = WholeBodyQP(lwhr).solve(st, refs, 1.0)
+    assert res.found, res.status
+    tau_full = pin.rnea(lwhr.model, lwhr.data, q, v, res.v_dot)
+    Jf = sum(c.J_material.T @ res.forces[3 * i : 3 * i + 3] for i, c in enumerate(res.terms.contacts))
+    gen = tau_full - Jf  # = S^T tau: zero on the base rows, the torques on the joints
+    np.testing.assert_allclose(gen[:6], 0.0, atol=1e-6)
+    np.testing.assert_allclose(gen[lwhr.v_index], res.tau, atol=1e-6)
+    for c in res.terms.contacts:  # rolling rows hold
+        np.testing.assert_allclose(c.J_material @ res.v_dot + c.drift_material, c.rolling_acceleration, atol=1e-6)
+
+
+def test_airborne_wheel_has_no_force_and_no_rolling_row(lwhr):
+    m, d = _home()
+    q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
+    st = lwhr.state(q, v)
+    wrench, _ = _standing_refs(st)
+    refs = TaskReferences(wrench=wrench, contact_force_task_in_world=np.zeros((2, 3)), contact_active=(True, False))
+    wbc = WholeBodyQP(lwhr)
+    res = wbc.solve(st, refs, 1.0)
+    assert res.found
+    np.testing.assert_allclose(res.forces[3:], 0.0, atol=1e-9)
+    assert "rolling_2" not in res.labels and "no_force_2" in res.labels and "rolling_1" in res.labels
+    assert "cone_2" not in res.labels
+    # the grounded wheel carries what the dynamics needs; it stays inside its cone (geometry: |f_t| <= mu f_n)
+    f1 = res.forces[:3]
+    assert f1[2] > 0 and np.hypot(f1[0], f1[1]) <= f1[2] + 1e-6
+
+
+def test_standing_forces_match_mujoco(lwhr):
+    """Closed loop at rest for 0.5 s: the QP's GRFs equal MuJoCo's measured contact forces within 2 N."""
+    m, d = _home()
+    wbc = WholeBodyQP(lwhr)
+    wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
+    errs = []
+    for k in range(500):
+        q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
+        st = lwhr.state(q, v)
+        _, refs = _standing_refs(st)
+        res = wbc.solve(st, refs, 1.0)
+        assert res.found
+        d.ctrl[:] = res.tau
+        mujoco.mj_step(m, d)
+        if k >= 100:
+            errs.append(np.abs(wheel_grfs_measured(m, d, wheel_geoms).ravel() - res.forces).max())
+    assert max(errs) < 2.0, max(errs)
+
+
+def _pin_vdot_from_mujoco(lwhr, d):
+    """MuJoCo qacc -> Pinocchio v_dot (the base linear part is the derivative of the *local* velocity)."""
+    R = d.xmat[1].reshape(3, 3)  # base body
+    w_local = d.qvel[3:6]
+    v_local = R.T @ d.qvel[0:3]
+    vd = np.zeros(14)
+    vd[0:3] = R.T @ d.qacc[0:3] - np.cross(w_local, v_local)
+    vd[3:6] = d.qacc[3:6]
+    vd[lwhr.v_index] = d.qacc[6:14]
+    return vd
+
+
+def test_one_step_against_mujoco(lwhr):
+    """Rolling at 2 m/s after 0.3 s of closed loop, apply the QP's torques: MuJoCo's accelerations and
+    contact forces match the QP's.  Tolerance: MuJoCo's soft contact (solref 0.02 s) lets the wheel
+    sink and spring by millimetres, which the rigid rolling rows ignore.  Measured here: 0.16 N,
+    0.015 m/s^2 on the base, 0.23 rad/s^2 on the joints; 7 N and 10 rad/s^2 on the first step,
+    before the contact has settled from the spawn."""
+    m, d = _home()
+    for k, name in enumerate(P.JOINT_NAMES):
+        if name.endswith("wheel"):
+            d.qvel[6 + k] = 2.0 / P.R
+    d.qvel[0] = 2.0
+    mujoco.mj_forward(m, d)
+    wbc = WholeBodyQP(lwhr)
+    wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
+    for _ in range(300):
+        q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
+        st = lwhr.state(q, v)
+        _, refs = _standing_refs(st)
+        res = wbc.solve(st, refs, 1.0)
+        d.ctrl[:] = res.tau
+        mujoco.mj_step(m, d)
+    q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
+    st = lwhr.state(q, v)
+    _, refs = _standing_refs(st)
+    res = wbc.solve(st, refs, 1.0)
+    d.ctrl[:] = res.tau
+    mujoco.mj_forward(m, d)  # accelerations and contact forces for this state and these torques
+    vd = _pin_vdot_from_mujoco(lwhr, d)
+    f_mj = wheel_grfs_measured(m, d, wheel_geoms).ravel()
+    assert d.qvel[0] > 1.0  # still rolling
+    np.testing.assert_allclose(f_mj, res.forces, atol=1.0)  # N, against ~118 N per wheel
+    np.testing.assert_allclose(vd[:6], res.v_dot[:6], atol=0.05)  # base, m/s^2 and rad/s^2
+    np.testing.assert_allclose(vd[6:], res.v_dot[6:], atol=1.0)  # joints, rad/s^2
+
+
+@pytest.mark.parametrize(
+    "doc, key",
+    [
+        ({"cost": {"contact_x": -1.0}}, "cost.contact_x"),
+        ({"cost": {"orientation": float("nan")}}, "cost.orientation"),
+        ({"cost": {"regularisation": 0.0}}, "cost.regularisation"),
+        ({"cost": {"wrench_force": 0.0, "wrench_moment": 0.0}}, "cost.wrench_force"),
+        ({"cost": {"posture": 1e300}}, "cost.posture"),
+        ({"cost": {"nope": 1.0}}, "cost.nope"),
+        ({"friction": {"facets": 20000}}, "friction.facets"),
+        ({"friction": {"f_max": -1.0}}, "friction.f_max"),
+        ({"limits": {"torque": "yes"}}, "limits.torque"),
+        ({"limits": {"joint_horizon_s": 0.0}}, "limits.joint_horizon_s"),
+        ({"formulation": {"name": "x", "solver": "no-such-solver"}}, "formulation.solver"),
+        ({"extra": {}}, "extra"),
+    ],
+)
+def test_bad_wbc_formulation_names_the_key(doc, key):
+    doc = {"formulation": {"name": "bad"}, **doc}
+    with pytest.raises(ConfigError) as e:
+        wbc_formulation_from_dict(doc, "bad.toml")
+    assert e.value.key == key and "bad.toml" in str(e.value)
+
+
+def test_layout_names_the_variables():
+    assert (LAYOUT.v_dot, LAYOUT.f1, LAYOUT.f2, LAYOUT.n) == (slice(0, 14), slice(14, 17), slice(17, 20), 20)
