@@ -248,3 +248,48 @@ def test_bad_wbc_formulation_names_the_key(doc, key):
 
 def test_layout_names_the_variables():
     assert (LAYOUT.v_dot, LAYOUT.f1, LAYOUT.f2, LAYOUT.n) == (slice(0, 14), slice(14, 17), slice(17, 20), 20)
+
+
+def test_one_wheel_support_is_capped_at_the_closed_form_share(lwhr):
+    """Wheel 2 airborne at home: wheel 1 carries at most its closed-form normal force (not the whole weight)."""
+    m, d = _home()
+    q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
+    st = lwhr.state(q, v)
+    wrench, _ = _standing_refs(st)
+    refs = TaskReferences(wrench=wrench, contact_force_task_in_world=np.zeros((2, 3)), contact_active=(True, False))
+    res = WholeBodyQP(lwhr).solve(st, refs, 1.0)
+    p1, p2 = st.contact_relative_to_com
+    share = closed_form_forces(wrench, p1, p2)[2]  # flat ground: the normal is +z
+    assert 100.0 < share < 130.0
+    assert res.forces[2] == pytest.approx(share, abs=1e-3)  # the cap binds: the weight alone would ask 235 N
+    i = res.labels.index("f_max_1") - 12  # inequality rows follow the 12 equality labels
+    assert res.problem.h[i] == pytest.approx(share, abs=1e-9)
+
+
+def test_airborne_leg_extends_towards_the_ground(lwhr):
+    """A leg 10 cm short of the ground: the touchdown row asks for a downward relative acceleration, and
+    the airborne leg's pitch and knee are left out of the posture task."""
+    from lwhr_qp.wbc.build import airborne_wheel, leg_posture
+
+    m, d = _home()
+    q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
+    st = lwhr.state(q, v)
+    wrench, _ = _standing_refs(st)
+    wbc = WholeBodyQP(lwhr)
+    terms = dynamics_terms(lwhr, st)
+    refs = TaskReferences(
+        wrench=wrench,
+        contact_force_task_in_world=np.zeros((2, 3)),
+        contact_active=(False, True),
+        ground_height_m=(-0.10, 0.0),
+    )
+    A, b, w = airborne_wheel(terms, refs, wbc.formulation, 0)
+    F = wbc.formulation
+    assert b[1] == pytest.approx(F.touchdown_kp * -0.10, rel=1e-6)  # at rest: kp times the 10 cm gap
+    A_post, _, _ = leg_posture(terms, F, wbc._posture, (False, True))
+    right = [lwhr.model.joints[lwhr.joint_id[f"right_{k}"]].idx_v for k in ("hip_pitch", "knee")]
+    assert not np.any(A_post[:, right])  # the right (airborne) leg's pitch and knee are free
+    assert A_post.shape[0] == 4  # right hip roll + the left leg's three joints
+    res = wbc.solve(st, refs, 1.0)
+    x = np.concatenate([res.v_dot, res.forces])
+    assert (A @ x)[1] < 0.5 * b[1]  # the QP moves the wheel down relative to the CoM, most of the way

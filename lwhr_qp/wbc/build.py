@@ -18,7 +18,7 @@ import numpy as np
 import qpsolvers
 
 from .. import params as P
-from ..contact_map import contact_map
+from ..contact_map import closed_form_forces, contact_map
 from ..distribution.qp import _cone_row_lists, _frames
 from ..errors import InvalidInputError
 from .formulation import WbcFormulation
@@ -91,7 +91,9 @@ def no_force(i: int) -> tuple[np.ndarray, np.ndarray]:
     return A, np.zeros(3)
 
 
-def friction_and_normal_bounds(t: DynamicsTerms, F: WbcFormulation, mu: float, active) -> tuple[np.ndarray, np.ndarray]:
+def friction_and_normal_bounds(
+    t: DynamicsTerms, F: WbcFormulation, mu: float, active, cap=None
+) -> tuple[np.ndarray, np.ndarray]:
     """Inscribed friction pyramid and ``f_min <= n . f <= f_max`` for each wheel in contact."""
     p1, p2 = (c.point_in_world for c in t.contacts)
     frames = _frames(p1, p2, t.contacts[0].normal_in_world, t.contacts[1].normal_in_world)
@@ -106,7 +108,8 @@ def friction_and_normal_bounds(t: DynamicsTerms, F: WbcFormulation, mu: float, a
         G[F.facets, FORCE[i]] = n
         G[F.facets + 1, FORCE[i]] = -n
         rows.append(G)
-        h.append(np.concatenate([np.zeros(F.facets), [F.f_max, -F.f_min]]))
+        f_max = F.f_max if cap is None else max(F.f_min, min(F.f_max, float(cap[i])))
+        h.append(np.concatenate([np.zeros(F.facets), [f_max, -F.f_min]]))
     if not rows:
         return _rows(0), np.zeros(0)
     return np.vstack(rows), np.concatenate(h)
@@ -175,11 +178,17 @@ def base_orientation(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, 
     return A, b, np.full(3, F.orientation)
 
 
-def leg_posture(t: DynamicsTerms, F: WbcFormulation, joints):
-    """Leg joints PD towards home (a regulariser in the legs' null space): ``joints`` = [(v_index, q_index, q_home)]."""
+def leg_posture(t: DynamicsTerms, F: WbcFormulation, joints, active=(True, True)):
+    """Leg joints PD towards home (a regulariser in the legs' null space).
+
+    ``joints`` = [(v_index, q_index, q_home, leg, kind)].  An airborne leg keeps only its hip roll
+    here: its pitch and knee belong to the touchdown task, which the posture's damping would
+    otherwise hold back (docs/WBC.md).
+    """
+    joints = [j for j in joints if active[j[3]] or j[4] == "hip_roll"]
     A = _rows(len(joints))
     b = np.zeros(len(joints))
-    for r, (iv, iq, q_home) in enumerate(joints):
+    for r, (iv, iq, q_home, _, _) in enumerate(joints):
         A[r, iv] = 1.0
         b[r] = F.posture_kp * (q_home - float(t.q[iq])) - F.posture_kd * float(t.v[iv])
     return A, b, np.full(len(joints), F.posture)
@@ -191,21 +200,42 @@ def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i:
     Rim: the material point under the centre should move like the ground (at rest):
     ``d . (J_m v_dot + drift) = -k d . (J_m v)``.  Without it the QP uses the free wheel as a
     reaction wheel and it lands slipping (docs/WBC.md).
+
+    Touchdown: the wheel centre's height *relative to the CoM* is driven towards the height that
+    puts the wheel on the ground.  A PD on the absolute height would damp the robot's ballistic
+    fall by folding the leg up, and the body lands on the ground (docs/WBC.md).
     """
     c = t.contacts[i]
     d = np.asarray(refs.heading_in_world, float)
     A = _rows(2)
     A[0, V_DOT] = d @ c.J_material
     b0 = -F.wheel_spin_k * float(d @ (c.J_material @ t.v)) - float(d @ c.drift_material)
-    A[1, V_DOT] = c.J_centre[2]
-    z_target = refs.ground_height_m[i] + P.R
-    zc = float(c.centre_in_world[2])
-    b1 = (
-        F.touchdown_kp * (z_target - zc)
-        - F.touchdown_kd * float(c.centre_velocity_in_world[2])
-        - float(c.drift_centre[2])
-    )
+    A[1, V_DOT] = c.J_centre[2] - t.J_com[2]
+    rel = float(c.centre_in_world[2] - t.com_in_world[2])
+    rel_target = refs.ground_height_m[i] + P.R - float(t.com_in_world[2])
+    rel_rate = float(c.centre_velocity_in_world[2] - t.com_velocity_in_world[2])
+    b1 = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(c.drift_centre[2] - t.drift_com[2])
     return A, np.array([b0, b1]), np.array([F.wheel_spin, F.touchdown])
+
+
+def one_wheel_cap(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, active):
+    """With one wheel airborne, cap the grounded wheel's normal force at its two-contact share.
+
+    The share is the closed form's (19)-(21) normal force for the re-set wrench, times
+    ``one_wheel_support``.  Carrying the whole weight on one wheel holds the body up on that
+    side, and the airborne leg, already at full stretch, cannot reach the ground: the flight
+    lasted 0.5 s and the robot rolled over.  With the cap the body descends on the airborne
+    side as it does under the paper's map, and the wheel lands within about 0.1 s (docs/WBC.md).
+    """
+    if sum(active) != 1 or F.one_wheel_support <= 0:
+        return None
+    p1 = t.contacts[0].point_in_world - t.com_in_world
+    p2 = t.contacts[1].point_in_world - t.com_in_world
+    f = closed_form_forces(np.asarray(refs.wrench, float), p1, p2)
+    caps = []
+    for i, c in enumerate(t.contacts):
+        caps.append(F.one_wheel_support * max(0.0, float(c.normal_in_world @ f[3 * i : 3 * i + 3])))
+    return tuple(caps)
 
 
 # ------------------------------------------------------------------ the builder
@@ -226,21 +256,22 @@ def build_wbc(
     active = tuple(bool(a) for a in refs.contact_active)
     tasks = list(wrench_tracking(t, refs, F))
     tasks.append(base_orientation(t, refs, F, inertia_diag))
-    tasks.append(leg_posture(t, F, posture_joints))
+    tasks.append(leg_posture(t, F, posture_joints, active))
     for i in range(2):
         tasks.append(contact_x_acceleration(t, refs, F, i) if active[i] else airborne_wheel(t, refs, F, i))
-    Pm = F.regularisation * np.eye(NX)
-    qv = np.zeros(NX)
-    for A, b, w in tasks:
-        Aw = A.T * w
-        Pm += Aw @ A
-        qv -= Aw @ b
+    At = np.vstack([a for a, _, _ in tasks])
+    bt = np.concatenate([b for _, b, _ in tasks])
+    wt = np.concatenate([w for _, _, w in tasks])
+    Aw = At.T * wt
+    Pm = Aw @ At
+    Pm[np.diag_indices(NX)] += F.regularisation
+    qv = -(Aw @ bt)
     eq = [floating_base_dynamics(t)]
     labels = ["dynamics"] * 6
     for i in range(2):
         eq.append(rolling(t, i) if active[i] else no_force(i))
         labels += [f"rolling_{i + 1}" if active[i] else f"no_force_{i + 1}"] * 3
-    ineq = [friction_and_normal_bounds(t, F, mu, active)]
+    ineq = [friction_and_normal_bounds(t, F, mu, active, one_wheel_cap(t, refs, F, active))]
     ilabels = []
     for i in range(2):
         if active[i]:
@@ -255,4 +286,4 @@ def build_wbc(
     b = np.concatenate([b for _, b in eq])
     G = np.vstack([g for g, _ in ineq])
     h = np.concatenate([h for _, h in ineq])
-    return qpsolvers.Problem(0.5 * (Pm + Pm.T), qv, G, h, A, b), labels + ilabels
+    return qpsolvers.Problem(Pm, qv, G, h, A, b), labels + ilabels

@@ -31,6 +31,7 @@ _COST_KEYS = (
     "touchdown_kp",
     "touchdown_kd",
     "regularisation",
+    "one_wheel_support",
 )
 _SCHEMA = {
     "formulation": {"name", "description", "solver"},
@@ -63,6 +64,7 @@ class WbcFormulation:
     touchdown_kp: float = 200.0
     touchdown_kd: float = 30.0
     regularisation: float = 1e-4
+    one_wheel_support: float = 1.0
     mu: float = 1.0
     facets: int = 4
     f_min: float = 0.0

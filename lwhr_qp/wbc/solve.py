@@ -62,12 +62,12 @@ class WholeBodyQP:
         # posture: roll, pitch and knee of both legs towards home; their position limits
         home = dict(zip(P.JOINT_KINDS, P.HOME_LEG_Q))
         self._posture, self._limited = [], []
-        for name in P.JOINT_NAMES:
+        for k, name in enumerate(P.JOINT_NAMES):
             kind = name.split("_", 1)[1]
             j = model.joints[robot.joint_id[name]]
             if kind == "wheel":
                 continue
-            self._posture.append((j.idx_v, j.idx_q, home[kind]))
+            self._posture.append((j.idx_v, j.idx_q, home[kind], k // 4, kind))
             lo, hi = P.JOINT_RANGE_RAD[kind]
             self._limited.append((j.idx_v, j.idx_q, lo, hi))
         self._tau_limit_v = np.zeros(NV - 6)

@@ -99,8 +99,10 @@ def dynamics_terms(robot: LwhrModel, st: RobotState) -> DynamicsTerms:
     model, data = robot.model, robot.data
     q, v = st.q, st.v
     h = st.nle if st.nle is not None else pin.nonLinearEffects(model, data, q, v).copy()
-    # second-order kinematics with v_dot = 0: data.a are the bias accelerations, acom the CoM's
+    # second-order kinematics with v_dot = 0: data.a are the bias accelerations, acom the CoM's;
+    # the joint Jacobians are recomputed here, so nothing depends on what last used ``data``
     pin.centerOfMass(model, data, q, v, np.zeros(robot.nv), False)
+    pin.computeJointJacobians(model, data, q)
     drift_com = data.acom[0].copy()
     recs = []
     for i, jid in enumerate(robot.wheel_joint_id):
