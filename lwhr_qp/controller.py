@@ -1,5 +1,10 @@
 """The balance controller of Sec. III (Fig. 6) as one object: state in, torques and diagnostics out.
 
+A step is a *task layer* (the paper's balance layer, shared by every strategy: steps 1-3 and
+6-8 below, returned as :class:`TaskReferences`) followed by an *actuation layer*: the paper's
+maps (steps 4, 5 and 9), or the whole-body QP of :mod:`lwhr_qp.wbc` (strategy ``wbc``, which
+replaces (19)-(22) and (26)-(27); it takes the closed form's forces for eq. (23)).
+
 One step, in the paper's order:
 
 1. height PD with gravity compensation -> ``f_G,z``                          eq. (29)
@@ -28,12 +33,15 @@ import numpy as np
 from . import params as P
 from .contact_map import reset_wrench
 from .contact_state import ContactState
-from .distribution import ForceDistributor, make_distributor
+from .distribution import ForceDistributor, make_distributor, project_into_cones
+from .distribution.qp import _frames
 from .errors import DegenerateGeometryError, InvalidInputError
 from .flight import AirborneLegs, landing_damping_force, lost_contact_torques
 from .indirect import eq23_solve
 from .model import LwhrModel, RobotState
 from .params import Gains
+from .wbc import TaskReferences as WbcReferences
+from .wbc import WholeBodyQP
 
 # Gain sets (see docs/REPRODUCTION.md for the evidence behind each):
 # * "paper": eq. (33) and Sec. IV-B as printed.  Stands still; falls after the first panel.
@@ -97,6 +105,20 @@ class StepDiagnostics:
     step_time_us: float
 
 
+@dataclass(frozen=True)
+class TaskReferences:
+    """The task layer's output, the seam to the actuation layer (world frame unless named)."""
+
+    phi: np.ndarray  # orientation error (roll, pitch, yaw), rad, eq. (30)
+    wrench_set: np.ndarray  # [0, 0, f_Gz, mu_G], eq. (18) "set"
+    wrench: np.ndarray  # the re-set wrench (18)
+    fGx_desired: float  # f*_G,x of Sec. IV-B
+    grf: np.ndarray  # (6,) GRFs of the strategy's distribution, eqs. (19)-(21) or a QP
+    p_rel_local: np.ndarray  # (2, 3) geometric contacts relative to the CoM, local frame
+    p_x_desired: np.ndarray  # (2,) p*_ix from eq. (23), local frame
+    position_task_force: np.ndarray  # (6,) f_p of eq. (32), world frame
+
+
 @dataclass
 class Controller:
     """The Sec. III controller.  ``step(state, slopes)`` returns torques in actuator order."""
@@ -109,6 +131,7 @@ class Controller:
     com_height_desired_m: float | None = None  # above the mean ground height under the wheels
     mu: float = 1.0  # friction coefficient fed to the distributor
     dt: float = 1e-3
+    wbc: WholeBodyQP | None = None  # set: the whole-body QP is the actuation layer (strategy "wbc")
 
     def __post_init__(self):
         self._accel = 0.0
@@ -125,11 +148,35 @@ class Controller:
 
     # ------------------------------------------------------------------ the step
     def step(
-        self, st: RobotState, ground_height_m: float = 0.0, contact: ContactState | None = None
+        self,
+        st: RobotState,
+        ground_height_m: float = 0.0,
+        contact: ContactState | None = None,
+        wheel_ground_heights_m: tuple[float, float] | None = None,
     ) -> tuple[np.ndarray, StepDiagnostics]:
-        """One control step.  ``contact`` (default: both wheels in contact) is the contact estimate;
-        with a wheel airborne or landing the step continues in :mod:`lwhr_qp.flight`."""
+        """One control step: the task layer, then the actuation layer (the paper's maps or ``wbc``).
+
+        ``contact`` (default: both wheels in contact) is the contact estimate.  With the paper's
+        maps and a wheel airborne or landing, the step continues in :mod:`lwhr_qp.flight`; the
+        whole-body QP handles contact loss itself (its rolling rows and forces follow ``contact``).
+        ``wheel_ground_heights_m`` is the terrain height under each wheel (the whole-body QP's
+        touchdown task); it defaults to ``ground_height_m`` for both.
+        """
         t0 = time.perf_counter()
+        phi, wrench_set, wrench, z_d = self._wrench_task(st, ground_height_m)
+        if self.wbc is None and contact is not None and not contact.full:  # one or no wheel down, or landing
+            return self._step_lost_contact(st, contact, t0, phi, wrench_set, wrench, z_d)
+        task = self._contact_task(st, phi, wrench_set, wrench)
+        if self.wbc is not None:
+            heights = wheel_ground_heights_m or (ground_height_m, ground_height_m)
+            return self._actuate_wbc(st, task, contact, heights, t0)
+        tau = self._actuate_paper_maps(st, task)
+        res = self.distributor.last
+        return tau, self._diagnostics(task, tau, res.strategy, res.solver, res.status, res.solve_time_us, t0)
+
+    # ------------------------------------------------------------------ the task layer
+    def _wrench_task(self, st: RobotState, ground_height_m: float):
+        """Eqs. (29)-(31) and the set/re-set (18): the desired CoM wrench."""
         g = self.gains
         R_L = self._R_L
         m = st.mass_kg
@@ -150,25 +197,26 @@ class Controller:
         mu_G = mu_local if ident else R_L @ mu_local
 
         # eq. (18): set and re-set
-        p_rel = st.contact_relative_to_com
-        p1, p2 = p_rel
+        p1, p2 = st.contact_relative_to_com
         wrench_set = np.array([0.0, 0.0, f_Gz, mu_G[0], mu_G[1], mu_G[2]])
         wrench = reset_wrench(wrench_set, p1, p2)
-        if contact is not None and not contact.full:  # one or no wheel on the ground, or landing
-            return self._step_lost_contact(st, contact, t0, phi, wrench_set, wrench, z_d)
+        return phi, wrench_set, wrench, z_d
 
-        # eqs. (19)-(21) or a QP: the strategy
+    def _contact_task(self, st: RobotState, phi, wrench_set, wrench) -> TaskReferences:
+        """The GRFs that realise the wrench (the strategy's distribution), the forward command,
+        eq. (23) and the position task (32): the task layer's references for the actuation layer."""
+        R_L = self._R_L
+        ident = self._heading_is_zero
+        vcom = st.com_velocity_in_world
+        p_rel = st.contact_relative_to_com
+        p1, p2 = p_rel
+
+        # eqs. (19)-(21) or a QP: the strategy (the whole-body QP takes the closed form's forces here)
         n1, n2 = st.contact_normal_in_world
         if self.distributor.formulation.torque_limits:
             self.distributor.set_torque_map(self._grf_to_torque(st), self.model.torque_limit)
         dist_wrench = wrench_set if self.distributor.formulation.free_fx else wrench
         f = self.distributor.solve(dist_wrench, p1, p2, n1, n2, self.mu)
-        res = self.distributor.last
-
-        # eq. (22): tau_G = J^_GC^T f_C, f_C = -f, J^_GC = J^_BC - J^_BG,v (material points):
-        # tau_G = -sum_i (J^_BCi - J^_BG)^T f_i = J^_BG^T (f_1 + f_2) - [J^_BC1; J^_BC2]^T f
-        Jm6 = st.J_contact_material.reshape(6, -1)  # a view: (2, 3, 14) -> (6, 14)
-        tau_G = st.J_com[:, 6:].T @ (f[:3] + f[3:]) - Jm6[:, 6:].T @ f
 
         f_star = self._forward_command(float(vcom[0]))
 
@@ -186,34 +234,86 @@ class Controller:
         except DegenerateGeometryError:  # e.g. no vertical load: hold the positions
             p_x_star = np.array([q1[0], q2[0]])
 
-        # eqs. (26), (27), (32): position task through the Generalized Jacobian (geometric points)
+        # eq. (32): position task in the local frame, on the geometric contact points
         J_geo = st.J_contact_geometric.reshape(6, -1)  # a view: (6, 14)
         v_rel = (J_geo @ st.v).reshape(2, 3) - vcom  # contact velocities relative to the CoM
         v_rel_l = v_rel if ident else (RLT @ v_rel.T).T
         err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
         f_p_local = self._kp_i * err - self._kd_i * v_rel_l  # eq. (32)
         f_p = f_p_local.ravel() if ident else (R_L @ f_p_local.T).T.ravel()
-        # eq. (27) with J_C,g = J^_BC - B_C^T M_bb^-1 M_bq (26):
-        # J_C,g^T f_p = J^_BC^T f_p - M_qb M_bb^-1 (B_C f_p)
-        tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
-        tau = np.minimum(np.maximum(tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
-
-        diag = StepDiagnostics(
+        return TaskReferences(
             phi=phi,
             wrench_set=wrench_set,
             wrench=wrench,
             fGx_desired=f_star,
             grf=f,
-            p_rel=p_rel if ident else np.array([q1, q2]),
+            p_rel_local=p_rel if ident else np.array([q1, q2]),
             p_x_desired=p_x_star,
+            position_task_force=f_p,
+        )
+
+    # ------------------------------------------------------------------ the actuation layer
+    def _actuate_paper_maps(self, st: RobotState, task: TaskReferences) -> np.ndarray:
+        """Eq. (22) for the GRFs plus eqs. (26)-(27) for the position task: torques, clipped."""
+        f, f_p = task.grf, task.position_task_force
+        # eq. (22): tau_G = J^_GC^T f_C, f_C = -f, J^_GC = J^_BC - J^_BG,v (material points):
+        # tau_G = -sum_i (J^_BCi - J^_BG)^T f_i = J^_BG^T (f_1 + f_2) - [J^_BC1; J^_BC2]^T f
+        Jm6 = st.J_contact_material.reshape(6, -1)  # a view: (2, 3, 14) -> (6, 14)
+        tau_G = st.J_com[:, 6:].T @ (f[:3] + f[3:]) - Jm6[:, 6:].T @ f
+        # eq. (27) with J_C,g = J^_BC - B_C^T M_bb^-1 M_bq (26):
+        # J_C,g^T f_p = J^_BC^T f_p - M_qb M_bb^-1 (B_C f_p)
+        J_geo = st.J_contact_geometric.reshape(6, -1)
+        tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
+        return np.minimum(np.maximum(tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
+
+    def _actuate_wbc(self, st: RobotState, task: TaskReferences, contact, heights, t0: float):
+        """One whole-body QP (:mod:`lwhr_qp.wbc`) in place of (19)-(22) and (26)-(27).
+
+        A failed solve falls back to the paper's maps with the closed form's forces projected
+        into the cones (the force QP's policy); it is counted in ``wbc.fallbacks``."""
+        active = (True, True) if contact is None else tuple(w > 0.0 for w in contact.weights)
+        refs = WbcReferences(
+            wrench=task.wrench,
+            contact_force_task_in_world=task.position_task_force.reshape(2, 3),
+            contact_active=active,
+            ground_height_m=heights,
+            heading_in_world=tuple(self._R_L[:, 0]),
+        )
+        res = self.wbc.solve(st, refs, self.mu)
+        if res.found:
+            tau = np.minimum(np.maximum(res.tau, self._neg_limit), self.model.torque_limit)
+            task = replace(task, grf=res.forces)
+        else:
+            p1, p2 = st.contact_relative_to_com
+            frames = _frames(p1, p2, *st.contact_normal_in_world)
+            F = self.wbc.formulation
+            grf = project_into_cones(task.grf, frames, self.mu, F.facets, F.f_min, F.f_max)
+            task = replace(task, grf=grf)
+            tau = self._actuate_paper_maps(st, task)
+        diag = self._diagnostics(task, tau, "wbc", res.solver, res.status, res.solve_time_us, t0)
+        return tau, diag
+
+    def _diagnostics(self, task: TaskReferences, tau, strategy, solver, status, solve_time_us, t0) -> StepDiagnostics:
+        return StepDiagnostics(
+            phi=task.phi,
+            wrench_set=task.wrench_set,
+            wrench=task.wrench,
+            fGx_desired=task.fGx_desired,
+            grf=task.grf,
+            p_rel=task.p_rel_local,
+            p_x_desired=task.p_x_desired,
             tau=tau,
-            strategy=res.strategy,
-            solver=res.solver,
-            status=res.status,
-            solve_time_us=res.solve_time_us,
+            strategy=strategy,
+            solver=solver,
+            status=status,
+            solve_time_us=solve_time_us,
             step_time_us=(time.perf_counter() - t0) * 1e6,
         )
-        return tau, diag
+
+    @property
+    def fallbacks(self) -> int:
+        """Failed solves answered by a fallback: the distribution's, plus the whole-body QP's."""
+        return self.distributor.fallbacks + (self.wbc.fallbacks if self.wbc is not None else 0)
 
     def _forward_command(self, vx: float) -> float:
         """Sec. IV-B forward command, with a low-pass CoM x-acceleration estimate ("earned recursively")."""
