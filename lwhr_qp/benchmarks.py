@@ -133,46 +133,95 @@ def free_fx_coping(cases: int = 200) -> dict[str, float]:
     return rates
 
 
-def controller_benchmarks(duration_s: float = 10.0, repeats: int = 3) -> dict[str, dict[str, float]]:
-    """Controller step (state -> torques) and the whole paper-course simulation, per strategy.
+# the closed loop, per strategy: (label, strategy, solver)
+LOOP_CONFIGS = (
+    ("closed-form", "closed-form", None),
+    ("qp daqp-native", "qp", "daqp-native"),
+    ("qp proxqp-native", "qp", "proxqp-native"),
+    ("auto proxqp-native", "auto", "proxqp-native"),
+)
 
-    Each strategy runs ``repeats`` times, interleaved with the others, after one warm-up run;
-    the table gives the median over runs of the per-run median step time and real-time factor.
+
+def _run_summary(result) -> dict:
+    """Medians over the steps of one run: the whole loop, each part of it, and their ratios to mj_step."""
+    t = result.timings
+    med = {k: float(np.median(v)) for k, v in t.items()}
+    mj = med["mj_step"]
+    return {
+        "steps": int(t["loop"].size),
+        "loop_us": med["loop"],
+        "mj_step_us": mj,
+        "loop_per_mj_step": med["loop"] / mj,
+        # the same ratio from totals, less sensitive to how the steps' times are spread
+        "loop_per_mj_step_of_means": float(t["loop"].sum() / t["mj_step"].sum()),
+        "parts_us": {k: med[k] for k in TIMING_PARTS_REPORTED},
+        "real_time_factor": float(result.metrics["real_time_factor"]),
+        "completed": bool(result.metrics["completed"]),
+    }
+
+
+TIMING_PARTS_REPORTED = ("state", "task", "distribution_build", "solve", "logging", "mj_step", "other")
+
+
+def loop_benchmarks(
+    configs=LOOP_CONFIGS, course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None
+) -> dict:
+    """The closed loop's cost per simulated step as a multiple of ``mj_step``, measured in the same run.
+
+    Every configuration runs ``repeats`` times, interleaved with the others, after one warm-up
+    run of each; each run's per-step medians come from :attr:`~lwhr_qp.sim.RunResult.timings`,
+    and the report gives, per configuration, the median over runs of each figure (and the
+    per-run ratios, to show the spread).  On a shared machine absolute times move with the
+    load; the ratio to ``mj_step`` is measured on the same steps, so it moves much less.
     """
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
-    course = load_course("paper")
-    configs = (
-        ("closed-form", None),
-        ("qp", "proxqp-native"),
-        ("qp", "daqp-native"),
-        ("qp", "osqp-native"),
-        ("qp", "proxqp"),
-        ("auto", "proxqp-native"),
-    )
-    simulate(RunConfig(course, duration_s=1.0))  # warm-up: imports, caches
-    runs: dict[str, list] = {}
-    for _ in range(repeats):
-        for strategy, solver in configs:
-            r = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s))
-            name = f"{strategy} {solver or ''}".strip()
-            step = np.sort(r.log["step_time_us"])
-            runs.setdefault(name, []).append(
-                (
-                    float(np.median(step)),
-                    float(step[int(0.9 * (len(step) - 1))]),
-                    r.metrics["real_time_factor"],
-                    r.metrics["completed"],
-                )  # fmt: skip
-            )
-    return {
-        name: {
-            "median_us": statistics.median(x[0] for x in v),
-            "p90_us": statistics.median(x[1] for x in v),
-            "real_time_factor": statistics.median(x[2] for x in v),
-            "real_time_factor_range": (min(x[2] for x in v), max(x[2] for x in v)),
-            "completed": all(x[3] for x in v),
+    c = load_course(course)
+
+    def one(strategy, solver, duration):
+        return simulate(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration))
+
+    for _, strategy, solver in configs:  # warm-up: imports, caches, solver set-up
+        one(strategy, solver, 0.5)
+    runs: dict[str, list[dict]] = {label: [] for label, _, _ in configs}
+    for r in range(repeats):
+        for label, strategy, solver in configs:
+            runs[label].append(_run_summary(one(strategy, solver, duration_s)))
+            if progress is not None:
+                progress(f"run {r + 1}/{repeats}: {label}: loop / mj_step = {runs[label][-1]['loop_per_mj_step']:.2f}")
+    out = {}
+    for label, strategy, solver in configs:
+        rs = runs[label]
+        out[label] = {
+            "strategy": strategy,
+            "solver": solver,
+            "runs": len(rs),
+            "steps": rs[0]["steps"],
+            "loop_per_mj_step": statistics.median(x["loop_per_mj_step"] for x in rs),
+            "loop_per_mj_step_runs": [round(x["loop_per_mj_step"], 3) for x in rs],
+            "loop_per_mj_step_of_means": statistics.median(x["loop_per_mj_step_of_means"] for x in rs),
+            "loop_us": statistics.median(x["loop_us"] for x in rs),
+            "mj_step_us": statistics.median(x["mj_step_us"] for x in rs),
+            "real_time_factor": statistics.median(x["real_time_factor"] for x in rs),
+            "parts_us": {k: statistics.median(x["parts_us"][k] for x in rs) for k in TIMING_PARTS_REPORTED},
+            "parts_per_mj_step": {
+                k: statistics.median(x["parts_us"][k] / x["mj_step_us"] for x in rs) for k in TIMING_PARTS_REPORTED
+            },
+            "completed": all(x["completed"] for x in rs),
         }
-        for name, v in runs.items()
-    }
+    return out
+
+
+def loop_table(rows: dict) -> str:
+    """The loop benchmark as a fixed-width table (one line per configuration)."""
+    parts = TIMING_PARTS_REPORTED
+    head = f"{'configuration':<20} {'loop/mj_step':>12} {'loop us':>8} {'mj_step us':>10} {'x real time':>11}  "
+    head += " ".join(f"{p[:10]:>10}" for p in parts)
+    lines = [head, "-" * len(head)]
+    for label, r in rows.items():
+        line = f"{label:<20} {r['loop_per_mj_step']:>12.2f} {r['loop_us']:>8.1f} {r['mj_step_us']:>10.1f} "
+        line += f"{r['real_time_factor']:>11.2f}  " + " ".join(f"{r['parts_us'][p]:>10.1f}" for p in parts)
+        lines.append(line)
+    lines.append("parts: median us per step (their sum need not equal the loop's median)")
+    return "\n".join(lines)

@@ -110,14 +110,18 @@ class LwhrModel:
         self.torque_limit = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
 
     # ------------------------------------------------------------------ bridge
-    def mj_to_pin(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """MuJoCo ``(qpos, qvel)`` in the fixed joint order -> Pinocchio ``(q, v)``."""
+    def mj_to_pin(
+        self, qpos: np.ndarray, qvel: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo ``(qpos, qvel)`` in the fixed joint order -> Pinocchio ``(q, v)``.
+
+        ``out``: arrays ``(q, v)`` of shapes (17,) and (14,) to write into and return.
+        """
         qpos = np.asarray(qpos, dtype=float)
         qvel = np.asarray(qvel, dtype=float)
         if qpos.shape != (15,) or qvel.shape != (14,):
             raise InvalidInputError(f"expected qpos (15,), qvel (14,); got {qpos.shape}, {qvel.shape}")
-        q = np.empty(self.nq)
-        v = np.empty(self.nv)
+        q, v = (np.empty(self.nq), np.empty(self.nv)) if out is None else out
         q[0:3] = qpos[0:3]
         w, x, y, z = qpos[3:7].tolist()
         q[3:7] = (x, y, z, w)  # quaternion wxyz -> xyzw
@@ -192,74 +196,102 @@ class LwhrModel:
         the wheel plane, rotated by theta_A - theta_g from the leg's last link: that is
         the direction of -n projected into the wheel plane (normal to the axis).
         """
-        nx, ny, nz = normal.tolist()
-        ax, ay, az = wheel_axis.tolist()
+        c, a, n = (np.asarray(x, dtype=float).tolist() for x in (wheel_centre, wheel_axis, normal))
+        return np.array(self._contact_point_floats(c, a, n))
+
+    @staticmethod
+    def _contact_point_floats(wheel_centre, wheel_axis, normal) -> tuple[float, float, float]:
+        """:meth:`contact_point` on float triples (the per-step path)."""
+        nx, ny, nz = normal
+        ax, ay, az = wheel_axis
         k = nx * ax + ny * ay + nz * az
         dx, dy, dz = k * ax - nx, k * ay - ny, k * az - nz
         nd = math.sqrt(dx * dx + dy * dy + dz * dz)
         if nd < 1e-9:
             raise DegenerateGeometryError("wheel axis is parallel to the terrain normal: no rim contact point")
         s = P.R / nd
-        cx, cy, cz = wheel_centre.tolist()
-        return np.array([cx + s * dx, cy + s * dy, cz + s * dz])
+        cx, cy, cz = wheel_centre
+        return (cx + s * dx, cy + s * dy, cz + s * dz)
 
     def state(
-        self, q: np.ndarray, v: np.ndarray, slopes: tuple[float, float] = (0.0, 0.0), with_nle: bool = True
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        slopes: tuple[float, float] = (0.0, 0.0),
+        with_nle: bool = True,
+        out: RobotState | None = None,
     ) -> RobotState:
         """All Pinocchio quantities for one control step. ``slopes`` are theta_g per wheel (rad).
 
         ``with_nle=False`` skips the nonlinear effects (``nle`` is then ``None``): the paper's
-        controller does not use them.
+        controller does not use them.  ``out``: a state returned by an earlier call, whose arrays
+        are overwritten in place and which is returned (the control loop's allocation-free path);
+        by default every call returns fresh arrays.
+
+        Pinocchio runs each algorithm once: forward kinematics (placements and velocities), the
+        joint Jacobians and the CoM and its Jacobian from those placements, and CRBA.
         """
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, v)
-        pin.computeJointJacobians(model, data, q)
+        pin.computeJointJacobians(model, data)  # from the placements just computed
         pin.crba(model, data, q)
-        M = data.M.copy()
+        st = self._new_state() if out is None else out
+        np.copyto(st.q, q)
+        np.copyto(st.v, v)
+        M = st.M
+        np.copyto(M, data.M)
         if M[6, 0] == 0.0 and M[0, 6] != 0.0:  # Pinocchio < 4 fills only the upper triangle
-            M = np.triu(M) + np.triu(M, 1).T
-        nle = pin.nonLinearEffects(model, data, q, v).copy() if with_nle else None
-        com = pin.centerOfMass(model, data, q, v, False).copy()
-        vcom = data.vcom[0].copy()
-        J_com = pin.jacobianCenterOfMass(model, data, q, False).copy()
+            M[:] = np.triu(M) + np.triu(M, 1).T
+        pin.centerOfMass(model, data, pin.VELOCITY, False)  # from the placements and velocities above
+        np.copyto(st.com_in_world, data.com[0])
+        np.copyto(st.com_velocity_in_world, data.vcom[0])
+        np.copyto(st.J_com, pin.jacobianCenterOfMass(model, data, False))  # from the joint Jacobians
         oMb = data.oMi[1]
-        R_B = oMb.rotation.copy()
-        centres = np.empty((2, 3))
-        axes = np.empty((2, 3))
-        contacts = np.empty((2, 3))
-        normals = np.empty((2, 3))
-        J_mat = np.empty((2, 3, self.nv))
-        J_geo = np.empty((2, 3, self.nv))
+        R_B = st.base_rotation
+        np.copyto(st.base_position_in_world, oMb.translation)
+        np.copyto(R_B, oMb.rotation)
+        st.base_angular_velocity_in_world[:] = R_B @ st.v[3:6]
+        J_mat, J_geo = st.J_contact_material, st.J_contact_geometric
         for i, jid in enumerate(self.wheel_joint_id):
-            oMw = data.oMi[jid]
-            c = oMw.translation.copy()
-            a = oMw.rotation[:, 1].copy()
-            n = terrain_normal(slopes[i])
-            p = self.contact_point(c, a, n)
-            centres[i], axes[i], normals[i], contacts[i] = c, a, n, p
+            H = data.oMi[jid].homogeneous.tolist()
+            c = (H[0][3], H[1][3], H[2][3])
+            a = (H[0][1], H[1][1], H[2][1])  # the wheel axis: the joint frame's y
+            th = slopes[i]
+            n = (-math.sin(th), 0.0, math.cos(th))  # terrain_normal(th)
+            p = self._contact_point_floats(c, a, n)
+            st.wheel_centre_in_world[i] = c
+            st.wheel_axis_in_world[i] = a
+            st.contact_normal_in_world[i] = n
+            st.contact_in_world[i] = p
             J = pin.getJointJacobian(model, data, jid, pin.LOCAL_WORLD_ALIGNED)
             # material point at the contact: v_p = v_c + w x (p - c) = (J_v - [p - c]x J_w) v
-            J_mat[i] = J[:3] - pin.skew(p - c) @ J[3:]
+            r = np.array((p[0] - c[0], p[1] - c[1], p[2] - c[2]))
+            np.subtract(J[:3], pin.skew(r) @ J[3:], out=J_mat[i])
             J_geo[i] = J_mat[i]
             J_geo[i, :, self.wheel_v_index[i]] = 0.0  # moves with the centre, not with spin
+        st.nle = pin.nonLinearEffects(model, data, q, v).copy() if with_nle else None
+        return st
+
+    def _new_state(self) -> RobotState:
+        nv = self.nv
         return RobotState(
-            q=q,
-            v=v,
+            q=np.empty(self.nq),
+            v=np.empty(nv),
             mass_kg=self.mass_kg,
-            base_position_in_world=oMb.translation.copy(),
-            base_rotation=R_B,
-            base_angular_velocity_in_world=R_B @ v[3:6],
-            com_in_world=com,
-            com_velocity_in_world=vcom,
-            J_com=J_com,
-            M=M,
-            nle=nle,
-            wheel_centre_in_world=centres,
-            wheel_axis_in_world=axes,
-            contact_in_world=contacts,
-            contact_normal_in_world=normals,
-            J_contact_material=J_mat,
-            J_contact_geometric=J_geo,
+            base_position_in_world=np.empty(3),
+            base_rotation=np.empty((3, 3)),
+            base_angular_velocity_in_world=np.empty(3),
+            com_in_world=np.empty(3),
+            com_velocity_in_world=np.empty(3),
+            J_com=np.empty((3, nv)),
+            M=np.empty((nv, nv)),
+            nle=None,
+            wheel_centre_in_world=np.empty((2, 3)),
+            wheel_axis_in_world=np.empty((2, 3)),
+            contact_in_world=np.empty((2, 3)),
+            contact_normal_in_world=np.empty((2, 3)),
+            J_contact_material=np.empty((2, 3, nv)),
+            J_contact_geometric=np.empty((2, 3, nv)),
         )
 
     def material_point_positions(self, q: np.ndarray, points_in_wheel: np.ndarray) -> np.ndarray:

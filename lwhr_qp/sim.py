@@ -21,6 +21,7 @@ from .controller import Controller, euler_zyx, gains_by_name
 from .distribution import make_distributor
 from .errors import InvalidInputError
 from .model import LwhrModel
+from .runlog import ColumnLog
 from .terrain import Course
 
 FALL_HEIGHT_FRACTION = 0.6
@@ -74,22 +75,38 @@ class RunResult:
     log: dict[str, np.ndarray]
     events: list[str] = field(default_factory=list)
     distribution_inputs: list | None = None  # (wrench, p1, p2, n1, n2, mu) per step, if recorded
+    # per-step wall time of each part of the loop (us): see TIMING_PARTS
+    timings: dict[str, np.ndarray] | None = None
 
 
-def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int]) -> np.ndarray:
-    """GRFs on each wheel from MuJoCo's contact solver (``mj_contactForce``), world frame, (2, 3)."""
-    out = np.zeros((2, 3))
-    ncon = d.ncon
-    if ncon == 0:
+# the parts of one loop step that ``RunResult.timings`` reports (us per step)
+TIMING_PARTS = ("state", "task", "distribution_build", "solve", "mj_step", "logging", "other", "loop")
+
+
+def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int], out: np.ndarray | None = None) -> np.ndarray:
+    """GRFs on each wheel from MuJoCo's contact solver (``mj_contactForce``), world frame, (2, 3).
+
+    ``out``: a (2, 3) array to write into and return.
+    """
+    if out is None:
+        out = np.zeros((2, 3))
+    else:
+        out.fill(0.0)
+    if d.ncon == 0:
         return out
-    g1, g2 = d.contact.geom1, d.contact.geom2
+    contact = d.contact
+    frame = contact.frame
     res = np.empty(6)
     w0, w1 = wheel_geoms
-    for k in np.flatnonzero((g1 == w0) | (g2 == w0) | (g1 == w1) | (g2 == w1)).tolist():
+    for k, (a, b) in enumerate(contact.geom.tolist()):
+        if a == w0 or b == w0:
+            i = 0
+        elif a == w1 or b == w1:
+            i = 1
+        else:
+            continue
         mujoco.mj_contactForce(m, d, k, res)
-        f = res[:3] @ d.contact.frame[k].reshape(3, 3)  # frame^T res: force of geom1 on geom2, world frame
-        a, b = int(g1[k]), int(g2[k])
-        i = 0 if w0 in (a, b) else 1
+        f = res[:3] @ frame[k].reshape(3, 3)  # frame^T res: force of geom1 on geom2, world frame
         if b == wheel_geoms[i]:
             out[i] += f
         else:
@@ -137,6 +154,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     ctrl.com_height_desired_m = float(st.com_in_world[2] - course.height(0.0, 0.0))
     nominal_base_height = P.HOME_BASE_HEIGHT
 
+    n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     renderer = frames = None
     if cfg.video_path:
         renderer, frames = _open_video(m)
@@ -144,47 +162,66 @@ def simulate(cfg: RunConfig) -> RunResult:
     if cfg.viewer:
         viewer = _open_viewer(m, d)
 
-    rows: list[list] = []
+    log = ColumnLog(n_steps)  # one preallocated row per control step
+    q_buf, v_buf = np.empty(robot.nq), np.empty(robot.nv)
+    grf_meas = np.zeros((2, 3))
+    perf = time.perf_counter
     events: list[str] = []
     centres = st.wheel_centre_in_world.tolist()
     fell = completed = False
     fall_reason = ""
-    n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop allocates many small arrays and frees them by refcount; no cycles to collect
     wall0 = time.perf_counter()
     for _step in range(n_steps):
+        t_start = perf()
         t = d.time
-        q, v = robot.mj_to_pin(d.qpos, d.qvel)
+        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(q_buf, v_buf))
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
         # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
         slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
-        st = robot.state(q, v, slopes, with_nle=False)
+        st = robot.state(q, v, slopes, with_nle=False, out=st)  # overwrites the previous step's state
         centres = st.wheel_centre_in_world.tolist()
         (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
         ground = 0.5 * (course.height(c1x, c1y) + course.height(c2x, c2y))
+        t_state = perf()
         tau, diag = ctrl.step(st, ground)
         d.ctrl[:] = tau
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
+        t_control = perf()
         for _ in range(substeps):
             mujoco.mj_step(m, d)
-        grf_meas = wheel_grfs_measured(m, d, wheel_geoms)
-        # references only (no copies): the columns are built after the run
-        rows.append(
-            (
-                t,
-                st.com_in_world,
-                st.com_velocity_in_world,
-                st.J_contact_material,
-                st.v,
-                st.contact_normal_in_world,
-                diag,
-                grf_meas,
-                slopes,
-            )
+        t_mj = perf()
+        wheel_grfs_measured(m, d, wheel_geoms, out=grf_meas)
+        # one row of the log (copies into preallocated columns; see _columns for the names)
+        log.row(
+            _step,
+            t_s=t,
+            com=st.com_in_world,
+            com_v=st.com_velocity_in_world,
+            phi=diag.phi,
+            fGx_desired_n=diag.fGx_desired,
+            fGx_command_n=diag.wrench[0],
+            p_x_desired=diag.p_x_desired,
+            p_x=diag.p_rel[:, 0],
+            grf_cmd=diag.grf,
+            grf_meas=grf_meas,
+            tau=diag.tau,
+            # velocity of each wheel's material point at the contact (for the slip columns)
+            v_contact=np.einsum("wij,j->wi", st.J_contact_material, st.v),
+            normal=st.contact_normal_in_world,
+            theta_g=slopes,
+            strategy=diag.strategy,
+            solver=diag.solver,
+            status=diag.status,
+            solve_time_us=diag.solve_time_us,
+            step_time_us=diag.step_time_us,
         )
+        res = distributor.last
+        log.put(_step, "_times", (t_start, t_state, t_control, t_mj, perf(), res.build_time_us, res.solve_time_us,
+                                  res.distribution_time_us))  # fmt: skip
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
             frames.append(renderer.render())
@@ -216,20 +253,25 @@ def simulate(cfg: RunConfig) -> RunResult:
         if fell:
             events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
             break
-    wall = time.perf_counter() - wall0
+    wall_end = time.perf_counter()
+    wall = wall_end - wall0
     if gc_was_enabled:
         gc.enable()
     if bar is not None:
         bar.close()
     if viewer is not None:
         viewer.close()
-    log = _columns(rows)
+    cols = log.columns()
+    timings = _timings(cols.pop("_times"), wall_end) if len(log) else None
+    log = _columns(cols)
     metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, distributor.fallbacks, course)
     metrics["events"] = events
     if renderer is not None:
         _write_video(cfg.video_path, frames)
         renderer.close()
-    return RunResult(metrics=metrics, log=log, events=events, distribution_inputs=distributor.record)
+    return RunResult(
+        metrics=metrics, log=log, events=events, distribution_inputs=distributor.record, timings=timings
+    )
 
 
 def _push_force(course: Course, t: float) -> np.ndarray:
@@ -240,57 +282,68 @@ def _push_force(course: Course, t: float) -> np.ndarray:
     return f
 
 
-def _columns(rows: list[tuple]) -> dict[str, np.ndarray]:
-    """Vectorised log columns from the per-step records of :func:`simulate`."""
-    if not rows:
+def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
+    """Per-step wall time of each part of the loop (us), from the stamps :func:`simulate` logs.
+
+    ``task`` is the controller step without the force distribution; ``distribution_build`` is
+    the distribution without the solver call (the QP build and the result's bookkeeping; for
+    the closed form, its bookkeeping only); ``logging`` includes the measured GRFs; ``other``
+    is the rest of the loop (termination checks, progress); ``loop`` is the whole step.
+    """
+    start, state, control, mj, logged = (times[:, k] for k in range(5))
+    build, solve, dist = times[:, 5], times[:, 6], times[:, 7]
+    nxt = np.append(start[1:], wall_end)
+    us = 1e6
+    loop = (nxt - start) * us
+    out = {
+        "state": (state - start) * us,
+        "task": (control - state) * us - dist,
+        "distribution_build": dist - solve,
+        "solve": solve,
+        "mj_step": (mj - control) * us,
+        "logging": (logged - mj) * us,
+    }
+    out["other"] = loop - sum(out.values())
+    out["loop"] = loop
+    del build  # reported inside distribution_build
+    return out
+
+
+def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The named log columns (LOG_COLUMNS) from the per-step blocks that :func:`simulate` logs."""
+    if not cols:
         return {c: np.zeros(0) for c in LOG_COLUMNS}
-    t = np.array([r[0] for r in rows])
-    com = np.array([r[1] for r in rows])
-    vcom = np.array([r[2] for r in rows])
-    dg = [r[6] for r in rows]
-    meas = np.array([r[7] for r in rows])  # (n, 2, 3)
-    phi = np.array([d.phi for d in dg])
-    grf = np.array([d.grf for d in dg])
-    p_rel = np.array([d.p_rel for d in dg])
-    p_des = np.array([d.p_x_desired for d in dg])
-    tau = np.array([d.tau for d in dg])
-    slopes = np.array([r[8] for r in rows])
+    meas = cols["grf_meas"]  # (n, 2, 3)
     # slip: tangential velocity of the wheel's material point at the contact, while it carries load
-    J = np.array([r[3] for r in rows])  # (n, 2, 3, 14)
-    v = np.array([r[4] for r in rows])
-    vel = np.einsum("nwij,nj->nwi", J, v)
-    normals = np.array([r[5] for r in rows])
+    vel, normals = cols["v_contact"], cols["normal"]
     vn = np.einsum("nwi,nwi->nw", vel, normals)
     vt = np.linalg.norm(vel - vn[..., None] * normals, axis=2)
     loaded = np.einsum("nwi,nwi->nw", meas, normals) > 1.0
     slip = np.where(loaded, vt, 0.0)
-    out = {"t_s": t}
+    out = {"t_s": cols["t_s"]}
     for k, a in enumerate("xyz"):
-        out[f"com_{a}_m"] = com[:, k]
+        out[f"com_{a}_m"] = cols["com"][:, k]
     for k, a in enumerate("xyz"):
-        out[f"com_v{a}_mps"] = vcom[:, k]
+        out[f"com_v{a}_mps"] = cols["com_v"][:, k]
     for k, a in enumerate(("roll", "pitch", "yaw")):
-        out[f"phi_{a}_rad"] = phi[:, k]
-    out["fGx_desired_n"] = np.array([d.fGx_desired for d in dg])
-    out["fGx_command_n"] = np.array([d.wrench[0] for d in dg])
+        out[f"phi_{a}_rad"] = cols["phi"][:, k]
+    out["fGx_desired_n"] = cols["fGx_desired_n"]
+    out["fGx_command_n"] = cols["fGx_command_n"]
     out["fGx_measured_n"] = meas[:, 0, 0] + meas[:, 1, 0]
-    out["p1x_desired_m"], out["p2x_desired_m"] = p_des[:, 0], p_des[:, 1]
-    out["p1x_m"], out["p2x_m"] = p_rel[:, 0, 0], p_rel[:, 1, 0]
+    out["p1x_desired_m"], out["p2x_desired_m"] = cols["p_x_desired"][:, 0], cols["p_x_desired"][:, 1]
+    out["p1x_m"], out["p2x_m"] = cols["p_x"][:, 0], cols["p_x"][:, 1]
     for w in range(2):
         for k, a in enumerate("xyz"):
-            out[f"grf_cmd_{w + 1}{a}_n"] = grf[:, 3 * w + k]
+            out[f"grf_cmd_{w + 1}{a}_n"] = cols["grf_cmd"][:, 3 * w + k]
     for w in range(2):
         for k, a in enumerate("xyz"):
             out[f"grf_meas_{w + 1}{a}_n"] = meas[:, w, k]
     for k, n in enumerate(P.JOINT_NAMES):
-        out[f"tau_{n}_nm"] = tau[:, k]
+        out[f"tau_{n}_nm"] = cols["tau"][:, k]
     out["slip_1_mps"], out["slip_2_mps"] = slip[:, 0], slip[:, 1]
-    out["theta_g1_rad"], out["theta_g2_rad"] = slopes[:, 0], slopes[:, 1]
-    out["strategy"] = np.array([d.strategy for d in dg], dtype=object)
-    out["solver"] = np.array([d.solver or "" for d in dg], dtype=object)
-    out["status"] = np.array([d.status for d in dg], dtype=object)
-    out["solve_time_us"] = np.array([d.solve_time_us for d in dg])
-    out["step_time_us"] = np.array([d.step_time_us for d in dg])
+    out["theta_g1_rad"], out["theta_g2_rad"] = cols["theta_g"][:, 0], cols["theta_g"][:, 1]
+    for c in ("strategy", "solver", "status", "solve_time_us", "step_time_us"):
+        out[c] = cols[c]
     assert list(out) == LOG_COLUMNS, "log columns out of sync with LOG_COLUMNS"
     return out
 

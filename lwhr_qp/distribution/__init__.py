@@ -29,7 +29,7 @@ import qpsolvers
 from ..contact_map import closed_form_forces, reset_wrench
 from ..errors import InvalidInputError, SolverError
 from ..formulation import Formulation, load_formulation
-from .qp import _facet_dirs, _frames, build, build_with_frames, cone_margins, pyramid_apothem
+from .qp import QPBuilder, _facet_dirs, _frames, build, build_with_frames, cone_margins, pyramid_apothem
 from .result import DistributionResult
 from .solvers import NATIVE_SOLVERS, SOLVER_OPTIONS, check_solver_name, installed_solvers
 from .workspaces import NATIVE
@@ -94,6 +94,8 @@ class ForceDistributor:
         self.torque_map: np.ndarray | None = None
         self.torque_limit: np.ndarray | None = None
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
+        # the QP in preallocated arrays, updated in place each step (free_fx: built anew)
+        self._builder = None if self.formulation.free_fx else QPBuilder(self.formulation)
         self.record: list | None = None  # set to [] to record every solve's inputs (studies/timing.py)
 
     # -------------------------------------------------------------- switching
@@ -108,6 +110,7 @@ class ForceDistributor:
     # -------------------------------------------------------------- solving
     def solve(self, wrench, p1, p2, n1, n2, mu: float | None = None) -> np.ndarray:
         """GRFs ``[f1; f2]`` (world frame, N) for the desired wrench ``[f_G; mu_G]``."""
+        t0 = time.perf_counter()
         mu = self.formulation.mu if mu is None else float(mu)
         if self.record is not None:
             self.record.append(tuple(np.array(a, dtype=float) for a in (wrench, p1, p2, n1, n2)) + (mu,))
@@ -119,6 +122,7 @@ class ForceDistributor:
             res = self._closed_form(wrench, p1, p2, n1, n2, mu)
             if not (res.inside_cones and self._within_torque(res.forces)):
                 res = self._qp(wrench, p1, p2, n1, n2, mu)
+        res.distribution_time_us = (time.perf_counter() - t0) * 1e6
         self.last = res
         return res.forces
 
@@ -149,8 +153,15 @@ class ForceDistributor:
 
     def _qp(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
         F = self.formulation
-        problem, frames = build_with_frames(F, wrench, p1, p2, n1, n2, mu, self.torque_map, self.torque_limit)
+        t_build = time.perf_counter()
+        if self._builder is not None:  # in place: the problem is overwritten by the next step's
+            problem, frames = self._builder.build(wrench, p1, p2, n1, n2, mu, self.torque_map, self.torque_limit)
+            h_scale = self._builder.h_scale
+        else:
+            problem, frames = build_with_frames(F, wrench, p1, p2, n1, n2, mu, self.torque_map, self.torque_limit)
+            h_scale = max(1.0, float(problem.h.max()), -float(problem.h.min()))
         t0 = time.perf_counter()
+        build_us = (t0 - t_build) * 1e6
         error = None
         x, status, iters, found = None, "exception", 0, False
         try:
@@ -162,18 +173,20 @@ class ForceDistributor:
                 status = "solved" if found else "not found"
                 iters = int(_iterations(sol))
         except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
+            problem = _snapshot(problem) if self._builder is not None else problem
             error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=problem)
         dt = (time.perf_counter() - t0) * 1e6
         residual = math.inf
-        if x is not None and math.isfinite(float(np.sum(x))):
+        if x is not None and math.isfinite(sum(x.tolist())):
             residual = _primal_residual(problem, x)
-        ok = found and residual <= FEASIBILITY_TOL * max(1.0, float(problem.h.max()), -float(problem.h.min()))
+        ok = found and residual <= FEASIBILITY_TOL * h_scale
         lam = self._tracked(wrench, p1, p2)
         fallback = None
         if ok:
             f = np.array(x[:6], dtype=float)
         else:
             if error is None:
+                problem = _snapshot(problem) if self._builder is not None else problem
                 error = SolverError(f"{self.solver}: status {status}, primal residual {residual:.3g}", problem=problem)
             if self.strict:
                 raise error
@@ -193,6 +206,7 @@ class ForceDistributor:
             iterations=iters,
             primal_residual=residual if math.isfinite(residual) else float("inf"),
             solve_time_us=dt,
+            build_time_us=build_us,
             _wrench_residual=lambda: wrench_residual(f, lam, p1, p2),
             _cone_margins=lambda: cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
             fallback=fallback,
@@ -223,6 +237,13 @@ def _iterations(sol) -> int:
             return extras[key]
     info = extras.get("info")
     return getattr(info, "iter", 0) if info is not None else 0
+
+
+def _snapshot(problem) -> qpsolvers.Problem:
+    """A copy of a problem whose arrays the next step overwrites (kept with a failure)."""
+    P, q, G, h, A, b = (None if a is None else np.array(a) for a in (problem.P, problem.q, problem.G, problem.h,
+                                                                       problem.A, problem.b))  # fmt: skip
+    return qpsolvers.Problem(P, q, G, h, A, b)
 
 
 def _primal_residual(problem, x) -> float:

@@ -27,7 +27,7 @@ import math
 import numpy as np
 import qpsolvers
 
-from ..contact_map import contact_map, uncontrollable_moment
+from ..contact_map import _geometry, contact_map, uncontrollable_moment
 from ..errors import DegenerateGeometryError, InvalidInputError
 from ..formulation import Formulation
 
@@ -207,3 +207,98 @@ def build_with_frames(formulation, wrench, p1, p2, n1, n2, mu=None, torque_map=N
     q[6:12] = -W2 @ lam
     Gx = np.hstack([Gf, np.zeros((Gf.shape[0], 6))])
     return qpsolvers.Problem(0.5 * (P + P.T), q, Gx, hf, A, b), frames
+
+
+class QPBuilder:
+    """:func:`build_with_frames` into preallocated arrays, for the per-step path.
+
+    One ``qpsolvers.Problem`` is kept and its ``P``, ``q``, ``G`` (and ``h`` where it changes)
+    are updated in place: the constant entries of ``G_C`` and of the inequality rows are written
+    once.  Every entry that changes is computed by the same floating-point operations, on
+    arrays of the same memory layout, as in :func:`build_with_frames`, so the problem is
+    bit-identical to the one ``build`` returns (``tests/test_distribution.py`` checks it).
+    The returned problem is overwritten by the next :meth:`build`; copy it to keep it.
+    Formulations with ``free_fx`` are built by :func:`build_with_frames`.
+    """
+
+    def __init__(self, formulation: Formulation):
+        if formulation.free_fx:
+            raise InvalidInputError("QPBuilder: free_fx formulations are built by build_with_frames")
+        F = self.formulation = formulation
+        N = F.facets
+        n_in = 2 * N + 4 + (16 if F.torque_limits else 0)
+        self._G_C = contact_map(np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, -1.0]))  # constant blocks
+        self._GW = np.empty((6, 6), order="F")  # G_C^T W^2 has the layout of G_C.T (Fortran), as in build
+        self._w2 = _squared_weights(F.wrench_weights)
+        self._outer = np.empty((6, 6))
+        self._eps_eye = F.eps * np.eye(6) if F.eps else None
+        P = np.empty((6, 6))
+        q = np.empty(6)
+        G = np.zeros((n_in, 6))
+        h = np.zeros(n_in)
+        h[2 * N : 2 * N + 4] = [F.f_max, F.f_max, -F.f_min, -F.f_min]
+        self.problem = qpsolvers.Problem(P, q, G, h)
+        # the problem's own arrays are the buffers (whether or not Problem copied them)
+        self._P, self._q, self._G, self._h = self.problem.P, self.problem.q, self.problem.G, self.problem.h
+        self._lim: np.ndarray | None = None
+        self.h_scale = max(1.0, float(h.max()), -float(h.min()))
+
+    def build(self, wrench, p1, p2, n1, n2, mu=None, torque_map=None, torque_limit=None):
+        """``(problem, frames)`` as :func:`build_with_frames` returns them, in the preallocated arrays."""
+        F = self.formulation
+        lam = np.asarray(wrench, dtype=float)
+        if lam.shape != (6,) or not math.isfinite(sum(lam.tolist())):
+            raise InvalidInputError(f"wrench must be a finite (6,) array, got {lam}")
+        mu = F.mu if mu is None else float(mu)
+        if not (math.isfinite(mu) and mu > 0):
+            raise InvalidInputError(f"mu must be > 0, got {mu}")
+        a, b, *_ = _geometry(p1, p2)  # the validation contact_map does
+        frames = _frames(p1, p2, n1, n2)
+        Gc = self._G_C
+        ax, ay, az = a
+        bx, by, bz = b
+        # the rows of contact_map(p1, p2) that depend on the contacts: [p1]x  [p2]x
+        Gc[3] = (0.0, -az, ay, 0.0, -bz, by)
+        Gc[4] = (az, 0.0, -ax, bz, 0.0, -bx)
+        Gc[5] = (-ay, ax, 0.0, -by, bx, 0.0)
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        k = 1.0 / math.sqrt(2.0 * (ux * ux + uy * uy + uz * uz))
+        n_int = np.array([-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k])  # unit, spans null(G_C)
+        N = F.facets
+        G = self._G
+        G[: 2 * N] = _cone_row_lists(frames, mu, N)
+        (n1x, n1y, n1z), (n2x, n2y, n2z) = frames[0][2], frames[1][2]
+        G[2 * N] = (n1x, n1y, n1z, 0.0, 0.0, 0.0)
+        G[2 * N + 1] = (0.0, 0.0, 0.0, n2x, n2y, n2z)
+        G[2 * N + 2] = (-n1x, -n1y, -n1z, 0.0, 0.0, 0.0)
+        G[2 * N + 3] = (0.0, 0.0, 0.0, -n2x, -n2y, -n2z)
+        if F.torque_limits:
+            if torque_map is None or torque_limit is None:
+                raise InvalidInputError(f"formulation {F.name!r} needs torque_map and torque_limit (the robot state)")
+            T = np.asarray(torque_map, float)
+            G[2 * N + 4 : 2 * N + 12] = T
+            np.negative(T, out=G[2 * N + 12 :])
+            if self._lim is None or not np.array_equal(self._lim, torque_limit):
+                self._lim = np.array(torque_limit, dtype=float)
+                self._h[2 * N + 4 : 2 * N + 12] = self._lim
+                self._h[2 * N + 12 :] = self._lim
+                h = self._h
+                self.h_scale = max(1.0, float(h.max()), -float(h.min()))
+        m = uncontrollable_moment(lam, a, b)
+        if abs(m) > F.output_tolerance * max(1.0, max(map(abs, lam.tolist()))):
+            raise InvalidInputError(
+                f"formulation {F.name!r}: tracked wrench violates the output constraint, "
+                f"mu^O_O,y = {m:.3g} N m (re-set it first, eq. 18)"
+            )
+        GW, P, outer = self._GW, self._P, self._outer
+        np.multiply(Gc.T, self._w2, out=GW)  # G^T W^2
+        np.matmul(GW, Gc, out=P)
+        np.multiply(n_int[:, None], n_int[None, :], out=outer)  # np.outer(n_int, n_int)
+        outer *= F.w_int
+        P += outer
+        if self._eps_eye is not None:
+            P += self._eps_eye
+        q = self._q
+        np.matmul(GW, lam, out=q)
+        np.negative(q, out=q)
+        return self.problem, frames

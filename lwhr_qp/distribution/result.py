@@ -26,7 +26,9 @@ class DistributionResult:
     found: bool
     iterations: int = 0
     primal_residual: float = 0.0
-    solve_time_us: float = 0.0
+    solve_time_us: float = 0.0  # the solver call (for the closed form: its computation)
+    build_time_us: float = 0.0  # building the QP (0 for the closed form)
+    distribution_time_us: float = 0.0  # the whole ForceDistributor.solve call
     fallback: str | None = None
     problem: object | None = None
     error: Exception | None = None

@@ -118,18 +118,38 @@ class OSQPWorkspace:
 
 
 class DAQPWorkspace:
+    """``daqp.solve`` (a cold solve every step), with its bound and sense arrays kept between calls."""
+
     name = "daqp-native"
 
-    def solve(self, problem):
+    def __init__(self):
         import daqp
 
-        C, l, u, n_eq = _stack(problem)
-        sense = np.zeros(C.shape[0], dtype=np.int32)
-        if n_eq:
-            sense[-n_eq:] = 5
-        x, _, exitflag, info = daqp.solve(np.asarray(problem.P), np.asarray(problem.q), C, u, l, sense)
+        self._daqp = daqp
+        self._key = None
+        self._status: dict[int, str] = {}
+
+    def solve(self, problem):
+        if problem.A is None and problem.G is not None:  # inequalities only: C = G, u = h
+            C, u = problem.G, problem.h
+            key = C.shape
+            if self._key != key:
+                self._key = key
+                self._l = np.full(u.shape, -_BIG)
+                self._sense = np.zeros(C.shape[0], dtype=np.int32)
+            l, sense = self._l, self._sense
+        else:
+            self._key = None
+            C, l, u, n_eq = _stack(problem)
+            sense = np.zeros(C.shape[0], dtype=np.int32)
+            if n_eq:
+                sense[-n_eq:] = 5
+        x, _, exitflag, info = self._daqp.solve(np.asarray(problem.P), np.asarray(problem.q), C, u, l, sense)
         found = exitflag >= 1
-        return np.asarray(x, float), f"exitflag {exitflag}", int(info.get("iterations", 0)), bool(found)
+        status = self._status.get(exitflag)
+        if status is None:
+            status = self._status[exitflag] = f"exitflag {exitflag}"
+        return np.asarray(x, float), status, int(info.get("iterations", 0)), bool(found)
 
 
 NATIVE = {"proxqp-native": ProxQPWorkspace, "osqp-native": OSQPWorkspace, "daqp-native": DAQPWorkspace}

@@ -1,0 +1,83 @@
+"""A preallocated column store for per-step logs: column name -> array with one row per step.
+
+The closed loop writes each step's values into rows of arrays allocated once, instead of
+keeping per-step Python objects, so a run's memory is the few hundred bytes per step that
+its numbers take.  A column is created by its first write, with the shape and dtype of that
+value (a float, a string, or an array such as a (2, 3) block), so adding a column to a log
+is one ``put`` (or one keyword of ``row``)::
+
+    log = ColumnLog(n_steps)
+    log.row(k, t_s=t, com=st.com_in_world, status=res.status)
+    cols = log.columns()   # name -> the first len(log) rows (views, no copies)
+
+Rows must be written in order (``k`` = 0, 1, 2, ...); the store grows by doubling if a run
+writes more rows than its capacity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ColumnLog:
+    def __init__(self, capacity: int):
+        self.capacity = max(1, int(capacity))
+        self.arrays: dict[str, np.ndarray] = {}
+        self._n = 0
+        self._strings: dict[str, str] = {}  # one object per distinct string: rows hold references
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _create(self, name: str, value) -> np.ndarray:
+        if isinstance(value, str) or value is None:
+            arr = np.full(self.capacity, "", dtype=object)
+        else:
+            a = np.asarray(value)
+            kind = a.dtype if a.dtype.kind in "biu" else np.float64
+            arr = np.zeros((self.capacity, *a.shape), dtype=kind)
+        self.arrays[name] = arr
+        return arr
+
+    def _grow(self, k: int) -> None:
+        cap = self.capacity
+        while cap <= k:
+            cap *= 2
+        for name, a in self.arrays.items():
+            b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype) if a.dtype != object else np.full(cap, "", object)
+            b[: self._n] = a[: self._n]
+            self.arrays[name] = b
+        self.capacity = cap
+
+    def put(self, k: int, name: str, value) -> None:
+        """Write ``value`` into row ``k`` of column ``name`` (created on first write)."""
+        if k >= self.capacity:
+            self._grow(k)
+        arr = self.arrays.get(name)
+        if arr is None:
+            arr = self._create(name, value)
+        if arr.dtype == object:
+            value = "" if value is None else self._strings.setdefault(value, value)
+        arr[k] = value
+        if k >= self._n:
+            self._n = k + 1
+
+    def row(self, k: int, **values) -> None:
+        """``put`` of every keyword: one step's values."""
+        if k >= self.capacity:
+            self._grow(k)
+        arrays = self.arrays
+        for name, value in values.items():
+            arr = arrays.get(name)
+            if arr is None:
+                arr = self._create(name, value)
+            if arr.dtype == object:
+                value = "" if value is None else self._strings.setdefault(value, value)
+            arr[k] = value
+        if k >= self._n:
+            self._n = k + 1
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Name -> the rows written so far (views into the store)."""
+        n = self._n
+        return {name: a[:n] for name, a in self.arrays.items()}
