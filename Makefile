@@ -24,6 +24,7 @@ test: $(STAMP)
 	MUJOCO_GL=egl $(BIN)/python -m pytest -q
 
 bench: $(STAMP)
+	$(BIN)/lwhr-qp bench --out runs/bench
 	$(BIN)/python scripts/bench.py
 
 lint: $(STAMP)

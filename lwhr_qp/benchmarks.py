@@ -225,3 +225,39 @@ def loop_table(rows: dict) -> str:
         lines.append(line)
     lines.append("parts: median us per step (their sum need not equal the loop's median)")
     return "\n".join(lines)
+
+
+def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None) -> dict:
+    """What ``lwhr-qp bench`` writes to ``bench.json``: the loop benchmark with its settings and machine."""
+    import os
+    import sys
+
+    from .outputs import machine_info
+    from .terrain import load_course
+
+    load_course(course)  # a bad name fails here, before any run
+    loop = loop_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress)
+    try:
+        load = os.getloadavg()
+    except OSError:  # pragma: no cover - not on every platform
+        load = None
+    return {
+        "what": "closed-loop cost per simulated step, as a multiple of the time inside mujoco.mj_step on the "
+        "same steps; medians over steps, then over runs",
+        "course": course,
+        "duration_s": duration_s,
+        "repeats": repeats,
+        "parts": {
+            "state": "MuJoCo -> Pinocchio state (mj_to_pin, LwhrModel.state, slope and ground look-ups)",
+            "task": "Controller.step without the force distribution",
+            "distribution_build": "force distribution without the solver call (QP build, result bookkeeping)",
+            "solve": "the solver call (closed form: its computation)",
+            "logging": "measured GRFs and the log row",
+            "mj_step": "mujoco.mj_step",
+            "other": "the rest of the step (termination checks, loop overhead)",
+        },
+        "loop": loop,
+        "load_average": load,
+        "command": " ".join(sys.argv),
+        "machine": machine_info(),
+    }

@@ -175,6 +175,24 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    from .benchmarks import bench_report, loop_table
+    from .outputs import write_json_atomic
+    from .terrain import load_course
+
+    if args.repeats < 1:
+        raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
+    load_course(args.course)  # validate before any run or folder
+    out = _out_dir(args, "bench")
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress)
+    write_json_atomic(out / "bench.json", report)
+    if not args.quiet:
+        print(loop_table(report["loop"]))
+        print(f"outputs in {out}/: bench.json")
+    return 0
+
+
 def _print_summary(m: dict) -> None:
     rows = [
         ("course", m["course"]),
@@ -288,6 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
     timing.add_argument("--out", default=None)
     timing.add_argument("--quiet", action="store_true")
     timing.set_defaults(func=_cmd_timing)
+
+    bench = sub.add_parser("bench", help="closed-loop cost per step as a multiple of mj_step (bench.json)")
+    bench.add_argument("--course", default="paper")
+    bench.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
+    bench.add_argument("--repeats", type=int, default=3, help="runs per strategy, interleaved")
+    bench.add_argument("--out", default=None, help="output folder; default runs/bench-<timestamp>")
+    bench.add_argument("--quiet", action="store_true")
+    bench.set_defaults(func=_cmd_bench)
 
     compare = sub.add_parser("compare", help="closed form vs QP vs auto on one course")
     compare.add_argument("--course", default="paper")

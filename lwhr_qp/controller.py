@@ -29,7 +29,7 @@ from . import params as P
 from .contact_map import reset_wrench
 from .distribution import ForceDistributor, make_distributor
 from .errors import DegenerateGeometryError, InvalidInputError
-from .indirect import eq23_solve
+from .indirect import eq23_solve, solve_vector
 from .model import LwhrModel, RobotState
 from .params import Gains
 
@@ -193,7 +193,7 @@ class Controller:
         f_p = f_p_local.ravel() if ident else (R_L @ f_p_local.T).T.ravel()
         # eq. (27) with J_C,g = J^_BC - B_C^T M_bb^-1 M_bq (26):
         # J_C,g^T f_p = J^_BC^T f_p - M_qb M_bb^-1 (B_C f_p)
-        tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
+        tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ solve_vector(st.M[:6, :6], J_geo[:, :6].T @ f_p)
         tau = np.minimum(np.maximum(tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
 
         diag = StepDiagnostics(

@@ -11,6 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
+try:  # the gufunc behind np.linalg.solve (LAPACK gesv); used directly in the per-step path
+    from numpy.linalg import _umath_linalg
+
+    _SOLVE1 = _umath_linalg.solve1
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+    _SOLVE1 = None
+
 from .errors import DegenerateGeometryError, InvalidInputError
 
 _EPS = 1e-9
@@ -117,3 +124,17 @@ def generalized_jacobian(J_C: np.ndarray, M: np.ndarray) -> np.ndarray:
 def zero_momentum_base_velocity(M: np.ndarray, qdot: np.ndarray) -> np.ndarray:
     """``v_B = -M_bb^-1 M_bq qdot``: the base velocity that keeps momentum (25) at zero."""
     return -np.linalg.solve(M[:6, :6], M[:6, 6:] @ qdot)
+
+
+def solve_vector(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(A, b)`` for a float64 square ``A`` and vector ``b``, as the control step needs it.
+
+    It calls the LAPACK ``gesv`` gufunc that ``np.linalg.solve`` calls, without the wrapper's
+    argument conversion and error-state set-up (about 4 us of a 6 us call), so the result is
+    bit-identical.  Only for well-posed systems (the base block ``M_bb`` of a mass matrix is
+    positive definite): a singular ``A`` gives non-finite values instead of ``LinAlgError``.
+    Falls back to ``np.linalg.solve`` where numpy is laid out differently.
+    """
+    if _SOLVE1 is None:  # pragma: no cover
+        return np.linalg.solve(A, b)
+    return _SOLVE1(A, b, signature="dd->d")

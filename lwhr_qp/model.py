@@ -108,6 +108,13 @@ class LwhrModel:
         self._cont_q = self.q_index[cont]
         self.mass_kg = float(sum(inertia.mass for inertia in self.model.inertias))
         self.torque_limit = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
+        # views into self.data that every Pinocchio call below updates in place (fetched once:
+        # each element access through the bindings costs about a microsecond)
+        self._oMb = self.data.oMi[1]
+        self._oMw = [self.data.oMi[j] for j in self.wheel_joint_id]
+        self._com0 = self.data.com[0]
+        self._vcom0 = self.data.vcom[0]
+        self._wheel_rows, self._wheel_cols = np.array([0, 1]), np.array(self.wheel_v_index)
 
     # ------------------------------------------------------------------ bridge
     def mj_to_pin(
@@ -236,39 +243,44 @@ class LwhrModel:
         pin.computeJointJacobians(model, data)  # from the placements just computed
         pin.crba(model, data, q)
         st = self._new_state() if out is None else out
-        np.copyto(st.q, q)
-        np.copyto(st.v, v)
+        if q is not st.q:  # mj_to_pin(..., out=(st.q, st.v)) wrote them in place already
+            np.copyto(st.q, q)
+        if v is not st.v:
+            np.copyto(st.v, v)
         M = st.M
         np.copyto(M, data.M)
         if M[6, 0] == 0.0 and M[0, 6] != 0.0:  # Pinocchio < 4 fills only the upper triangle
             M[:] = np.triu(M) + np.triu(M, 1).T
         pin.centerOfMass(model, data, pin.VELOCITY, False)  # from the placements and velocities above
-        np.copyto(st.com_in_world, data.com[0])
-        np.copyto(st.com_velocity_in_world, data.vcom[0])
+        np.copyto(st.com_in_world, self._com0)
+        np.copyto(st.com_velocity_in_world, self._vcom0)
         np.copyto(st.J_com, pin.jacobianCenterOfMass(model, data, False))  # from the joint Jacobians
-        oMb = data.oMi[1]
+        oMb = self._oMb
         R_B = st.base_rotation
         np.copyto(st.base_position_in_world, oMb.translation)
         np.copyto(R_B, oMb.rotation)
         st.base_angular_velocity_in_world[:] = R_B @ st.v[3:6]
         J_mat, J_geo = st.J_contact_material, st.J_contact_geometric
+        wheels = []
         for i, jid in enumerate(self.wheel_joint_id):
-            H = data.oMi[jid].homogeneous.tolist()
-            c = (H[0][3], H[1][3], H[2][3])
-            a = (H[0][1], H[1][1], H[2][1])  # the wheel axis: the joint frame's y
+            oMw = self._oMw[i]
+            c = oMw.translation.tolist()
+            a = oMw.rotation[:, 1].tolist()  # the wheel axis: the joint frame's y
             th = slopes[i]
             n = (-math.sin(th), 0.0, math.cos(th))  # terrain_normal(th)
             p = self._contact_point_floats(c, a, n)
-            st.wheel_centre_in_world[i] = c
-            st.wheel_axis_in_world[i] = a
-            st.contact_normal_in_world[i] = n
-            st.contact_in_world[i] = p
+            wheels.append((c, a, n, p))
             J = pin.getJointJacobian(model, data, jid, pin.LOCAL_WORLD_ALIGNED)
             # material point at the contact: v_p = v_c + w x (p - c) = (J_v - [p - c]x J_w) v
             r = np.array((p[0] - c[0], p[1] - c[1], p[2] - c[2]))
             np.subtract(J[:3], pin.skew(r) @ J[3:], out=J_mat[i])
-            J_geo[i] = J_mat[i]
-            J_geo[i, :, self.wheel_v_index[i]] = 0.0  # moves with the centre, not with spin
+        (c1, a1, n1, p1), (c2, a2, n2, p2) = wheels
+        st.wheel_centre_in_world[:] = (c1, c2)
+        st.wheel_axis_in_world[:] = (a1, a2)
+        st.contact_normal_in_world[:] = (n1, n2)
+        st.contact_in_world[:] = (p1, p2)
+        J_geo[:] = J_mat
+        J_geo[self._wheel_rows, :, self._wheel_cols] = 0.0  # moves with the centre, not with spin
         st.nle = pin.nonLinearEffects(model, data, q, v).copy() if with_nle else None
         return st
 

@@ -24,14 +24,13 @@ class ColumnLog:
         self.capacity = max(1, int(capacity))
         self.arrays: dict[str, np.ndarray] = {}
         self._n = 0
-        self._strings: dict[str, str] = {}  # one object per distinct string: rows hold references
 
     def __len__(self) -> int:
         return self._n
 
     def _create(self, name: str, value) -> np.ndarray:
         if isinstance(value, str) or value is None:
-            arr = np.full(self.capacity, "", dtype=object)
+            arr = np.full(self.capacity, None, dtype=object)
         else:
             a = np.asarray(value)
             kind = a.dtype if a.dtype.kind in "biu" else np.float64
@@ -44,40 +43,39 @@ class ColumnLog:
         while cap <= k:
             cap *= 2
         for name, a in self.arrays.items():
-            b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype) if a.dtype != object else np.full(cap, "", object)
+            b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype) if a.dtype != object else np.full(cap, None, object)
             b[: self._n] = a[: self._n]
             self.arrays[name] = b
         self.capacity = cap
 
     def put(self, k: int, name: str, value) -> None:
         """Write ``value`` into row ``k`` of column ``name`` (created on first write)."""
-        if k >= self.capacity:
-            self._grow(k)
-        arr = self.arrays.get(name)
-        if arr is None:
-            arr = self._create(name, value)
-        if arr.dtype == object:
-            value = "" if value is None else self._strings.setdefault(value, value)
-        arr[k] = value
-        if k >= self._n:
-            self._n = k + 1
+        self.row(k, **{name: value})
 
     def row(self, k: int, **values) -> None:
-        """``put`` of every keyword: one step's values."""
-        if k >= self.capacity:
-            self._grow(k)
+        """Write one step's values: each keyword is a column (created on first write)."""
         arrays = self.arrays
-        for name, value in values.items():
-            arr = arrays.get(name)
-            if arr is None:
-                arr = self._create(name, value)
-            if arr.dtype == object:
-                value = "" if value is None else self._strings.setdefault(value, value)
-            arr[k] = value
+        try:
+            for name, value in values.items():
+                arrays[name][k] = value
+        except (KeyError, IndexError):  # a new column, or a full store: the slow path, then all again
+            if k >= self.capacity:
+                self._grow(k)
+            for name, value in values.items():
+                arr = arrays.get(name)
+                if arr is None:
+                    arr = self._create(name, value)
+                arr[k] = value
         if k >= self._n:
             self._n = k + 1
 
     def columns(self) -> dict[str, np.ndarray]:
         """Name -> the rows written so far (views into the store)."""
         n = self._n
-        return {name: a[:n] for name, a in self.arrays.items()}
+        out = {}
+        for name, a in self.arrays.items():
+            a = a[:n]
+            if a.dtype == object:  # None (e.g. no solver) reads as ""
+                a = np.where(np.equal(a, None), "", a)
+            out[name] = a
+        return out

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from . import params as P
-from .controller import Controller, euler_zyx, gains_by_name
+from .controller import Controller, gains_by_name
 from .distribution import make_distributor
 from .errors import InvalidInputError
 from .model import LwhrModel
@@ -98,6 +98,7 @@ def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int], out: np.ndarray | No
     frame = contact.frame
     res = np.empty(6)
     w0, w1 = wheel_geoms
+    acc = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # the sums of out, in floats (the same additions)
     for k, (a, b) in enumerate(contact.geom.tolist()):
         if a == w0 or b == w0:
             i = 0
@@ -106,17 +107,20 @@ def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int], out: np.ndarray | No
         else:
             continue
         mujoco.mj_contactForce(m, d, k, res)
-        f = res[:3] @ frame[k].reshape(3, 3)  # frame^T res: force of geom1 on geom2, world frame
+        fx, fy, fz = (res[:3] @ frame[k].reshape(3, 3)).tolist()  # frame^T res: geom1 on geom2, world frame
+        s = acc[i]
         if b == wheel_geoms[i]:
-            out[i] += f
+            s[0], s[1], s[2] = s[0] + fx, s[1] + fy, s[2] + fz
         else:
-            out[i] -= f
+            s[0], s[1], s[2] = s[0] - fx, s[1] - fy, s[2] - fz
+    out[:] = acc
     return out
 
 
 def _tilt_deg(R: np.ndarray) -> tuple[float, float]:
-    phi = euler_zyx(R)
-    return math.degrees(phi[0]), math.degrees(phi[1])
+    """Roll and pitch (deg) of ``R``: the first two angles of :func:`euler_zyx`."""
+    (_, _, _), (_, _, _), (r20, r21, r22) = R.tolist()
+    return math.degrees(math.atan2(r21, r22)), math.degrees(math.asin(max(-1.0, min(1.0, -r20))))
 
 
 def simulate(cfg: RunConfig) -> RunResult:
@@ -163,7 +167,7 @@ def simulate(cfg: RunConfig) -> RunResult:
         viewer = _open_viewer(m, d)
 
     log = ColumnLog(n_steps)  # one preallocated row per control step
-    q_buf, v_buf = np.empty(robot.nq), np.empty(robot.nv)
+    times = np.zeros((n_steps, 8))  # per-step stamps and distribution times, for RunResult.timings
     grf_meas = np.zeros((2, 3))
     perf = time.perf_counter
     events: list[str] = []
@@ -177,7 +181,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     for _step in range(n_steps):
         t_start = perf()
         t = d.time
-        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(q_buf, v_buf))
+        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(st.q, st.v))
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
         # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
         slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
@@ -220,8 +224,8 @@ def simulate(cfg: RunConfig) -> RunResult:
             step_time_us=diag.step_time_us,
         )
         res = distributor.last
-        log.put(_step, "_times", (t_start, t_state, t_control, t_mj, perf(), res.build_time_us, res.solve_time_us,
-                                  res.distribution_time_us))  # fmt: skip
+        times[_step] = (t_start, t_state, t_control, t_mj, perf(), res.build_time_us, res.solve_time_us,
+                        res.distribution_time_us)  # fmt: skip
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
             frames.append(renderer.render())
@@ -262,7 +266,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     if viewer is not None:
         viewer.close()
     cols = log.columns()
-    timings = _timings(cols.pop("_times"), wall_end) if len(log) else None
+    timings = _timings(times[: len(log)], wall_end) if len(log) else None
     log = _columns(cols)
     metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, distributor.fallbacks, course)
     metrics["events"] = events

@@ -104,3 +104,31 @@ def test_missing_gl_backend_is_one_clear_line(tmp_path):
     assert r.returncode == 2 and "OpenGL" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "g" / "metrics.json").exists()
+
+
+def test_bench_writes_bench_json(tmp_path, capsys):
+    """A tiny `lwhr-qp bench`: every strategy, the ratio to mj_step and its parts, machine info."""
+    import json
+
+    code = main(["bench", "--duration", "0.2", "--repeats", "1", "--out", str(tmp_path)])
+    assert code == 0
+    report = json.loads((tmp_path / "bench.json").read_text())
+    assert set(report["loop"]) == {"closed-form", "qp daqp-native", "qp proxqp-native", "auto proxqp-native"}
+    for row in report["loop"].values():
+        assert row["steps"] == 200
+        # the ratio is the loop's median over mj_step's, measured on the same steps
+        assert row["loop_per_mj_step"] == pytest.approx(row["loop_us"] / row["mj_step_us"], rel=1e-12)
+        assert row["loop_per_mj_step"] > 1.0 and row["mj_step_us"] > 0
+        assert row["parts_us"]["mj_step"] == row["mj_step_us"]
+        assert set(row["parts_us"]) == {"state", "task", "distribution_build", "solve", "logging", "mj_step", "other"}
+    assert report["loop"]["closed-form"]["parts_us"]["solve"] > 0
+    assert "packages" in report["machine"]
+    assert "loop/mj_step" in capsys.readouterr().out
+
+
+def test_bench_bad_arguments(tmp_path, capsys):
+    assert main(["bench", "--repeats", "0", "--out", str(tmp_path)]) == 2
+    assert main(["bench", "--course", "nowhere.toml", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(e.startswith("error:") for e in err)
+    assert not (tmp_path / "x").exists()

@@ -289,3 +289,26 @@ def test_projection_into_cones_matches_qp_facets():
         for i in range(2):
             fn = frames[i, 2] @ f[3 * i : 3 * i + 3]
             assert frames[i, 2] @ g[3 * i : 3 * i + 3] == pytest.approx(min(max(fn, 0.0), 500.0))
+
+
+@pytest.mark.parametrize("name", ["wrench_tracking", "torque_limited"])
+def test_in_place_builder_matches_build_bit_for_bit(lwhr, name):
+    """QPBuilder (preallocated, updated in place) gives exactly the arrays of build(), step after step."""
+    from lwhr_qp.distribution.qp import QPBuilder
+
+    rng = np.random.default_rng(11)
+    form = load_formulation(name)
+    builder = QPBuilder(form)
+    for _ in range(20):
+        w, p1, p2, n1, n2 = random_case(rng)
+        mu = float(rng.uniform(0.2, 1.5))
+        T = lim = None
+        if form.torque_limits:
+            _, T = _torque_map(lwhr, reachable_qpos(rng, rotate_base=False))
+            lim = lwhr.torque_limit
+        ref = build(form, w, p1, p2, n1, n2, mu, T, lim)
+        got, frames = builder.build(w, p1, p2, n1, n2, mu, T, lim)
+        for key in ("P", "q", "G", "h"):
+            a, b = getattr(ref, key), getattr(got, key)
+            assert a.shape == b.shape and np.array_equal(a, b), key  # exact, not approximately
+        np.testing.assert_array_equal(np.array(frames), terrain_frames(p1, p2, n1, n2))

@@ -249,7 +249,7 @@ def _snapshot(problem) -> qpsolvers.Problem:
 def _primal_residual(problem, x) -> float:
     r = 0.0
     if problem.G is not None:
-        r = max(r, float(np.max(problem.G @ x - problem.h, initial=0.0)))
+        r = max(r, float((problem.G @ x - problem.h).max()))
     if problem.A is not None:
         r = max(r, float(np.abs(problem.A @ x - problem.b).max()))
     return r

@@ -34,8 +34,11 @@ from ..formulation import Formulation
 
 def _frames(p1, p2, n1, n2) -> list[tuple[tuple[float, float, float], ...]]:
     """Per wheel ``(t, s, n)`` as float tuples (the fast path behind :func:`terrain_frames`)."""
-    a = np.asarray(p1, dtype=float).tolist()
-    b = np.asarray(p2, dtype=float).tolist()
+    return _frames_of_floats(np.asarray(p1, dtype=float).tolist(), np.asarray(p2, dtype=float).tolist(), n1, n2)
+
+
+def _frames_of_floats(a, b, n1, n2) -> list[tuple[tuple[float, float, float], ...]]:
+    """:func:`_frames` with the contacts given as float lists."""
     ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     nu = math.sqrt(ux * ux + uy * uy + uz * uz)
     if not math.isfinite(nu) or nu < 1e-9:
@@ -228,9 +231,14 @@ class QPBuilder:
         N = F.facets
         n_in = 2 * N + 4 + (16 if F.torque_limits else 0)
         self._G_C = contact_map(np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, -1.0]))  # constant blocks
-        self._GW = np.empty((6, 6), order="F")  # G_C^T W^2 has the layout of G_C.T (Fortran), as in build
         self._w2 = _squared_weights(F.wrench_weights)
+        # G_C^T W^2 has the layout of G_C.T (Fortran), as in build; with unit weights it *is* G_C.T
+        # (x * 1.0 == x), a view that follows G_C
+        self._unit_weights = bool(np.all(self._w2 == 1.0))
+        self._GW = self._G_C.T if self._unit_weights else np.empty((6, 6), order="F")
         self._outer = np.empty((6, 6))
+        self._n_int = np.empty(6)
+        self._n_col, self._n_row = self._n_int[:, None], self._n_int[None, :]
         self._eps_eye = F.eps * np.eye(6) if F.eps else None
         P = np.empty((6, 6))
         q = np.empty(6)
@@ -242,18 +250,22 @@ class QPBuilder:
         self._P, self._q, self._G, self._h = self.problem.P, self.problem.q, self.problem.G, self.problem.h
         self._lim: np.ndarray | None = None
         self.h_scale = max(1.0, float(h.max()), -float(h.min()))
+        dirs = np.array(_facet_dirs(N))
+        self._ck, self._sk = dirs[:, 0:1], dirs[:, 1:2]  # (N, 1) columns: cos phi_k, sin phi_k
+        self._cone_rows = G[: 2 * N].reshape(2, N, 6)  # a view: the facets of wheel 1, then wheel 2
+        self._bound_rows = G[2 * N : 2 * N + 4]
 
     def build(self, wrench, p1, p2, n1, n2, mu=None, torque_map=None, torque_limit=None):
         """``(problem, frames)`` as :func:`build_with_frames` returns them, in the preallocated arrays."""
         F = self.formulation
         lam = np.asarray(wrench, dtype=float)
-        if lam.shape != (6,) or not math.isfinite(sum(lam.tolist())):
+        if lam.shape != (6,) or not math.isfinite(float(lam.sum())):
             raise InvalidInputError(f"wrench must be a finite (6,) array, got {lam}")
         mu = F.mu if mu is None else float(mu)
         if not (math.isfinite(mu) and mu > 0):
             raise InvalidInputError(f"mu must be > 0, got {mu}")
-        a, b, *_ = _geometry(p1, p2)  # the validation contact_map does
-        frames = _frames(p1, p2, n1, n2)
+        a, b, dx, dy, dz, nd = _geometry(p1, p2)  # the validation contact_map does
+        frames = _frames_of_floats(a, b, n1, n2)
         Gc = self._G_C
         ax, ay, az = a
         bx, by, bz = b
@@ -263,15 +275,23 @@ class QPBuilder:
         Gc[5] = (-ay, ax, 0.0, -by, bx, 0.0)
         ux, uy, uz = bx - ax, by - ay, bz - az
         k = 1.0 / math.sqrt(2.0 * (ux * ux + uy * uy + uz * uz))
-        n_int = np.array([-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k])  # unit, spans null(G_C)
+        n_int = self._n_int
+        n_int[:] = (-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k)  # unit, spans null(G_C)
         N = F.facets
         G = self._G
-        G[: 2 * N] = _cone_row_lists(frames, mu, N)
-        (n1x, n1y, n1z), (n2x, n2y, n2z) = frames[0][2], frames[1][2]
-        G[2 * N] = (n1x, n1y, n1z, 0.0, 0.0, 0.0)
-        G[2 * N + 1] = (0.0, 0.0, 0.0, n2x, n2y, n2z)
-        G[2 * N + 2] = (-n1x, -n1y, -n1z, 0.0, 0.0, 0.0)
-        G[2 * N + 3] = (0.0, 0.0, 0.0, -n2x, -n2y, -n2z)
+        # the facet rows of _cone_row_lists, (ck t + sk s) - c n per wheel, as array operations
+        fr = np.array(frames)  # (2, 3, 3): per wheel t, s, n
+        c = pyramid_apothem(mu, N)
+        ck, sk = self._ck, self._sk
+        for i in range(2):
+            t, s_, n = fr[i]
+            self._cone_rows[i, :, 3 * i : 3 * i + 3] = ck * t + sk * s_ - c * n
+        rows = self._bound_rows  # n_i . f_i <= f_max, -n_i . f_i <= -f_min
+        n1, n2 = fr[0, 2], fr[1, 2]
+        rows[0, :3] = n1
+        rows[1, 3:] = n2
+        np.negative(n1, out=rows[2, :3])
+        np.negative(n2, out=rows[3, 3:])
         if F.torque_limits:
             if torque_map is None or torque_limit is None:
                 raise InvalidInputError(f"formulation {F.name!r} needs torque_map and torque_limit (the robot state)")
@@ -284,17 +304,22 @@ class QPBuilder:
                 self._h[2 * N + 12 :] = self._lim
                 h = self._h
                 self.h_scale = max(1.0, float(h.max()), -float(h.min()))
-        m = uncontrollable_moment(lam, a, b)
-        if abs(m) > F.output_tolerance * max(1.0, max(map(abs, lam.tolist()))):
+        # uncontrollable_moment(lam, p1, p2), from the floats at hand
+        fx, fy, fz, mx, my, mz = lam_f = lam.tolist()
+        gx, gy, gz = (a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5, (a[2] + b[2]) * 0.5
+        m = ((mx - (gy * fz - gz * fy)) * dx + (my - (gz * fx - gx * fz)) * dy + (mz - (gx * fy - gy * fx)) * dz) / nd
+        if abs(m) > F.output_tolerance * max(1.0, max(map(abs, lam_f))):
             raise InvalidInputError(
                 f"formulation {F.name!r}: tracked wrench violates the output constraint, "
                 f"mu^O_O,y = {m:.3g} N m (re-set it first, eq. 18)"
             )
         GW, P, outer = self._GW, self._P, self._outer
-        np.multiply(Gc.T, self._w2, out=GW)  # G^T W^2
+        if not self._unit_weights:
+            np.multiply(Gc.T, self._w2, out=GW)  # G^T W^2
         np.matmul(GW, Gc, out=P)
-        np.multiply(n_int[:, None], n_int[None, :], out=outer)  # np.outer(n_int, n_int)
-        outer *= F.w_int
+        np.multiply(self._n_col, self._n_row, out=outer)  # np.outer(n_int, n_int)
+        if F.w_int != 1.0:  # (x * 1.0 == x)
+            outer *= F.w_int
         P += outer
         if self._eps_eye is not None:
             P += self._eps_eye

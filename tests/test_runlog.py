@@ -1,0 +1,62 @@
+"""The preallocated log store and the loop's per-part timings."""
+
+import numpy as np
+import pytest
+
+from lwhr_qp.runlog import ColumnLog
+from lwhr_qp.sim import TIMING_PARTS, RunConfig, simulate
+from lwhr_qp.terrain import load_course
+
+
+def test_column_log_rows_shapes_and_growth():
+    log = ColumnLog(2)
+    src = []
+    for k in range(5):  # past the capacity of 2: the store doubles and keeps the rows
+        a = np.arange(6.0).reshape(2, 3) + k
+        row = dict(t=0.1 * k, block=a, name="qp" if k % 2 else None, count=np.int64(k))
+        log.row(k, **row)
+        src.append(row)
+    assert len(log) == 5 and log.capacity >= 5
+    cols = log.columns()
+    assert cols["block"].shape == (5, 2, 3) and cols["block"].dtype == np.float64
+    np.testing.assert_array_equal(cols["block"], np.array([r["block"] for r in src]))
+    np.testing.assert_array_equal(cols["t"], [0.1 * k for k in range(5)])
+    assert list(cols["name"]) == ["", "qp", "", "qp", ""]  # None reads as ""
+    assert cols["count"].dtype.kind == "i" and list(cols["count"]) == [0, 1, 2, 3, 4]
+
+
+def test_column_log_copies_values():
+    """A row holds the values at write time, not references to arrays that change later."""
+    log = ColumnLog(4)
+    a = np.zeros(3)
+    for k in range(3):
+        a[:] = k
+        log.row(k, a=a)
+    np.testing.assert_array_equal(log.columns()["a"][:, 0], [0.0, 1.0, 2.0])
+
+
+def test_column_log_new_column_later_and_put():
+    log = ColumnLog(3)
+    log.row(0, x=1.0)
+    log.row(1, x=2.0, y=5.0)  # a column first written at step 1: step 0 reads 0
+    log.put(2, "x", 3.0)
+    cols = log.columns()
+    assert list(cols["x"]) == [1.0, 2.0, 3.0] and list(cols["y"]) == [0.0, 5.0, 0.0]
+
+
+@pytest.mark.parametrize("strategy, solver", [("closed-form", None), ("qp", "daqp-native")])
+def test_loop_timings(strategy, solver):
+    r = simulate(RunConfig(load_course("flat"), strategy=strategy, solver=solver, duration_s=0.1))
+    t = r.timings
+    assert set(t) == set(TIMING_PARTS)
+    n = len(r.log["t_s"])
+    assert all(v.shape == (n,) for v in t.values())
+    parts = [p for p in TIMING_PARTS if p != "loop"]
+    np.testing.assert_allclose(sum(t[p] for p in parts), t["loop"], rtol=1e-9, atol=1e-6)
+    assert np.all(t["mj_step"] > 0) and np.all(t["state"] > 0) and np.all(t["loop"] > t["mj_step"])
+    # the solver's time and the controller's own step time are the ones the log reports
+    np.testing.assert_array_equal(t["solve"], r.log["solve_time_us"])
+    # the controller times its own step inside the part the loop times around it
+    assert np.all(r.log["step_time_us"] <= t["task"] + t["distribution_build"] + t["solve"] + 1e-6)
+    if strategy == "qp":
+        assert np.all(t["distribution_build"] > 0)
