@@ -76,6 +76,6 @@ class ColumnLog:
         for name, a in self.arrays.items():
             a = a[:n]
             if a.dtype == object:  # None (e.g. no solver) reads as ""
-                a = np.where(np.equal(a, None), "", a)
+                a[np.equal(a, None)] = ""
             out[name] = a
         return out

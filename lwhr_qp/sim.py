@@ -95,8 +95,9 @@ def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int], out: np.ndarray | No
     if d.ncon == 0:
         return out
     contact = d.contact
-    frame = contact.frame
+    frames = contact.frame.reshape(-1, 3, 3)  # each contact's frame, rows: normal, two tangents
     res = np.empty(6)
+    res3 = res[:3]
     w0, w1 = wheel_geoms
     acc = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # the sums of out, in floats (the same additions)
     for k, (a, b) in enumerate(contact.geom.tolist()):
@@ -107,7 +108,7 @@ def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int], out: np.ndarray | No
         else:
             continue
         mujoco.mj_contactForce(m, d, k, res)
-        fx, fy, fz = (res[:3] @ frame[k].reshape(3, 3)).tolist()  # frame^T res: geom1 on geom2, world frame
+        fx, fy, fz = (res3 @ frames[k]).tolist()  # frame^T res: force of geom1 on geom2, world frame
         s = acc[i]
         if b == wheel_geoms[i]:
             s[0], s[1], s[2] = s[0] + fx, s[1] + fy, s[2] + fz
@@ -215,8 +216,7 @@ def simulate(cfg: RunConfig) -> RunResult:
             tau=diag.tau,
             # velocity of each wheel's material point at the contact (for the slip columns)
             v_contact=np.einsum("wij,j->wi", st.J_contact_material, st.v),
-            normal=st.contact_normal_in_world,
-            theta_g=slopes,
+            theta_g=slopes,  # also gives the contact normals, terrain_normal(theta_g)
             strategy=diag.strategy,
             solver=diag.solver,
             status=diag.status,
@@ -313,17 +313,38 @@ def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
     return out
 
 
+def _normals(theta_g: np.ndarray) -> np.ndarray:
+    """(n, 2) slopes -> (n, 2, 3) terrain normals, with the float operations of ``LwhrModel.state``."""
+    flat = theta_g.ravel().tolist()
+    out = np.zeros((len(flat), 3))
+    out[:, 0] = np.fromiter((-math.sin(a) for a in flat), float, len(flat))
+    out[:, 2] = np.fromiter((math.cos(a) for a in flat), float, len(flat))
+    return out.reshape(-1, 2, 3)
+
+
+def _slip(vel: np.ndarray, theta_g: np.ndarray, meas: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Tangential speed of each wheel's material point at the contact while it carries load, (n, 2).
+
+    Computed in chunks of steps, so that the temporaries stay small on long runs (each row's
+    arithmetic does not depend on the chunking).
+    """
+    out = np.empty(theta_g.shape)
+    for i in range(0, len(out), chunk):
+        v, n, f = vel[i : i + chunk], _normals(theta_g[i : i + chunk]), meas[i : i + chunk]
+        vn = np.einsum("nwi,nwi->nw", v, n)
+        vt = np.linalg.norm(v - vn[..., None] * n, axis=2)
+        loaded = np.einsum("nwi,nwi->nw", f, n) > 1.0
+        out[i : i + chunk] = np.where(loaded, vt, 0.0)
+    return out
+
+
 def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The named log columns (LOG_COLUMNS) from the per-step blocks that :func:`simulate` logs."""
     if not cols:
         return {c: np.zeros(0) for c in LOG_COLUMNS}
     meas = cols["grf_meas"]  # (n, 2, 3)
     # slip: tangential velocity of the wheel's material point at the contact, while it carries load
-    vel, normals = cols["v_contact"], cols["normal"]
-    vn = np.einsum("nwi,nwi->nw", vel, normals)
-    vt = np.linalg.norm(vel - vn[..., None] * normals, axis=2)
-    loaded = np.einsum("nwi,nwi->nw", meas, normals) > 1.0
-    slip = np.where(loaded, vt, 0.0)
+    slip = _slip(cols["v_contact"], cols["theta_g"], meas)
     out = {"t_s": cols["t_s"]}
     for k, a in enumerate("xyz"):
         out[f"com_{a}_m"] = cols["com"][:, k]
