@@ -114,7 +114,6 @@ class LwhrModel:
         self._oMw = [self.data.oMi[j] for j in self.wheel_joint_id]
         self._com0 = self.data.com[0]
         self._vcom0 = self.data.vcom[0]
-        self._wheel_rows, self._wheel_cols = np.array([0, 1]), np.array(self.wheel_v_index)
 
     # ------------------------------------------------------------------ bridge
     def mj_to_pin(
@@ -280,7 +279,9 @@ class LwhrModel:
         st.contact_normal_in_world[:] = (n1, n2)
         st.contact_in_world[:] = (p1, p2)
         J_geo[:] = J_mat
-        J_geo[self._wheel_rows, :, self._wheel_cols] = 0.0  # moves with the centre, not with spin
+        w1, w2 = self.wheel_v_index
+        J_geo[0, :, w1] = 0.0  # moves with the centre, not with spin
+        J_geo[1, :, w2] = 0.0
         st.nle = pin.nonLinearEffects(model, data, q, v).copy() if with_nle else None
         return st
 
