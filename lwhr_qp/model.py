@@ -106,6 +106,18 @@ class LwhrModel:
         self._rev_q = self.q_index[rev]
         self._cont_mj = np.array(cont) + 7
         self._cont_q = self.q_index[cont]
+        # mj_to_pin's gathers: q[j] = src[_q_src[j]] with src = qpos, cos(wheel angles), sin(wheel angles)
+        q_src = [0, 1, 2, 4, 5, 6, 3] + [0] * (self.nq - 7)
+        for k in rev:
+            q_src[self.q_index[k]] = 7 + k
+        for j, k in enumerate(cont):
+            q_src[self.q_index[k]] = 15 + j
+            q_src[self.q_index[k] + 1] = 15 + len(cont) + j
+        self._q_src = q_src
+        v_src = list(range(6)) + [0] * (self.nv - 6)  # v[j] = vel[_v_src[j]]
+        for k in range(8):
+            v_src[self.v_index[k]] = 6 + k
+        self._v_src = v_src
         self.mass_kg = float(sum(inertia.mass for inertia in self.model.inertias))
         self.torque_limit = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
         # views into self.data that every Pinocchio call below updates in place (fetched once:
@@ -128,22 +140,21 @@ class LwhrModel:
         if qpos.shape != (15,) or qvel.shape != (14,):
             raise InvalidInputError(f"expected qpos (15,), qvel (14,); got {qpos.shape}, {qvel.shape}")
         q, v = (np.empty(self.nq), np.empty(self.nv)) if out is None else out
-        q[0:3] = qpos[0:3]
-        w, x, y, z = qpos[3:7].tolist()
-        q[3:7] = (x, y, z, w)  # quaternion wxyz -> xyzw
+        src = qpos.tolist()  # then cos and sin of the wheel angles: the sources of q, by self._q_src
+        w, x, y, z = src[3:7]
         n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         w, x, y, z = w * n, x * n, y * n, z * n
-        vx, vy, vz = qvel[0:3].tolist()
-        # v_local = R^T v_world, R from the unit quaternion (w, x, y, z)
-        v[0] = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz
-        v[1] = 2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz
-        v[2] = 2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz
-        v[3:6] = qvel[3:6]  # both engines: local angular velocity
-        q[self._rev_q] = qpos[self._rev_mj]
+        vel = qvel.tolist()
+        vx, vy, vz = vel[0:3]
+        # v_local = R^T v_world, R from the unit quaternion (w, x, y, z); then the rates as they are
+        vel[0] = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz
+        vel[1] = 2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz
+        vel[2] = 2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz
         angles = qpos[self._cont_mj]
-        q[self._cont_q] = np.cos(angles)
-        q[self._cont_q + 1] = np.sin(angles)
-        v[self.v_index] = qvel[6:14]
+        src += np.cos(angles).tolist()
+        src += np.sin(angles).tolist()
+        q[:] = [src[i] for i in self._q_src]  # xyz, quaternion wxyz -> xyzw, joints
+        v[:] = [vel[i] for i in self._v_src]  # both engines: local angular velocity
         return q, v
 
     def pin_to_mj(
