@@ -251,15 +251,18 @@ class QPBuilder:
         self._lim: np.ndarray | None = None
         self.h_scale = max(1.0, float(h.max()), -float(h.min()))
         dirs = np.array(_facet_dirs(N))
-        self._ck, self._sk = dirs[:, 0:1], dirs[:, 1:2]  # (N, 1) columns: cos phi_k, sin phi_k
+        self._ck, self._sk = dirs[None, :, 0:1], dirs[None, :, 1:2]  # (1, N, 1): cos phi_k, sin phi_k
         self._cone_rows = G[: 2 * N].reshape(2, N, 6)  # a view: the facets of wheel 1, then wheel 2
         self._bound_rows = G[2 * N : 2 * N + 4]
+        self._fr = np.empty((2, 3, 3))  # per wheel t, s, n (rows)
+        self._t, self._s, self._n = self._fr[:, None, 0], self._fr[:, None, 1], self._fr[:, None, 2]  # (2, 1, 3)
 
     def build(self, wrench, p1, p2, n1, n2, mu=None, torque_map=None, torque_limit=None):
         """``(problem, frames)`` as :func:`build_with_frames` returns them, in the preallocated arrays."""
         F = self.formulation
         lam = np.asarray(wrench, dtype=float)
-        if lam.shape != (6,) or not math.isfinite(float(lam.sum())):
+        lam_f = lam.tolist()
+        if lam.shape != (6,) or not math.isfinite(sum(lam_f)):
             raise InvalidInputError(f"wrench must be a finite (6,) array, got {lam}")
         mu = F.mu if mu is None else float(mu)
         if not (math.isfinite(mu) and mu > 0):
@@ -279,13 +282,12 @@ class QPBuilder:
         n_int[:] = (-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k)  # unit, spans null(G_C)
         N = F.facets
         G = self._G
-        # the facet rows of _cone_row_lists, (ck t + sk s) - c n per wheel, as array operations
-        fr = np.array(frames)  # (2, 3, 3): per wheel t, s, n
-        c = pyramid_apothem(mu, N)
-        ck, sk = self._ck, self._sk
-        for i in range(2):
-            t, s_, n = fr[i]
-            self._cone_rows[i, :, 3 * i : 3 * i + 3] = ck * t + sk * s_ - c * n
+        # the facet rows of _cone_row_lists, (ck t + sk s) - c n for both wheels, as array operations
+        fr = self._fr
+        fr[:] = frames
+        facets = self._ck * self._t + self._sk * self._s - pyramid_apothem(mu, N) * self._n  # (2, N, 3)
+        self._cone_rows[0, :, :3] = facets[0]
+        self._cone_rows[1, :, 3:] = facets[1]
         rows = self._bound_rows  # n_i . f_i <= f_max, -n_i . f_i <= -f_min
         n1, n2 = fr[0, 2], fr[1, 2]
         rows[0, :3] = n1
@@ -305,7 +307,7 @@ class QPBuilder:
                 h = self._h
                 self.h_scale = max(1.0, float(h.max()), -float(h.min()))
         # uncontrollable_moment(lam, p1, p2), from the floats at hand
-        fx, fy, fz, mx, my, mz = lam_f = lam.tolist()
+        fx, fy, fz, mx, my, mz = lam_f
         gx, gy, gz = (a[0] + b[0]) * 0.5, (a[1] + b[1]) * 0.5, (a[2] + b[2]) * 0.5
         m = ((mx - (gy * fz - gz * fy)) * dx + (my - (gz * fx - gx * fz)) * dy + (mz - (gx * fy - gy * fx)) * dz) / nd
         if abs(m) > F.output_tolerance * max(1.0, max(map(abs, lam_f))):
