@@ -102,10 +102,7 @@ class LwhrModel:
         # index arrays for the vectorised bridge
         rev = [k for k in range(8) if self.q_nq[k] == 1]
         cont = [k for k in range(8) if self.q_nq[k] == 2]
-        self._rev_mj = np.array(rev) + 7
-        self._rev_q = self.q_index[rev]
-        self._cont_mj = np.array(cont) + 7
-        self._cont_q = self.q_index[cont]
+        self._cont_mj = np.array(cont) + 7  # qpos index of each continuous wheel's angle
         # mj_to_pin's gathers: q[j] = src[_q_src[j]] with src = qpos, cos(wheel angles), sin(wheel angles)
         q_src = [0, 1, 2, 4, 5, 6, 3] + [0] * (self.nq - 7)
         for k in rev:

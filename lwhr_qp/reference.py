@@ -123,4 +123,3 @@ def compare_run(recorded_run: dict, result, rtol: float = 0.0, atol: float = 0.0
         return [f"n_steps: recorded {recorded_run['n_steps']}, now {rec['n_steps']}"]
     return differences({"metrics": recorded_run["metrics"], "columns": recorded_run["columns"]},
                        {"metrics": rec["metrics"], "columns": rec["columns"]}, rtol, atol)  # fmt: skip
-

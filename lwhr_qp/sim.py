@@ -273,9 +273,7 @@ def simulate(cfg: RunConfig) -> RunResult:
     if renderer is not None:
         _write_video(cfg.video_path, frames)
         renderer.close()
-    return RunResult(
-        metrics=metrics, log=log, events=events, distribution_inputs=distributor.record, timings=timings
-    )
+    return RunResult(metrics=metrics, log=log, events=events, distribution_inputs=distributor.record, timings=timings)
 
 
 def _push_force(course: Course, t: float) -> np.ndarray:
@@ -295,7 +293,7 @@ def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
     is the rest of the loop (termination checks, progress); ``loop`` is the whole step.
     """
     start, state, control, mj, logged = (times[:, k] for k in range(5))
-    build, solve, dist = times[:, 5], times[:, 6], times[:, 7]
+    solve, dist = times[:, 6], times[:, 7]  # times[:, 5], the QP build, is part of distribution_build
     nxt = np.append(start[1:], wall_end)
     us = 1e6
     loop = (nxt - start) * us
@@ -309,7 +307,6 @@ def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
     }
     out["other"] = loop - sum(out.values())
     out["loop"] = loop
-    del build  # reported inside distribution_build
     return out
 
 

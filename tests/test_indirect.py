@@ -120,3 +120,16 @@ def test_generalized_jacobian_zero_momentum(lwhr):
 def test_generalized_jacobian_shapes():
     with pytest.raises(InvalidInputError):
         generalized_jacobian(np.zeros((6, 10)), np.eye(14))
+
+
+def test_solve_vector_is_numpys_solve_bit_for_bit():
+    from lwhr_qp.indirect import solve_vector
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        A = rng.normal(size=(6, 6))
+        A = A @ A.T + 6 * np.eye(6)  # positive definite, like M_bb
+        M = np.zeros((14, 14))
+        M[:6, :6] = A
+        b = rng.normal(size=6)
+        np.testing.assert_array_equal(solve_vector(M[:6, :6], b), np.linalg.solve(M[:6, :6], b))  # a view, too

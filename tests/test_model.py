@@ -9,7 +9,7 @@ from lwhr_qp import model_files
 from lwhr_qp import params as P
 from lwhr_qp.model import MODEL_DIR, terrain_normal
 
-from .conftest import random_qpos
+from .conftest import random_qpos, reachable_qpos
 
 FIXED_BODIES = [f"{s}_{b}" for s in ("right", "left") for b in ("hip", "thigh", "shank", "wheel")]
 
@@ -207,3 +207,31 @@ def test_contact_point_is_lowest_rim_point_on_flat_ground(lwhr):
             ang = np.linspace(0, 2 * np.pi, 20001)
             rim = c + P.R * (np.outer(np.cos(ang), u) + np.outer(np.sin(ang), w))
             assert st.contact_in_world[i][2] == pytest.approx(rim[:, 2].min(), abs=1e-8)
+
+
+def test_state_and_bridge_into_preallocated_arrays(lwhr):
+    """state(out=) and mj_to_pin(out=) give exactly what the allocating calls give, in the same arrays."""
+    rng = np.random.default_rng(21)
+    q0, v0 = lwhr.mj_to_pin(reachable_qpos(rng), np.zeros(14))
+    reused = lwhr.state(q0, v0)
+    q_buf, v_buf = np.empty(17), np.empty(14)
+    for _ in range(5):
+        qpos, qvel = reachable_qpos(rng), rng.normal(size=14)
+        q, v = lwhr.mj_to_pin(qpos, qvel)
+        q2, v2 = lwhr.mj_to_pin(qpos, qvel, out=(q_buf, v_buf))
+        assert q2 is q_buf and v2 is v_buf
+        np.testing.assert_array_equal(q2, q)
+        np.testing.assert_array_equal(v2, v)
+        slopes = tuple(rng.uniform(-0.3, 0.3, 2))
+        fresh = lwhr.state(q, v, slopes, with_nle=False)
+        arrays = {k: id(getattr(reused, k)) for k in ("M", "J_com", "J_contact_material", "contact_in_world")}
+        st = lwhr.state(q, v, slopes, with_nle=False, out=reused)
+        assert st is reused and all(id(getattr(st, k)) == i for k, i in arrays.items())
+        for name in fresh.__dataclass_fields__:
+            a, b = getattr(fresh, name), getattr(st, name)
+            if isinstance(a, np.ndarray):
+                np.testing.assert_array_equal(a, b, err_msg=name)
+            else:
+                assert a == b, name
+    # a fresh call does not alias the reused arrays
+    assert not np.shares_memory(lwhr.state(q, v).M, reused.M)
