@@ -16,7 +16,8 @@ class DistributionResult:
     the strategy that *answered* (for ``auto``: ``closed-form`` or ``qp``).
     ``cone_margins`` has, per wheel, the smallest slack over its friction facets
     and normal-force bounds (N, >= 0 inside).  ``problem`` is the QP, when one was
-    built.
+    built; the distributor builds it in place (``QPBuilder``), so its next solve overwrites it,
+    except after a failure, where it is a copy (the same object as ``error.problem``).
     """
 
     forces: np.ndarray
