@@ -104,11 +104,13 @@ def distribution_benchmarks(facets: int = 4) -> dict[str, dict[str, float]]:
         rows[f"distributor.solve {strategy} {solver or ''} (build+solve)"] = _median_over(
             lambda a, d=d: d.solve(*a, mu=0.6), [a for a, _ in items]
         )
-    from .distribution.qp import build
+    from .distribution.qp import QPBuilder, build
     from .formulation import load_formulation
 
     form = load_formulation("wrench_tracking")
     rows["build() alone"] = _median_over(lambda a: build(form, *a, mu=0.6), [a for a, _ in items])
+    builder = QPBuilder(form)
+    rows["QPBuilder.build (in place)"] = _median_over(lambda a: builder.build(*a, mu=0.6), [a for a, _ in items])
     return rows
 
 
