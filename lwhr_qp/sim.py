@@ -285,7 +285,7 @@ def _push_force(course: Course, t: float) -> np.ndarray:
 
 
 def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
-    """Per-step wall time of each part of the loop (us), from the stamps :func:`simulate` logs.
+    """Per-step wall time of each part of the loop (us, float32), from the stamps :func:`simulate` logs.
 
     ``task`` is the controller step without the force distribution; ``distribution_build`` is
     the distribution without the solver call (the QP build and the result's bookkeeping; for
@@ -307,7 +307,7 @@ def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
     }
     out["other"] = loop - sum(out.values())
     out["loop"] = loop
-    return out
+    return {k: v.astype(np.float32) for k, v in out.items()}  # us to 7 digits: half the memory
 
 
 def _normals(theta_g: np.ndarray) -> np.ndarray:

@@ -52,11 +52,12 @@ def test_loop_timings(strategy, solver):
     n = len(r.log["t_s"])
     assert all(v.shape == (n,) for v in t.values())
     parts = [p for p in TIMING_PARTS if p != "loop"]
-    np.testing.assert_allclose(sum(t[p] for p in parts), t["loop"], rtol=1e-9, atol=1e-6)
+    assert all(v.dtype == np.float32 for v in t.values())
+    np.testing.assert_allclose(sum(t[p].astype(float) for p in parts), t["loop"], rtol=1e-5, atol=1e-3)
     assert np.all(t["mj_step"] > 0) and np.all(t["state"] > 0) and np.all(t["loop"] > t["mj_step"])
     # the solver's time and the controller's own step time are the ones the log reports
-    np.testing.assert_array_equal(t["solve"], r.log["solve_time_us"])
+    np.testing.assert_allclose(t["solve"], r.log["solve_time_us"], rtol=1e-6)
     # the controller times its own step inside the part the loop times around it
-    assert np.all(r.log["step_time_us"] <= t["task"] + t["distribution_build"] + t["solve"] + 1e-6)
+    assert np.all(r.log["step_time_us"] <= (t["task"] + t["distribution_build"] + t["solve"]) * (1 + 1e-5) + 1e-3)
     if strategy == "qp":
         assert np.all(t["distribution_build"] > 0)
