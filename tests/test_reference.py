@@ -3,10 +3,11 @@
 Why bit for bit (``rtol = atol = 0``): the closed loop amplifies rounding.  Nudging the
 initial forward velocity by 1e-15 m/s moves the recorded columns by up to 1e-4 (closed form)
 and 0.1 (QP) relative to max(|value|, 1e-3), and the metrics by up to 1.3e-4 relative, within
-the 4.5 s course (``test_reference_detects_a_nudge`` checks that such a nudge is caught).  A tolerance wide enough to absorb a reordered sum would
-therefore also hide a real change to the control law; speed work must keep every floating-point
-operation.  A change that legitimately changes the loop re-records the file with
-``scripts/record_reference.py`` (which also notes the machine and package versions it ran on).
+the 4.5 s course (``test_reference_detects_a_nudge`` checks that such a nudge is caught).
+A tolerance wide enough to absorb a reordered sum would therefore also hide a real change to
+the control law; speed work must keep every floating-point operation.  A change that
+legitimately changes the loop re-records the file with ``scripts/record_reference.py``
+(which also notes the machine and package versions it ran on).
 """
 
 import mujoco
