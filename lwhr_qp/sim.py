@@ -336,7 +336,12 @@ def _slip(vel: np.ndarray, theta_g: np.ndarray, meas: np.ndarray, chunk: int = 4
 
 
 def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The named log columns (LOG_COLUMNS) from the per-step blocks that :func:`simulate` logs."""
+    """The named log columns (LOG_COLUMNS) from the per-step blocks that :func:`simulate` logs.
+
+    Blocks (``com``, ``grf_cmd``, ...) are split into their named columns here; a column that
+    ``log.row`` writes under its LOG_COLUMNS name passes through as it is, so adding a scalar
+    column is its name in LOG_COLUMNS and one keyword of ``log.row``.
+    """
     if not cols:
         return {c: np.zeros(0) for c in LOG_COLUMNS}
     meas = cols["grf_meas"]  # (n, 2, 3)
@@ -364,10 +369,11 @@ def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out[f"tau_{n}_nm"] = cols["tau"][:, k]
     out["slip_1_mps"], out["slip_2_mps"] = slip[:, 0], slip[:, 1]
     out["theta_g1_rad"], out["theta_g2_rad"] = cols["theta_g"][:, 0], cols["theta_g"][:, 1]
-    for c in ("strategy", "solver", "status", "solve_time_us", "step_time_us"):
-        out[c] = cols[c]
-    assert list(out) == LOG_COLUMNS, "log columns out of sync with LOG_COLUMNS"
-    return out
+    # every other column of LOG_COLUMNS is logged by log.row under its own name
+    # (strategy, solver, status, solve_time_us, step_time_us, ...)
+    missing = [c for c in LOG_COLUMNS if c not in out and c not in cols]
+    assert not missing, f"log columns {missing} of LOG_COLUMNS are not logged"
+    return {c: out[c] if c in out else cols[c] for c in LOG_COLUMNS}
 
 
 def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallbacks, course) -> dict:
