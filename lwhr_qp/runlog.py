@@ -3,8 +3,9 @@
 The closed loop writes each step's values into rows of arrays allocated once, instead of
 keeping per-step Python objects, so a run's memory is the few hundred bytes per step that
 its numbers take.  A column is created by its first write, with the shape and dtype of that
-value (a float, a string, or an array such as a (2, 3) block), so adding a column to a log
-is one ``put`` (or one keyword of ``row``)::
+value (a float, a string, or an array such as a (2, 3) block; Python numbers are stored as
+float64, numpy integers and booleans keep their type), so adding a column to a log is one
+``put`` (or one keyword of ``row``)::
 
     log = ColumnLog(n_steps)
     log.row(k, t_s=t, com=st.com_in_world, status=res.status)
@@ -33,8 +34,10 @@ class ColumnLog:
             arr = np.full(self.capacity, None, dtype=object)
         else:
             a = np.asarray(value)
-            kind = a.dtype if a.dtype.kind in "biu" else np.float64
-            arr = np.zeros((self.capacity, *a.shape), dtype=kind)
+            # numpy integers and booleans keep their dtype; everything else (Python ints too, so
+            # that a column first written as 0 still takes 0.5 later) is float64
+            keep = a.dtype.kind == "b" or (a.dtype.kind in "iu" and isinstance(value, (np.ndarray, np.generic)))
+            arr = np.zeros((self.capacity, *a.shape), dtype=a.dtype if keep else np.float64)
         self.arrays[name] = arr
         return arr
 

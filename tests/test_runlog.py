@@ -44,6 +44,16 @@ def test_column_log_new_column_later_and_put():
     assert list(cols["x"]) == [1.0, 2.0, 3.0] and list(cols["y"]) == [0.0, 5.0, 0.0]
 
 
+def test_column_log_python_int_first_is_float():
+    """A column first written with a Python 0 keeps a later 0.5 (it is float64, not int)."""
+    log = ColumnLog(2)
+    log.row(0, n=0, flag=True)
+    log.row(1, n=0.5, flag=False)
+    cols = log.columns()
+    assert cols["n"].dtype == np.float64 and list(cols["n"]) == [0.0, 0.5]
+    assert cols["flag"].dtype == bool and list(cols["flag"]) == [True, False]
+
+
 @pytest.mark.parametrize("strategy, solver", [("closed-form", None), ("qp", "daqp-native")])
 def test_loop_timings(strategy, solver):
     r = simulate(RunConfig(load_course("flat"), strategy=strategy, solver=solver, duration_s=0.1))
