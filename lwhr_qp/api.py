@@ -22,7 +22,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .controller import GAIN_SETS, Controller, gains_by_name
-from .distribution import ForceDistributor, check_strategy, make_distributor
+from .distribution import make_distributor
+from .strategies import check_strategy, make_actuation
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .params import Gains
@@ -117,10 +118,12 @@ def run(
     Args:
         course: a shipped course name (``paper``, ``flat``, ``slope``), a course TOML path, a dict
             with the file's content, or a :class:`Course` (see :func:`load_course`).
-        strategy: force distribution, ``closed-form`` (eqs. 19-21), ``qp`` or ``auto``.
-        solver: QP solver for ``qp``/``auto`` (a qpsolvers name, or ``proxqp-native``,
+        strategy: the actuation: the paper's maps with the force distribution ``closed-form``
+            (eqs. 19-21), ``qp`` or ``auto``; or ``wbc``, the whole-body QP (docs/WBC.md).
+        solver: QP solver for ``qp``/``auto``/``wbc`` (a qpsolvers name, or ``proxqp-native``,
             ``osqp-native``, ``daqp-native``); ``None`` takes the formulation's default.
-        formulation: ``wrench_tracking`` (default), ``torque_limited``, ``free_fx``, or a TOML path.
+        formulation: ``wrench_tracking`` (default), ``torque_limited``, ``free_fx``, or a TOML path;
+            for ``wbc`` a whole-body formulation (default ``formulations/wbc.toml``).
         gains: a gain-set name, a :class:`lwhr_qp.params.Gains`, or a dict of overrides of
             ``tuned`` (see :func:`resolve_gains`).  A custom set is recorded in
             ``metrics["gains"]`` as a dict of its values.
@@ -189,7 +192,7 @@ def make_controller(
     (N m) in actuator order (``lwhr_qp.params.JOINT_NAMES``) and a ``StepDiagnostics``.
 
     Args:
-        strategy, solver, formulation: the force distribution, as in :func:`run`.
+        strategy, solver, formulation: the actuation, as in :func:`run`.
         gains: as in :func:`run`.
         speed: desired forward speed ``v_d`` (m/s).
         friction: friction coefficient given to the distributor (dimensionless).
@@ -198,10 +201,9 @@ def make_controller(
             which is what the simulator uses.
         model: a :class:`LwhrModel` to share; ``None`` builds one.
     """
-    check_strategy(strategy)
     robot = model if model is not None else LwhrModel()
-    distributor: ForceDistributor = make_distributor(
-        strategy, solver=solver, formulation=None if formulation is None else str(formulation)
+    distributor, wbc = make_actuation(
+        robot, strategy, solver=solver, formulation=None if formulation is None else str(formulation)
     )
     if not (float(control_rate) > 0 and np.isfinite(control_rate)):
         raise InvalidInputError(f"control_rate {control_rate}: must be > 0 Hz")
@@ -214,6 +216,7 @@ def make_controller(
         v_desired_mps=float(speed),
         mu=float(friction),
         dt=1.0 / float(control_rate),
+        wbc=wbc,
     )
     if com_height is None:
         q, v = robot.mj_to_pin(robot.neutral_home(), np.zeros(robot.nv))

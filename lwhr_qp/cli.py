@@ -45,14 +45,14 @@ def _cmd_run(args) -> int:
     import datetime
     from pathlib import Path
 
-    from .distribution import check_strategy, make_distributor
     from .outputs import _temp_in, output_folder, write_run
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
     course = load_course(args.course)
-    check_strategy(args.strategy)
-    make_distributor(args.strategy, solver=args.solver, formulation=args.formulation)  # validates names and files
+    from .strategies import make_actuation
+
+    make_actuation(None, args.strategy, solver=args.solver, formulation=args.formulation)  # validates names, files
     cfg = RunConfig(
         course=course,
         strategy=args.strategy,
@@ -227,6 +227,24 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    from .benchmarks import bench_report, loop_table
+    from .outputs import write_json_atomic
+    from .terrain import load_course
+
+    if args.repeats < 1:
+        raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
+    load_course(args.course)  # validate before any run or folder
+    out = _out_dir(args, "bench")
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress)
+    write_json_atomic(out / "bench.json", report)
+    if not args.quiet:
+        print(loop_table(report["loop"]))
+        print(f"outputs in {out}/: bench.json")
+    return 0
+
+
 def _print_summary(m: dict) -> None:
     rows = [
         ("course", m["course"]),
@@ -294,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="the balance controller on a course in MuJoCo (the main job)")
     run.add_argument("--course", default="paper", help="paper, flat, slope, or a path to a course TOML file")
-    run.add_argument("--strategy", default="closed-form", choices=["closed-form", "qp", "auto"])
+    run.add_argument("--strategy", default="closed-form", choices=["closed-form", "qp", "auto", "wbc"])
     run.add_argument(
         "--solver", default=None, help="QP solver (qpsolvers name or proxqp-native, osqp-native, daqp-native)"
     )
@@ -350,6 +368,14 @@ def build_parser() -> argparse.ArgumentParser:
     timing.add_argument("--out", default=None)
     timing.add_argument("--quiet", action="store_true")
     timing.set_defaults(func=_cmd_timing)
+
+    bench = sub.add_parser("bench", help="closed-loop cost per step as a multiple of mj_step (bench.json)")
+    bench.add_argument("--course", default="paper")
+    bench.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
+    bench.add_argument("--repeats", type=int, default=3, help="runs per strategy, interleaved")
+    bench.add_argument("--out", default=None, help="output folder; default runs/bench-<timestamp>")
+    bench.add_argument("--quiet", action="store_true")
+    bench.set_defaults(func=_cmd_bench)
 
     compare = sub.add_parser("compare", help="closed form vs QP vs auto on one course")
     compare.add_argument("--course", default="paper")

@@ -37,7 +37,7 @@ from .distribution import ForceDistributor, make_distributor, project_into_cones
 from .distribution.qp import _frames
 from .errors import DegenerateGeometryError, InvalidInputError
 from .flight import AirborneLegs, landing_damping_force, lost_contact_torques
-from .indirect import eq23_solve
+from .indirect import eq23_solve, solve_vector
 from .model import LwhrModel, RobotState
 from .params import Gains
 from .wbc import TaskReferences as WbcReferences
@@ -263,7 +263,7 @@ class Controller:
         # eq. (27) with J_C,g = J^_BC - B_C^T M_bb^-1 M_bq (26):
         # J_C,g^T f_p = J^_BC^T f_p - M_qb M_bb^-1 (B_C f_p)
         J_geo = st.J_contact_geometric.reshape(6, -1)
-        tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
+        tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ solve_vector(st.M[:6, :6], J_geo[:, :6].T @ f_p)
         return np.minimum(np.maximum(tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
 
     def _actuate_wbc(self, st: RobotState, task: TaskReferences, contact, heights, t0: float):

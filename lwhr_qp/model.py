@@ -103,38 +103,56 @@ class LwhrModel:
         # index arrays for the vectorised bridge
         rev = [k for k in range(8) if self.q_nq[k] == 1]
         cont = [k for k in range(8) if self.q_nq[k] == 2]
-        self._rev_mj = np.array(rev) + 7
-        self._rev_q = self.q_index[rev]
-        self._cont_mj = np.array(cont) + 7
-        self._cont_q = self.q_index[cont]
+        self._cont_mj = np.array(cont) + 7  # qpos index of each continuous wheel's angle
+        # mj_to_pin's gathers: q[j] = src[_q_src[j]] with src = qpos, cos(wheel angles), sin(wheel angles)
+        q_src = [0, 1, 2, 4, 5, 6, 3] + [0] * (self.nq - 7)
+        for k in rev:
+            q_src[self.q_index[k]] = 7 + k
+        for j, k in enumerate(cont):
+            q_src[self.q_index[k]] = 15 + j
+            q_src[self.q_index[k] + 1] = 15 + len(cont) + j
+        self._q_src = q_src
+        v_src = list(range(6)) + [0] * (self.nv - 6)  # v[j] = vel[_v_src[j]]
+        for k in range(8):
+            v_src[self.v_index[k]] = 6 + k
+        self._v_src = v_src
         self.mass_kg = float(sum(inertia.mass for inertia in self.model.inertias))
         self.torque_limit = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
+        # views into self.data that every Pinocchio call below updates in place (fetched once:
+        # each element access through the bindings costs about a microsecond)
+        self._oMb = self.data.oMi[1]
+        self._oMw = [self.data.oMi[j] for j in self.wheel_joint_id]
+        self._com0 = self.data.com[0]
+        self._vcom0 = self.data.vcom[0]
 
     # ------------------------------------------------------------------ bridge
-    def mj_to_pin(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """MuJoCo ``(qpos, qvel)`` in the fixed joint order -> Pinocchio ``(q, v)``."""
+    def mj_to_pin(
+        self, qpos: np.ndarray, qvel: np.ndarray, out: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """MuJoCo ``(qpos, qvel)`` in the fixed joint order -> Pinocchio ``(q, v)``.
+
+        ``out``: arrays ``(q, v)`` of shapes (17,) and (14,) to write into and return.
+        """
         qpos = np.asarray(qpos, dtype=float)
         qvel = np.asarray(qvel, dtype=float)
         if qpos.shape != (15,) or qvel.shape != (14,):
             raise InvalidInputError(f"expected qpos (15,), qvel (14,); got {qpos.shape}, {qvel.shape}")
-        q = np.empty(self.nq)
-        v = np.empty(self.nv)
-        q[0:3] = qpos[0:3]
-        w, x, y, z = qpos[3:7].tolist()
-        q[3:7] = (x, y, z, w)  # quaternion wxyz -> xyzw
+        q, v = (np.empty(self.nq), np.empty(self.nv)) if out is None else out
+        src = qpos.tolist()  # then cos and sin of the wheel angles: the sources of q, by self._q_src
+        w, x, y, z = src[3:7]
         n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         w, x, y, z = w * n, x * n, y * n, z * n
-        vx, vy, vz = qvel[0:3].tolist()
-        # v_local = R^T v_world, R from the unit quaternion (w, x, y, z)
-        v[0] = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz
-        v[1] = 2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz
-        v[2] = 2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz
-        v[3:6] = qvel[3:6]  # both engines: local angular velocity
-        q[self._rev_q] = qpos[self._rev_mj]
+        vel = qvel.tolist()
+        vx, vy, vz = vel[0:3]
+        # v_local = R^T v_world, R from the unit quaternion (w, x, y, z); then the rates as they are
+        vel[0] = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz
+        vel[1] = 2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz
+        vel[2] = 2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz
         angles = qpos[self._cont_mj]
-        q[self._cont_q] = np.cos(angles)
-        q[self._cont_q + 1] = np.sin(angles)
-        v[self.v_index] = qvel[6:14]
+        src += np.cos(angles).tolist()
+        src += np.sin(angles).tolist()
+        q[:] = [src[i] for i in self._q_src]  # xyz, quaternion wxyz -> xyzw, joints
+        v[:] = [vel[i] for i in self._v_src]  # both engines: local angular velocity
         return q, v
 
     def pin_to_mj(
@@ -193,74 +211,109 @@ class LwhrModel:
         the wheel plane, rotated by theta_A - theta_g from the leg's last link: that is
         the direction of -n projected into the wheel plane (normal to the axis).
         """
-        nx, ny, nz = normal.tolist()
-        ax, ay, az = wheel_axis.tolist()
+        c, a, n = (np.asarray(x, dtype=float).tolist() for x in (wheel_centre, wheel_axis, normal))
+        return np.array(self._contact_point_floats(c, a, n))
+
+    @staticmethod
+    def _contact_point_floats(wheel_centre, wheel_axis, normal) -> tuple[float, float, float]:
+        """:meth:`contact_point` on float triples (the per-step path)."""
+        nx, ny, nz = normal
+        ax, ay, az = wheel_axis
         k = nx * ax + ny * ay + nz * az
         dx, dy, dz = k * ax - nx, k * ay - ny, k * az - nz
         nd = math.sqrt(dx * dx + dy * dy + dz * dz)
         if nd < 1e-9:
             raise DegenerateGeometryError("wheel axis is parallel to the terrain normal: no rim contact point")
         s = P.R / nd
-        cx, cy, cz = wheel_centre.tolist()
-        return np.array([cx + s * dx, cy + s * dy, cz + s * dz])
+        cx, cy, cz = wheel_centre
+        return (cx + s * dx, cy + s * dy, cz + s * dz)
 
     def state(
-        self, q: np.ndarray, v: np.ndarray, slopes: tuple[float, float] = (0.0, 0.0), with_nle: bool = True
+        self,
+        q: np.ndarray,
+        v: np.ndarray,
+        slopes: tuple[float, float] = (0.0, 0.0),
+        with_nle: bool = True,
+        out: RobotState | None = None,
     ) -> RobotState:
         """All Pinocchio quantities for one control step. ``slopes`` are theta_g per wheel (rad).
 
         ``with_nle=False`` skips the nonlinear effects (``nle`` is then ``None``): the paper's
-        controller does not use them.
+        controller does not use them.  ``out``: a state returned by an earlier call, whose arrays
+        are overwritten in place and which is returned (the control loop's allocation-free path);
+        by default every call returns fresh arrays.
+
+        Pinocchio runs each algorithm once: forward kinematics (placements and velocities), the
+        joint Jacobians and the CoM and its Jacobian from those placements, and CRBA.
         """
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, v)
-        pin.computeJointJacobians(model, data, q)
+        pin.computeJointJacobians(model, data)  # from the placements just computed
         pin.crba(model, data, q)
-        M = data.M.copy()
+        st = self._new_state() if out is None else out
+        if q is not st.q:  # mj_to_pin(..., out=(st.q, st.v)) wrote them in place already
+            np.copyto(st.q, q)
+        if v is not st.v:
+            np.copyto(st.v, v)
+        M = st.M
+        np.copyto(M, data.M)
         if M[6, 0] == 0.0 and M[0, 6] != 0.0:  # Pinocchio < 4 fills only the upper triangle
-            M = np.triu(M) + np.triu(M, 1).T
-        nle = pin.nonLinearEffects(model, data, q, v).copy() if with_nle else None
-        com = pin.centerOfMass(model, data, q, v, False).copy()
-        vcom = data.vcom[0].copy()
-        J_com = pin.jacobianCenterOfMass(model, data, q, False).copy()
-        oMb = data.oMi[1]
-        R_B = oMb.rotation.copy()
-        centres = np.empty((2, 3))
-        axes = np.empty((2, 3))
-        contacts = np.empty((2, 3))
-        normals = np.empty((2, 3))
-        J_mat = np.empty((2, 3, self.nv))
-        J_geo = np.empty((2, 3, self.nv))
+            M[:] = np.triu(M) + np.triu(M, 1).T
+        pin.centerOfMass(model, data, pin.VELOCITY, False)  # from the placements and velocities above
+        np.copyto(st.com_in_world, self._com0)
+        np.copyto(st.com_velocity_in_world, self._vcom0)
+        np.copyto(st.J_com, pin.jacobianCenterOfMass(model, data, False))  # from the joint Jacobians
+        oMb = self._oMb
+        R_B = st.base_rotation
+        np.copyto(st.base_position_in_world, oMb.translation)
+        np.copyto(R_B, oMb.rotation)
+        st.base_angular_velocity_in_world[:] = R_B @ st.v[3:6]
+        J_mat, J_geo = st.J_contact_material, st.J_contact_geometric
+        wheels = []
         for i, jid in enumerate(self.wheel_joint_id):
-            oMw = data.oMi[jid]
-            c = oMw.translation.copy()
-            a = oMw.rotation[:, 1].copy()
-            n = terrain_normal(slopes[i])
-            p = self.contact_point(c, a, n)
-            centres[i], axes[i], normals[i], contacts[i] = c, a, n, p
+            oMw = self._oMw[i]
+            c = oMw.translation.tolist()
+            a = oMw.rotation[:, 1].tolist()  # the wheel axis: the joint frame's y
+            th = slopes[i]
+            n = (-math.sin(th), 0.0, math.cos(th))  # terrain_normal(th)
+            p = self._contact_point_floats(c, a, n)
+            wheels.append((c, a, n, p))
             J = pin.getJointJacobian(model, data, jid, pin.LOCAL_WORLD_ALIGNED)
             # material point at the contact: v_p = v_c + w x (p - c) = (J_v - [p - c]x J_w) v
-            J_mat[i] = J[:3] - pin.skew(p - c) @ J[3:]
-            J_geo[i] = J_mat[i]
-            J_geo[i, :, self.wheel_v_index[i]] = 0.0  # moves with the centre, not with spin
+            r = np.array((p[0] - c[0], p[1] - c[1], p[2] - c[2]))
+            np.subtract(J[:3], pin.skew(r) @ J[3:], out=J_mat[i])
+        (c1, a1, n1, p1), (c2, a2, n2, p2) = wheels
+        st.wheel_centre_in_world[:] = (c1, c2)
+        st.wheel_axis_in_world[:] = (a1, a2)
+        st.contact_normal_in_world[:] = (n1, n2)
+        st.contact_in_world[:] = (p1, p2)
+        J_geo[:] = J_mat
+        w1, w2 = self.wheel_v_index
+        J_geo[0, :, w1] = 0.0  # moves with the centre, not with spin
+        J_geo[1, :, w2] = 0.0
+        st.nle = pin.nonLinearEffects(model, data, q, v).copy() if with_nle else None
+        return st
+
+    def _new_state(self) -> RobotState:
+        nv = self.nv
         return RobotState(
-            q=q,
-            v=v,
+            q=np.empty(self.nq),
+            v=np.empty(nv),
             mass_kg=self.mass_kg,
-            base_position_in_world=oMb.translation.copy(),
-            base_rotation=R_B,
-            base_angular_velocity_in_world=R_B @ v[3:6],
-            com_in_world=com,
-            com_velocity_in_world=vcom,
-            J_com=J_com,
-            M=M,
-            nle=nle,
-            wheel_centre_in_world=centres,
-            wheel_axis_in_world=axes,
-            contact_in_world=contacts,
-            contact_normal_in_world=normals,
-            J_contact_material=J_mat,
-            J_contact_geometric=J_geo,
+            base_position_in_world=np.empty(3),
+            base_rotation=np.empty((3, 3)),
+            base_angular_velocity_in_world=np.empty(3),
+            com_in_world=np.empty(3),
+            com_velocity_in_world=np.empty(3),
+            J_com=np.empty((3, nv)),
+            M=np.empty((nv, nv)),
+            nle=None,
+            wheel_centre_in_world=np.empty((2, 3)),
+            wheel_axis_in_world=np.empty((2, 3)),
+            contact_in_world=np.empty((2, 3)),
+            contact_normal_in_world=np.empty((2, 3)),
+            J_contact_material=np.empty((2, 3, nv)),
+            J_contact_geometric=np.empty((2, 3, nv)),
         )
 
     def material_point_positions(self, q: np.ndarray, points_in_wheel: np.ndarray) -> np.ndarray:

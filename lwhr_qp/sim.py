@@ -28,10 +28,11 @@ from . import __version__
 from . import params as P
 from .claim_metrics import claim_metrics
 from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
-from .controller import Controller, euler_zyx, gains_by_name
-from .distribution import make_distributor
+from .controller import Controller, gains_by_name
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
+from .runlog import ColumnLog
+from .strategies import make_actuation, solver_name
 from .terrain import Course
 
 FALL_HEIGHT_FRACTION = 0.6
@@ -115,26 +116,47 @@ class RunResult:
     log: dict[str, np.ndarray]
     events: list[str] = field(default_factory=list)
     distribution_inputs: list | None = None  # (wrench, p1, p2, n1, n2, mu) per step, if recorded
+    # per-step wall time of each part of the loop (us): see TIMING_PARTS
+    timings: dict[str, np.ndarray] | None = None
+    wbc_problems: list | None = None  # the whole-body QPs of every step, if recorded (strategy wbc)
 
 
-def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int]) -> np.ndarray:
-    """GRFs on each wheel from MuJoCo's contact solver (``mj_contactForce``), world frame, (2, 3)."""
-    out = np.zeros((2, 3))
-    ncon = d.ncon
-    if ncon == 0:
+# the parts of one loop step that ``RunResult.timings`` reports (us per step)
+TIMING_PARTS = ("state", "task", "distribution_build", "solve", "mj_step", "logging", "other", "loop")
+
+
+def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int], out: np.ndarray | None = None) -> np.ndarray:
+    """GRFs on each wheel from MuJoCo's contact solver (``mj_contactForce``), world frame, (2, 3).
+
+    ``out``: a (2, 3) array to write into and return.
+    """
+    if out is None:
+        out = np.zeros((2, 3))
+    else:
+        out.fill(0.0)
+    if d.ncon == 0:
         return out
-    g1, g2 = d.contact.geom1, d.contact.geom2
+    contact = d.contact
+    frames = contact.frame.reshape(-1, 3, 3)  # each contact's frame, rows: normal, two tangents
     res = np.empty(6)
+    res3 = res[:3]
     w0, w1 = wheel_geoms
-    for k in np.flatnonzero((g1 == w0) | (g2 == w0) | (g1 == w1) | (g2 == w1)).tolist():
-        mujoco.mj_contactForce(m, d, k, res)
-        f = res[:3] @ d.contact.frame[k].reshape(3, 3)  # frame^T res: force of geom1 on geom2, world frame
-        a, b = int(g1[k]), int(g2[k])
-        i = 0 if w0 in (a, b) else 1
-        if b == wheel_geoms[i]:
-            out[i] += f
+    acc = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # the sums of out, in floats (the same additions)
+    for k, (a, b) in enumerate(contact.geom.tolist()):
+        if a == w0 or b == w0:
+            i = 0
+        elif a == w1 or b == w1:
+            i = 1
         else:
-            out[i] -= f
+            continue
+        mujoco.mj_contactForce(m, d, k, res)
+        fx, fy, fz = (res3 @ frames[k]).tolist()  # frame^T res: force of geom1 on geom2, world frame
+        s = acc[i]
+        if b == wheel_geoms[i]:
+            s[0], s[1], s[2] = s[0] + fx, s[1] + fy, s[2] + fz
+        else:
+            s[0], s[1], s[2] = s[0] - fx, s[1] - fy, s[2] - fz
+    out[:] = acc
     return out
 
 
@@ -150,8 +172,9 @@ def wheel_contacts_true(m, d, wheel_geoms: tuple[int, int]) -> tuple[bool, bool]
 
 
 def _tilt_deg(R: np.ndarray) -> tuple[float, float]:
-    phi = euler_zyx(R)
-    return math.degrees(phi[0]), math.degrees(phi[1])
+    """Roll and pitch (deg) of ``R``: the first two angles of :func:`euler_zyx`."""
+    (_, _, _), (_, _, _), (r20, r21, r22) = R.tolist()
+    return math.degrees(math.atan2(r21, r22)), math.degrees(math.asin(max(-1.0, min(1.0, -r20))))
 
 
 class _StopRequest:
@@ -240,9 +263,11 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     geom_body = m.geom_bodyid
     base_id = m.body("base").id
 
-    distributor = make_distributor(cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
+    distributor, wbc = make_actuation(robot, cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
     if cfg.record_distribution:
         distributor.record = []
+        if wbc is not None:
+            wbc.record = []
     ctrl = Controller(
         robot,
         distributor=distributor,
@@ -250,6 +275,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         v_desired_mps=cfg.speed_mps,
         mu=course.friction,
         dt=substeps * m.opt.timestep,
+        wbc=wbc,
     )
     q, v = robot.mj_to_pin(d.qpos, d.qvel)
     st = robot.state(q, v)
@@ -259,6 +285,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     weights.reset(estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
     nominal_base_height = P.HOME_BASE_HEIGHT
 
+    n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     renderer = frames = None
     if cfg.video_path:
         renderer, frames = _open_video(m)
@@ -266,62 +293,84 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     if cfg.viewer:
         viewer = _open_viewer(m, d)
 
-    rows: list[list] = []
+    log = ColumnLog(n_steps)  # one preallocated row per control step
+    times = np.zeros((n_steps, 8))  # per-step stamps and distribution times, for RunResult.timings
+    grf_meas = np.zeros((2, 3))
+    perf = time.perf_counter
     events: list[str] = []
     centres = st.wheel_centre_in_world.tolist()
     fell = completed = unstable = interrupted = False
     fall_reason = ""
-    n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop allocates many small arrays and frees them by refcount; no cycles to collect
     wall0 = time.perf_counter()
     for _step in range(n_steps):
+        t_start = perf()
         t = d.time
         if stop.signal:
             interrupted = True
             events.append(f"interrupted by {stop.signal} at t = {t:.3f} s: the log holds the steps simulated so far")
             break
-        q, v = robot.mj_to_pin(d.qpos, d.qvel)
+        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(st.q, st.v))
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
         # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
         slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
-        st = robot.state(q, v, slopes, with_nle=False)
+        st = robot.state(q, v, slopes, with_nle=False, out=st)  # overwrites the previous step's state
         centres = st.wheel_centre_in_world.tolist()
         (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
-        ground = 0.5 * (course.height(c1x, c1y) + course.height(c2x, c2y))
+        h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
+        ground = 0.5 * (h1 + h2)
         est = estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
         contact = ContactState(weights.update(est), tuple(estimator.clearance_m), weights.landing)
-        tau, diag = ctrl.step(st, ground, contact if cfg.flight_handling else None)
+        t_state = perf()
+        # the whole-body QP always sees the contact estimate; the paper's maps only with flight handling
+        sees_contact = cfg.flight_handling or ctrl.wbc is not None
+        tau, diag = ctrl.step(st, ground, contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
         d.ctrl[:] = tau
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
+        t_control = perf()
         for _ in range(substeps):
             mujoco.mj_step(m, d)
+        t_mj = perf()
         why = _unstable(m, d, t)
         if why:
             fell = unstable = True
             events.append(f"unstable at t = {t:.3f} s: {why}; reported as a fall")
             break
-        grf_meas = wheel_grfs_measured(m, d, wheel_geoms)
+        wheel_grfs_measured(m, d, wheel_geoms, out=grf_meas)
         truth = wheel_contacts_true(m, d, wheel_geoms)  # contacts of the state the step saw
-        # references only (no copies): the columns are built after the run
-        rows.append(
-            (
-                t,
-                st.com_in_world,
-                st.com_velocity_in_world,
-                st.J_contact_material,
-                st.v,
-                st.contact_normal_in_world,
-                diag,
-                grf_meas,
-                slopes,
-                est,
-                truth,
-                contact,
-            )
+        # one row of the log (copies into preallocated columns; see _columns for the names)
+        log.row(
+            _step,
+            t_s=t,
+            com=st.com_in_world,
+            com_v=st.com_velocity_in_world,
+            phi=diag.phi,
+            fGx_desired_n=diag.fGx_desired,
+            fGx_command_n=diag.wrench[0],
+            p_x_desired=diag.p_x_desired,
+            p_x=diag.p_rel[:, 0],
+            grf_cmd=diag.grf,
+            grf_meas=grf_meas,
+            tau=diag.tau,
+            # velocity of each wheel's material point at the contact (for the slip columns)
+            v_contact=np.einsum("wij,j->wi", st.J_contact_material, st.v),
+            theta_g=slopes,  # also gives the contact normals, terrain_normal(theta_g)
+            strategy=diag.strategy,
+            solver=diag.solver,
+            status=diag.status,
+            solve_time_us=diag.solve_time_us,
+            step_time_us=diag.step_time_us,
+            contact_est=est,
+            contact_true=truth,
+            clearance=contact.clearance_m,
+            contact_weight=contact.weights,
         )
+        res = distributor.last
+        times[_step] = (t_start, t_state, t_control, t_mj, perf(), res.build_time_us, res.solve_time_us,
+                        res.distribution_time_us)  # fmt: skip
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
             frames.append(renderer.render())
@@ -353,25 +402,36 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         if fell:
             events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
             break
-    wall = time.perf_counter() - wall0
+    wall_end = time.perf_counter()
+    wall = wall_end - wall0
     if gc_was_enabled:
         gc.enable()
     if bar is not None:
         bar.close()
     if viewer is not None:
         viewer.close()
-    if not rows and events:  # unstable or interrupted before the first control step completed
+    n_logged = len(log)
+    if not n_logged and events:  # unstable or interrupted before the first control step completed
         raise SimulationError(f"{events[-1]}; no control step completed, nothing to write")
-    log = _columns(rows)
-    metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, distributor.fallbacks, course)
+    cols = log.columns()
+    timings = _timings(times[:n_logged], wall_end) if n_logged else None
+    log = _columns(cols)
+    metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, ctrl.fallbacks, course)
     metrics["unstable"] = unstable
     metrics["interrupted"] = interrupted
-    metrics["fallback_fraction"] = distributor.fallbacks / max(1, len(rows))
+    metrics["fallback_fraction"] = ctrl.fallbacks / max(1, n_logged)
     metrics["events"] = events
     if renderer is not None:
         _write_video(cfg.video_path, frames)
         renderer.close()
-    return RunResult(metrics=metrics, log=log, events=events, distribution_inputs=distributor.record)
+    return RunResult(
+        metrics=metrics,
+        log=log,
+        events=events,
+        distribution_inputs=distributor.record,
+        timings=timings,
+        wbc_problems=ctrl.wbc.record if ctrl.wbc is not None else None,
+    )
 
 
 def _push_force(course: Course, t: float) -> np.ndarray:
@@ -382,72 +442,103 @@ def _push_force(course: Course, t: float) -> np.ndarray:
     return f
 
 
-def _columns(rows: list[tuple]) -> dict[str, np.ndarray]:
-    """Vectorised log columns from the per-step records of :func:`simulate`."""
-    if not rows:
+def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
+    """Per-step wall time of each part of the loop (us, float32), from the stamps :func:`simulate` logs.
+
+    ``task`` is the controller step without the force distribution; ``distribution_build`` is
+    the distribution without the solver call (the QP build and the result's bookkeeping; for
+    the closed form, its bookkeeping only); ``logging`` includes the measured GRFs; ``other``
+    is the rest of the loop (termination checks, progress); ``loop`` is the whole step.
+    """
+    start, state, control, mj, logged = (times[:, k] for k in range(5))
+    solve, dist = times[:, 6], times[:, 7]  # times[:, 5], the QP build, is part of distribution_build
+    nxt = np.append(start[1:], wall_end)
+    us = 1e6
+    loop = (nxt - start) * us
+    out = {
+        "state": (state - start) * us,
+        "task": (control - state) * us - dist,
+        "distribution_build": dist - solve,
+        "solve": solve,
+        "mj_step": (mj - control) * us,
+        "logging": (logged - mj) * us,
+    }
+    out["other"] = loop - sum(out.values())
+    out["loop"] = loop
+    return {k: v.astype(np.float32) for k, v in out.items()}  # us to 7 digits: half the memory
+
+
+def _normals(theta_g: np.ndarray) -> np.ndarray:
+    """(n, 2) slopes -> (n, 2, 3) terrain normals, with the float operations of ``LwhrModel.state``."""
+    flat = theta_g.ravel().tolist()
+    out = np.zeros((len(flat), 3))
+    out[:, 0] = np.fromiter((-math.sin(a) for a in flat), float, len(flat))
+    out[:, 2] = np.fromiter((math.cos(a) for a in flat), float, len(flat))
+    return out.reshape(-1, 2, 3)
+
+
+def _slip(vel: np.ndarray, theta_g: np.ndarray, meas: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """Tangential speed of each wheel's material point at the contact while it carries load, (n, 2).
+
+    Computed in chunks of steps, so that the temporaries stay small on long runs (each row's
+    arithmetic does not depend on the chunking).
+    """
+    out = np.empty(theta_g.shape)
+    for i in range(0, len(out), chunk):
+        v, n, f = vel[i : i + chunk], _normals(theta_g[i : i + chunk]), meas[i : i + chunk]
+        vn = np.einsum("nwi,nwi->nw", v, n)
+        vt = np.linalg.norm(v - vn[..., None] * n, axis=2)
+        loaded = np.einsum("nwi,nwi->nw", f, n) > 1.0
+        out[i : i + chunk] = np.where(loaded, vt, 0.0)
+    return out
+
+
+def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The named log columns (LOG_COLUMNS) from the per-step blocks that :func:`simulate` logs.
+
+    Blocks (``com``, ``grf_cmd``, ...) are split into their named columns here; a column that
+    ``log.row`` writes under its LOG_COLUMNS name passes through as it is, so adding a scalar
+    column is its name in LOG_COLUMNS and one keyword of ``log.row``.
+    """
+    if not cols:
         return {c: np.zeros(0) for c in LOG_COLUMNS}
-    t = np.array([r[0] for r in rows])
-    com = np.array([r[1] for r in rows])
-    vcom = np.array([r[2] for r in rows])
-    dg = [r[6] for r in rows]
-    meas = np.array([r[7] for r in rows])  # (n, 2, 3)
-    phi = np.array([d.phi for d in dg])
-    grf = np.array([d.grf for d in dg])
-    p_rel = np.array([d.p_rel for d in dg])
-    p_des = np.array([d.p_x_desired for d in dg])
-    tau = np.array([d.tau for d in dg])
-    slopes = np.array([r[8] for r in rows])
+    meas = cols["grf_meas"]  # (n, 2, 3)
     # slip: tangential velocity of the wheel's material point at the contact, while it carries load
-    J = np.array([r[3] for r in rows])  # (n, 2, 3, 14)
-    v = np.array([r[4] for r in rows])
-    vel = np.einsum("nwij,nj->nwi", J, v)
-    normals = np.array([r[5] for r in rows])
-    vn = np.einsum("nwi,nwi->nw", vel, normals)
-    vt = np.linalg.norm(vel - vn[..., None] * normals, axis=2)
-    loaded = np.einsum("nwi,nwi->nw", meas, normals) > 1.0
-    slip = np.where(loaded, vt, 0.0)
-    out = {"t_s": t}
+    slip = _slip(cols["v_contact"], cols["theta_g"], meas)
+    out = {"t_s": cols["t_s"]}
     for k, a in enumerate("xyz"):
-        out[f"com_{a}_m"] = com[:, k]
+        out[f"com_{a}_m"] = cols["com"][:, k]
     for k, a in enumerate("xyz"):
-        out[f"com_v{a}_mps"] = vcom[:, k]
+        out[f"com_v{a}_mps"] = cols["com_v"][:, k]
     for k, a in enumerate(("roll", "pitch", "yaw")):
-        out[f"phi_{a}_rad"] = phi[:, k]
-    out["fGx_desired_n"] = np.array([d.fGx_desired for d in dg])
-    out["fGx_command_n"] = np.array([d.wrench[0] for d in dg])
+        out[f"phi_{a}_rad"] = cols["phi"][:, k]
+    out["fGx_desired_n"] = cols["fGx_desired_n"]
+    out["fGx_command_n"] = cols["fGx_command_n"]
     out["fGx_measured_n"] = meas[:, 0, 0] + meas[:, 1, 0]
-    out["p1x_desired_m"], out["p2x_desired_m"] = p_des[:, 0], p_des[:, 1]
-    out["p1x_m"], out["p2x_m"] = p_rel[:, 0, 0], p_rel[:, 1, 0]
+    out["p1x_desired_m"], out["p2x_desired_m"] = cols["p_x_desired"][:, 0], cols["p_x_desired"][:, 1]
+    out["p1x_m"], out["p2x_m"] = cols["p_x"][:, 0], cols["p_x"][:, 1]
     for w in range(2):
         for k, a in enumerate("xyz"):
-            out[f"grf_cmd_{w + 1}{a}_n"] = grf[:, 3 * w + k]
+            out[f"grf_cmd_{w + 1}{a}_n"] = cols["grf_cmd"][:, 3 * w + k]
     for w in range(2):
         for k, a in enumerate("xyz"):
             out[f"grf_meas_{w + 1}{a}_n"] = meas[:, w, k]
     for k, n in enumerate(P.JOINT_NAMES):
-        out[f"tau_{n}_nm"] = tau[:, k]
+        out[f"tau_{n}_nm"] = cols["tau"][:, k]
     out["slip_1_mps"], out["slip_2_mps"] = slip[:, 0], slip[:, 1]
-    out["theta_g1_rad"], out["theta_g2_rad"] = slopes[:, 0], slopes[:, 1]
-    out["strategy"] = np.array([d.strategy for d in dg], dtype=object)
-    out["solver"] = np.array([d.solver or "" for d in dg], dtype=object)
-    out["status"] = np.array([d.status for d in dg], dtype=object)
-    out["solve_time_us"] = np.array([d.solve_time_us for d in dg])
-    out["step_time_us"] = np.array([d.step_time_us for d in dg])
-    est = np.array([r[9] for r in rows], dtype=int)
-    truth = np.array([r[10] for r in rows], dtype=int)
-    cs = [r[11] for r in rows]
-    clear = np.array([c.clearance_m for c in cs])
-    w = np.array([c.weights for c in cs])
+    out["theta_g1_rad"], out["theta_g2_rad"] = cols["theta_g"][:, 0], cols["theta_g"][:, 1]
+    for name, block_ in (("contact_est_{}", "contact_est"), ("contact_true_{}", "contact_true")):
+        for i in range(2):
+            out[name.format(i + 1)] = cols[block_][:, i].astype(int)
     for i in range(2):
-        out[f"contact_est_{i + 1}"] = est[:, i]
+        out[f"clearance_{i + 1}_m"] = cols["clearance"][:, i]
     for i in range(2):
-        out[f"contact_true_{i + 1}"] = truth[:, i]
-    for i in range(2):
-        out[f"clearance_{i + 1}_m"] = clear[:, i]
-    for i in range(2):
-        out[f"contact_weight_{i + 1}"] = w[:, i]
-    assert list(out) == LOG_COLUMNS, "log columns out of sync with LOG_COLUMNS"
-    return out
+        out[f"contact_weight_{i + 1}"] = cols["contact_weight"][:, i]
+    # every other column of LOG_COLUMNS is logged by log.row under its own name
+    # (strategy, solver, status, solve_time_us, step_time_us, ...)
+    missing = [c for c in LOG_COLUMNS if c not in out and c not in cols]
+    assert not missing, f"log columns {missing} of LOG_COLUMNS are not logged"
+    return {c: out[c] if c in out else cols[c] for c in LOG_COLUMNS}
 
 
 def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallbacks, course) -> dict:
@@ -567,13 +658,7 @@ def panel_recovery(log, course, band_deg: float = RECOVERY_BAND_DEG) -> list[dic
 
 
 def distributor_solver_name(cfg: RunConfig) -> str | None:
-    if cfg.strategy == "closed-form":
-        return None
-    if cfg.solver:
-        return cfg.solver
-    from .formulation import load_formulation
-
-    return load_formulation(cfg.formulation).solver
+    return solver_name(cfg.strategy, cfg.solver, cfg.formulation)
 
 
 def _progress(total: int, enabled: bool):

@@ -16,7 +16,8 @@ class DistributionResult:
     the strategy that *answered* (for ``auto``: ``closed-form`` or ``qp``).
     ``cone_margins`` has, per wheel, the smallest slack over its friction facets
     and normal-force bounds (N, >= 0 inside).  ``problem`` is the QP, when one was
-    built.
+    built; the distributor builds it in place (``QPBuilder``), so its next solve overwrites it,
+    except after a failure, where it is a copy (the same object as ``error.problem``).
     """
 
     forces: np.ndarray
@@ -26,7 +27,9 @@ class DistributionResult:
     found: bool
     iterations: int = 0
     primal_residual: float = 0.0
-    solve_time_us: float = 0.0
+    solve_time_us: float = 0.0  # the solver call (for the closed form: its computation)
+    build_time_us: float = 0.0  # building the QP (0 for the closed form)
+    distribution_time_us: float = 0.0  # the whole ForceDistributor.solve call
     fallback: str | None = None
     problem: object | None = None
     error: Exception | None = None

@@ -49,9 +49,10 @@ class RunSpec:
 
 
 def parse_strategies(text: str) -> list[tuple[str, str | None]]:
-    """``"closed-form,qp:proxqp-native,auto"`` -> [(strategy, solver)]; ``qp`` alone uses proxqp-native."""
-    from ..distribution import STRATEGIES
+    """``"closed-form,qp:proxqp-native,auto,wbc"`` -> [(strategy, solver)]; ``qp``, ``auto`` and ``wbc``
+    alone use proxqp-native."""
     from ..distribution.solvers import check_solver_name
+    from ..strategies import STRATEGIES
 
     out = []
     for item in [t.strip() for t in text.split(",") if t.strip()]:

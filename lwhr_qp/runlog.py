@@ -1,0 +1,84 @@
+"""A preallocated column store for per-step logs: column name -> array with one row per step.
+
+The closed loop writes each step's values into rows of arrays allocated once, instead of
+keeping per-step Python objects, so a run's memory is the few hundred bytes per step that
+its numbers take.  A column is created by its first write, with the shape and dtype of that
+value (a float, a string, or an array such as a (2, 3) block; Python numbers are stored as
+float64, numpy integers and booleans keep their type), so adding a column to a log is one
+``put`` (or one keyword of ``row``)::
+
+    log = ColumnLog(n_steps)
+    log.row(k, t_s=t, com=st.com_in_world, status=res.status)
+    cols = log.columns()   # name -> the first len(log) rows (views, no copies)
+
+Rows must be written in order (``k`` = 0, 1, 2, ...); the store grows by doubling if a run
+writes more rows than its capacity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class ColumnLog:
+    def __init__(self, capacity: int):
+        self.capacity = max(1, int(capacity))
+        self.arrays: dict[str, np.ndarray] = {}
+        self._n = 0
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _create(self, name: str, value) -> np.ndarray:
+        if isinstance(value, str) or value is None:
+            arr = np.full(self.capacity, None, dtype=object)
+        else:
+            a = np.asarray(value)
+            # numpy integers and booleans keep their dtype; everything else (Python ints too, so
+            # that a column first written as 0 still takes 0.5 later) is float64
+            keep = a.dtype.kind == "b" or (a.dtype.kind in "iu" and isinstance(value, (np.ndarray, np.generic)))
+            arr = np.zeros((self.capacity, *a.shape), dtype=a.dtype if keep else np.float64)
+        self.arrays[name] = arr
+        return arr
+
+    def _grow(self, k: int) -> None:
+        cap = self.capacity
+        while cap <= k:
+            cap *= 2
+        for name, a in self.arrays.items():
+            b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype) if a.dtype != object else np.full(cap, None, object)
+            b[: self._n] = a[: self._n]
+            self.arrays[name] = b
+        self.capacity = cap
+
+    def put(self, k: int, name: str, value) -> None:
+        """Write ``value`` into row ``k`` of column ``name`` (created on first write)."""
+        self.row(k, **{name: value})
+
+    def row(self, k: int, **values) -> None:
+        """Write one step's values: each keyword is a column (created on first write)."""
+        arrays = self.arrays
+        try:
+            for name, value in values.items():
+                arrays[name][k] = value
+        except (KeyError, IndexError):  # a new column, or a full store: the slow path, then all again
+            if k >= self.capacity:
+                self._grow(k)
+            for name, value in values.items():
+                arr = arrays.get(name)
+                if arr is None:
+                    arr = self._create(name, value)
+                arr[k] = value
+        if k >= self._n:
+            self._n = k + 1
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Name -> the rows written so far (views into the store)."""
+        n = self._n
+        out = {}
+        for name, a in self.arrays.items():
+            a = a[:n]
+            if a.dtype == object:  # None (e.g. no solver) reads as ""
+                a[np.equal(a, None)] = ""
+            out[name] = a
+        return out
