@@ -23,12 +23,12 @@ import numpy as np
 
 from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
-from .strategies import check_strategy, make_actuation
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .params import Gains
 from .sim import RunConfig, simulate
 from .sim import RunResult as _SimResult
+from .strategies import check_strategy, make_actuation
 from .terrain import Course, load_course
 
 if TYPE_CHECKING:  # pragma: no cover

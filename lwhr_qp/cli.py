@@ -235,10 +235,10 @@ def _cmd_bench(args) -> int:
     if args.repeats < 1:
         raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
     load_course(args.course)  # validate before any run or folder
-    out = _out_dir(args, "bench")
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
-    report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress)
-    write_json_atomic(out / "bench.json", report)
+    with _out_dir(args, "bench") as out:
+        report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress)
+        write_json_atomic(out / "bench.json", report)
     if not args.quiet:
         print(loop_table(report["loop"]))
         print(f"outputs in {out}/: bench.json")

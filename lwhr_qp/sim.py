@@ -368,9 +368,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             clearance=contact.clearance_m,
             contact_weight=contact.weights,
         )
-        res = distributor.last
-        times[_step] = (t_start, t_state, t_control, t_mj, perf(), res.build_time_us, res.solve_time_us,
-                        res.distribution_time_us)  # fmt: skip
+        times[_step, :5] = (t_start, t_state, t_control, t_mj, perf())
+        times[_step, 5:] = _solver_times(distributor, ctrl.wbc)
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
             frames.append(renderer.render())
@@ -432,6 +431,19 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         timings=timings,
         wbc_problems=ctrl.wbc.record if ctrl.wbc is not None else None,
     )
+
+
+def _solver_times(distributor, wbc) -> tuple[float, float, float]:
+    """(build, solve, whole distribution) time of this step's solver, us: the whole-body QP's for
+    ``wbc`` (its build is the problem assembly), else the force distribution's (0 when a step
+    with a wheel in the air did not call it)."""
+    if wbc is not None and wbc.last is not None:
+        r = wbc.last
+        return r.build_time_us, r.solve_time_us, r.build_time_us + r.solve_time_us
+    r = distributor.last
+    if r is None:
+        return 0.0, 0.0, 0.0
+    return r.build_time_us, r.solve_time_us, r.distribution_time_us
 
 
 def _push_force(course: Course, t: float) -> np.ndarray:

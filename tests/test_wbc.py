@@ -293,3 +293,47 @@ def test_airborne_leg_extends_towards_the_ground(lwhr):
     res = wbc.solve(st, refs, 1.0)
     x = np.concatenate([res.v_dot, res.forces])
     assert (A @ x)[1] < 0.5 * b[1]  # the QP moves the wheel down relative to the CoM, most of the way
+
+
+# ---------------------------------------------------------------- the strategy in the closed loop
+def _metrics_without_timing(m):
+    return {k: v for k, v in m.items() if k not in ("controller_step_us", "real_time_factor")}
+
+
+def test_wbc_strategy_runs_deterministically():
+    """strategy="wbc" through the simulator: torques come from the whole-body QP (its forces are
+    logged, not the closed form's), no fallback, and two identical runs give identical metrics."""
+    from lwhr_qp.sim import RunConfig, simulate
+
+    # three runs: with ProxSuite 0.8.0 as the solver, 4 of 11 such runs differed in the last bits
+    runs = [simulate(RunConfig(load_course("paper"), strategy="wbc", duration_s=0.4)) for _ in range(3)]
+    a, b, c = (_metrics_without_timing(r.metrics) for r in runs)
+    assert a == b == c
+    log = runs[0].log
+    assert set(log["strategy"]) == {"wbc"} and set(log["solver"]) == {"daqp-native"}
+    assert a["fallbacks"] == 0 and a["solver"] == "daqp-native" and not a["fell"]
+    # standing-start: the QP's vertical forces carry the weight and match MuJoCo's within 2 N after 0.1 s
+    k = log["t_s"] > 0.1
+    for w in (1, 2):
+        assert np.abs(log[f"grf_cmd_{w}z_n"][k] - log[f"grf_meas_{w}z_n"][k]).max() < 2.0
+
+
+def test_wbc_strategy_from_the_cli_and_the_api(tmp_path):
+    import json
+
+    from lwhr_qp.cli import main
+    from lwhr_qp.strategies import STRATEGIES, check_strategy
+
+    assert "wbc" in STRATEGIES and check_strategy("wbc") == "wbc"
+    out = tmp_path / "run"
+    assert main(["run", "--strategy", "wbc", "--duration", "0.05", "--quiet", "--out", str(out)]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["strategy"] == "wbc" and m["solver"] == "daqp-native"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[formulation]\nname = "x"\n[cost]\ncontact_x = -1\n')
+    assert main(["run", "--strategy", "wbc", "--formulation", str(bad), "--duration", "0.05", "--quiet",
+                 "--out", str(tmp_path / "bad")]) == 2  # fmt: skip
+    from lwhr_qp import make_controller
+
+    ctrl = make_controller(strategy="wbc")
+    assert ctrl.wbc is not None and ctrl.wbc.formulation.name == "wbc"

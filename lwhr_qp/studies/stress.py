@@ -49,8 +49,8 @@ class RunSpec:
 
 
 def parse_strategies(text: str) -> list[tuple[str, str | None]]:
-    """``"closed-form,qp:proxqp-native,auto,wbc"`` -> [(strategy, solver)]; ``qp``, ``auto`` and ``wbc``
-    alone use proxqp-native."""
+    """``"closed-form,qp:proxqp-native,auto,wbc"`` -> [(strategy, solver)]; ``qp`` and ``auto`` alone
+    use proxqp-native, ``wbc`` alone its formulation's solver."""
     from ..distribution.solvers import check_solver_name
     from ..strategies import STRATEGIES
 
@@ -61,6 +61,8 @@ def parse_strategies(text: str) -> list[tuple[str, str | None]]:
             raise InvalidInputError(f"unknown strategy {name!r} in --strategies; choose from {', '.join(STRATEGIES)}")
         if name == "closed-form":
             out.append((name, None))
+        elif name == "wbc" and not solver:
+            out.append((name, None))  # the whole-body formulation's solver (formulations/wbc.toml)
         else:
             out.append((name, check_solver_name(solver or "proxqp-native")))
     if not out:

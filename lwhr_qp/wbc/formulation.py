@@ -48,7 +48,9 @@ class WbcFormulation:
 
     name: str = "wbc"
     description: str = ""
-    solver: str = "proxqp-native"
+    # DAQP: deterministic; ProxSuite 0.8.0 returned last-bit-different solutions to identical
+    # problems in 4 of 11 fresh runs, and the closed loop amplifies them (docs/WBC.md)
+    solver: str = "daqp-native"
     wrench_force: float = 1.0
     wrench_moment: float = 10.0
     w_int: float = 1.0
