@@ -272,12 +272,14 @@ class Controller:
         A failed solve falls back to the paper's maps with the closed form's forces projected
         into the cones (the force QP's policy); it is counted in ``wbc.fallbacks``."""
         active = (True, True) if contact is None else tuple(w > 0.0 for w in contact.weights)
+        clearance = (0.0, 0.0) if contact is None else tuple(contact.clearance_m)
         refs = WbcReferences(
             wrench=task.wrench,
             contact_force_task_in_world=task.position_task_force.reshape(2, 3),
             contact_active=active,
             ground_height_m=heights,
             heading_in_world=tuple(self._R_L[:, 0]),
+            clearance_m=clearance,
         )
         res = self.wbc.solve(st, refs, self.mu)
         if res.found:

@@ -285,14 +285,14 @@ def test_airborne_leg_extends_towards_the_ground(lwhr):
     )
     A, b, w = airborne_wheel(terms, refs, wbc.formulation, 0)
     F = wbc.formulation
-    assert b[1] == pytest.approx(F.touchdown_kp * -0.10, rel=1e-6)  # at rest: kp times the 10 cm gap
+    assert b[2] == pytest.approx(F.touchdown_kp * -0.10, rel=1e-6)  # at rest: kp times the 10 cm gap
     A_post, _, _ = leg_posture(terms, F, wbc._posture, (False, True))
     right = [lwhr.model.joints[lwhr.joint_id[f"right_{k}"]].idx_v for k in ("hip_pitch", "knee")]
     assert not np.any(A_post[:, right])  # the right (airborne) leg's pitch and knee are free
     assert A_post.shape[0] == 4  # right hip roll + the left leg's three joints
     res = wbc.solve(st, refs, 1.0)
     x = np.concatenate([res.v_dot, res.forces])
-    assert (A @ x)[1] < 0.5 * b[1]  # the QP moves the wheel down relative to the CoM, most of the way
+    assert (A @ x)[2] < 0.5 * b[2]  # the QP moves the wheel down relative to the CoM, most of the way
 
 
 # ---------------------------------------------------------------- the strategy in the closed loop

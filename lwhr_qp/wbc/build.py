@@ -29,6 +29,7 @@ NX = NV + 6
 V_DOT = slice(0, NV)
 FORCE = (slice(NV, NV + 3), slice(NV + 3, NV + 6))
 FORCES = slice(NV, NV + 6)
+LATERAL_SERVO_CLEARANCE_M = 0.05  # CHOICE: an airborne rim's sideways servo fades in below 5 cm
 
 
 class Layout:
@@ -60,6 +61,7 @@ class TaskReferences:
     contact_active: tuple[bool, bool] = (True, True)
     ground_height_m: tuple[float, float] = (0.0, 0.0)
     heading_in_world: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    clearance_m: tuple[float, float] = (0.0, 0.0)  # rim clearance per wheel (lwhr_qp.contact_state)
 
 
 def _rows(n: int) -> np.ndarray:
@@ -198,8 +200,12 @@ def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i:
     """An airborne wheel: rim speed servo to the ground it lands on, and a touchdown PD on its height.
 
     Rim: the material point under the centre should move like the ground (at rest):
-    ``d . (J_m v_dot + drift) = -k d . (J_m v)``.  Without it the QP uses the free wheel as a
-    reaction wheel and it lands slipping (docs/WBC.md).
+    ``e . (J_m v_dot + drift) = -k e . (J_m v)``, along the heading ``e = d`` at full weight, and
+    sideways with a weight that grows from 0 at ``LATERAL_SERVO_CLEARANCE_M`` of clearance to full
+    at touchdown.  Without the heading row the QP uses the free wheel as a reaction wheel and it
+    lands slipping.  Sideways, the free leg's swing (hip roll) is what balances the body on one
+    wheel: servoing it all the way rolled the robot over (37 deg), and not at all let the wheel land
+    with 1.6 m/s of lateral slip (docs/WBC.md).
 
     Touchdown: the wheel centre's height *relative to the CoM* is driven towards the height that
     puts the wheel on the ground.  A PD on the absolute height would damp the robot's ballistic
@@ -207,15 +213,19 @@ def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i:
     """
     c = t.contacts[i]
     d = np.asarray(refs.heading_in_world, float)
-    A = _rows(2)
-    A[0, V_DOT] = d @ c.J_material
-    b0 = -F.wheel_spin_k * float(d @ (c.J_material @ t.v)) - float(d @ c.drift_material)
-    A[1, V_DOT] = c.J_centre[2] - t.J_com[2]
+    lateral = np.array([-d[1], d[0], 0.0])
+    near = max(0.0, 1.0 - float(refs.clearance_m[i]) / LATERAL_SERVO_CLEARANCE_M)
+    A = _rows(3)
+    b = np.zeros(3)
+    for r, e in enumerate((d, lateral)):
+        A[r, V_DOT] = e @ c.J_material
+        b[r] = -F.wheel_spin_k * float(e @ (c.J_material @ t.v)) - float(e @ c.drift_material)
+    A[2, V_DOT] = c.J_centre[2] - t.J_com[2]
     rel = float(c.centre_in_world[2] - t.com_in_world[2])
     rel_target = refs.ground_height_m[i] + P.R - float(t.com_in_world[2])
     rel_rate = float(c.centre_velocity_in_world[2] - t.com_velocity_in_world[2])
-    b1 = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(c.drift_centre[2] - t.drift_com[2])
-    return A, np.array([b0, b1]), np.array([F.wheel_spin, F.touchdown])
+    b[2] = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(c.drift_centre[2] - t.drift_com[2])
+    return A, b, np.array([F.wheel_spin, F.wheel_spin * near, F.touchdown])
 
 
 def one_wheel_cap(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, active):
