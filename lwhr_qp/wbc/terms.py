@@ -80,18 +80,33 @@ def _cross(a, b) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
-def _point_drift(data, jid: int, r_world: np.ndarray) -> np.ndarray:
-    """Classical acceleration at ``v_dot = 0`` of the point ``c + r`` fixed to joint ``jid``'s body.
+def _wheel_drifts(data, jid: int, r_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(drift at the wheel centre, drift of the point c + r fixed to the wheel, w)`` in the world frame.
 
-    Needs ``forwardKinematics(q, v, 0)``: ``data.a[jid]`` is then the bias spatial
-    acceleration in the joint frame.
+    The classical accelerations at ``v_dot = 0``: ``a_c = R (a_lin + w_l x v_lin)`` at the joint origin
+    and ``a_c + alpha x r + w x (w x r)`` at the point.  Needs ``forwardKinematics(q, v, 0)``:
+    ``data.a[jid]`` is then the bias spatial acceleration in the joint frame.  Plain floats: each
+    numpy call on a 3-vector costs about a microsecond.
     """
     R = data.oMi[jid].rotation
     vj, aj = data.v[jid], data.a[jid]
-    a_origin = R @ (aj.linear + _cross(vj.angular, vj.linear))  # classical, world
+    (vx, vy, vz), (wx, wy, wz) = vj.linear.tolist(), vj.angular.tolist()
+    ax, ay, az = aj.linear.tolist()
+    a_local = np.array([ax + wy * vz - wz * vy, ay + wz * vx - wx * vz, az + wx * vy - wy * vx])
+    a_c = R @ a_local
     w = R @ vj.angular
     alpha = R @ aj.angular
-    return a_origin + _cross(alpha, r_world) + _cross(w, _cross(w, r_world))
+    (w0, w1, w2), (l0, l1, l2), (r0, r1, r2) = w.tolist(), alpha.tolist(), r_world.tolist()
+    wr0, wr1, wr2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
+    ax_, ay_, az_ = a_c.tolist()
+    a_p = np.array(
+        [
+            ax_ + (l1 * r2 - l2 * r1) + (w1 * wr2 - w2 * wr1),
+            ay_ + (l2 * r0 - l0 * r2) + (w2 * wr0 - w0 * wr2),
+            az_ + (l0 * r1 - l1 * r0) + (w0 * wr1 - w1 * wr0),
+        ]
+    )
+    return a_c, a_p, w
 
 
 def dynamics_terms(robot: LwhrModel, st: RobotState) -> DynamicsTerms:
@@ -108,8 +123,7 @@ def dynamics_terms(robot: LwhrModel, st: RobotState) -> DynamicsTerms:
     for i, jid in enumerate(robot.wheel_joint_id):
         c = st.wheel_centre_in_world[i]
         p = st.contact_in_world[i]
-        R = data.oMi[jid].rotation
-        w = R @ data.v[jid].angular
+        drift_c, drift_m, w = _wheel_drifts(data, jid, p - c)
         J = pin.getJointJacobian(model, data, jid, pin.LOCAL_WORLD_ALIGNED)
         recs.append(
             ContactRecord(
@@ -117,9 +131,9 @@ def dynamics_terms(robot: LwhrModel, st: RobotState) -> DynamicsTerms:
                 centre_in_world=c,
                 normal_in_world=st.contact_normal_in_world[i],
                 J_material=st.J_contact_material[i],
-                drift_material=_point_drift(data, jid, p - c),
+                drift_material=drift_m,
                 J_centre=J[:3].copy(),
-                drift_centre=_point_drift(data, jid, np.zeros(3)),
+                drift_centre=drift_c,
                 wheel_angular_velocity_in_world=w,
                 centre_velocity_in_world=J[:3] @ v,
             )
