@@ -181,7 +181,15 @@ def _cmd_stress(args) -> int:
 
 def _cmd_timing(args) -> int:
     from .outputs import atomic_path, machine_info, write_json_atomic
-    from .studies.timing import save_problems, timing_boxplot, timing_markdown, timing_study
+    from .studies.timing import (
+        save_problems,
+        save_wbc_problems,
+        timing_boxplot,
+        timing_markdown,
+        timing_study,
+        wbc_timing_markdown,
+        wbc_timing_study,
+    )
 
     if not 1 <= args.steps <= MAX_STEPS:
         raise SystemExit(_fail(f"--steps {args.steps}: must be in [1, {MAX_STEPS}]"))
@@ -193,12 +201,20 @@ def _cmd_timing(args) -> int:
         (out / "timing.json").unlink(missing_ok=True)  # timing.json last: its presence means a complete study
         timing_boxplot(entries, out / "timing.png")
         save_problems(out / "problems", inputs, problems)
+        wbc_entries, wbc_recs = wbc_timing_study(args.steps, args.course)
+        wbc_clean = [{k: v for k, v in e.items() if k != "times_us"} for e in wbc_entries]
+        save_wbc_problems(out / "problems_wbc", wbc_recs)
+        with atomic_path(out / "timing_wbc.md") as tmp:
+            tmp.write_text(wbc_timing_markdown(wbc_clean, wbc_recs, meta))
+        write_json_atomic(out / "timing_wbc.json", wbc_clean)
         with atomic_path(out / "timing.md") as tmp:
             tmp.write_text(timing_markdown(clean, meta))
         write_json_atomic(out / "timing.json", clean)
     if not args.quiet:
         print(timing_markdown(clean, meta))
-        print(f"outputs in {out}/: timing.json, timing.md, timing.png, problems/ ({len(problems)} .npz)")
+        print(wbc_timing_markdown(wbc_clean, wbc_recs, meta))
+        print(f"outputs in {out}/: timing.json, timing.md, timing.png, problems/ ({len(problems)} .npz), "
+              f"timing_wbc.json, timing_wbc.md, problems_wbc/ ({len(wbc_recs)} .npz)")  # fmt: skip
     return 0
 
 
@@ -349,7 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     stress = sub.add_parser("stress", help="friction-limit sweep over strategies (stress.csv, stress.json, stress.png)")
     stress.add_argument("--friction", default="0.2,0.3,0.4,0.5,0.6,0.8,1.0", help="comma-separated list")
-    stress.add_argument("--strategies", default="closed-form,qp,auto", help="e.g. closed-form,qp:proxqp-native,auto")
+    stress.add_argument(
+        "--strategies", default="closed-form,qp,auto", help="e.g. closed-form,qp:proxqp-native,auto,wbc"
+    )
     stress.add_argument("--course", default="paper")
     stress.add_argument("--push", action="append", default=None, help="fx,fy,fz (N) at t = 1 s for 0.1 s; repeatable")
     stress.add_argument("--speed", type=_finite_float, default=5.0)
@@ -380,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare = sub.add_parser("compare", help="closed form vs QP vs auto on one course")
     compare.add_argument("--course", default="paper")
     compare.add_argument("--friction", type=_positive_float, default=None)
-    compare.add_argument("--strategies", default="closed-form,qp,auto")
+    compare.add_argument("--strategies", default="closed-form,qp,auto,wbc")
     compare.add_argument("--duration", type=_positive_float, default=10.0)
     compare.add_argument("--out", default=None)
     compare.add_argument("--quiet", action="store_true")

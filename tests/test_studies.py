@@ -1,10 +1,12 @@
 """The four studies, through the CLI and the library."""
 
+import csv
 import json
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from lwhr_qp.cli import main
@@ -109,17 +111,45 @@ def test_timing_cli(tmp_path):
     assert len(problems) == 60 and problems[0].P.shape == (6, 6)
     assert (tmp_path / "timing.md").read_text().startswith("# Force-distribution solver timing")
     assert (tmp_path / "timing.png").is_file()
+    # the whole-body QP family: 20 variables with equality rows; any solver reproduces the loop's solution
+    wbc = {e["name"]: e for e in json.loads((tmp_path / "timing_wbc.json").read_text())}
+    assert wbc["native/daqp-native cold"]["success_rate"] == 1.0
+    for e in wbc.values():
+        if e["success_rate"] == 1.0:
+            assert e["max_dev_n"] < 1e-3, e
+    files = sorted((tmp_path / "problems_wbc").glob("problem_*.npz"))
+    assert len(files) == 60
+    with np.load(files[30], allow_pickle=False) as z:
+        import qpsolvers
+
+        prob = qpsolvers.Problem(z["P"], z["q"], z["G"], z["h"], z["A"], z["b"])
+        assert prob.P.shape == (20, 20) and prob.A.shape[0] in (9, 12)
+        assert len(z["labels"]) == prob.A.shape[0] + prob.G.shape[0]
+        x = qpsolvers.solve_problem(prob, "quadprog").x  # another solver than the loop's (DAQP)
+        np.testing.assert_allclose(x[14:], z["solution"][14:], atol=1e-6)  # GRFs, N
 
 
 @pytest.mark.slow
 def test_compare_cli_paper_course(tmp_path):
     assert main(["compare", "--course", "paper", "--friction", "0.5", "--out", str(tmp_path), "--quiet"]) == 0
     data = json.loads((tmp_path / "compare.json").read_text())
-    assert set(data["metrics"]) == {"closed-form", "qp (proxqp-native)", "auto (proxqp-native)"}
+    assert set(data["metrics"]) == {"closed-form", "qp (proxqp-native)", "auto (proxqp-native)", "wbc"}
     assert data["differing_steps"] > 0
     assert any("friction facet" in k for k in data["active_constraints"])
     rows = (tmp_path / "compare_differences.csv").read_text().splitlines()
     assert len(rows) == data["differing_steps"] + 1
+    # the whole-body QP against the closed form at the same states: every listed step differs by > 1 N
+    # and names why, from the QP's own row labels or the contact state
+    wbc_rows = list(csv.DictReader(open(tmp_path / "compare_wbc_differences.csv")))
+    assert len(wbc_rows) == data["wbc_differing_steps"] > 0
+    allowed = ("wheel 1 airborne", "wheel 2 airborne", "tracking trade-off (no constraint active)", "cone_",
+               "f_max_", "f_min_", "support_cap_", "tau_max", "tau_min", "q_limit", "QP failed")  # fmt: skip
+    for r in wbc_rows[:200]:
+        f_cf = np.array([float(r[f"closed_form_{j}"]) for j in range(6)])
+        f_wbc = np.array([float(r[f"wbc_{j}"]) for j in range(6)])
+        d = np.abs(f_cf - f_wbc).max()
+        assert d == pytest.approx(float(r["max_force_difference_n"])) and d > 1.0
+        assert all(item.startswith(allowed) for item in r["why"].split("; "))
     for name in ("compare_orientation.png", "compare_grfs.png"):
         assert (tmp_path / name).stat().st_size > 20_000
 

@@ -262,7 +262,7 @@ def test_one_wheel_support_is_capped_at_the_closed_form_share(lwhr):
     share = closed_form_forces(wrench, p1, p2)[2]  # flat ground: the normal is +z
     assert 100.0 < share < 130.0
     assert res.forces[2] == pytest.approx(share, abs=1e-3)  # the cap binds: the weight alone would ask 235 N
-    i = res.labels.index("f_max_1") - 12  # inequality rows follow the 12 equality labels
+    i = res.labels.index("support_cap_1") - 12  # inequality rows follow the 12 equality labels
     assert res.problem.h[i] == pytest.approx(share, abs=1e-9)
 
 

@@ -19,7 +19,8 @@ from ..distribution.qp import _facet_dirs, _frames, pyramid_apothem
 from ..formulation import load_formulation
 from ..sim import RunConfig, simulate
 
-DEFAULT_STRATEGIES = (("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native"))
+DEFAULT_STRATEGIES = (("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native"), ("wbc", None))
+ACTIVE_TOL = 1e-6
 
 
 def _active(f, frames, mu, facets, f_min, f_max, tol=1e-4) -> list[str]:
@@ -53,7 +54,7 @@ def compare_study(course, strategies=DEFAULT_STRATEGIES, duration_s: float = 10.
                 solver=solver,
                 formulation=formulation,
                 duration_s=duration_s,
-                record_distribution=(strategy == "qp"),
+                record_distribution=strategy in ("qp", "wbc"),
             )  # fmt: skip
         )
     form = load_formulation(formulation)
@@ -80,7 +81,44 @@ def compare_study(course, strategies=DEFAULT_STRATEGIES, duration_s: float = 10.
                         **{f"qp_{j}": float(qp_f[k][j]) for j in range(6)},
                     }
                 )
-    return {"runs": runs, "differences": diffs, "qp_label": qp_label}
+    wbc_label = next((k for k in runs if k.startswith("wbc")), None)
+    wbc_diffs = _wbc_differences(runs[wbc_label], threshold_n) if wbc_label is not None else []
+    return {"runs": runs, "differences": diffs, "qp_label": qp_label, "wbc_label": wbc_label,
+            "wbc_differences": wbc_diffs}  # fmt: skip
+
+
+def _wbc_differences(run, threshold_n: float) -> list[dict]:
+    """Steps where the whole-body QP's GRFs differ from the closed form's for the same re-set wrench.
+
+    The ``wbc`` strategy's task layer calls the closed form every step (eq. 23 uses its forces), so
+    the recorded distribution inputs give the closed form's answer at the very state the QP saw.
+    ``why`` names what made them differ: a wheel the contact estimate had in the air (its force is
+    zero), the constraints active in the QP's solution (friction facets, normal bounds, torque and
+    joint limits, by their row labels), or, with none active, the trade-off of the wrench against
+    the QP's other tasks under the rigid-body dynamics and the rolling rows (docs/WBC.md).
+    """
+    out = []
+    t = run.log["t_s"]
+    f_wbc = np.stack([run.log[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
+    for k, ((w, p1, p2, _n1, _n2, _mu), (problem, labels, x)) in enumerate(
+        zip(run.distribution_inputs or [], run.wbc_problems or [])
+    ):
+        cf = closed_form_forces(w, p1, p2)
+        d = float(np.abs(cf - f_wbc[k]).max())
+        if d <= threshold_n:
+            continue
+        why = [f"wheel {lab[-1]} airborne" for lab in dict.fromkeys(labels) if lab.startswith("no_force")]
+        if x is None:
+            why.append("QP failed: fallback")
+        else:
+            slack = problem.h - problem.G @ x
+            ineq_labels = labels[problem.A.shape[0] :]
+            why += list(dict.fromkeys(lab for lab, s_ in zip(ineq_labels, slack) if s_ < ACTIVE_TOL))
+        out.append({"t_s": float(t[k]), "max_force_difference_n": d,
+                    "why": "; ".join(why) or "tracking trade-off (no constraint active)",
+                    **{f"closed_form_{j}": float(cf[j]) for j in range(6)},
+                    **{f"wbc_{j}": float(f_wbc[k][j]) for j in range(6)}})  # fmt: skip
+    return out
 
 
 def write_compare(out_dir: Path, result: dict, course, meta: dict) -> dict[str, Path]:
@@ -103,6 +141,9 @@ def _write_compare(st, result: dict, course, meta: dict) -> dict[str, str]:
     logs = {k: r.log for k, r in runs.items()}
     names = {"orientation": "compare_orientation.png", "grfs": "compare_grfs.png",
              "differences": "compare_differences.csv", "markdown": "compare.md", "json": "compare.json"}  # fmt: skip
+    wbc_diffs = result.get("wbc_differences") or []
+    if result.get("wbc_label"):
+        names["wbc_differences"] = "compare_wbc_differences.csv"
     fig_orientation(logs, st.path(names["orientation"]), course, "Orientation errors by strategy")
     fig_grfs(logs, st.path(names["grfs"]), course, "Commanded GRFs by strategy")
     keys = ("completed", "fell", "sim_time_s", "distance_m", "avg_com_speed_mps", "com_height_range_m",
@@ -137,10 +178,28 @@ def _write_compare(st, result: dict, course, meta: dict) -> dict[str, str]:
     if reasons:
         lines += ["| constraint active in the QP answer | steps |", "| --- | ---: |"]
         lines += [f"| {k} | {v} |" for k, v in sorted(reasons.items(), key=lambda kv: -kv[1])]
+    wbc_reasons: dict[str, int] = {}
+    if result.get("wbc_label"):
+        with open(st.path(names["wbc_differences"]), "w", newline="") as fh:
+            fields = ["t_s", "max_force_difference_n", "why"] + [
+                f"{p}_{j}" for p in ("closed_form", "wbc") for j in range(6)
+            ]
+            w = csv.DictWriter(fh, fieldnames=fields)
+            w.writeheader()
+            w.writerows(wbc_diffs)
+        for d in wbc_diffs:
+            for item in d["why"].split("; "):
+                wbc_reasons[item] = wbc_reasons.get(item, 0) + 1
+        lines += ["", f"Steps where the whole-body QP's forces differ by more than 1 N from the closed form's for the "
+                  f"same re-set wrench, at the same state (the `{result['wbc_label']}` run): **{len(wbc_diffs)}** of "
+                  f"{len(runs[result['wbc_label']].log['t_s'])}.", "",
+                  "| why | steps |", "| --- | ---: |"]  # fmt: skip
+        lines += [f"| {k} | {v} |" for k, v in sorted(wbc_reasons.items(), key=lambda kv: -kv[1])]
     m = meta["machine"]
     lines += ["", f"Machine: {m['platform']}, {m['cpu_count']} CPUs, Python {m['python']}; "
               + ", ".join(f"{k} {v}" for k, v in m["packages"].items()) + "."]  # fmt: skip
     st.path(names["markdown"]).write_text("\n".join(lines) + "\n")
     _write_json(st.path(names["json"]), {"metrics": table, "differing_steps": len(diffs),
-                                         "active_constraints": reasons, **meta})  # fmt: skip
+                                         "active_constraints": reasons, "wbc_differing_steps": len(wbc_diffs),
+                                         "wbc_why": wbc_reasons, **meta})  # fmt: skip
     return names

@@ -191,3 +191,99 @@ def timing_boxplot(entries_times: list[dict], path: Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+# ---------------------------------------------------------------- the whole-body QP family
+def record_wbc_problems(steps: int, course_name: str = "paper") -> list[tuple]:
+    """``(problem, row labels, solution)`` of ``steps`` control steps (evenly spread) of a ``wbc`` run.
+
+    These are the whole-body QPs of :mod:`lwhr_qp.wbc`: 20 variables, 9-12 equalities (dynamics,
+    rolling or zero force) and 30-40 inequalities, as the closed loop met them on the course.
+    """
+    from ..sim import RunConfig, simulate
+    from ..terrain import load_course
+
+    r = simulate(RunConfig(load_course(course_name), strategy="wbc", duration_s=10.0, record_distribution=True))
+    recorded = [rec for rec in (r.wbc_problems or []) if rec[2] is not None]
+    steps = min(steps, len(recorded))
+    idx = np.linspace(0, len(recorded) - 1, steps).round().astype(int) if steps else []
+    return [recorded[i] for i in idx]
+
+
+def wbc_timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[dict], list[tuple]]:
+    """Every installed solver on recorded whole-body QPs (cold through qpsolvers; native cold and warm).
+
+    ``max_dev_n`` is the largest GRF difference from the solution the loop used (DAQP's); the QP is
+    strictly convex, so every solver that succeeds must reproduce it up to its tolerance.
+    """
+    warnings.simplefilter("ignore")
+    recs = record_wbc_problems(steps, course_name)
+    problems = [p for p, _, _ in recs]
+    ref = [x for _, _, x in recs]
+    entries = []
+
+    def run(name, solve):
+        ts, ok, dev = [], [], []
+        for k, prob in enumerate(problems):
+            t0 = time.perf_counter()
+            try:
+                x, found = solve(k, prob)
+            except Exception:  # noqa: BLE001 - a solver failure counts against its success rate
+                x, found = None, False
+            ts.append(time.perf_counter() - t0)
+            good = bool(found) and x is not None and np.all(np.isfinite(x))
+            ok.append(good)
+            if good:
+                dev.append(float(np.abs(np.asarray(x)[14:20] - ref[k][14:20]).max()))
+        entries.append(_entry(name, ts, ok, dev))
+
+    for s in qpsolvers_installed():
+        opts = SOLVER_OPTIONS.get(s, {})
+        run(f"qpsolvers/{s} cold", lambda k, prob, s=s, opts=opts: _solve_qpsolvers(prob, s, opts))
+    for name, cls in NATIVE.items():
+        if name not in installed_solvers():
+            continue
+        run(f"native/{name} cold", lambda k, prob, cls=cls: _native(cls(), prob))
+        ws = cls()
+        run(f"native/{name} warm", lambda k, prob, ws=ws: _native(ws, prob))
+    return entries, recs
+
+
+def _solve_qpsolvers(prob, solver, opts):
+    sol = qpsolvers.solve_problem(prob, solver, **opts)
+    return sol.x, sol.found
+
+
+def _native(ws, prob):
+    x, _, _, found = ws.solve(prob)
+    return x, found
+
+
+def save_wbc_problems(directory: Path, recs: list[tuple]) -> None:
+    """One ``.npz`` per whole-body QP, the ``qpsolvers.Problem`` fields as in :func:`save_problems`,
+    plus ``solution`` (the loop's) and ``labels`` (one per equality then inequality row)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    for k, (prob, labels, x) in enumerate(recs):
+        fields = {f: np.asarray(getattr(prob, f)) for f in PROBLEM_FIELDS if getattr(prob, f) is not None}
+        np.savez(directory / f"problem_{k:05d}.npz", **fields, solution=x, labels=np.array(labels, dtype=str))
+
+
+def wbc_timing_markdown(entries: list[dict], recs: list[tuple], meta: dict) -> str:
+    n_eq = sorted({p.A.shape[0] for p, _, _ in recs})
+    n_in = sorted({p.G.shape[0] for p, _, _ in recs})
+    lines = [
+        "# Whole-body QP solver timing",
+        "",
+        f"{len(recs)} whole-body QPs recorded from a `wbc` run of the `{meta['course']}` course: 20 variables, "
+        f"{'/'.join(map(str, n_eq))} equalities, {'/'.join(map(str, n_in))} inequalities. `max_dev_n` is the "
+        "largest GRF difference from the solution the loop used.",
+        "",
+        "| entry | median µs | p90 µs | p99 µs | max µs | success | max dev (N) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for e in entries:
+        lines.append(
+            f"| {e['name']} | {e['median_us']:.1f} | {e['p90_us']:.1f} | {e['p99_us']:.1f} | {e['max_us']:.1f} | "
+            f"{e['success_rate']:.1%} | {e['max_dev_n']:.2e} |"
+        )
+    return "\n".join(lines) + "\n"

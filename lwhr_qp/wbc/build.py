@@ -281,11 +281,13 @@ def build_wbc(
     for i in range(2):
         eq.append(rolling(t, i) if active[i] else no_force(i))
         labels += [f"rolling_{i + 1}" if active[i] else f"no_force_{i + 1}"] * 3
-    ineq = [friction_and_normal_bounds(t, F, mu, active, one_wheel_cap(t, refs, F, active))]
+    cap = one_wheel_cap(t, refs, F, active)
+    ineq = [friction_and_normal_bounds(t, F, mu, active, cap)]
     ilabels = []
+    upper = "f_max" if cap is None else "support_cap"  # one wheel down: its bound is the two-contact share
     for i in range(2):
         if active[i]:
-            ilabels += [f"cone_{i + 1}"] * F.facets + [f"f_max_{i + 1}", f"f_min_{i + 1}"]
+            ilabels += [f"cone_{i + 1}"] * F.facets + [f"{upper}_{i + 1}", f"f_min_{i + 1}"]
     if F.torque_limits:
         ineq.append(torque_limits(t, torque_limit_in_v_order))
         ilabels += ["tau_max"] * (NV - 6) + ["tau_min"] * (NV - 6)

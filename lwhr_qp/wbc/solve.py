@@ -57,7 +57,8 @@ class WholeBodyQP:
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
         self.fallbacks = 0
         self.last: WbcResult | None = None
-        self.record: list | None = None  # set to [] to keep every problem (studies/timing.py)
+        # set to [] to keep every step's (problem, row labels, solution or None): studies/timing.py, compare.py
+        self.record: list | None = None
         model = robot.model
         # posture: roll, pitch and knee of both legs towards home; their position limits
         home = dict(zip(P.JOINT_KINDS, P.HOME_LEG_Q))
@@ -101,8 +102,6 @@ class WholeBodyQP:
         t0 = time.perf_counter()
         terms, problem, labels = self.build(st, refs, mu)
         t1 = time.perf_counter()
-        if self.record is not None:
-            self.record.append(problem)
         x, status, iters, found, error = None, "exception", 0, False, None
         try:
             if self._workspace is not None:
@@ -129,6 +128,8 @@ class WholeBodyQP:
             self.fallbacks += 1
             if error is None:
                 error = SolverError(f"{self.solver}: status {status}, primal residual {residual:.3g}", problem=problem)
+        if self.record is not None:
+            self.record.append((problem, labels, np.array(x) if ok else None))
         res = WbcResult(
             tau=tau,
             forces=forces,
