@@ -110,19 +110,24 @@ def _short(v):
     return v
 
 
-def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers=None) -> Formulation:
+def check_tables(doc, source: str, schema: dict[str, set[str]]) -> None:
+    """``doc`` is a table of the tables in ``schema``, each holding only its allowed keys."""
     if not isinstance(doc, dict):
         raise ConfigError(source, "<top level>", doc, "must be a table")
     for table, body in doc.items():
-        if table not in _SCHEMA:
-            raise ConfigError(source, table, body, f"unknown table (allowed: {', '.join(_SCHEMA)})")
+        if table not in schema:
+            raise ConfigError(source, table, body, f"unknown table (allowed: {', '.join(schema)})")
         if not isinstance(body, dict):
             raise ConfigError(source, table, body, "must be a table")
         for k in body:
-            if k not in _SCHEMA[table]:
+            if k not in schema[table]:
                 raise ConfigError(
-                    source, f"{table}.{k}", body[k], f"unknown key (allowed: {', '.join(sorted(_SCHEMA[table]))})"
+                    source, f"{table}.{k}", body[k], f"unknown key (allowed: {', '.join(sorted(schema[table]))})"
                 )
+
+
+def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers=None) -> Formulation:
+    check_tables(doc, source, _SCHEMA)
     f = doc.get("formulation", {})
     c, fr, tq, oc = (doc.get(t, {}) for t in ("cost", "friction", "torque", "output_constraint"))
     if "name" not in f or not isinstance(f["name"], str) or not f["name"]:

@@ -84,6 +84,25 @@ def _entry(name, times_s, ok, dev) -> dict:
     }
 
 
+def _time_solver(name: str, problems: list, solve, deviation) -> dict:
+    """Time ``solve(k, problem) -> (x, found)`` on every problem; ``deviation(k, x)`` (N, or ``None``
+    to skip) measures a successful answer against a reference.  A raising solver counts as failed."""
+    ts, ok, dev = [], [], []
+    for k, prob in enumerate(problems):
+        t0 = time.perf_counter()
+        try:
+            x, found = solve(k, prob)
+        except Exception:  # noqa: BLE001 - a solver failure counts against its success rate
+            x, found = None, False
+        ts.append(time.perf_counter() - t0)
+        good = bool(found) and x is not None and bool(np.all(np.isfinite(x)))
+        ok.append(good)
+        d = deviation(k, x) if good else None
+        if d is not None:
+            dev.append(d)
+    return _entry(name, ts, ok, dev)
+
+
 def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[dict], list[tuple], list, list[bool]]:
     """Returns (entries, recorded inputs, problems, per-problem "no cone or bound active" flags)."""
     warnings.simplefilter("ignore")
@@ -104,19 +123,10 @@ def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[di
     entries.append(_entry("closed-form", times, [True] * len(inputs), []))
 
     def run(name, solve):
-        ts, ok, dev = [], [], []
-        for k, prob in enumerate(problems):
-            t0 = time.perf_counter()
-            try:
-                x, found = solve(k, prob)
-            except Exception:  # noqa: BLE001 - a solver failure counts against its success rate
-                x, found = None, False
-            ts.append(time.perf_counter() - t0)
-            good = bool(found) and x is not None and np.all(np.isfinite(x))
-            ok.append(good)
-            if good and inactive[k]:
-                dev.append(float(np.abs(np.asarray(x)[:6] - cf[k]).max()))
-        entries.append(_entry(name, ts, ok, dev))
+        def deviation(k, x):  # against the closed form, where no cone or bound is active
+            return float(np.abs(np.asarray(x)[:6] - cf[k]).max()) if inactive[k] else None
+
+        entries.append(_time_solver(name, problems, solve, deviation))
 
     for s in qpsolvers_installed():
         opts = SOLVER_OPTIONS.get(s, {})
@@ -223,19 +233,10 @@ def wbc_timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[lis
     entries = []
 
     def run(name, solve):
-        ts, ok, dev = [], [], []
-        for k, prob in enumerate(problems):
-            t0 = time.perf_counter()
-            try:
-                x, found = solve(k, prob)
-            except Exception:  # noqa: BLE001 - a solver failure counts against its success rate
-                x, found = None, False
-            ts.append(time.perf_counter() - t0)
-            good = bool(found) and x is not None and np.all(np.isfinite(x))
-            ok.append(good)
-            if good:
-                dev.append(float(np.abs(np.asarray(x)[14:20] - ref[k][14:20]).max()))
-        entries.append(_entry(name, ts, ok, dev))
+        def deviation(k, x):  # GRFs against the loop's solution
+            return float(np.abs(np.asarray(x)[14:20] - ref[k][14:20]).max())
+
+        entries.append(_time_solver(name, problems, solve, deviation))
 
     for s in qpsolvers_installed():
         opts = SOLVER_OPTIONS.get(s, {})

@@ -8,7 +8,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..formulation import FORMULATION_DIR
+from ..formulation import FORMULATION_DIR, check_tables
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -93,18 +93,7 @@ def _num(src: str, key: str, v, *, positive: bool = False) -> float:
 
 
 def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormulation:
-    if not isinstance(doc, dict):
-        raise ConfigError(source, "<top level>", doc, "must be a table")
-    for table, body in doc.items():
-        if table not in _SCHEMA:
-            raise ConfigError(source, table, body, f"unknown table (allowed: {', '.join(_SCHEMA)})")
-        if not isinstance(body, dict):
-            raise ConfigError(source, table, body, "must be a table")
-        for k in body:
-            if k not in _SCHEMA[table]:
-                raise ConfigError(
-                    source, f"{table}.{k}", body[k], f"unknown key (allowed: {', '.join(sorted(_SCHEMA[table]))})"
-                )
+    check_tables(doc, source, _SCHEMA)
     f, c, fr, lim = (doc.get(t, {}) for t in ("formulation", "cost", "friction", "limits"))
     if "name" not in f or not isinstance(f["name"], str) or not f["name"]:
         raise ConfigError(source, "formulation.name", f.get("name"), "is required (a non-empty string)")
