@@ -99,22 +99,20 @@ def friction_and_normal_bounds(
     """Inscribed friction pyramid and ``f_min <= n . f <= f_max`` for each wheel in contact."""
     p1, p2 = (c.point_in_world for c in t.contacts)
     frames = _frames(p1, p2, t.contacts[0].normal_in_world, t.contacts[1].normal_in_world)
-    cone = np.array(_cone_row_lists(frames, mu, F.facets))  # (2 N, 6), wheel 1 first
-    rows, h = [], []
-    for i in range(2):
-        if not active[i]:
-            continue
-        G = _rows(F.facets + 2)
-        G[: F.facets, FORCES] = cone[i * F.facets : (i + 1) * F.facets]
-        n = np.array(frames[i][2])
-        G[F.facets, FORCE[i]] = n
-        G[F.facets + 1, FORCE[i]] = -n
-        rows.append(G)
-        f_max = F.f_max if cap is None else max(F.f_min, min(F.f_max, float(cap[i])))
-        h.append(np.concatenate([np.zeros(F.facets), [f_max, -F.f_min]]))
-    if not rows:
-        return _rows(0), np.zeros(0)
-    return np.vstack(rows), np.concatenate(h)
+    cone = _cone_row_lists(frames, mu, F.facets)  # 2 N rows over [f1; f2], wheel 1 first
+    N = F.facets
+    wheels = [i for i in range(2) if active[i]]
+    G = _rows((N + 2) * len(wheels))
+    h = np.zeros((N + 2) * len(wheels))
+    for r, i in enumerate(wheels):
+        o = r * (N + 2)
+        G[o : o + N, FORCES] = cone[i * N : (i + 1) * N]
+        n = frames[i][2]
+        G[o + N, FORCE[i]] = n
+        G[o + N + 1, FORCE[i]] = (-n[0], -n[1], -n[2])
+        h[o + N] = F.f_max if cap is None else max(F.f_min, min(F.f_max, float(cap[i])))
+        h[o + N + 1] = -F.f_min
+    return G, h
 
 
 def torque_rows(t: DynamicsTerms) -> tuple[np.ndarray, np.ndarray]:
