@@ -47,7 +47,7 @@ CLEARANCE_OFF_M = 2.5e-3  # CHOICE: airborne above 2.5 mm
 COARSE_STEP_DEG = 3.0  # CHOICE: rim samples every 3 deg over the lower half ...
 FINE_STEP_DEG = 0.12  # ... then every 0.12 deg within one coarse step of the minimum
 LANDING_RAMP_S = 0.01  # CHOICE: the landing wheel's weight ramps 0 -> 1 over 10 ms
-LANDING_DAMPING_S = 0.15  # CHOICE: extra vertical damping after a touchdown fades out over 150 ms
+LANDING_DAMPING_S = 0.3  # CHOICE: extra vertical support after a touchdown fades out over 300 ms
 
 _COARSE = np.radians(np.arange(-90.0, 90.0 + 1e-9, COARSE_STEP_DEG))
 _FINE = np.radians(np.arange(-COARSE_STEP_DEG, COARSE_STEP_DEG + 1e-9, FINE_STEP_DEG))

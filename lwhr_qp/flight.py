@@ -8,8 +8,10 @@ touchdown), every quantity is blended over the three contact modes:
 * both wheels, weight ``w_1 w_2``: the two-contact distribution (19)-(21) or the QP, and the
   position task of (23), (32);
 * wheel ``j`` alone, weight ``w_j (1 - w_k)``: the single-contact distribution of
-  :mod:`lwhr_qp.distribution.single` (zero force on the other wheel), and only the damping part
-  of (32) on wheel ``j``: the position target (23) needs two contacts;
+  :mod:`lwhr_qp.distribution.single` (zero force on the other wheel) for the set wrench with
+  ``f_G,z`` capped at wheel ``j``'s two-contact share (:func:`one_wheel_wrench`), and the full
+  position task (32) on wheel ``j`` with its target (23) from the two-contact share (19)-(21):
+  the body descends on the airborne side and pitches as under the paper's map;
 * no contact: zero GRFs.
 
 Each airborne part of a wheel (weight ``1 - w_i``) gets two tasks instead of ground forces:
@@ -36,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import params as P
+from .contact_map import closed_form_forces
 from .contact_state import ContactState
 from .distribution import DistributionResult
 from .errors import DegenerateGeometryError
@@ -43,14 +46,29 @@ from .indirect import eq23_solve
 
 K_SPIN_NMS = 4.0  # CHOICE: N m per rad/s; time constant I_w / K = 8.4 ms for I_w = 0.03375 kg m^2
 KP_LEG_NPM = 4000.0  # CHOICE: touchdown task stiffness, N/m
-KD_LEG_NSPM = 80.0  # CHOICE: touchdown task damping, N s/m (about 0.4 of critical for 3 kg of leg)
+KD_LEG_NSPM = 500.0  # CHOICE: touchdown task damping, N s/m: a slow, overdamped approach (no bounce)
 LEG_FORCE_MAX_N = 400.0  # CHOICE: bound on the touchdown force, both wheels airborne
-LEG_FORCE_ONE_N = 100.0  # CHOICE: ... and with the other wheel on the ground
+LEG_FORCE_ONE_N = 50.0  # CHOICE: ... and with the other wheel on the ground
 TOUCHDOWN_PRESS_M = 0.01  # CHOICE: the extended leg aims 1 cm into the ground
 KP_SWING_NPM = 1000.0  # CHOICE: fore-aft hold of an airborne leg while the other wheel supports
 KD_SWING_NSPM = 60.0
 KD_LANDING_NSPM = 800.0  # CHOICE: landing damper on the CoM's downward speed, N s/m
 KP_LANDING_NPM = 800.0  # CHOICE: landing stiffness on the CoM height error, N/m
+
+
+def one_wheel_wrench(wrench_set, share, wheel: int) -> np.ndarray:
+    """The set wrench for one contact, its vertical force capped at the wheel's two-contact share.
+
+    ``share`` is the closed form (19)-(21) for the re-set wrench (the forces the paper's map
+    would command); ``f_G,z`` becomes ``min(f_G,z, max(0, f_wheel,z))``.  Carrying the whole
+    weight on the grounded wheel holds the body up on that side, and the airborne leg cannot
+    reach the ground; with the cap the body descends on the airborne side as under the paper's
+    map, where the airborne wheel's share is simply not delivered (docs/REPRODUCTION.md,
+    "Flight and landing").
+    """
+    out = np.array(wrench_set, dtype=float)
+    out[2] = min(out[2], max(0.0, float(share[3 * wheel + 2])))
+    return out
 
 
 def leg_swing_torque(st, wheel: int, leg_cols, target_x_in_base: float) -> np.ndarray:
@@ -157,9 +175,11 @@ def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_
         f_two = dist.solve(dist_wrench, p1, p2, n1, n2, ctrl.mu)
         f += both * f_two
         res, best = dist.last, both
+    if only[0] > 0.0 or only[1] > 0.0:
+        share = closed_form_forces(wrench, p1, p2)  # eqs. (19)-(21): each wheel's two-contact share
     for j in (0, 1):
         if only[j] > 0.0:
-            f += only[j] * dist.solve_single(wrench_set, p1, p2, n1, n2, ctrl.mu, j)
+            f += only[j] * dist.solve_single(one_wheel_wrench(wrench_set, share, j), p1, p2, n1, n2, ctrl.mu, j)
             if only[j] > best:
                 res, best = dist.last, only[j]
     if res is None:
@@ -169,9 +189,11 @@ def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_
     Jm6 = st.J_contact_material.reshape(6, -1)
     tau_G = st.J_com[:, 6:].T @ (f[:3] + f[3:]) - Jm6[:, 6:].T @ f
 
-    # position task, eqs. (23), (32): full on the two-contact part, damping only on one contact
+    # position task, eqs. (23), (32), on every wheel in contact; with one contact, (23) from the share
     q1, q2 = RLT @ p1, RLT @ p2
     p_x_star = np.array([q1[0], q2[0]])
+    if f_two is None and (only[0] > 0.0 or only[1] > 0.0):
+        f_two = share  # one contact: the grounded wheel's x target from its two-contact share
     if f_two is not None:
         fl = (RLT @ f_two.reshape(2, 3).T).T.ravel().tolist()
         mu_l = (RLT @ wrench[3:]).tolist()
@@ -185,9 +207,8 @@ def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_
     v_rel_l = (RLT @ v_rel.T).T
     err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
     f_p_two = ctrl._kp_i * err - ctrl._kd_i * v_rel_l
-    f_p_damp = -ctrl._kd_i * v_rel_l
     w = (w1, w2)
-    f_p_local = np.array([w[i] * (w[1 - i] * f_p_two[i] + (1.0 - w[1 - i]) * f_p_damp[i]) for i in range(2)])
+    f_p_local = np.array([w[i] * f_p_two[i] for i in range(2)])
     f_p = (R_L @ f_p_local.T).T.ravel()
     tau_v = tau_G + J_geo[:, 6:].T @ f_p - st.M[6:, :6] @ np.linalg.solve(st.M[:6, :6], J_geo[:, :6].T @ f_p)
 

@@ -247,3 +247,38 @@ def test_single_contact_qp_respects_the_cone():
         assert np.all(f[:3] == 0.0)
     d = make_distributor("closed-form")
     assert d.solve_single(lam, p1, p2, n, n, 0.3, 1) == pytest.approx(closed)
+
+
+def test_one_wheel_wrench_caps_the_vertical_force_at_the_two_contact_share():
+    """Independent share: the minimum-norm (pinv) solution of the two-contact map [I I; [p1]x [p2]x]
+    for the re-set wrench (18), which the closed form (19)-(21) equals; only f_G,z changes."""
+    from lwhr_qp.contact_map import closed_form_forces, reset_wrench
+    from lwhr_qp.flight import one_wheel_wrench
+
+    def cross_matrix(p):
+        return np.array([[0.0, -p[2], p[1]], [p[2], 0.0, -p[0]], [-p[1], p[0], 0.0]])
+
+    rng = np.random.default_rng(7)
+    capped = uncapped = 0
+    for _ in range(200):
+        p1 = np.array([rng.uniform(-0.2, 0.2), -0.25 + rng.uniform(-0.03, 0.03), rng.uniform(-1.0, -0.7)])
+        p2 = np.array([rng.uniform(-0.2, 0.2), 0.25 + rng.uniform(-0.03, 0.03), rng.uniform(-1.0, -0.7)])
+        lam = np.array([0.0, 0.0, rng.uniform(150.0, 300.0)] + list(rng.uniform(-60.0, 60.0, 3)))
+        G = np.block([[np.eye(3), np.eye(3)], [cross_matrix(p1), cross_matrix(p2)]])
+        share_pinv = np.linalg.pinv(G) @ reset_wrench(lam, p1, p2)
+        share = closed_form_forces(reset_wrench(lam, p1, p2), p1, p2)
+        assert share == pytest.approx(share_pinv, abs=1e-6)
+        for wheel in (0, 1):
+            got = one_wheel_wrench(lam, share, wheel)
+            expect = min(lam[2], max(0.0, share_pinv[3 * wheel + 2]))
+            assert got[2] == pytest.approx(expect, abs=1e-6)
+            assert np.array_equal(np.delete(got, 2), np.delete(lam, 2))
+            capped += bool(got[2] < lam[2] - 1e-9)
+            uncapped += bool(got[2] == lam[2])
+    assert capped > 100 and uncapped > 0  # both branches of the cap are exercised
+    # a share that would pull (negative normal force) is capped at zero, never below
+    p1, p2 = np.array([0.0, -0.25, -0.8]), np.array([0.0, 0.25, -0.8])
+    lam = np.array([0.0, 0.0, 50.0, -200.0, 0.0, 0.0])  # a large roll moment: wheel 2 would pull
+    share = closed_form_forces(reset_wrench(lam, p1, p2), p1, p2)
+    assert share[5] < 0.0 and one_wheel_wrench(lam, share, 1)[2] == 0.0
+    assert one_wheel_wrench(lam, share, 0)[2] == 50.0  # wheel 1's share exceeds f_G,z: no cap
