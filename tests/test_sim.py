@@ -182,6 +182,25 @@ def test_contact_estimate_on_the_paper_course(paper_runs):
     )  # the paper's two-contact loop slips on landing
 
 
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy", ["closed-form", "qp"])
+def test_paper_course_with_flight_handling(paper_runs, strategy):
+    """With the flight handling the course completes without the landing slip of the two-contact
+    loop (6.96 m/s), no slower than the paper's 2.1 m/s, and with a peak pitch error within 10 %
+    of the two-contact loop's, measured in the same session (paper_runs)."""
+    solver = None if strategy == "closed-form" else "proxqp"
+    r = simulate(RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=10.0, flight_handling=True))
+    m, two = r.metrics, paper_runs[strategy].metrics
+    assert m["completed"] and not m["fell"], m["events"]
+    assert m["max_slip_speed_mps"] <= 0.5 < two["max_slip_speed_mps"]
+    assert m["avg_com_speed_mps"] >= 2.1
+    pitch, pitch_two = m["max_abs_orientation_error_deg"]["pitch"], two["max_abs_orientation_error_deg"]["pitch"]
+    assert pitch <= 1.1 * pitch_two
+    assert m["contact_estimate_accuracy"] >= 0.99
+    # every panel ends in a drop: both wheels really flew, and the slip is measured over the landings
+    assert m["airborne_time_s"]["1"] > 0.1 and m["airborne_time_s"]["2"] > 0.1
+
 def _drop(flight: bool):
     cfg = RunConfig(
         load_course("flat"),
