@@ -329,8 +329,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--friction", type=_positive_float, default=None, help="override the course's friction")
     run.add_argument(
         "--flight-handling",
-        action="store_true",
-        help="let the controller see the per-wheel contact estimate and handle flight and landing",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="let the controller see the per-wheel contact estimate and handle flight and landing "
+        "(default); --no-flight-handling: the paper's two contacts at every step",
     )
     run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
     run.add_argument("--wheel-speed", type=_finite_float, default=0.0, help="initial wheel rate of both wheels (rad/s)")

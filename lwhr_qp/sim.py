@@ -77,10 +77,10 @@ class RunConfig:
     viewer: bool = False
     progress: bool = False
     record_distribution: bool = False  # keep every step's distribution inputs (studies/timing.py)
-    # True: the controller sees the contact estimate (lwhr_qp.contact_state) and handles flight
-    # and landing (lwhr_qp.flight).  False (default): the paper's two contacts at every step; the
-    # estimate is still computed, logged and scored.  See docs/REPRODUCTION.md for why it is opt-in.
-    flight_handling: bool = False
+    # True (default): the controller sees the contact estimate (lwhr_qp.contact_state) and handles
+    # flight and landing (lwhr_qp.flight).  False: the paper's two contacts at every step; the
+    # estimate is still computed, logged and scored.  Evidence and the cost: docs/REPRODUCTION.md.
+    flight_handling: bool = True
     spawn_height_m: float = 0.0  # the home posture is spawned this far above the ground
     initial_wheel_speed_radps: float = 0.0  # both wheels spin at this rate at spawn (base at rest)
 

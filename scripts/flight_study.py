@@ -1,4 +1,4 @@
-"""Flight and landing: the paper's two-contact loop against the opt-in flight handling.
+"""Flight and landing: the paper's two-contact loop against the flight handling (the default).
 
 Per course and strategy: completion, max slip, slip within 100 ms of each touchdown, peak
 measured vertical GRF per landing, the largest joint-torque step (per control step, as a

@@ -132,3 +132,12 @@ def test_bench_bad_arguments(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(e.startswith("error:") for e in err)
     assert not (tmp_path / "x").exists()
+
+
+def test_flight_handling_flag_defaults_on_and_can_be_turned_off():
+    from lwhr_qp.cli import build_parser
+
+    p = build_parser()
+    assert p.parse_args(["run"]).flight_handling is True
+    assert p.parse_args(["run", "--flight-handling"]).flight_handling is True
+    assert p.parse_args(["run", "--no-flight-handling"]).flight_handling is False

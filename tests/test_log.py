@@ -67,7 +67,9 @@ def recorded(tmp_path_factory):
 
     Controller.step = spy
     try:
-        result = simulate(RunConfig(course, strategy="closed-form", duration_s=5.0))
+        # the paper's two-contact loop: the columns are checked against eqs. (18), (29), which the
+        # flight handling's one-contact steps replace (lwhr_qp.flight)
+        result = simulate(RunConfig(course, strategy="closed-form", duration_s=5.0, flight_handling=False))
     finally:
         Controller.step = original
     write_log_csv(tmp / "log.csv", result.log)

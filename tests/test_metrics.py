@@ -42,7 +42,9 @@ def read_log_csv(path):
 def mixed_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mixed")
     course = load_course(write_course(tmp))
-    result = simulate(RunConfig(course, strategy="closed-form", duration_s=5.0))
+    # the paper's two-contact loop: the checks below use its invariants (two loaded contacts at
+    # every step, the slip and settling of that loop on this course)
+    result = simulate(RunConfig(course, strategy="closed-form", duration_s=5.0, flight_handling=False))
     write_run(tmp / "out", result, course)
     header, log = read_log_csv(tmp / "out" / "log.csv")
     metrics = json.loads((tmp / "out" / "metrics.json").read_text())

@@ -22,8 +22,8 @@ FIXED_METRIC_KEYS = {
 def paper_runs():
     course = load_course("paper")
     return {
-        "closed-form": simulate(RunConfig(course, strategy="closed-form", duration_s=10.0)),
-        "qp": simulate(RunConfig(course, strategy="qp", solver="proxqp", duration_s=10.0)),
+        "closed-form": simulate(RunConfig(course, strategy="closed-form", duration_s=10.0, flight_handling=False)),
+        "qp": simulate(RunConfig(course, strategy="qp", solver="proxqp", duration_s=10.0, flight_handling=False)),
     }
 
 
@@ -186,11 +186,13 @@ def test_contact_estimate_on_the_paper_course(paper_runs):
 @pytest.mark.slow
 @pytest.mark.parametrize("strategy", ["closed-form", "qp"])
 def test_paper_course_with_flight_handling(paper_runs, strategy):
-    """With the flight handling the course completes without the landing slip of the two-contact
-    loop (6.96 m/s), no slower than the paper's 2.1 m/s, and with a peak pitch error within 10 %
-    of the two-contact loop's, measured in the same session (paper_runs)."""
+    """With the flight handling (the default) the course completes without the landing slip of
+    the two-contact loop (6.96 m/s), no slower than the paper's 2.1 m/s, and with a peak pitch
+    error within 10 % of the two-contact loop's, measured in the same session (paper_runs)."""
     solver = None if strategy == "closed-form" else "proxqp"
-    r = simulate(RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=10.0, flight_handling=True))
+    cfg = RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=10.0)
+    assert cfg.flight_handling  # the default
+    r = simulate(cfg)
     m, two = r.metrics, paper_runs[strategy].metrics
     assert m["completed"] and not m["fell"], m["events"]
     assert m["max_slip_speed_mps"] <= 0.5 < two["max_slip_speed_mps"]
@@ -237,7 +239,7 @@ def test_flight_handling_is_bit_identical_with_two_contacts():
     """On flat ground both wheels stay in contact: the step with the contact estimate is the paper's."""
     cfg = dict(course=load_course("flat"), duration_s=1.0)
     a = simulate(RunConfig(**cfg, flight_handling=True)).log
-    b = simulate(RunConfig(**cfg)).log
+    b = simulate(RunConfig(**cfg, flight_handling=False)).log
     assert np.all(a["contact_weight_1"] == 1.0) and np.all(a["contact_weight_2"] == 1.0)
     for k in ("tau_right_knee_nm", "tau_left_wheel_nm", "grf_cmd_1x_n", "com_x_m", "phi_pitch_rad"):
         assert np.array_equal(a[k], b[k]), k
