@@ -19,6 +19,11 @@ from lwhr_qp.sim import RunConfig, simulate
 from lwhr_qp.terrain import load_course
 
 
+def _paper_loop(course, **kw) -> RunConfig:
+    """The paper's two-contact loop (flight handling off): the loop the documented numbers are of."""
+    return RunConfig(course, flight_handling=False, **kw)
+
+
 def _line(label: str, m: dict) -> str:
     peak = m["max_abs_orientation_error_deg"]
     outcome = "completed" if m["completed"] else ("fell" if m["fell"] else "time limit")
@@ -31,7 +36,7 @@ def long_course() -> None:
     """The paper course's three panels, with the finish moved from 12 m to 20 m (tuned gains)."""
     course = replace(load_course("paper"), length=20.0, name="paper-20m")
     for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
-        m = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
+        m = simulate(_paper_loop(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
         print(_line(f"20 m course, tuned, {strategy}", m), flush=True)
 
 
@@ -40,11 +45,11 @@ def mass_scaled_a() -> None:
     mass = 24.000002  # kg, models/lwhr/README.md
     for label, k in (("-a as printed (1 N s^2/m)", 1.0), (f"-m a (m = {mass:.1f} kg)", mass)):
         gains = replace(P.PAPER_GAINS, accel_feedback=k)
-        m = simulate(RunConfig(load_course("flat"), gains=gains, speed_mps=0.0, duration_s=5.0)).metrics
+        m = simulate(_paper_loop(load_course("flat"), gains=gains, speed_mps=0.0, duration_s=5.0)).metrics
         print(_line(f"standing, printed gains, {label}", m), flush=True)
     for label, k in (("-a as printed", 1.0), ("-m a", mass)):
         gains = replace(P.PAPER_GAINS, accel_feedback=k)
-        m = simulate(RunConfig(load_course("paper"), gains=gains, duration_s=10.0)).metrics
+        m = simulate(_paper_loop(load_course("paper"), gains=gains, duration_s=10.0)).metrics
         print(_line(f"paper course, printed gains, {label}", m), flush=True)
 
 
@@ -59,12 +64,12 @@ def facet_alignment(mu: float = 0.5) -> None:
         return tuple((math.cos(2 * k * math.pi / facets), math.sin(2 * k * math.pi / facets)) for k in range(facets))
 
     course = load_course("paper")
-    m = simulate(RunConfig(course, strategy="closed-form", friction=mu, duration_s=10.0)).metrics
+    m = simulate(_paper_loop(course, strategy="closed-form", friction=mu, duration_s=10.0)).metrics
     print(_line(f"mu = {mu}, closed form", m), flush=True)
     for label, dirs in (("vertex on t (shipped)", shipped), ("facet on t", facets_on_t)):
         qp._facet_dirs = dist._facet_dirs = dirs
         try:
-            m = simulate(RunConfig(course, strategy="qp", solver="proxqp", friction=mu, duration_s=10.0)).metrics
+            m = simulate(_paper_loop(course, strategy="qp", solver="proxqp", friction=mu, duration_s=10.0)).metrics
         finally:
             qp._facet_dirs = dist._facet_dirs = shipped
         print(_line(f"mu = {mu}, QP, {label}", m) + f"  max friction ratio {m['max_friction_ratio']:.3f}", flush=True)
@@ -78,7 +83,7 @@ def tracking() -> None:
     for length in (12.0, 25.0):
         course = replace(load_course("paper"), length=length, name=f"paper-{length:g}m")
         for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
-            m = simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
+            m = simulate(_paper_loop(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
             settle = {k: (None if v is None else round(v, 3)) for k, v in m["settle_time_s"].items()}
             f, c = m["fGx_tracking_rmse_n"], m["contact_x_error_rms_m"]
             print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s, settle_time_s {settle}; "
@@ -93,10 +98,10 @@ def uphill() -> None:
     """slope.toml with the default and the stiff-height gains; stiff-height on the paper course."""
     slope = load_course("slope")
     for gains in ("tuned", "stiff-height"):
-        r = simulate(RunConfig(slope, gains=gains, duration_s=10.0))
+        r = simulate(_paper_loop(slope, gains=gains, duration_s=10.0))
         print(_line(f"slope.toml, {gains}, closed-form", r.metrics) + f"  {r.metrics['events'][-1]}", flush=True)
     for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
-        m = simulate(RunConfig(load_course("paper"), gains="stiff-height", strategy=strategy, solver=solver)).metrics
+        m = simulate(_paper_loop(load_course("paper"), gains="stiff-height", strategy=strategy, solver=solver)).metrics
         print(_line(f"paper course, stiff-height, {strategy}", m), flush=True)
 
 

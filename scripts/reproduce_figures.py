@@ -8,6 +8,12 @@ from lwhr_qp.plots import fig_contacts, fig_grfs, fig_orientation
 from lwhr_qp.sim import RunConfig, simulate
 from lwhr_qp.terrain import load_course
 
+
+def _paper_loop(course, **kw) -> RunConfig:
+    """The paper's two-contact loop (flight handling off): the loop the documented numbers are of."""
+    return RunConfig(course, flight_handling=False, **kw)
+
+
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 
 if __name__ == "__main__":
@@ -17,7 +23,7 @@ if __name__ == "__main__":
     runs, summary = {}, {}
     for gains in ("paper", "minimal", "tuned"):
         for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
-            r = simulate(RunConfig(course, strategy=strategy, solver=solver, gains=gains, duration_s=10.0))
+            r = simulate(_paper_loop(course, strategy=strategy, solver=solver, gains=gains, duration_s=10.0))
             key = f"{gains} gains, {strategy}"
             runs[key] = r
             m = r.metrics
