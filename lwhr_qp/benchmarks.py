@@ -141,6 +141,7 @@ LOOP_CONFIGS = (
     ("qp daqp-native", "qp", "daqp-native"),
     ("qp proxqp-native", "qp", "proxqp-native"),
     ("auto proxqp-native", "auto", "proxqp-native"),
+    ("wbc", "wbc", None),
 )
 
 

@@ -113,7 +113,7 @@ def test_bench_writes_bench_json(tmp_path, capsys):
     code = main(["bench", "--duration", "0.2", "--repeats", "1", "--out", str(tmp_path)])
     assert code == 0
     report = json.loads((tmp_path / "bench.json").read_text())
-    assert set(report["loop"]) == {"closed-form", "qp daqp-native", "qp proxqp-native", "auto proxqp-native"}
+    assert set(report["loop"]) == {"closed-form", "qp daqp-native", "qp proxqp-native", "auto proxqp-native", "wbc"}
     for row in report["loop"].values():
         assert row["steps"] == 200
         # the ratio is the loop's median over mj_step's, measured on the same steps
@@ -122,6 +122,7 @@ def test_bench_writes_bench_json(tmp_path, capsys):
         assert row["parts_us"]["mj_step"] == row["mj_step_us"]
         assert set(row["parts_us"]) == {"state", "task", "distribution_build", "solve", "logging", "mj_step", "other"}
     assert report["loop"]["closed-form"]["parts_us"]["solve"] > 0
+    assert report["loop"]["wbc"]["strategy"] == "wbc" and report["loop"]["wbc"]["parts_us"]["solve"] > 0
     assert "packages" in report["machine"]
     assert "loop/mj_step" in capsys.readouterr().out
 
