@@ -132,31 +132,7 @@ def wheel_grfs_measured(m, d, wheel_geoms: tuple[int, int], out: np.ndarray | No
     """
     if out is None:
         out = np.zeros((2, 3))
-    else:
-        out.fill(0.0)
-    if d.ncon == 0:
-        return out
-    contact = d.contact
-    frames = contact.frame.reshape(-1, 3, 3)  # each contact's frame, rows: normal, two tangents
-    res = np.empty(6)
-    res3 = res[:3]
-    w0, w1 = wheel_geoms
-    acc = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # the sums of out, in floats (the same additions)
-    for k, (a, b) in enumerate(contact.geom.tolist()):
-        if a == w0 or b == w0:
-            i = 0
-        elif a == w1 or b == w1:
-            i = 1
-        else:
-            continue
-        mujoco.mj_contactForce(m, d, k, res)
-        fx, fy, fz = (res3 @ frames[k]).tolist()  # frame^T res: force of geom1 on geom2, world frame
-        s = acc[i]
-        if b == wheel_geoms[i]:
-            s[0], s[1], s[2] = s[0] + fx, s[1] + fy, s[2] + fz
-        else:
-            s[0], s[1], s[2] = s[0] - fx, s[1] - fy, s[2] - fz
-    out[:] = acc
+    _scan_contacts(m, d, wheel_geoms, out)
     return out
 
 
@@ -169,6 +145,60 @@ def wheel_contacts_true(m, d, wheel_geoms: tuple[int, int]) -> tuple[bool, bool]
         for i, g in enumerate(wheel_geoms):
             out[i] = bool(np.any(((g1 == g) | (g2 == g)) & (dist < 0.0)))
     return out[0], out[1]
+
+
+def _scan_contacts(m, d, wheel_geoms: tuple[int, int], out: np.ndarray, ground_toucher=None):
+    """One pass over MuJoCo's contacts: the measured GRFs into ``out`` (:func:`wheel_grfs_measured`),
+    and ``(truth, body)``: :func:`wheel_contacts_true`, and the first robot body other than a
+    wheel that touches the world (``ground_toucher[geom1][geom2]``, a body id or 0; -1: not checked).
+    """
+    out.fill(0.0)
+    truth = [False, False]
+    if d.ncon == 0:
+        return (False, False), -1 if ground_toucher is None else 0
+    contact = d.contact
+    frames = contact.frame.reshape(-1, 3, 3)  # each contact's frame, rows: normal, two tangents
+    res = np.empty(6)
+    res3 = res[:3]
+    w0, w1 = wheel_geoms
+    acc = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # the sums of out, in floats (the same additions)
+    toucher = -1 if ground_toucher is None else 0
+    for k, ((a, b), dist) in enumerate(zip(contact.geom.tolist(), contact.dist.tolist())):
+        if a == w0 or b == w0:
+            i = 0
+        elif a == w1 or b == w1:
+            i = 1
+        else:
+            if toucher == 0:
+                toucher = ground_toucher[a][b]
+            continue
+        if dist < 0.0:  # penetrating: in contact (both wheels' if the two wheels touch)
+            truth[i] = True
+            if i == 0 and (a == w1 or b == w1):
+                truth[1] = True
+        mujoco.mj_contactForce(m, d, k, res)
+        fx, fy, fz = (res3 @ frames[k]).tolist()  # frame^T res: force of geom1 on geom2, world frame
+        s = acc[i]
+        if b == wheel_geoms[i]:
+            s[0], s[1], s[2] = s[0] + fx, s[1] + fy, s[2] + fz
+        else:
+            s[0], s[1], s[2] = s[0] - fx, s[1] - fy, s[2] - fz
+    out[:] = acc
+    return (truth[0], truth[1]), toucher
+
+
+def _ground_touchers(m, wheel_body_ids) -> list[list[int]]:
+    """``[g1][g2]``: the robot body (other than a wheel) that a contact of geoms g1, g2 puts on the
+    world (body 0), else 0 -- the fall check's table, built once per model."""
+    body = m.geom_bodyid.tolist()
+    table = []
+    for b1 in body:
+        row = []
+        for b2 in body:
+            other = b2 if b1 == 0 else b1 if b2 == 0 else -1  # the robot body touching the world
+            row.append(other if other > 0 and other not in wheel_body_ids else 0)
+        table.append(row)
+    return table
 
 
 def _tilt_deg(R: np.ndarray) -> tuple[float, float]:
@@ -260,7 +290,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
 
     wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
     wheel_body_ids = (m.body("right_wheel").id, m.body("left_wheel").id)
-    geom_body = m.geom_bodyid
+    touchers = _ground_touchers(m, wheel_body_ids)
     base_id = m.body("base").id
 
     distributor, wbc = make_actuation(robot, cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
@@ -339,8 +369,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             fell = unstable = True
             events.append(f"unstable at t = {t:.3f} s: {why}; reported as a fall")
             break
-        wheel_grfs_measured(m, d, wheel_geoms, out=grf_meas)
-        truth = wheel_contacts_true(m, d, wheel_geoms)  # contacts of the state the step saw
+        # measured GRFs, the contact truth and the fall check's non-wheel contact, in one pass
+        truth, toucher = _scan_contacts(m, d, wheel_geoms, grf_meas, touchers)  # the state the step saw
         # one row of the log (copies into preallocated columns; see _columns for the names)
         log.row(
             _step,
@@ -392,12 +422,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             fell, fall_reason = True, f"base height {base_h:.3f} m < 60% of nominal"
         elif abs(roll) > FALL_TILT_DEG or abs(pitch) > FALL_TILT_DEG:
             fell, fall_reason = True, f"tilt roll {roll:.1f} deg, pitch {pitch:.1f} deg > 45 deg"
-        elif d.ncon:
-            for b1, b2 in zip(geom_body[d.contact.geom1].tolist(), geom_body[d.contact.geom2].tolist()):
-                other = b2 if b1 == 0 else b1 if b2 == 0 else -1  # the robot body touching the world
-                if other > 0 and other not in wheel_body_ids:
-                    fell, fall_reason = True, f"non-wheel geom of body '{m.body(other).name}' touched the ground"
-                    break
+        elif toucher > 0:  # the first contact of a non-wheel robot body with the world (_scan_contacts)
+            fell, fall_reason = True, f"non-wheel geom of body '{m.body(toucher).name}' touched the ground"
         if fell:
             events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
             break

@@ -239,3 +239,31 @@ def test_airborne_intervals_for_the_figures():
     log = {"t_s": np.arange(8) * 1e-3, "contact_true_1": np.array([1, 0, 0, 1, 1, 0, 1, 1])}
     assert np.allclose(airborne_intervals(log, 1), [(0.001, 0.003), (0.005, 0.006)])
     assert airborne_intervals(log, 2) == []
+
+
+def test_contact_scan_matches_separate_scans():
+    """The loop's one pass over the contacts (GRFs, truth, fall check) equals the separate scans:
+    ``wheel_contacts_true``, and the non-wheel contact found from ``geom_bodyid`` directly."""
+    from lwhr_qp.sim import _ground_touchers, _scan_contacts, wheel_contacts_true
+
+    m = load_course("flat").build_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    wg = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
+    wheel_bodies = (m.body("right_wheel").id, m.body("left_wheel").id)
+    table = _ground_touchers(m, wheel_bodies)
+    d.qvel[4] = 6.0  # pitch the robot over: it falls onto the ground within a second
+    seen_fall = seen_wheels = 0
+    for _ in range(1500):
+        mujoco.mj_step(m, d)
+        f, out = wheel_grfs_measured(m, d, wg), np.full((2, 3), np.nan)
+        truth, toucher = _scan_contacts(m, d, wg, out, table)
+        assert np.array_equal(out, f)
+        assert truth == wheel_contacts_true(m, d, wg)
+        bodies = [(int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])) for c in d.contact]
+        expected = next((b2 if b1 == 0 else b1 for b1, b2 in bodies if (b1 == 0) != (b2 == 0)
+                         and (b2 if b1 == 0 else b1) not in wheel_bodies), 0)  # fmt: skip
+        assert toucher == expected
+        seen_fall += toucher > 0
+        seen_wheels += any(truth)
+    assert seen_fall > 100 and seen_wheels > 100  # both kinds of contact were exercised
