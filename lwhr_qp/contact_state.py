@@ -104,7 +104,7 @@ def rim_clearances(centres, axes, heights, radius: float = P.R, half_width: floa
 
 def level_clearance(centre, axis, ground_height: float, radius: float = P.R, half_width: float = P.WHEEL_WIDTH / 2.0):
     """Exact rim clearance over level ground: ``c_z - (w/2)|a_z| - R sqrt(1 - a_z^2) - h``."""
-    ax, ay, az = (float(c) for c in axis)
+    ax, ay, az = float(axis[0]), float(axis[1]), float(axis[2])
     az /= math.sqrt(ax * ax + ay * ay + az * az)
     return float(centre[2]) - half_width * abs(az) - radius * math.sqrt(max(0.0, 1.0 - az * az)) - ground_height
 
@@ -149,10 +149,10 @@ class ContactEstimator:
         if not self.clearance_on_m < self.clearance_off_m:
             raise ValueError("clearance_on_m must be below clearance_off_m (the hysteresis band)")
 
-    def _clearance(self, centre, axis) -> float:
+    def _clearance(self, centre, axis) -> float:  # centre, axis: lists of floats
         if self.level_height is not None:
             r = P.R + P.WHEEL_WIDTH / 2.0
-            x, y = float(centre[0]), float(centre[1])
+            x, y = centre[0], centre[1]
             h = self.level_height(x - r, x + r, y - r, y + r)
             if h is not None:
                 return level_clearance(centre, axis, h)
@@ -160,7 +160,9 @@ class ContactEstimator:
 
     def update(self, wheel_centres, wheel_axes) -> tuple[bool, bool]:
         """New estimate from the wheel centres and axes (world frame, (2, 3) each)."""
-        c = [self._clearance(wheel_centres[i], wheel_axes[i]) for i in range(2)]
+        centres = np.asarray(wheel_centres, dtype=float).tolist()  # floats: one conversion each
+        axes = np.asarray(wheel_axes, dtype=float).tolist()
+        c = [self._clearance(centres[0], axes[0]), self._clearance(centres[1], axes[1])]
         self.clearance_m = c
         if self.in_contact is None:  # first call: no history, use the lower threshold
             self.in_contact = [ci < self.clearance_on_m for ci in c]

@@ -254,15 +254,20 @@ def simulate(cfg: RunConfig) -> RunResult:
     return result
 
 
-def _unstable(m, d, t_before: float) -> str:
-    """Why the state is no longer a valid simulation ('' if it is)."""
-    counts = d.warning.number.tolist()  # one array read: this runs every control step
+def _unstable(m, d, t_before: float, views=None) -> str:
+    """Why the state is no longer a valid simulation ('' if it is).
+
+    ``views``: ``(d.warning.number, d.qpos, d.qvel)`` fetched once (views into ``d``; this runs
+    every control step and each attribute access builds a new array object).
+    """
+    counts, qpos, qvel = views if views is not None else (d.warning.number, d.qpos, d.qvel)
+    counts = counts.tolist()  # one array read
     for w in _UNSTABLE_IDX:
         if counts[w]:
             return f"MuJoCo warning {mujoco.mjtWarning(w).name} (the simulation blew up and MuJoCo reset it)"
     if d.time < t_before:
         return f"simulation time went back from {t_before:.4f} s to {d.time:.4f} s (MuJoCo reset the state)"
-    if not math.isfinite(d.qpos.sum() + d.qvel.sum()):
+    if not math.isfinite(sum(qpos.tolist()) + sum(qvel.tolist())):  # inf or nan anywhere makes the sum so
         return "non-finite qpos/qvel"
     return ""
 
@@ -291,6 +296,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
     wheel_body_ids = (m.body("right_wheel").id, m.body("left_wheel").id)
     touchers = _ground_touchers(m, wheel_body_ids)
+    mj_views = (d.warning.number, d.qpos, d.qvel)  # views into d, for _unstable
     base_id = m.body("base").id
 
     distributor, wbc = make_actuation(robot, cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
@@ -364,7 +370,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         for _ in range(substeps):
             mujoco.mj_step(m, d)
         t_mj = perf()
-        why = _unstable(m, d, t)
+        why = _unstable(m, d, t, mj_views)
         if why:
             fell = unstable = True
             events.append(f"unstable at t = {t:.3f} s: {why}; reported as a fall")
