@@ -142,6 +142,9 @@ class Controller:
         g = self.gains
         self._kp_o, self._kd_o = np.asarray(g.kp_o), np.asarray(g.kd_o)
         self._kp_i, self._kd_i = np.asarray(g.kp_i), np.asarray(g.kd_i)
+        # the same gains as floats, for the per-step PDs written in plain floats
+        self._kp_o_f, self._kd_o_f = self._kp_o.astype(float).tolist(), self._kd_o.astype(float).tolist()
+        self._kp_i_f, self._kd_i_f = self._kp_i.astype(float).tolist(), self._kd_i.astype(float).tolist()
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.accel_filter_hz * self.dt)
         self._neg_limit = -self.model.torque_limit
         self._airborne_legs = AirborneLegs()  # fore-aft places of airborne legs at takeoff (lwhr_qp.flight)
@@ -192,9 +195,13 @@ class Controller:
         ident = self._heading_is_zero
         R_tilde = st.base_rotation if ident else R_L.T @ st.base_rotation
         phi = euler_zyx(R_tilde.T)  # delta R = R~_B^T R_d
-        omega_local = st.base_angular_velocity_in_world if ident else R_L.T @ st.base_angular_velocity_in_world
-        mu_local = self._kp_o * phi - self._kd_o * omega_local
-        mu_G = mu_local if ident else R_L @ mu_local
+        if ident:  # the PD in floats: the same products and differences as the arrays' below
+            (f0, f1, f2), (k0, k1, k2), (w0, w1, w2) = phi.tolist(), self._kp_o_f, self._kd_o_f
+            o0, o1, o2 = st.base_angular_velocity_in_world.tolist()
+            mu_G = (k0 * f0 - w0 * o0, k1 * f1 - w1 * o1, k2 * f2 - w2 * o2)
+        else:
+            omega_local = R_L.T @ st.base_angular_velocity_in_world
+            mu_G = R_L @ (self._kp_o * phi - self._kd_o * omega_local)
 
         # eq. (18): set and re-set
         p1, p2 = st.contact_relative_to_com
@@ -237,10 +244,17 @@ class Controller:
         # eq. (32): position task in the local frame, on the geometric contact points
         J_geo = st.J_contact_geometric.reshape(6, -1)  # a view: (6, 14)
         v_rel = (J_geo @ st.v).reshape(2, 3) - vcom  # contact velocities relative to the CoM
-        v_rel_l = v_rel if ident else (RLT @ v_rel.T).T
-        err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
-        f_p_local = self._kp_i * err - self._kd_i * v_rel_l  # eq. (32)
-        f_p = f_p_local.ravel() if ident else (R_L @ f_p_local.T).T.ravel()
+        if ident:  # eq. (32) in floats: the same products and differences as the arrays' below
+            (k0, k1, k2), (c0, c1, c2) = self._kp_i_f, self._kd_i_f
+            (a0, a1, a2), (b0, b1, b2) = v_rel.tolist()
+            e1, e2 = float(p_x_star[0] - q1[0]), float(p_x_star[1] - q2[0])
+            f_p = np.array([k0 * e1 - c0 * a0, k1 * 0.0 - c1 * a1, k2 * 0.0 - c2 * a2,
+                            k0 * e2 - c0 * b0, k1 * 0.0 - c1 * b1, k2 * 0.0 - c2 * b2])  # fmt: skip
+        else:
+            v_rel_l = (RLT @ v_rel.T).T
+            err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
+            f_p_local = self._kp_i * err - self._kd_i * v_rel_l  # eq. (32)
+            f_p = (R_L @ f_p_local.T).T.ravel()
         return TaskReferences(
             phi=phi,
             wrench_set=wrench_set,
