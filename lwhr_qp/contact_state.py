@@ -149,20 +149,26 @@ class ContactEstimator:
         if not self.clearance_on_m < self.clearance_off_m:
             raise ValueError("clearance_on_m must be below clearance_off_m (the hysteresis band)")
 
-    def _clearance(self, centre, axis) -> float:  # centre, axis: lists of floats
+    def _level_clearance(self, centre, axis) -> float | None:  # centre, axis: lists of floats
+        """The exact clearance where the map is level under the wheel, else ``None``."""
         if self.level_height is not None:
             r = P.R + P.WHEEL_WIDTH / 2.0
             x, y = centre[0], centre[1]
             h = self.level_height(x - r, x + r, y - r, y + r)
             if h is not None:
                 return level_clearance(centre, axis, h)
-        return rim_clearance(centre, axis, self.heights)
+        return None
 
     def update(self, wheel_centres, wheel_axes) -> tuple[bool, bool]:
         """New estimate from the wheel centres and axes (world frame, (2, 3) each)."""
         centres = np.asarray(wheel_centres, dtype=float).tolist()  # floats: one conversion each
         axes = np.asarray(wheel_axes, dtype=float).tolist()
-        c = [self._clearance(centres[0], axes[0]), self._clearance(centres[1], axes[1])]
+        c = [self._level_clearance(centres[0], axes[0]), self._level_clearance(centres[1], axes[1])]
+        rim = [i for i in range(2) if c[i] is None]
+        if rim:  # the wheels off level ground, sampled together (each row's arithmetic is its own)
+            sampled = rim_clearances([centres[i] for i in rim], [axes[i] for i in rim], self.heights).tolist()
+            for i, ci in zip(rim, sampled):
+                c[i] = ci
         self.clearance_m = c
         if self.in_contact is None:  # first call: no history, use the lower threshold
             self.in_contact = [ci < self.clearance_on_m for ci in c]

@@ -116,7 +116,8 @@ def test_level_fast_path_equals_the_sampled_rim():
         axis = np.array([-math.sin(psi) * math.cos(phi), math.cos(psi) * math.cos(phi), math.sin(phi)])
         centre = np.array([rng.uniform(0.0, 1.5), rng.choice([-0.3, 0.3]), R + rng.uniform(-0.002, 0.05)])
         assert course.level_height(centre[0] - 0.2, centre[0] + 0.2, centre[1] - 0.2, centre[1] + 0.2) == 0.0
-        assert est._clearance(centre, axis) == pytest.approx(rim_clearance(centre, axis, course.heights), abs=2e-6)
+        level = est._level_clearance(centre.tolist(), axis.tolist())
+        assert level == pytest.approx(rim_clearance(centre, axis, course.heights), abs=2e-6)
     assert course.level_height(1.9, 2.3, -0.5, -0.1) is None  # panel 1 is there
 
 
@@ -247,3 +248,20 @@ def test_single_contact_qp_respects_the_cone():
         assert np.all(f[:3] == 0.0)
     d = make_distributor("closed-form")
     assert d.solve_single(lam, p1, p2, n, n, 0.3, 1) == pytest.approx(closed)
+
+
+def test_update_samples_the_wheels_off_level_ground_exactly():
+    """Off level ground ``update`` samples the rims (both wheels in one call): each clearance is
+    exactly :func:`rim_clearance` of that wheel alone; a wheel on level ground gets the formula."""
+    course = load_course("paper")
+    est = ContactEstimator(course.heights, level_height=course.level_height)
+    axis = [0.0, 1.0, 0.0]
+    for centres in ([[2.3, -0.3, 0.3], [2.35, 0.3, 0.29]], [[4.4, -0.3, 0.16], [1.0, 0.3, R]]):
+        est.update(np.array(centres), np.array([axis, axis]))
+        on_panel = [course.level_height(c[0] - 0.2, c[0] + 0.2, c[1] - 0.2, c[1] + 0.2) is None for c in centres]
+        for i, c in enumerate(centres):
+            if on_panel[i]:
+                assert est.clearance_m[i] == rim_clearance(np.array(c), np.array(axis), course.heights)
+            else:
+                assert est.clearance_m[i] == pytest.approx(c[2] - R, abs=1e-12)  # level, axis horizontal
+        assert on_panel[0]
