@@ -404,8 +404,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             clearance=contact.clearance_m,
             contact_weight=contact.weights,
         )
-        times[_step, :5] = (t_start, t_state, t_control, t_mj, perf())
-        times[_step, 5:] = _solver_times(distributor, ctrl.wbc)
+        times[_step] = (t_start, t_state, t_control, t_mj, perf(), *_solver_times(distributor, ctrl.wbc))
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
             frames.append(renderer.render())
