@@ -179,6 +179,94 @@ def _cmd_stress(args) -> int:
     return 0
 
 
+def _sweep_setup(args):
+    """Strategies, the checks shared by ``evaluate`` and ``scan``, and the random courses."""
+    from .sim import check_run_options
+    from .studies.evaluate import random_courses, strategy_labels
+
+    strategies = strategy_labels(args.strategies)
+    check_run_options(args.speed, args.duration)
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
+    return strategies, random_courses(args.random, args.seed)
+
+
+def _executor_name(args) -> str:
+    return f"dask {args.dask}" if args.dask else f"processes x{args.workers}"
+
+
+def _cmd_evaluate(args) -> int:
+    from .outputs import machine_info
+    from .studies import evaluate as ev
+    from .studies.stress import JOURNAL_NAME, run_sweep
+
+    gain_sets = ev.parse_gain_sets(args.gains)
+    strategies, courses = _sweep_setup(args)
+    specs = ev.build_specs(courses, strategies, gain_sets, speed_mps=args.speed, duration_s=args.duration)
+    with _out_dir(args, "evaluate") as out:
+        (out / "evaluate.json").unlink(missing_ok=True)  # a stale study's marker goes before records.jsonl changes
+        records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
+                            runner=ev.run_eval, journal=out / JOURNAL_NAME, resume=args.resume,
+                            desc="evaluate")  # fmt: skip
+        records = ev.label_records(specs, records, strategies)
+        summary = ev.summarise(records, strategies, gain_sets)
+        report = {"seed": args.seed, "courses": len(courses), "strategies": summary[gain_sets[0]],
+                  "gains": gain_sets, "by_gains": summary, "ranges": ev.RANGES, "duration_s": args.duration,
+                  "speed_mps": args.speed, "executor": _executor_name(args), "machine": machine_info(),
+                  "course_definitions": courses}  # fmt: skip
+        paths = ev.write_evaluate(out, records, report)
+    if not args.quiet:
+        for g, rows in summary.items():
+            for label, s in rows.items():
+                print(f"gains {g:<8} {label:<22} completed {s['completed']}/{s['total']} "
+                      f"({100 * s['completion_rate']:.0f}%)  median speed {s['median_avg_speed_mps']}  "
+                      f"worst pitch {s['worst_pitch_deg']}")  # fmt: skip
+        print(f"{len(records)} runs; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    unstable = [r for r in records if r.get("unstable")]
+    if unstable:
+        return _fail(f"{len(unstable)} of {len(records)} runs became unstable (reported as falls, unstable = True "
+                     f"in {out / 'evaluate.csv'}), e.g. {unstable[0]['course']} "
+                     f"with {unstable[0]['label']}")  # fmt: skip
+    return 0
+
+
+def _cmd_scan(args) -> int:
+    from .outputs import machine_info
+    from .studies import scan as sc
+    from .studies.evaluate import RANGES, run_eval
+    from .studies.stress import JOURNAL_NAME, run_sweep
+
+    orientation = sc.parse_pairs(args.orientation, "--orientation")
+    position = sc.parse_pairs(args.position, "--position")
+    strategies, courses = _sweep_setup(args)
+    paper = [c["course"]["name"] for c in courses if sc.is_paper_course(c)]
+    if paper:
+        raise SystemExit(_fail(f"--seed {args.seed}: course {paper[0]} is the paper course; choose another seed"))
+    specs = sc.build_specs(courses, strategies, orientation, position, speed_mps=args.speed, duration_s=args.duration)
+    with _out_dir(args, "scan") as out:
+        (out / "scan.json").unlink(missing_ok=True)
+        records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
+                            runner=run_eval, journal=out / JOURNAL_NAME, resume=args.resume, desc="scan")  # fmt: skip
+        rows = sc.score_grid(specs, records)
+        best = sc.best_row(rows)
+        tuned = next((r for r in rows if all(r[k] == v for k, v in sc.TUNED.items())), None)
+        report = {"seed": args.seed, "courses": len(courses), "strategies": [lab for lab, _, _ in strategies],
+                  "grid": {"orientation": orientation, "position": position}, "rows": rows, "best": best,
+                  "tuned": tuned, "best_is_tuned": tuned is not None and best is tuned,
+                  "score": {"tracking_weight_per_deg": sc.TRACKING_WEIGHT, "effort_weight_per_nm": sc.EFFORT_WEIGHT},
+                  "ranges": RANGES, "duration_s": args.duration, "speed_mps": args.speed,
+                  "machine": machine_info(), "course_definitions": courses}  # fmt: skip
+        paths = sc.write_scan(out, rows, orientation, position, report)
+    if not args.quiet:
+        for r in sorted(rows, key=lambda r: -r["score"]):
+            print(f"K_P,o/K_D,o {r['kp_o']:g}/{r['kd_o']:g}  K_P,i/K_D,i {r['kp_i']:g}/{r['kd_i']:g}  "
+                  f"score {r['score']:.3f}  completed {r['completed']}/{r['runs']}")  # fmt: skip
+        print(f"best: {best['kp_o']:g}/{best['kd_o']:g}, {best['kp_i']:g}/{best['kd_i']:g}"
+              f"{' (the shipped tuned set)' if report['best_is_tuned'] else ''}")  # fmt: skip
+        print(f"{len(records)} runs; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+    return 0
+
+
 def _cmd_timing(args) -> int:
     from .outputs import atomic_path, machine_info, write_json_atomic
     from .studies.timing import save_problems, timing_boxplot, timing_markdown, timing_study
@@ -361,6 +449,29 @@ def build_parser() -> argparse.ArgumentParser:
                         help="keep the finished runs in OUT/records.jsonl and run only the others")  # fmt: skip
     stress.add_argument("--quiet", action="store_true")
     stress.set_defaults(func=_cmd_stress)
+
+    for name, helptext in (("evaluate", "every strategy on random held-out courses (evaluate.json, .csv, .png)"),
+                           ("scan", "grid scan of the orientation and position gains on random training courses")):
+        sp = sub.add_parser(name, help=helptext)
+        sp.add_argument("--random", type=int, default=50 if name == "evaluate" else 6, metavar="N",
+                        help="number of random courses")  # fmt: skip
+        sp.add_argument("--seed", type=int, default=1 if name == "evaluate" else 1000, help="course seed, >= 0")
+        sp.add_argument("--strategies", default="closed-form,qp,auto,wbc" if name == "evaluate" else "closed-form")
+        if name == "evaluate":
+            sp.add_argument("--gains", default="tuned", help="comma-separated gain sets, e.g. tuned,paper")
+        else:
+            from .studies.scan import DEFAULT_ORIENTATION, DEFAULT_POSITION
+
+            sp.add_argument("--orientation", default=DEFAULT_ORIENTATION, help="K_P,o/K_D,o pairs, comma-separated")
+            sp.add_argument("--position", default=DEFAULT_POSITION, help="K_P,i/K_D,i pairs, comma-separated")
+        sp.add_argument("--speed", type=_finite_float, default=5.0)
+        sp.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
+        sp.add_argument("--workers", type=int, default=2)
+        sp.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:port)")
+        sp.add_argument("--out", default=None)
+        sp.add_argument("--resume", action="store_true", help="keep the finished runs in OUT/records.jsonl")
+        sp.add_argument("--quiet", action="store_true")
+        sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 
     timing = sub.add_parser("timing", help="replay recorded paper-course problems through every solver")
     timing.add_argument("--steps", type=int, default=1000)

@@ -38,14 +38,34 @@ RECORD_FIELDS = (
 
 @dataclass(frozen=True)
 class RunSpec:
-    course: str
+    """One run.  ``course``: a shipped name, a TOML path or a course dict (``load_course``);
+    ``gains``: a gain-set name, or ``{"base": name, field: value, ...}`` (see :func:`spec_gains`)."""
+
+    course: str | dict
     friction: float
     strategy: str
     solver: str | None
     push: tuple[float, float, float] | None
     speed_mps: float = 5.0
     duration_s: float = 10.0
-    gains: str = "tuned"
+    gains: str | dict = "tuned"
+
+
+def spec_gains(gains: str | dict):
+    """The :class:`~lwhr_qp.params.Gains` of a spec: a named set, or a named ``base`` with some fields replaced
+    (vectors as lists, e.g. ``{"base": "tuned", "kp_o": [60, 60, 60]}``)."""
+    from ..controller import gains_by_name
+
+    if isinstance(gains, str):
+        return gains_by_name(gains)
+    base = gains_by_name(gains.get("base", "tuned"))
+    known = {f.name for f in dataclasses.fields(base)}
+    over = {k: v for k, v in gains.items() if k != "base"}
+    for k in over:
+        if k not in known:
+            raise InvalidInputError(f"unknown gain {k!r}; the gains are: {', '.join(sorted(known))}")
+    return dataclasses.replace(base, **{k: tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else float(v)
+                                        for k, v in over.items()})  # fmt: skip
 
 
 def parse_strategies(text: str) -> list[tuple[str, str | None]]:
@@ -101,8 +121,11 @@ def parse_pushes(items: list[str] | None) -> list[tuple[float, float, float] | N
     return out
 
 
-def run_one(spec: RunSpec) -> dict:
-    """Worker entry point: one course run -> one record.  Never raises."""
+def run_one(spec: RunSpec, extra=None) -> dict:
+    """Worker entry point: one course run -> one record.  Never raises.
+
+    ``extra``: a picklable ``f(RunResult) -> dict`` whose fields are added to the record (other studies' columns).
+    """
     rec = _failed_record(spec, "")
     try:
         from ..sim import RunConfig, simulate
@@ -111,19 +134,22 @@ def run_one(spec: RunSpec) -> dict:
         course = load_course(spec.course).with_friction(spec.friction)
         if spec.push is not None:
             course = course.with_pushes(course.pushes + (Push(t=1.0, force=spec.push, duration=0.1),))
-        m = simulate(
+        result = simulate(
             RunConfig(
                 course,
                 strategy=spec.strategy,
                 solver=spec.solver,
-                gains=spec.gains,
+                gains=spec.gains if isinstance(spec.gains, str) else spec_gains(spec.gains),
                 speed_mps=spec.speed_mps,
                 duration_s=spec.duration_s,
             )  # fmt: skip
-        ).metrics
+        )
+        m = result.metrics
         for k in ("completed", "fell", "unstable", "max_friction_ratio", "max_slip_speed_mps", "avg_com_speed_mps",
                   "fallbacks", "sim_time_s"):  # fmt: skip
             rec[k] = m[k]
+        if extra is not None:
+            rec.update(extra(result))
         if m["interrupted"]:
             rec["error"] = "interrupted"  # not a finished run: --resume runs it again
     except Exception as exc:  # noqa: BLE001 - a failed run is a record, not the end of the sweep
@@ -195,7 +221,8 @@ def _kill_workers(ex) -> None:
 
 
 def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None = None, progress: bool = True,
-              client=None, runner=None, journal: Path | None = None, resume: bool = False) -> list[dict]:  # fmt: skip
+              client=None, runner=None, journal: Path | None = None, resume: bool = False,
+              desc: str = "stress sweep") -> list[dict]:  # fmt: skip
     """Run every spec; results in the order of ``specs``.
 
     ``client``: an existing ``distributed.Client`` (tests pass a ``LocalCluster``'s).
@@ -224,7 +251,7 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", desc="stress sweep")
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", desc=desc)
     futures = {}
     try:
         futures = {ex.submit(runner, specs[i]): i for i in todo}
@@ -365,4 +392,4 @@ def records_equal(a: list[dict], b: list[dict]) -> bool:
     return len(a) == len(b)
 
 
-__all__ = ["RunSpec", "build_specs", "run_one", "run_sweep", "summarise", "write_stress"]
+__all__ = ["RunSpec", "build_specs", "run_one", "run_sweep", "spec_gains", "summarise", "write_stress"]

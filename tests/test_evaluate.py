@@ -1,0 +1,192 @@
+"""`lwhr-qp evaluate` and `lwhr-qp scan`: the random courses, the fixed keys, resume, bad flags."""
+
+import csv
+import json
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from lwhr_qp.cli import main
+from lwhr_qp.studies import evaluate as ev
+from lwhr_qp.studies import scan as sc
+from lwhr_qp.studies.stress import JOURNAL_NAME, spec_gains
+from lwhr_qp.terrain import load_course
+
+from .crashy import must_not_run
+
+W_B = 0.6  # Fig. 4 hip spacing: the wheel tracks lie at y = -+0.3 m
+
+
+def test_same_seed_same_courses_other_seed_other_courses():
+    a, b = ev.random_courses(4, 7), ev.random_courses(4, 7)
+    assert json.dumps(a) == json.dumps(b)
+    assert ev.random_courses(2, 7) == a[:2]  # course k depends on (seed, k) only
+    other = ev.random_courses(4, 8)
+    assert all(x["course"]["friction"] != y["course"]["friction"] for x, y in zip(a, other))
+    assert [c["course"]["name"] for c in a] == [f"random-7-{k:03d}" for k in range(4)]
+
+
+def test_generated_courses_respect_the_ranges():
+    # the ranges of docs/REPRODUCTION.md, written out here rather than read from ev.RANGES
+    courses = [c["course"] for s in range(3) for c in ev.random_courses(100, s)]
+    counts = [len(c["panel"]) for c in courses]
+    assert min(counts) == 0 and max(counts) == 5 and set(counts) == set(range(6))  # both ends drawn
+    wheels, pushes = set(), []
+    for c in courses:
+        assert 0.6 <= c["friction"] <= 1.0
+        p = c["panel"]
+        xs = [q["x"] for q in p]
+        if p:
+            assert 1.5 <= xs[0] <= 2.5
+            assert all(1.5 - 1e-3 <= b - a <= 2.5 + 1e-3 for a, b in zip(xs, xs[1:]))
+            last = p[-1]
+            drop = last["x"] + last["length"] * math.cos(math.radians(last["slope_deg"]))
+            assert 3.0 - 1e-3 <= c["length"] - drop <= 4.0 + 1e-3
+        for q in p:
+            assert 10.0 <= q["slope_deg"] <= 25.0 and 0.3 <= q["length"] <= 0.6
+            wheels.add(q["wheels"])
+        assert len(c["push"]) <= 2
+        for u in c["push"]:
+            fx, fy, fz = u["force"]
+            assert fx == fz == 0.0 and abs(fy) <= 40.0 and 0.5 <= u["t"] <= 4.0 and u["duration"] == 0.1
+            pushes.append(fy)
+        assert not sc.is_paper_course({"course": c})
+    assert wheels == {"both", "right", "left"}
+    assert max(pushes) > 30 and min(pushes) < -30  # both directions, near the bound
+    assert sc.is_paper_course({"course": _paper_dict()})
+
+
+def _paper_dict():
+    return {"friction": 1.0, "length": 12.0, "panel": [
+        {"x": 2.0, "slope_deg": 20.0, "length": 0.5, "wheels": "both"},
+        {"x": 4.0, "slope_deg": 20.0, "length": 0.5, "wheels": "right"},
+        {"x": 6.0, "slope_deg": 20.0, "length": 0.5, "wheels": "left"}]}  # fmt: skip
+
+
+def test_a_generated_course_becomes_the_scene_it_describes():
+    """MuJoCo's ray onto the compiled scene finds each ramp's rise L sin(slope) on its wheel track."""
+    c = next(c for c in ev.random_courses(30, 5) if len({q["wheels"] for q in c["course"]["panel"]}) >= 2)
+    model = load_course(c).build_model()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+    geom = np.zeros(1, dtype=np.int32)
+    for q in c["course"]["panel"]:
+        s = math.radians(q["slope_deg"])
+        y_on = {"both": 0.0, "right": -W_B / 2, "left": W_B / 2}[q["wheels"]]
+        x_top = q["x"] + q["length"] * math.cos(s) - 1e-3
+        d = mujoco.mj_ray(model, data, np.array([x_top, y_on, 5.0]), np.array([0, 0, -1.0]), groups, 1, -1, geom)
+        assert 5.0 - d == pytest.approx(q["length"] * math.sin(s) - 1e-3 * math.tan(s), abs=1e-6)
+        if q["wheels"] != "both":  # the other wheel's track stays flat
+            d = mujoco.mj_ray(model, data, np.array([x_top, -y_on, 5.0]), np.array([0, 0, -1.0]), groups, 1, -1, geom)
+            assert 5.0 - d == pytest.approx(0.0, abs=1e-6)
+
+
+def test_spec_gains_replaces_only_the_named_fields():
+    g = spec_gains(sc.gains_of((60.0, 20.0), (300.0, 50.0)))
+    assert g.kp_o == (60.0,) * 3 and g.kd_o == (20.0,) * 3 and g.kp_i == (300.0, 0.0, 0.0) and g.kd_i == (50.0, 0, 0)
+    assert (g.kp_z, g.kd_z, g.kd_x) == (100.0, 50.0, 10.0)  # eq. (33) / Sec. IV-B, kept from "tuned"
+    assert spec_gains(sc.gains_of((100.0, 30.0), (200.0, 60.0))) == spec_gains("tuned")
+
+
+EVAL_ARGS = ["evaluate", "--random", "2", "--seed", "3", "--strategies", "closed-form,wbc", "--gains", "tuned,paper",
+             "--duration", "0.3", "--workers", "1", "--quiet"]  # fmt: skip
+
+
+def test_evaluate_outputs_fixed_keys_and_resume(tmp_path, monkeypatch):
+    out = tmp_path / "e"
+    assert main([*EVAL_ARGS, "--out", str(out)]) == 0
+    rep = json.loads((out / "evaluate.json").read_text())
+    assert rep["seed"] == 3 and rep["courses"] == 2 and rep["gains"] == ["tuned", "paper"]
+    assert rep["ranges"]["slope_deg"] == [10.0, 25.0] and rep["ranges"]["friction"] == [0.6, 1.0]
+    assert rep["course_definitions"] == ev.random_courses(2, 3)
+    assert set(rep["strategies"]) == {"closed-form", "wbc"} and rep["strategies"] == rep["by_gains"]["tuned"]
+    rows = list(csv.DictReader((out / "evaluate.csv").open()))
+    assert len(rows) == 2 * 2 * 2
+    for g in ("tuned", "paper"):
+        for name, s in rep["by_gains"][g].items():
+            assert set(ev.SUMMARY_KEYS) <= set(s)
+            mine = [r for r in rows if r["gains"] == g and r["strategy"] == name]
+            done = [r for r in mine if r["completed"] == "True"]
+            assert s["total"] == len(mine) == 2 and s["completed"] == len(done)
+            assert s["completion_rate"] == len(done) / 2
+            pitch = [float(r["max_abs_pitch_deg"]) for r in mine]
+            assert s["worst_pitch_deg_all_runs"] == pytest.approx(max(pitch), rel=1e-12)
+    defs = {c["course"]["name"]: c["course"] for c in rep["course_definitions"]}
+    for r in rows:  # each run on its own course's friction
+        assert float(r["friction"]) == defs[r["course"]]["friction"]
+        assert int(r["panels"]) == len(defs[r["course"]]["panel"])
+        assert float(r["sim_time_s"]) == pytest.approx(0.3, abs=2e-3) and r["error"] == ""
+    assert (out / "evaluate.png").stat().st_size > 10_000
+    first = (out / "evaluate.csv").read_text()
+    # resume: every record is in the journal, nothing runs again
+    monkeypatch.setattr(ev, "run_eval", must_not_run)
+    assert main([*EVAL_ARGS, "--out", str(out), "--resume"]) == 0
+    assert (out / "evaluate.csv").read_text() == first
+    # a sweep killed after three records: the rest run again and give the same results
+    monkeypatch.undo()
+    journal = out / JOURNAL_NAME
+    journal.write_text("\n".join(journal.read_text().splitlines()[:3]) + '\n{"spec": {"cou')
+    assert main([*EVAL_ARGS, "--out", str(out), "--resume"]) == 0
+    assert (out / "evaluate.csv").read_text() == first
+    assert len(journal.read_text().splitlines()) == 8
+
+
+def test_scan_scores_from_its_records(tmp_path):
+    out = tmp_path / "s"
+    args = ["scan", "--random", "2", "--seed", "11", "--orientation", "30/10,100/30", "--position", "200/60",
+            "--duration", "0.3", "--workers", "1", "--quiet", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    rep = json.loads((out / "scan.json").read_text())
+    assert rep["seed"] == 11 and rep["courses"] == 2 and rep["ranges"]["pushes"] == [0, 2]
+    rows = list(csv.DictReader((out / "scan.csv").open()))
+    assert [(float(r["kp_o"]), float(r["kd_o"])) for r in rows] == [(30.0, 10.0), (100.0, 30.0)]
+    journal = [json.loads(x) for x in (out / JOURNAL_NAME).read_text().splitlines()]
+    for r in rows:  # the score, recomputed from the journal's records
+        recs = [j["record"] for j in journal if j["spec"]["gains"]["kp_o"][0] == float(r["kp_o"])]
+        assert len(recs) == 2 == int(r["runs"])
+        rate = sum(x["completed"] for x in recs) / 2
+        track = np.mean([x["rms_orientation_deg"] for x in recs])
+        effort = np.mean([x["rms_torque_nm"] for x in recs])
+        assert float(r["score"]) == pytest.approx(rate - track / 100 - effort / 1000, rel=1e-9)
+    assert rep["tuned"]["kp_o"] == 100.0 and rep["best"] in rep["rows"]
+    assert rep["best"]["score"] == max(float(r["score"]) for r in rows)
+    assert (out / "scan.png").stat().st_size > 10_000
+
+
+def test_run_extra_columns_from_the_log():
+    from lwhr_qp.sim import RunConfig, simulate
+
+    res = simulate(RunConfig(load_course("flat"), duration_s=0.1))
+    x = ev.run_extra(res)
+    tau = np.array([[float(v) for v in res.log[c]] for c in res.log if c.startswith("tau_")])
+    assert tau.shape[0] == 8
+    assert x["rms_torque_nm"] == pytest.approx(np.linalg.norm(tau) / math.sqrt(tau.size), rel=1e-12)
+    phi = [np.degrees(res.log[f"phi_{k}_rad"]) for k in ("roll", "pitch", "yaw")]
+    assert x["rms_orientation_deg"] == pytest.approx(math.sqrt(sum(np.mean(p**2) for p in phi)), rel=1e-9)
+    assert x["max_abs_pitch_deg"] == pytest.approx(np.abs(phi[1]).max(), rel=1e-12)
+
+
+BAD = {
+    "no courses": (["evaluate", "--random", "0"], "--random 0"),
+    "negative seed": (["evaluate", "--seed", "-1"], "--seed -1"),
+    "unknown gains": (["evaluate", "--gains", "tuned,magic"], "magic"),
+    "unknown strategy": (["evaluate", "--strategies", "qp,nope"], "nope"),
+    "twice": (["evaluate", "--strategies", "qp,qp"], "twice"),
+    "zero workers": (["evaluate", "--workers", "0"], "--workers 0"),
+    "bad duration": (["evaluate", "--duration", "-1"], "--duration"),
+    "bad pair": (["scan", "--orientation", "100/x"], "100/x"),
+    "no pair": (["scan", "--position", ","], "empty"),
+    "scan seed": (["scan", "--seed", "-5"], "--seed -5"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_flags_exit_2_with_one_line(case, tmp_path, capsys):
+    args, needle = BAD[case]
+    assert main([*args, "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
