@@ -9,7 +9,7 @@ from pathlib import Path
 README = Path(__file__).resolve().parent.parent / "README.md"
 
 # Short values for the flags that set a run's length, so the README's commands run in seconds.
-SHORT = {"--duration": "0.2", "--samples": "20", "--steps": "20"}
+SHORT = {"--duration": "0.2", "--samples": "20", "--steps": "20", "--random": "2"}
 
 
 def code_blocks(lang: str) -> list[str]:

@@ -2,9 +2,9 @@
 
 * ``.venv/bin/lwhr-qp ...`` lines run through ``lwhr_qp.cli.main`` (the console script's
   entry point) from a temporary folder, so relative ``--out`` paths land there, with
-  ``--duration``, ``--samples`` and ``--steps`` shortened (``readme_commands.SHORT``) and
-  ``--duration 0.2`` added to runs that rely on the 10 s default.  Each run's outputs are
-  read back and checked against the flags the README gives.
+  ``--duration``, ``--samples``, ``--steps`` and ``--random`` shortened (``readme_commands.SHORT``),
+  ``--duration 0.2`` added to runs that rely on the 10 s default and ``scan`` cut to one grid
+  point.  Each run's outputs are read back and checked against the flags the README gives.
 * ``tcp://scheduler:8786`` stands for a Dask scheduler: the test starts a local one.
 * Skipped here, run elsewhere: ``make run`` and ``make test`` (the main job and this suite;
   ``make run`` is the README's first ``lwhr-qp run`` line at full length), ``pip install .``
@@ -63,8 +63,10 @@ def _flag(args, name, default=None):
 def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
     monkeypatch.chdir(tmp_path)
     argv = shorten(args[1:])
-    if argv[0] in ("run", "stress", "compare") and "--duration" not in argv:
+    if argv[0] in ("run", "stress", "compare", "evaluate", "scan") and "--duration" not in argv:
         argv += ["--duration", SHORT["--duration"]]
+    if argv[0] == "scan":  # one grid point
+        argv += ["--orientation", "100/30", "--position", "200/60"]
     if DASK_PLACEHOLDER in argv:
         argv[argv.index(DASK_PLACEHOLDER)] = request.getfixturevalue("dask_address")
     code = main(argv)
@@ -106,6 +108,14 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
     elif argv[0] == "timing":
         assert len(list((out / "problems").glob("problem_*.npz"))) == int(SHORT["--steps"])
         assert json.loads((out / "timing.json").read_text())
+    elif argv[0] == "evaluate":
+        rep = json.loads((out / "evaluate.json").read_text())
+        assert rep["seed"] == int(_flag(argv, "--seed")) and rep["courses"] == int(SHORT["--random"])
+        assert set(rep["strategies"]) == {"closed-form", "qp", "auto", "wbc"}
+        assert all(s["total"] == rep["courses"] for s in rep["strategies"].values())
+    elif argv[0] == "scan":
+        rep = json.loads((out / "scan.json").read_text())
+        assert rep["seed"] == int(_flag(argv, "--seed")) and len(rep["rows"]) == 1 and rep["tuned"] is not None
     elif argv[0] == "compare":
         assert any(p.suffix == ".png" for p in out.iterdir()) and any(p.suffix == ".md" for p in out.iterdir())
     else:
