@@ -174,7 +174,7 @@ BAD = {
     "negative seed": (["evaluate", "--seed", "-1"], "--seed -1"),
     "unknown gains": (["evaluate", "--gains", "tuned,magic"], "magic"),
     "unknown strategy": (["evaluate", "--strategies", "qp,nope"], "nope"),
-    "twice": (["evaluate", "--strategies", "qp,qp"], "twice"),
+    "twice": (["evaluate", "--strategies", "qp,qp:proxqp-native"], "twice"),
     "zero workers": (["evaluate", "--workers", "0"], "--workers 0"),
     "bad duration": (["evaluate", "--duration", "-1"], "--duration"),
     "bad pair": (["scan", "--orientation", "100/x"], "100/x"),

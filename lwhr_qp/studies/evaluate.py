@@ -118,7 +118,7 @@ def strategy_labels(text: str) -> list[tuple[str, str, str | None]]:
 
     items = [t.strip() for t in text.split(",") if t.strip()]
     parsed = parse_strategies(text)
-    if len(set(items)) != len(items):
+    if len(set(parsed)) != len(parsed):
         raise InvalidInputError(f"--strategies {text!r}: a strategy is listed twice")
     return [(label, s, sv) for label, (s, sv) in zip(items, parsed)]
 
