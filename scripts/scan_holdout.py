@@ -1,11 +1,13 @@
 """The held-out check of a gain scan: `lwhr-qp evaluate` with the scan's best grid point.
 
-    python scripts/scan_holdout.py --scan runs/scan-wide/scan.json --random 50 --seed 1 --out runs/eval-scan-best
+    python scripts/scan_holdout.py --scan runs/scan/scan.json --random 50 --seed 1 --out runs/eval-scan-best
+    python scripts/scan_holdout.py --scan runs/scan/scan.json --paper --out runs/paper-scan-best
 
 Reads ``best`` of a ``scan.json`` (``lwhr-qp scan``), runs it on the evaluation courses of
 ``--seed`` (which must differ from the scan's training seed) with every strategy, and writes
 ``evaluate.json`` / ``.csv`` / ``.png`` in the format of ``lwhr-qp evaluate``; the gain set is
-named ``scan-best`` there.
+named ``scan-best`` there.  ``--paper``: the paper course instead, with the scan's best and the
+shipped ``tuned`` set, every strategy (``paper_course.json``).
 """
 
 import argparse
@@ -29,8 +31,11 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", default="runs/eval-scan-best")
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--paper", action="store_true", help="run the paper course (tuned and the scan's best)")
     a = p.parse_args()
     scan = json.loads(Path(a.scan).read_text())
+    if a.paper:
+        return paper_course(scan["best"], a)
     if scan["seed"] == a.seed:
         sys.exit(f"error: --seed {a.seed} is the scan's training seed; evaluate on another")
     b = scan["best"]
@@ -52,6 +57,29 @@ def main() -> int:
     for label, s in summary["scan-best"].items():
         print(f"{label:<12} completed {s['completed']}/{s['total']}  median speed {s['median_avg_speed_mps']}  "
               f"worst pitch {s['worst_pitch_deg']}")  # fmt: skip
+    return 0
+
+
+def paper_course(best: dict, a) -> int:
+    from lwhr_qp.outputs import write_json_atomic
+    from lwhr_qp.studies.stress import RunSpec
+
+    strategies = ev.strategy_labels(a.strategies)
+    sets = {"tuned": "tuned", "scan-best": sc.gains_of((best["kp_o"], best["kd_o"]), (best["kp_i"], best["kd_i"]))}
+    specs = [RunSpec(course="paper", friction=1.0, strategy=s, solver=sv, push=None, duration_s=a.duration, gains=g)
+             for g in sets.values() for _, s, sv in strategies]  # fmt: skip
+    with output_folder(Path(a.out)) as out:
+        records = run_sweep(specs, workers=a.workers, runner=ev.run_eval, desc="paper course")
+        keys = ("completed", "fell", "sim_time_s", "avg_com_speed_mps", "max_abs_roll_deg", "max_abs_pitch_deg",
+                "max_abs_yaw_deg", "rms_orientation_deg", "rms_torque_nm")  # fmt: skip
+        n = len(strategies)
+        table = {name: {lab: {k: r[k] for k in keys} for (lab, _, _), r in zip(strategies, records[i * n : i * n + n])}
+                 for i, name in enumerate(sets)}  # fmt: skip
+        write_json_atomic(out / "paper_course.json", {"scan_best": best, "by_gains": table, "machine": machine_info()})
+    for name, rows in table.items():
+        for lab, r in rows.items():
+            print(f"{name:<10} {lab:<12} " + "  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                                                       for k, v in r.items()))  # fmt: skip
     return 0
 
 
