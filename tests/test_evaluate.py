@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from lwhr_qp.cli import main
+from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.studies import evaluate as ev
 from lwhr_qp.studies import scan as sc
 from lwhr_qp.studies.stress import JOURNAL_NAME, spec_gains
@@ -89,6 +90,8 @@ def test_spec_gains_replaces_only_the_named_fields():
     assert g.kp_o == (60.0,) * 3 and g.kd_o == (20.0,) * 3 and g.kp_i == (300.0, 0.0, 0.0) and g.kd_i == (50.0, 0, 0)
     assert (g.kp_z, g.kd_z, g.kd_x) == (100.0, 50.0, 10.0)  # eq. (33) / Sec. IV-B, kept from "tuned"
     assert spec_gains(sc.gains_of((100.0, 30.0), (200.0, 60.0))) == spec_gains("tuned")
+    with pytest.raises(InvalidInputError, match="kp_q"):
+        spec_gains({"base": "tuned", "kp_q": 1.0})
 
 
 EVAL_ARGS = ["evaluate", "--random", "2", "--seed", "3", "--strategies", "closed-form,wbc", "--gains", "tuned,paper",
