@@ -21,8 +21,9 @@ import numpy as np
 from ..errors import InvalidInputError
 from .stress import RunSpec, run_one
 
-# The ranges the courses are drawn from (uniform; integers inclusive).  CHOICE: the paper's Fig. 5
-# course (three 20 deg panels, 0.5 m along the slope, 2 m apart, friction 1) lies inside them.
+# The ranges the courses are drawn from (uniform; integers inclusive).  CHOICE: the panels and the
+# friction of the paper's Fig. 5 course (three 20 deg panels, 0.5 m along the slope, 2 m apart,
+# friction 1) lie inside them; its 5.5 m run-out after the last panel does not.
 RANGES = {
     "panels": [0, 5],  # number of panels
     "slope_deg": [10.0, 25.0],
