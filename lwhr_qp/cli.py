@@ -156,7 +156,8 @@ def _cmd_stress(args) -> int:
     check_run_options(args.speed, args.duration)
     if not 1 <= args.workers <= MAX_WORKERS:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
-    specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration)
+    specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration,
+                        flight_handling=args.flight_handling)  # fmt: skip
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
         (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -202,7 +203,8 @@ def _cmd_evaluate(args) -> int:
 
     gain_sets = ev.parse_gain_sets(args.gains)
     strategies, courses = _sweep_setup(args)
-    specs = ev.build_specs(courses, strategies, gain_sets, speed_mps=args.speed, duration_s=args.duration)
+    specs = ev.build_specs(courses, strategies, gain_sets, speed_mps=args.speed, duration_s=args.duration,
+                           flight_handling=args.flight_handling)  # fmt: skip
     with _out_dir(args, "evaluate") as out:
         (out / "evaluate.json").unlink(missing_ok=True)  # a stale study's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -434,9 +436,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--flight-handling",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=False,
         help="let the controller see the per-wheel contact estimate and handle flight and landing "
-        "(default); --no-flight-handling: the paper's two contacts at every step",
+        "(off by default: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
     )
     run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
     run.add_argument("--wheel-speed", type=_finite_float, default=0.0, help="initial wheel rate of both wheels (rad/s)")
@@ -467,6 +469,8 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--out", default=None)
     stress.add_argument("--resume", action="store_true",
                         help="keep the finished runs in OUT/records.jsonl and run only the others")  # fmt: skip
+    stress.add_argument("--flight-handling", action="store_true",
+                        help="the paper's maps see the contact estimate (RunConfig.flight_handling)")  # fmt: skip
     stress.add_argument("--quiet", action="store_true")
     stress.set_defaults(func=_cmd_stress)
 
@@ -490,6 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:port)")
         sp.add_argument("--out", default=None)
         sp.add_argument("--resume", action="store_true", help="keep the finished runs in OUT/records.jsonl")
+        if name == "evaluate":
+            sp.add_argument("--flight-handling", action="store_true",
+                        help="the paper's maps see the contact estimate (RunConfig.flight_handling)")  # fmt: skip
         sp.add_argument("--quiet", action="store_true")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 

@@ -77,10 +77,11 @@ class RunConfig:
     viewer: bool = False
     progress: bool = False
     record_distribution: bool = False  # keep every step's distribution inputs (studies/timing.py)
-    # True (default): the controller sees the contact estimate (lwhr_qp.contact_state) and handles
-    # flight and landing (lwhr_qp.flight).  False: the paper's two contacts at every step; the
-    # estimate is still computed, logged and scored.  Evidence and the cost: docs/REPRODUCTION.md.
-    flight_handling: bool = True
+    # True: the controller sees the contact estimate (lwhr_qp.contact_state) and handles flight and
+    # landing (lwhr_qp.flight).  False (default): the paper's two contacts at every step; the estimate
+    # is still computed, logged and scored.  Why it is opt-in (held-out completion 98 % -> 62-66 %,
+    # no completion at friction 0.3-0.5): docs/REPRODUCTION.md, "Flight and landing".
+    flight_handling: bool = False
     spawn_height_m: float = 0.0  # the home posture is spawned this far above the ground
     initial_wheel_speed_radps: float = 0.0  # both wheels spin at this rate at spawn (base at rest)
 

@@ -135,10 +135,10 @@ def test_bench_bad_arguments(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
-def test_flight_handling_flag_defaults_on_and_can_be_turned_off():
+def test_flight_handling_flag_defaults_off_and_can_be_turned_on():
     from lwhr_qp.cli import build_parser
 
     p = build_parser()
-    assert p.parse_args(["run"]).flight_handling is True
+    assert p.parse_args(["run"]).flight_handling is False
     assert p.parse_args(["run", "--flight-handling"]).flight_handling is True
     assert p.parse_args(["run", "--no-flight-handling"]).flight_handling is False

@@ -186,12 +186,11 @@ def test_contact_estimate_on_the_paper_course(paper_runs):
 @pytest.mark.slow
 @pytest.mark.parametrize("strategy", ["closed-form", "qp"])
 def test_paper_course_with_flight_handling(paper_runs, strategy):
-    """With the flight handling (the default) the course completes without the landing slip of
-    the two-contact loop (6.96 m/s), no slower than the paper's 2.1 m/s, and with a peak pitch
-    error within 10 % of the two-contact loop's, measured in the same session (paper_runs)."""
+    """With the flight handling (opt-in) the course completes without the landing slip of the
+    two-contact loop (6.96 m/s), no slower than the paper's 2.1 m/s, and with a peak pitch error
+    within 10 % of the two-contact loop's, measured in the same session (paper_runs)."""
     solver = None if strategy == "closed-form" else "proxqp"
-    cfg = RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=10.0)
-    assert cfg.flight_handling  # the default
+    cfg = RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=10.0, flight_handling=True)
     r = simulate(cfg)
     m, two = r.metrics, paper_runs[strategy].metrics
     assert m["completed"] and not m["fell"], m["events"]

@@ -125,7 +125,7 @@ def strategy_labels(text: str) -> list[tuple[str, str, str | None]]:
 
 
 def build_specs(courses: list[dict], strategies, gain_sets, speed_mps: float = 5.0,
-                duration_s: float = 10.0) -> list[RunSpec]:  # fmt: skip
+                duration_s: float = 10.0, flight_handling: bool = False) -> list[RunSpec]:  # fmt: skip
     """One run per (course, strategy, gain set); the course carries its own friction and pushes."""
     return [
         RunSpec(
@@ -137,6 +137,7 @@ def build_specs(courses: list[dict], strategies, gain_sets, speed_mps: float = 5
             speed_mps=speed_mps,
             duration_s=duration_s,
             gains=g,
+            flight_handling=flight_handling,
         )  # fmt: skip
         for c in courses
         for g in gain_sets

@@ -48,6 +48,7 @@ class RunSpec:
     push: tuple[float, float, float] | None
     speed_mps: float = 5.0
     duration_s: float = 10.0
+    flight_handling: bool = False  # RunConfig.flight_handling: the paper's maps see the contact estimate
     gains: str | dict = "tuned"
 
 
@@ -142,6 +143,7 @@ def run_one(spec: RunSpec, extra=None) -> dict:
                 gains=spec.gains if isinstance(spec.gains, str) else spec_gains(spec.gains),
                 speed_mps=spec.speed_mps,
                 duration_s=spec.duration_s,
+                flight_handling=spec.flight_handling,
             )  # fmt: skip
         )
         m = result.metrics
