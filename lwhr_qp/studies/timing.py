@@ -163,6 +163,18 @@ def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[di
     return entries, inputs, problems, inactive
 
 
+def _entries_table(entries: list[dict]) -> list[str]:
+    """The markdown table rows of timing entries: medians, percentiles, success, deviation."""
+    rows = ["| entry | median µs | p90 µs | p99 µs | max µs | success | max dev (N) |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]  # fmt: skip
+    for e in entries:
+        rows.append(
+            f"| {e['name']} | {e['median_us']:.1f} | {e['p90_us']:.1f} | {e['p99_us']:.1f} | {e['max_us']:.1f} | "
+            f"{e['success_rate']:.1%} | {e['max_dev_n']:.2e} |"
+        )
+    return rows
+
+
 def timing_markdown(entries: list[dict], meta: dict) -> str:
     lines = [
         "# Force-distribution solver timing",
@@ -171,14 +183,8 @@ def timing_markdown(entries: list[dict], meta: dict) -> str:
         f"(6 variables, {meta['inequalities']} inequalities); {meta['inactive']} of them with no cone or bound "
         "active, where `max_dev_n` compares against the closed form.",
         "",
-        "| entry | median µs | p90 µs | p99 µs | max µs | success | max dev (N) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        *_entries_table(entries),
     ]
-    for e in entries:
-        lines.append(
-            f"| {e['name']} | {e['median_us']:.1f} | {e['p90_us']:.1f} | {e['p99_us']:.1f} | {e['max_us']:.1f} | "
-            f"{e['success_rate']:.1%} | {e['max_dev_n']:.2e} |"
-        )
     m = meta["machine"]
     lines += ["", f"Machine: {m['platform']}, {m['cpu_count']} CPUs, Python {m['python']}.",
               "Packages: " + ", ".join(f"{k} {v}" for k, v in m["packages"].items()) + "."]  # fmt: skip
@@ -279,12 +285,6 @@ def wbc_timing_markdown(entries: list[dict], recs: list[tuple], meta: dict) -> s
         f"{'/'.join(map(str, n_eq))} equalities, {'/'.join(map(str, n_in))} inequalities. `max_dev_n` is the "
         "largest GRF difference from the solution the loop used.",
         "",
-        "| entry | median µs | p90 µs | p99 µs | max µs | success | max dev (N) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        *_entries_table(entries),
     ]
-    for e in entries:
-        lines.append(
-            f"| {e['name']} | {e['median_us']:.1f} | {e['p90_us']:.1f} | {e['p99_us']:.1f} | {e['max_us']:.1f} | "
-            f"{e['success_rate']:.1%} | {e['max_dev_n']:.2e} |"
-        )
     return "\n".join(lines) + "\n"
