@@ -316,3 +316,15 @@ def test_in_place_builder_matches_build_bit_for_bit(lwhr, name):
             a, b = getattr(ref, key), getattr(got, key)
             assert a.shape == b.shape and np.array_equal(a, b), key  # exact, not approximately
         np.testing.assert_array_equal(np.array(frames), terrain_frames(p1, p2, n1, n2))
+
+
+def test_quadprog_iterations_read_without_a_spurious_error():
+    """quadprog reports ``iterations`` as an array ``[iterations, ...]``: a successful solve carries
+    its count and no error (reading it as a scalar raised, and the error was attached to a good answer)."""
+    if "quadprog" not in installed_solvers():
+        pytest.skip("quadprog not installed")
+    d = make_distributor("qp", solver="quadprog")
+    p1, p2 = np.array([0.0, -0.3, -0.9]), np.array([0.0, 0.3, -0.9])
+    n = np.array([0.0, 0.0, 1.0])
+    d.solve(np.array([0.0, 0.0, 235.0, 0.0, 0.0, 0.0]), p1, p2, n, n, 1.0)
+    assert d.last.found and d.last.error is None and d.last.iterations >= 1

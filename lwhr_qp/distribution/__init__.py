@@ -234,13 +234,7 @@ class ForceDistributor:
         error = None
         x, status, iters, found = None, "exception", 0, False
         try:
-            if self._workspace is not None:
-                x, status, iters, found = self._workspace.solve(problem)
-            else:
-                sol = qpsolvers.solve_problem(problem, solver=self.solver, **SOLVER_OPTIONS.get(self.solver, {}))
-                x, found = sol.x, bool(sol.found)
-                status = "solved" if found else "not found"
-                iters = int(_iterations(sol))
+            x, status, iters, found = solve_with(self._workspace, self.solver, problem)
         except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
             problem = _snapshot(problem) if self._builder is not None else problem
             error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=problem)
@@ -310,10 +304,11 @@ def wrench_residual(forces, wrench, p1, p2) -> np.ndarray:
 
 
 def _iterations(sol) -> int:
+    """The solver's iteration count from qpsolvers' ``extras`` (quadprog reports ``[iterations, ...]``)."""
     extras = getattr(sol, "extras", {}) or {}
     for key in ("iter", "iterations", "iter_ext"):
         if key in extras:
-            return extras[key]
+            return int(np.ravel(extras[key])[0])
     info = extras.get("info")
     return getattr(info, "iter", 0) if info is not None else 0
 
@@ -325,10 +320,22 @@ def _snapshot(problem) -> qpsolvers.Problem:
     return qpsolvers.Problem(P, q, G, h, A, b)
 
 
+def solve_with(workspace, solver: str, problem) -> tuple:
+    """``(x, status, iterations, found)`` of ``problem`` from a native ``workspace``, or, when it is
+    ``None``, from qpsolvers' ``solver`` with the project's tolerances (``SOLVER_OPTIONS``).
+    Solver exceptions propagate: each caller wraps them with its own problem."""
+    if workspace is not None:
+        return workspace.solve(problem)
+    sol = qpsolvers.solve_problem(problem, solver=solver, **SOLVER_OPTIONS.get(solver, {}))
+    found = bool(sol.found)
+    return sol.x, "solved" if found else "not found", int(_iterations(sol)), found
+
+
 def _primal_residual(problem, x) -> float:
+    """The largest violation of ``G x <= h`` and ``A x = b`` (0 when both hold)."""
     r = 0.0
     if problem.G is not None:
-        r = max(r, float((problem.G @ x - problem.h).max()))
+        r = max(r, float((problem.G @ x - problem.h).max(initial=0.0)))
     if problem.A is not None:
         r = max(r, float(np.abs(problem.A @ x - problem.b).max()))
     return r

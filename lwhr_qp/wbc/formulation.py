@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import math
 import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from ..errors import ConfigError
 from ..formulation import FORMULATION_DIR, check_tables
+from ..formulation import _num as formulation_num
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -40,6 +40,7 @@ _SCHEMA = {
     "limits": {"torque", "joint_horizon_s"},
 }
 MAX_FACETS = 64
+MAX_WEIGHT = 1e9
 
 
 @dataclass(frozen=True)
@@ -77,18 +78,10 @@ class WbcFormulation:
 
 
 def _num(src: str, key: str, v, *, positive: bool = False) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool):
-        raise ConfigError(src, key, v, "must be a number")
-    try:
-        x = float(v)
-    except OverflowError:
-        raise ConfigError(src, key, v, "must be a finite number") from None
-    if not math.isfinite(x):
-        raise ConfigError(src, key, v, "must be a finite number")
-    if x < 0 or (positive and x == 0):
-        raise ConfigError(src, key, v, "must be > 0" if positive else "must be >= 0 (a negative weight)")
-    if x > 1e9:
-        raise ConfigError(src, key, v, "must be <= 1e9 (a weight that large swamps every other term)")
+    """A finite, non-negative weight (``> 0`` with ``positive``) of at most ``MAX_WEIGHT``."""
+    x = formulation_num(src, key, v, positive=positive, nonneg=True)
+    if x > MAX_WEIGHT:
+        raise ConfigError(src, key, v, f"must be <= {MAX_WEIGHT:g} (a weight that large swamps every other term)")
     return x
 
 

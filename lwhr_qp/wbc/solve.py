@@ -11,7 +11,8 @@ import pinocchio as pin
 import qpsolvers
 
 from .. import params as P
-from ..distribution.solvers import NATIVE_SOLVERS, SOLVER_OPTIONS, check_solver_name
+from ..distribution import _primal_residual, solve_with
+from ..distribution.solvers import NATIVE_SOLVERS, check_solver_name
 from ..distribution.workspaces import NATIVE
 from ..errors import SolverError
 from ..model import LwhrModel, RobotState
@@ -104,18 +105,13 @@ class WholeBodyQP:
         t1 = time.perf_counter()
         x, status, iters, found, error = None, "exception", 0, False, None
         try:
-            if self._workspace is not None:
-                x, status, iters, found = self._workspace.solve(problem)
-            else:
-                sol = qpsolvers.solve_problem(problem, solver=self.solver, **SOLVER_OPTIONS.get(self.solver, {}))
-                x, found = sol.x, bool(sol.found)
-                status = "solved" if found else "not found"
+            x, status, iters, found = solve_with(self._workspace, self.solver, problem)
         except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
             error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=problem)
         t2 = time.perf_counter()
         residual = math.inf
         if x is not None and np.all(np.isfinite(x)):
-            residual = _residual(problem, x)
+            residual = _primal_residual(problem, x)
         scale = max(1.0, float(np.abs(problem.b).max()), float(np.abs(problem.h).max()))
         ok = bool(found) and residual <= FEASIBILITY_TOL * scale
         tau = forces = v_dot = None
@@ -148,10 +144,3 @@ class WholeBodyQP:
         )
         self.last = res
         return res
-
-
-def _residual(problem, x) -> float:
-    r = float(np.abs(problem.A @ x - problem.b).max())
-    if problem.G is not None and problem.G.shape[0]:
-        r = max(r, float(np.max(problem.G @ x - problem.h, initial=0.0)))
-    return r
