@@ -104,6 +104,7 @@ class LwhrModel:
         rev = [k for k in range(8) if self.q_nq[k] == 1]
         cont = [k for k in range(8) if self.q_nq[k] == 2]
         self._cont_mj = np.array(cont) + 7  # qpos index of each continuous wheel's angle
+        self._cont_mj_list = self._cont_mj.tolist()
         # mj_to_pin's gathers: q[j] = src[_q_src[j]] with src = qpos, cos(wheel angles), sin(wheel angles)
         q_src = [0, 1, 2, 4, 5, 6, 3] + [0] * (self.nq - 7)
         for k in rev:
@@ -124,6 +125,26 @@ class LwhrModel:
         self._oMw = [self.data.oMi[j] for j in self.wheel_joint_id]
         self._com0 = self.data.com[0]
         self._vcom0 = self.data.vcom[0]
+        self._M, self._Jcom = self.data.M, self.data.Jcom
+        self._oMb_t, self._oMb_R = self._oMb.translation, self._oMb.rotation
+        self._wheel_t = [p.translation for p in self._oMw]
+        self._wheel_R = [p.rotation for p in self._oMw]
+        self._J = self.data.J  # (6, nv) world frame, every joint's column
+        self._A = np.empty((6, 6))  # per wheel [I  -[p]x], rewritten each step through _A_flat
+        self._A_flat = self._A.reshape(-1)
+        # per wheel, the column ranges of v whose joints do not support that wheel (zeroed in its rows)
+        self._not_supporting = []
+        for i, jid in enumerate(self.wheel_joint_id):
+            support = set()
+            for j in list(self.model.supports[jid])[1:]:
+                jm = self.model.joints[j]
+                support.update(range(jm.idx_v, jm.idx_v + jm.nv))
+            cols = [c for c in range(self.nv) if c not in support]
+            while cols:  # contiguous runs
+                lo = hi = cols.pop(0)
+                while cols and cols[0] == hi + 1:
+                    hi = cols.pop(0)
+                self._not_supporting.append((slice(3 * i, 3 * i + 3), lo, hi + 1))
 
     # ------------------------------------------------------------------ bridge
     def mj_to_pin(
@@ -133,8 +154,10 @@ class LwhrModel:
 
         ``out``: arrays ``(q, v)`` of shapes (17,) and (14,) to write into and return.
         """
-        qpos = np.asarray(qpos, dtype=float)
-        qvel = np.asarray(qvel, dtype=float)
+        if type(qpos) is not np.ndarray or qpos.dtype != np.float64:
+            qpos = np.asarray(qpos, dtype=float)
+        if type(qvel) is not np.ndarray or qvel.dtype != np.float64:
+            qvel = np.asarray(qvel, dtype=float)
         if qpos.shape != (15,) or qvel.shape != (14,):
             raise InvalidInputError(f"expected qpos (15,), qvel (14,); got {qpos.shape}, {qvel.shape}")
         q, v = (np.empty(self.nq), np.empty(self.nv)) if out is None else out
@@ -148,9 +171,9 @@ class LwhrModel:
         vel[0] = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz
         vel[1] = 2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz
         vel[2] = 2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz
-        angles = qpos[self._cont_mj]
-        src += np.cos(angles).tolist()
-        src += np.sin(angles).tolist()
+        angles = [src[i] for i in self._cont_mj_list]
+        src += [math.cos(a) for a in angles]
+        src += [math.sin(a) for a in angles]
         q[:] = [src[i] for i in self._q_src]  # xyz, quaternion wxyz -> xyzw, joints
         v[:] = [vel[i] for i in self._v_src]  # both engines: local angular velocity
         return q, v
@@ -244,50 +267,97 @@ class LwhrModel:
         by default every call returns fresh arrays.
 
         Pinocchio runs each algorithm once: forward kinematics (placements and velocities), the
-        joint Jacobians and the CoM and its Jacobian from those placements, and CRBA.
+        joint Jacobians (world frame, ``data.J``), CRBA, and the CoM, its velocity and its
+        Jacobian from those.  Both wheels' contact Jacobians come from ``data.J`` in one batch:
+        for a point ``p`` fixed to the wheel, ``J_p = (J_lin - [p]x J_ang) S_i`` where ``J_lin``,
+        ``J_ang`` are the world-frame rows and ``S_i`` keeps the columns of the joints that support
+        wheel ``i`` (what ``getJointJacobian`` selects; checked against it in the tests).
         """
         model, data = self.model, self.data
         pin.forwardKinematics(model, data, q, v)
         pin.computeJointJacobians(model, data)  # from the placements just computed
         pin.crba(model, data, q)
+        pin.centerOfMass(model, data, pin.VELOCITY, False)  # from the placements and velocities above
+        pin.jacobianCenterOfMass(model, data, False)  # from the joint Jacobians, into data.Jcom
         st = self._new_state() if out is None else out
         if q is not st.q:  # mj_to_pin(..., out=(st.q, st.v)) wrote them in place already
             np.copyto(st.q, q)
         if v is not st.v:
             np.copyto(st.v, v)
         M = st.M
-        np.copyto(M, data.M)
+        np.copyto(M, self._M)
         if M[6, 0] == 0.0 and M[0, 6] != 0.0:  # Pinocchio < 4 fills only the upper triangle
             M[:] = np.triu(M) + np.triu(M, 1).T
-        pin.centerOfMass(model, data, pin.VELOCITY, False)  # from the placements and velocities above
         np.copyto(st.com_in_world, self._com0)
         np.copyto(st.com_velocity_in_world, self._vcom0)
-        np.copyto(st.J_com, pin.jacobianCenterOfMass(model, data, False))  # from the joint Jacobians
-        oMb = self._oMb
+        np.copyto(st.J_com, self._Jcom)
         R_B = st.base_rotation
-        np.copyto(st.base_position_in_world, oMb.translation)
-        np.copyto(R_B, oMb.rotation)
-        st.base_angular_velocity_in_world[:] = R_B @ st.v[3:6]
-        J_mat, J_geo = st.J_contact_material, st.J_contact_geometric
-        wheels = []
-        for i, jid in enumerate(self.wheel_joint_id):
-            oMw = self._oMw[i]
-            c = oMw.translation.tolist()
-            a = oMw.rotation[:, 1].tolist()  # the wheel axis: the joint frame's y
-            th = slopes[i]
-            n = (-math.sin(th), 0.0, math.cos(th))  # terrain_normal(th)
-            p = self._contact_point_floats(c, a, n)
-            wheels.append((c, a, n, p))
-            J = pin.getJointJacobian(model, data, jid, pin.LOCAL_WORLD_ALIGNED)
-            # material point at the contact: v_p = v_c + w x (p - c) = (J_v - [p - c]x J_w) v
-            r = np.array((p[0] - c[0], p[1] - c[1], p[2] - c[2]))
-            np.subtract(J[:3], pin.skew(r) @ J[3:], out=J_mat[i])
-        (c1, a1, n1, p1), (c2, a2, n2, p2) = wheels
-        st.wheel_centre_in_world[:] = (c1, c2)
-        st.wheel_axis_in_world[:] = (a1, a2)
-        st.contact_normal_in_world[:] = (n1, n2)
-        st.contact_in_world[:] = (p1, p2)
-        J_geo[:] = J_mat
+        np.copyto(st.base_position_in_world, self._oMb_t)
+        np.copyto(R_B, self._oMb_R)
+        st.base_angular_velocity_in_world[:] = R_B.dot(st.v[3:6])
+        (c1x, c1y, c1z), (c2x, c2y, c2z) = self._wheel_t[0].tolist(), self._wheel_t[1].tolist()
+        (_, a1x, _), (_, a1y, _), (_, a1z, _) = self._wheel_R[0].tolist()  # the axis: the joint frame's y
+        (_, a2x, _), (_, a2y, _), (_, a2z, _) = self._wheel_R[1].tolist()
+        th1, th2 = slopes
+        n1 = (-math.sin(th1), 0.0, math.cos(th1))  # terrain_normal(theta_g)
+        n2 = (-math.sin(th2), 0.0, math.cos(th2))
+        c1, c2, a1, a2 = (c1x, c1y, c1z), (c2x, c2y, c2z), (a1x, a1y, a1z), (a2x, a2y, a2z)
+        p1 = self._contact_point_floats(c1, a1, n1)
+        p2 = self._contact_point_floats(c2, a2, n2)
+        wheels = getattr(st, "_wheels", None)  # one block behind the four (2, 3) fields (_new_state)
+        if wheels is not None:
+            wheels.reshape(-1)[:] = [*c1, *c2, *a1, *a2, *n1, *n2, *p1, *p2]
+        else:
+            st.wheel_centre_in_world[:], st.wheel_axis_in_world[:] = (c1, c2), (a1, a2)
+            st.contact_normal_in_world[:], st.contact_in_world[:] = (n1, n2), (p1, p2)
+        # the material point at the contact of each wheel: J_p = [I  -[p]x] J restricted to the
+        # columns of the joints that support the wheel (docstring); both wheels in one product
+        (x1, y1, z1), (x2, y2, z2) = p1, p2
+        self._A_flat[:] = [
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            z1,
+            -y1,
+            0.0,
+            1.0,
+            0.0,
+            -z1,
+            0.0,
+            x1,
+            0.0,
+            0.0,
+            1.0,
+            y1,
+            -x1,
+            0.0,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            z2,
+            -y2,
+            0.0,
+            1.0,
+            0.0,
+            -z2,
+            0.0,
+            x2,
+            0.0,
+            0.0,
+            1.0,
+            y2,
+            -x2,
+            0.0,
+        ]
+        J_mat = st.J_contact_material
+        J6 = J_mat.reshape(6, -1)  # a view
+        np.dot(self._A, self._J, out=J6)
+        for rows, lo, hi in self._not_supporting:  # the other leg's columns
+            J6[rows, lo:hi] = 0.0
+        J_geo = st.J_contact_geometric
+        np.copyto(J_geo, J_mat)
         w1, w2 = self.wheel_v_index
         J_geo[0, :, w1] = 0.0  # moves with the centre, not with spin
         J_geo[1, :, w2] = 0.0
@@ -296,7 +366,8 @@ class LwhrModel:
 
     def _new_state(self) -> RobotState:
         nv = self.nv
-        return RobotState(
+        wheels = np.empty((4, 2, 3))  # centres, axes, normals, contacts: written in one assignment
+        st = RobotState(
             q=np.empty(self.nq),
             v=np.empty(nv),
             mass_kg=self.mass_kg,
@@ -308,13 +379,15 @@ class LwhrModel:
             J_com=np.empty((3, nv)),
             M=np.empty((nv, nv)),
             nle=None,
-            wheel_centre_in_world=np.empty((2, 3)),
-            wheel_axis_in_world=np.empty((2, 3)),
-            contact_in_world=np.empty((2, 3)),
-            contact_normal_in_world=np.empty((2, 3)),
+            wheel_centre_in_world=wheels[0],
+            wheel_axis_in_world=wheels[1],
+            contact_normal_in_world=wheels[2],
+            contact_in_world=wheels[3],
             J_contact_material=np.empty((2, 3, nv)),
             J_contact_geometric=np.empty((2, 3, nv)),
         )
+        st._wheels = wheels
+        return st
 
     def material_point_positions(self, q: np.ndarray, points_in_wheel: np.ndarray) -> np.ndarray:
         """World positions of points fixed to each wheel body (for finite differences)."""

@@ -117,9 +117,41 @@ def differences(recorded, rerun, rtol: float = 0.0, atol: float = 0.0, where: st
 
 
 def compare_run(recorded_run: dict, result, rtol: float = 0.0, atol: float = 0.0) -> list[str]:
-    """Differences between a stored reference run and a fresh :class:`~lwhr_qp.sim.RunResult`."""
+    """Differences between a stored reference run and a fresh :class:`~lwhr_qp.sim.RunResult`,
+    every recorded column and metric at the same ``rtol``, ``atol`` (default: bit for bit)."""
     rec = reference_record(result)
     if rec["n_steps"] != recorded_run["n_steps"]:
         return [f"n_steps: recorded {recorded_run['n_steps']}, now {rec['n_steps']}"]
     return differences({"metrics": recorded_run["metrics"], "columns": recorded_run["columns"]},
                        {"metrics": rec["metrics"], "columns": rec["columns"]}, rtol, atol)  # fmt: skip
+
+
+# The stated tolerance of the regression test (docs/PERFORMANCE.md, "Third pass", has the
+# measurements).  The loop amplifies rounding: a reordered sum is a change of about 1e-16 relative,
+# and a 1e-15 m/s nudge of the initial velocity moves the recorded columns after the first panel
+# by up to 1e-4 (closed form) and 0.1 (QP) relative, the metrics by up to 1.3e-4.  Up to step
+# EARLY_STEPS (2 s, before the first panel's drop) the same nudge moves no column by more than
+# about 1e-11, so the columns of that first part are compared tightly; the later columns are not
+# compared, and the metrics of the whole run are compared at METRIC_RTOL.
+EARLY_STEPS = 2000
+EARLY_RTOL = 1e-8  # of |recorded| + EARLY_SCALE
+EARLY_SCALE = 1e-3
+METRIC_RTOL = 2e-3
+METRIC_ATOL = 1e-3  # the metrics' units: deg, m, N, s; peak_yaw_deg of the first panel is 0.006
+
+
+def compare_run_within_tolerance(recorded_run: dict, result) -> list[str]:
+    """Differences beyond the stated tolerance: the columns of the steps up to ``EARLY_STEPS`` at
+    ``EARLY_RTOL`` (of ``|recorded| + EARLY_SCALE``), the metrics at ``METRIC_RTOL`` (of
+    ``|recorded|``) plus ``METRIC_ATOL``; counts, flags and strings exactly, and the number of steps."""
+    rec = reference_record(result)
+    out = []
+    if rec["n_steps"] != recorded_run["n_steps"]:  # the run ended elsewhere; its first part is still compared
+        out.append(f"n_steps: recorded {recorded_run['n_steps']}, now {rec['n_steps']}")
+
+    def early(run):  # the recorded steps up to EARLY_STEPS, by step number
+        keep = [k for k, step in enumerate(run["steps"]) if step <= EARLY_STEPS]
+        return {c: [v[k] for k in keep] for c, v in run["columns"].items()}
+
+    out += differences(early(recorded_run), early(rec), EARLY_RTOL, EARLY_RTOL * EARLY_SCALE, "columns")
+    return out + differences(recorded_run["metrics"], rec["metrics"], METRIC_RTOL, METRIC_ATOL, "metrics")

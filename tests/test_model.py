@@ -235,3 +235,21 @@ def test_state_and_bridge_into_preallocated_arrays(lwhr):
                 assert a == b, name
     # a fresh call does not alias the reused arrays
     assert not np.shares_memory(lwhr.state(q, v).M, reused.M)
+
+
+def test_batched_contact_jacobians_match_pinocchio_joint_jacobians(lwhr):
+    """The one-product contact Jacobians of ``state`` equal the per-wheel construction from
+    ``getJointJacobian`` (LOCAL_WORLD_ALIGNED at the wheel centre, shifted to the contact point)
+    to rounding: a wrong support column, a flipped skew or the wrong wheel shows up at O(1)."""
+    rng = np.random.default_rng(22)
+    for _ in range(20):
+        q, v = lwhr.mj_to_pin(random_qpos(rng), rng.normal(size=14))
+        st = lwhr.state(q, v, tuple(rng.uniform(-0.4, 0.4, 2)), with_nle=False)
+        for i, jid in enumerate(lwhr.wheel_joint_id):
+            J = pin.getJointJacobian(lwhr.model, lwhr.data, jid, pin.LOCAL_WORLD_ALIGNED)
+            r = st.contact_in_world[i] - st.wheel_centre_in_world[i]
+            expected = J[:3] - pin.skew(r) @ J[3:]  # v_p = v_c + w x (p - c)
+            np.testing.assert_allclose(st.J_contact_material[i], expected, rtol=0, atol=1e-12)
+            expected[:, lwhr.wheel_v_index[i]] = 0.0
+            np.testing.assert_allclose(st.J_contact_geometric[i], expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(st.base_angular_velocity_in_world, st.base_rotation @ v[3:6], rtol=0, atol=1e-12)

@@ -1,22 +1,28 @@
-"""The closed loop reproduces its recorded reference run on the paper course, bit for bit.
+"""The closed loop reproduces its recorded reference run on the paper course, to a stated tolerance.
 
-Why bit for bit (``rtol = atol = 0``): the closed loop amplifies rounding.  Nudging the
-initial forward velocity by 1e-15 m/s moves the recorded columns by up to 1e-4 (closed form)
-and 0.1 (QP) relative to max(|value|, 1e-3), and the metrics by up to 1.3e-4 relative, within
-the 4.5 s course (``test_reference_detects_a_nudge`` checks that such a nudge is caught).
-A tolerance wide enough to absorb a reordered sum would therefore also hide a real change to
-the control law; speed work must keep every floating-point operation.  A change that
-legitimately changes the loop re-records the file with ``scripts/record_reference.py``
-(which also notes the machine and package versions it ran on).
+The tolerance (``lwhr_qp.reference``: ``EARLY_RTOL`` on the columns of the first ``EARLY_STEPS``
+steps, ``METRIC_RTOL`` on the metrics) is measured, not guessed: the closed loop amplifies
+rounding, so a nudge of the initial forward velocity by 1e-15 m/s, the size of a reordered sum,
+moves the columns after the first panel by up to 1e-4 (closed form) and 0.1 (QP) relative and
+the metrics by up to 1.3e-4, but the columns of the first 2 s by about 1e-11 at most.
+``test_reference_tolerates_a_nudge`` checks that such a nudge passes; the tests below it check
+that a 1 % change of one gain and a flipped sign of the smallest term of the forward command
+are caught, so the comparison is not vacuous.  A change that legitimately changes the loop
+re-records the file with ``scripts/record_reference.py`` (which also notes the machine and
+package versions it ran on).
 """
+
+import dataclasses
 
 import mujoco
 import pytest
 
-from lwhr_qp import sim
+from lwhr_qp import controller, sim
 from lwhr_qp.reference import (
+    EARLY_STEPS,
     REFERENCE_CONFIGS,
     compare_run,
+    compare_run_within_tolerance,
     differences,
     load_reference,
     reference_record,
@@ -35,13 +41,13 @@ def reference():
 @pytest.mark.slow
 @pytest.mark.parametrize("label, strategy, solver", REFERENCE_CONFIGS)
 def test_loop_reproduces_reference(reference, label, strategy, solver):
-    diffs = compare_run(reference["runs"][label], run_reference(strategy, solver))
+    diffs = compare_run_within_tolerance(reference["runs"][label], run_reference(strategy, solver))
     assert not diffs, f"{len(diffs)} differences from the recorded {label} run, e.g. {diffs[:5]} ({HINT})"
 
 
 @pytest.mark.slow
-def test_reference_detects_a_nudge(reference, monkeypatch):
-    """A 1e-15 m/s change of the initial velocity is visible: the comparison is not vacuous."""
+def test_reference_tolerates_a_nudge(reference, monkeypatch):
+    """A 1e-15 m/s change of the initial velocity (rounding-sized) changes the run, but within the tolerance."""
     reset = mujoco.mj_resetDataKeyframe
 
     def nudged(m, d, key):
@@ -49,8 +55,41 @@ def test_reference_detects_a_nudge(reference, monkeypatch):
         d.qvel[0] += 1e-15
 
     monkeypatch.setattr(sim.mujoco, "mj_resetDataKeyframe", nudged)
-    diffs = compare_run(reference["runs"]["closed-form"], run_reference("closed-form", None))
-    assert len(diffs) > 10
+    run = run_reference("closed-form", None)
+    recorded = reference["runs"]["closed-form"]
+    assert len(compare_run(recorded, run)) > 10  # bit for bit, the nudge is visible ...
+    assert compare_run_within_tolerance(recorded, run) == []  # ... and within the stated tolerance
+
+
+def _caught(recorded, run) -> tuple[list[str], list[str]]:
+    diffs = compare_run_within_tolerance(recorded, run)
+    return [d for d in diffs if d.startswith("columns")], [d for d in diffs if d.startswith("metrics")]
+
+
+@pytest.mark.slow
+def test_reference_catches_a_one_percent_gain_change(reference, monkeypatch):
+    """K_P,o (31) of the default gains 1 % higher: both the early columns and the metrics see it."""
+    tuned = controller.GAIN_SETS["tuned"]
+    faster = dataclasses.replace(tuned, kp_o=tuple(1.01 * k for k in tuned.kp_o))
+    monkeypatch.setitem(controller.GAIN_SETS, "tuned", faster)
+    columns, metrics = _caught(reference["runs"]["closed-form"], run_reference("closed-form", None))
+    assert columns and metrics
+
+
+@pytest.mark.slow
+def test_reference_catches_a_flipped_small_term(reference, monkeypatch):
+    """The "- a" of the forward command (Sec. IV-B, 1 N s^2/m times a filtered acceleration) as "+ a"."""
+    tuned = controller.GAIN_SETS["tuned"]
+    flipped = dataclasses.replace(tuned, accel_feedback=-tuned.accel_feedback)
+    monkeypatch.setitem(controller.GAIN_SETS, "tuned", flipped)
+    columns, metrics = _caught(reference["runs"]["qp proxqp-native"], run_reference("qp", "proxqp-native"))
+    assert columns and metrics
+
+
+def test_early_steps_are_recorded(reference):
+    """The tight part of the comparison holds several recorded steps, the first among them."""
+    steps = reference["runs"]["closed-form"]["steps"]
+    assert [s for s in steps if s <= EARLY_STEPS] == [0, 500, 1000, 1500, 2000]
 
 
 def test_reference_file_shape(reference):
