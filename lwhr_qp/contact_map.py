@@ -62,8 +62,11 @@ def _finite(values, what: str) -> None:
 
 def _geometry(p1, p2) -> tuple[list[float], list[float], float, float, float, float]:
     """Validated contacts, and delta_p = (p2 - p1)/2 with its norm."""
-    a = _floats(p1, 3, "p1")
-    b = _floats(p2, 3, "p2")
+    return _geometry_of_floats(_floats(p1, 3, "p1"), _floats(p2, 3, "p2"))
+
+
+def _geometry_of_floats(a: list[float], b: list[float]):
+    """:func:`_geometry` with the contacts given as float lists."""
     _finite(a + b, "contact points p1, p2")
     dx, dy, dz = (b[0] - a[0]) * 0.5, (b[1] - a[1]) * 0.5, (b[2] - a[2]) * 0.5
     nd = math.hypot(dx, dy, dz)  # no overflow for |p| up to ~1e308
@@ -206,8 +209,12 @@ def reset_wrench(wrench, p1, p2) -> np.ndarray:
     output constraint (17) ``mu^O_O,y = 0`` hold.  Back in the world frame the
     horizontal force is ``f^O_G,x o_x``; ``f_G,z`` and ``mu_G`` are unchanged.
     """
-    w = _floats(wrench, 6, "wrench")
-    a, b, dx, dy, dz, nd = _geometry(p1, p2)
+    return np.array(reset_wrench_floats(_floats(wrench, 6, "wrench"), _floats(p1, 3, "p1"), _floats(p2, 3, "p2")))
+
+
+def reset_wrench_floats(w: list[float], p1: list[float], p2: list[float]) -> list[float]:
+    """:func:`reset_wrench` on float lists, returning a float list (the per-step path)."""
+    a, b, dx, dy, dz, nd = _geometry_of_floats(p1, p2)
     _finite(w, "wrench")
     oy0, oy1, oy2 = dx / nd, dy / nd, dz / nd
     nx = math.hypot(oy0, oy1)
@@ -229,7 +236,7 @@ def reset_wrench(wrench, p1, p2) -> np.ndarray:
     f_o_x = (mu_o_y + p_o_x * f_o_z) / p_o_z  # eq. (18), corrected
     if not math.isfinite(f_o_x):
         raise InvalidInputError(f"reset_wrench overflows: wrench or p1, p2 too large (wrench = {w})")
-    return np.array([f_o_x * ox0, f_o_x * ox1, fz, mx, my, mz])
+    return [f_o_x * ox0, f_o_x * ox1, fz, mx, my, mz]
 
 
 def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarray:
@@ -247,8 +254,14 @@ def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarr
     instead spread the miss over force and moment.  Re-set the wrench first
     (:func:`reset_wrench`).
     """
-    w = _floats(wrench, 6, "wrench")
-    a, b, dx, dy, dz, nd = _geometry(p1, p2)
+    return np.array(
+        closed_form_forces_floats(_floats(wrench, 6, "wrench"), _floats(p1, 3, "p1"), _floats(p2, 3, "p2"), theta_o)
+    )
+
+
+def closed_form_forces_floats(w: list[float], p1: list[float], p2: list[float], theta_o=math.pi / 2) -> list[float]:
+    """:func:`closed_form_forces` on float lists, returning a float list (the per-step path)."""
+    a, b, dx, dy, dz, nd = _geometry_of_floats(p1, p2)
     _finite(w, "wrench")
     theta_o = _theta(theta_o)
     s = math.sin(theta_o)
@@ -275,7 +288,7 @@ def closed_form_forces(wrench, p1, p2, theta_o: float = math.pi / 2) -> np.ndarr
     out = [(fx - qx) * 0.5, (fy - qy) * 0.5, (fz - qz) * 0.5, (fx + qx) * 0.5, (fy + qy) * 0.5, (fz + qz) * 0.5]
     if not math.isfinite(out[0] + out[1] + out[2] + out[3] + out[4] + out[5]):
         raise InvalidInputError(f"closed_form_forces overflows: wrench or p1, p2 too large (wrench = {w})")
-    return np.array(out)
+    return out
 
 
 def _theta(theta_o) -> float:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import params as P
-from .contact_map import reset_wrench
+from .contact_map import reset_wrench, reset_wrench_floats
 from .contact_state import ContactState
 from .distribution import ForceDistributor, make_distributor, project_into_cones
 from .distribution.qp import _frames
@@ -147,6 +147,10 @@ class Controller:
         self._kp_i_f, self._kd_i_f = self._kp_i.astype(float).tolist(), self._kd_i.astype(float).tolist()
         self._alpha = 1.0 - math.exp(-2.0 * math.pi * g.accel_filter_hz * self.dt)
         self._neg_limit = -self.model.torque_limit
+        self._X = np.empty((2, 15))  # _actuate_paper_maps' right-hand sides, rewritten each step
+        self._Y = np.empty((2, self.model.nv))
+        self._zeros9 = [0.0] * 9
+        self._p_rel = None
         self._airborne_legs = AirborneLegs()  # fore-aft places of airborne legs at takeoff (lwhr_qp.flight)
 
     # ------------------------------------------------------------------ the step
@@ -183,13 +187,14 @@ class Controller:
         g = self.gains
         R_L = self._R_L
         m = st.mass_kg
-        com, vcom = st.com_in_world, st.com_velocity_in_world
+        com = st.com_in_world.tolist()
 
         # eq. (29): height PD with gravity compensation
         if self.com_height_desired_m is None:
             raise InvalidInputError("com_height_desired_m is not set (the simulator sets it at spawn)")
         z_d = ground_height_m + self.com_height_desired_m
-        f_Gz = g.kp_z * (z_d - com[2]) + g.kd_z * (0.0 - vcom[2]) + m * P.GRAVITY_MPS2
+        vz = float(st.com_velocity_in_world[2])
+        f_Gz = g.kp_z * (z_d - com[2]) + g.kd_z * (0.0 - vz) + m * P.GRAVITY_MPS2
 
         # eqs. (30)-(31): orientation error in the local frame, R~_B = R(z, psi)^T R_B, R_d = I
         ident = self._heading_is_zero
@@ -203,11 +208,13 @@ class Controller:
             omega_local = R_L.T @ st.base_angular_velocity_in_world
             mu_G = R_L @ (self._kp_o * phi - self._kd_o * omega_local)
 
-        # eq. (18): set and re-set
-        p1, p2 = st.contact_relative_to_com
-        wrench_set = np.array([0.0, 0.0, f_Gz, mu_G[0], mu_G[1], mu_G[2]])
-        wrench = reset_wrench(wrench_set, p1, p2)
-        return phi, wrench_set, wrench, z_d
+        # eq. (18): set and re-set, in floats (contact_map.reset_wrench_floats)
+        (c1x, c1y, c1z), (c2x, c2y, c2z) = st.contact_in_world.tolist()
+        p1 = [c1x - com[0], c1y - com[1], c1z - com[2]]  # p_i = p_GCi (RobotState.contact_relative_to_com)
+        p2 = [c2x - com[0], c2y - com[1], c2z - com[2]]
+        set_ = [0.0, 0.0, f_Gz, float(mu_G[0]), float(mu_G[1]), float(mu_G[2])]
+        self._p_rel = (p1, p2)  # for _contact_task, this step
+        return phi, np.array(set_), np.array(reset_wrench_floats(set_, p1, p2)), z_d
 
     def _contact_task(self, st: RobotState, phi, wrench_set, wrench) -> TaskReferences:
         """The GRFs that realise the wrench (the strategy's distribution), the forward command,
@@ -215,7 +222,7 @@ class Controller:
         R_L = self._R_L
         ident = self._heading_is_zero
         vcom = st.com_velocity_in_world
-        p_rel = st.contact_relative_to_com
+        p_rel = np.array(self._p_rel)  # st.contact_relative_to_com, from _wrench_task
         p1, p2 = p_rel
 
         # eqs. (19)-(21) or a QP: the strategy (the whole-body QP takes the closed form's forces here)
@@ -225,32 +232,36 @@ class Controller:
         dist_wrench = wrench_set if self.distributor.formulation.free_fx else wrench
         f = self.distributor.solve(dist_wrench, p1, p2, n1, n2, self.mu)
 
-        f_star = self._forward_command(float(vcom[0]))
+        vcom_f = vcom.tolist()
+        f_star = self._forward_command(vcom_f[0])
 
         # eq. (23): desired contact x-positions (local frame), delta*_x = 0 (wheels side by side)
         RLT = R_L.T
         if ident:
-            q1, q2, fl, mu_l = p1, p2, f.tolist(), wrench[3:].tolist()
+            (q1, q2), fl, mu_l = self._p_rel, f.tolist(), wrench[3:].tolist()
         else:
             q1, q2 = RLT @ p1, RLT @ p2
             fl = (RLT @ f.reshape(2, 3).T).T.ravel().tolist()
             mu_l = (RLT @ wrench[3:]).tolist()
         try:
             x_star = eq23_solve(f_star, 0.0, mu_l[1], mu_l[2], -fl[2], -fl[5], fl[1], fl[4], q1[2], q2[2], q1[1], q2[1])
-            p_x_star = np.array(x_star[2:])
+            px = x_star[2:]
         except DegenerateGeometryError:  # e.g. no vertical load: hold the positions
-            p_x_star = np.array([q1[0], q2[0]])
+            px = (float(q1[0]), float(q2[0]))
+        p_x_star = np.array(px)
 
         # eq. (32): position task in the local frame, on the geometric contact points
         J_geo = st.J_contact_geometric.reshape(6, -1)  # a view: (6, 14)
-        v_rel = (J_geo @ st.v).reshape(2, 3) - vcom  # contact velocities relative to the CoM
         if ident:  # eq. (32) in floats: the same products and differences as the arrays' below
             (k0, k1, k2), (c0, c1, c2) = self._kp_i_f, self._kd_i_f
-            (a0, a1, a2), (b0, b1, b2) = v_rel.tolist()
-            e1, e2 = float(p_x_star[0] - q1[0]), float(p_x_star[1] - q2[0])
+            u0, u1, u2 = vcom_f  # contact velocities relative to the CoM:
+            g0, g1, g2, h0, h1, h2 = J_geo.dot(st.v).tolist()
+            (a0, a1, a2), (b0, b1, b2) = (g0 - u0, g1 - u1, g2 - u2), (h0 - u0, h1 - u1, h2 - u2)
+            e1, e2 = px[0] - q1[0], px[1] - q2[0]
             f_p = np.array([k0 * e1 - c0 * a0, k1 * 0.0 - c1 * a1, k2 * 0.0 - c2 * a2,
                             k0 * e2 - c0 * b0, k1 * 0.0 - c1 * b1, k2 * 0.0 - c2 * b2])  # fmt: skip
         else:
+            v_rel = (J_geo @ st.v).reshape(2, 3) - vcom  # contact velocities relative to the CoM
             v_rel_l = (RLT @ v_rel.T).T
             err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
             f_p_local = self._kp_i * err - self._kd_i * v_rel_l  # eq. (32)
@@ -272,6 +283,16 @@ class Controller:
         f, f_p = task.grf, task.position_task_force
         # eq. (22): tau_G = J^_GC^T f_C, f_C = -f, J^_GC = J^_BC - J^_BG,v (material points):
         # tau_G = -sum_i (J^_BCi - J^_BG)^T f_i = J^_BG^T (f_1 + f_2) - [J^_BC1; J^_BC2]^T f
+        jac = st.jacobians  # [J_com; J^_BC (material); J^_BC (geometric)], (15, 14), or None
+        if jac is not None:  # eqs. (22) and (27) in one product: rows of jac^T [f1 + f2, -f, f_p | 0, 0, f_p]
+            (a0, a1, a2, b0, b1, b2), fp = f.tolist(), f_p.tolist()
+            X = self._X
+            X.reshape(-1)[:] = [a0 + b0, a1 + b1, a2 + b2, -a0, -a1, -a2, -b0, -b1, -b2, *fp, *self._zeros9, *fp]
+            # Y[0] = J^_BG^T (f1 + f2) - J^_BC^T f + J^_BC,geo^T f_p;  Y[1] = J^_BC,geo^T f_p
+            Y = np.dot(X, jac, out=self._Y)
+            M = st.M
+            tau_v = Y[0, 6:] - M[6:, :6].dot(solve_vector(M[:6, :6], Y[1, :6]))
+            return np.minimum(np.maximum(tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
         Jm6 = st.J_contact_material.reshape(6, -1)  # a view: (2, 3, 14) -> (6, 14)
         tau_G = st.J_com[:, 6:].T @ (f[:3] + f[3:]) - Jm6[:, 6:].T @ f
         # eq. (27) with J_C,g = J^_BC - B_C^T M_bb^-1 M_bq (26):

@@ -62,6 +62,8 @@ class RobotState:
     contact_normal_in_world: np.ndarray  # (2, 3)
     J_contact_material: np.ndarray  # (2, 3, 14) wheel material point at the contact
     J_contact_geometric: np.ndarray  # (2, 3, 14) geometric contact point (wheel column zero)
+    # (15, 14): J_com, J_contact_material, J_contact_geometric stacked, when those three are views into it
+    jacobians: np.ndarray | None = None
 
     @property
     def M_bb(self) -> np.ndarray:
@@ -367,6 +369,7 @@ class LwhrModel:
     def _new_state(self) -> RobotState:
         nv = self.nv
         wheels = np.empty((4, 2, 3))  # centres, axes, normals, contacts: written in one assignment
+        jac = np.empty((15, nv))  # J_com, J_contact_material, J_contact_geometric stacked (st.jacobians)
         st = RobotState(
             q=np.empty(self.nq),
             v=np.empty(nv),
@@ -376,15 +379,16 @@ class LwhrModel:
             base_angular_velocity_in_world=np.empty(3),
             com_in_world=np.empty(3),
             com_velocity_in_world=np.empty(3),
-            J_com=np.empty((3, nv)),
+            J_com=jac[0:3],
             M=np.empty((nv, nv)),
             nle=None,
             wheel_centre_in_world=wheels[0],
             wheel_axis_in_world=wheels[1],
             contact_normal_in_world=wheels[2],
             contact_in_world=wheels[3],
-            J_contact_material=np.empty((2, 3, nv)),
-            J_contact_geometric=np.empty((2, 3, nv)),
+            J_contact_material=jac[3:9].reshape(2, 3, nv),
+            J_contact_geometric=jac[9:15].reshape(2, 3, nv),
+            jacobians=jac,
         )
         st._wheels = wheels
         return st

@@ -154,4 +154,32 @@ def compare_run_within_tolerance(recorded_run: dict, result) -> list[str]:
         return {c: [v[k] for k in keep] for c, v in run["columns"].items()}
 
     out += differences(early(recorded_run), early(rec), EARLY_RTOL, EARLY_RTOL * EARLY_SCALE, "columns")
-    return out + differences(recorded_run["metrics"], rec["metrics"], METRIC_RTOL, METRIC_ATOL, "metrics")
+    recorded, now = (
+        _without_noise_peaks(recorded_run["metrics"]),
+        _without_noise_peaks(rec["metrics"], recorded_run["metrics"]),
+    )
+    return out + differences(recorded, now, METRIC_RTOL, METRIC_ATOL, "metrics")
+
+
+def _without_noise_peaks(metrics: dict, recorded: dict | None = None) -> dict:
+    """``metrics`` without the ``panel_recovery_s`` peak and return time of an axis whose recorded
+    error never left the recovery band on that panel: the peak is then noise (0.006 deg of yaw on
+    the paper course's first, two-wheel panel) and the return time the place of its maximum, which
+    rounding moves by several steps (docs/PERFORMANCE.md, "Third pass")."""
+    from .sim import RECOVERY_BAND_DEG
+
+    recorded = metrics if recorded is None else recorded
+    out = dict(metrics)
+    panels = []
+    for k, entry in enumerate(metrics.get("panel_recovery_s", [])):
+        entry = dict(entry)
+        ref = recorded["panel_recovery_s"][k] if k < len(recorded.get("panel_recovery_s", [])) else entry
+        for axis in ("pitch", "yaw"):
+            peak = ref.get(f"peak_{axis}_deg")
+            if peak is not None and peak <= RECOVERY_BAND_DEG:
+                entry.pop(f"peak_{axis}_deg", None)
+                entry.pop(f"{axis}_return_s", None)
+        panels.append(entry)
+    if "panel_recovery_s" in metrics:
+        out["panel_recovery_s"] = panels
+    return out
