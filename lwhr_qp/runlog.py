@@ -13,6 +13,13 @@ float64, numpy integers and booleans keep their type), so adding a column to a l
 
 Rows must be written in order (``k`` = 0, 1, 2, ...); the store grows by doubling if a run
 writes more rows than its capacity.
+
+The per-step path writes its float columns in one slice assignment: ``float_layout`` names
+them and their shapes once, ``floats(k, values)`` writes one row from a flat list, and
+``columns()`` returns each as a view of the shared (steps, width) matrix::
+
+    log.float_layout([("t_s", ()), ("com", (3,))])
+    log.floats(k, [t, *com])
 """
 
 from __future__ import annotations
@@ -25,6 +32,27 @@ class ColumnLog:
         self.capacity = max(1, int(capacity))
         self.arrays: dict[str, np.ndarray] = {}
         self._n = 0
+        self._layout: list[tuple[str, tuple[int, ...], int, int]] = []  # name, shape, first column, width
+        self._floats = np.zeros((self.capacity, 0))
+
+    def float_layout(self, layout) -> None:
+        """Name the float columns that :meth:`floats` writes: ``(name, shape)`` pairs, in row order."""
+        if self._n:
+            raise ValueError("float_layout must be set before the first row")
+        self._layout, col = [], 0
+        for name, shape in layout:
+            width = int(np.prod(shape, dtype=int))
+            self._layout.append((name, tuple(shape), col, width))
+            col += width
+        self._floats = np.zeros((self.capacity, col))
+
+    def floats(self, k: int, values) -> None:
+        """Write row ``k`` of the float columns (:meth:`float_layout`) from a flat sequence, in one assignment."""
+        if k >= self.capacity:
+            self._grow(k)
+        self._floats[k] = values
+        if k >= self._n:
+            self._n = k + 1
 
     def __len__(self) -> int:
         return self._n
@@ -49,6 +77,9 @@ class ColumnLog:
             b = np.zeros((cap, *a.shape[1:]), dtype=a.dtype) if a.dtype != object else np.full(cap, None, object)
             b[: self._n] = a[: self._n]
             self.arrays[name] = b
+        b = np.zeros((cap, self._floats.shape[1]))
+        b[: self._n] = self._floats[: self._n]
+        self._floats = b
         self.capacity = cap
 
     def put(self, k: int, name: str, value) -> None:
@@ -81,4 +112,6 @@ class ColumnLog:
             if a.dtype == object:  # None (e.g. no solver) reads as ""
                 a[np.equal(a, None)] = ""
             out[name] = a
+        for name, shape, col, width in self._layout:
+            out[name] = self._floats[:n, col : col + width].reshape(n, *shape)
         return out

@@ -58,6 +58,14 @@ LOG_COLUMNS = (
     + ["contact_est_1", "contact_est_2", "contact_true_1", "contact_true_2"]
     + ["clearance_1_m", "clearance_2_m", "contact_weight_1", "contact_weight_2"]
 )
+# the float columns of each log row, in the order simulate() writes them (ColumnLog.float_layout):
+# blocks are split into their named columns by _columns
+LOG_FLOATS = (
+    ("t_s", ()), ("com", (3,)), ("com_v", (3,)), ("phi", (3,)), ("fGx_desired_n", ()), ("fGx_command_n", ()),
+    ("p_x_desired", (2,)), ("p_x", (2,)), ("grf_cmd", (6,)), ("grf_meas", (2, 3)), ("tau", (8,)),
+    ("v_contact", (2, 3)), ("theta_g", (2,)), ("solve_time_us", ()), ("step_time_us", ()),
+    ("contact_est", (2,)), ("contact_true", (2,)), ("clearance", (2,)), ("contact_weight", (2,)),
+)  # fmt: skip
 LANDING_WINDOW_S = 0.1  # landing_slip_mps: the worst slip within this time after a touchdown
 
 
@@ -158,11 +166,10 @@ def _scan_contacts(m, d, wheel_geoms: tuple[int, int], out: np.ndarray, ground_t
     if d.ncon == 0:
         return (False, False), -1 if ground_toucher is None else 0
     contact = d.contact
-    frames = contact.frame.reshape(-1, 3, 3)  # each contact's frame, rows: normal, two tangents
+    frames = contact.frame.tolist()  # each contact's frame, 9 floats, rows: normal, two tangents
     res = np.empty(6)
-    res3 = res[:3]
     w0, w1 = wheel_geoms
-    acc = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # the sums of out, in floats (the same additions)
+    acc = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # the sums of out, in floats
     toucher = -1 if ground_toucher is None else 0
     for k, ((a, b), dist) in enumerate(zip(contact.geom.tolist(), contact.dist.tolist())):
         if a == w0 or b == w0:
@@ -178,7 +185,10 @@ def _scan_contacts(m, d, wheel_geoms: tuple[int, int], out: np.ndarray, ground_t
             if i == 0 and (a == w1 or b == w1):
                 truth[1] = True
         mujoco.mj_contactForce(m, d, k, res)
-        fx, fy, fz = (res3 @ frames[k]).tolist()  # frame^T res: force of geom1 on geom2, world frame
+        r0, r1, r2, _, _, _ = res.tolist()
+        n0, n1, n2, t0, t1, t2, u0, u1, u2 = frames[k]
+        # frame^T res: the force of geom1 on geom2, world frame
+        fx, fy, fz = r0 * n0 + r1 * t0 + r2 * u0, r0 * n1 + r1 * t1 + r2 * u1, r0 * n2 + r1 * t2 + r2 * u2
         s = acc[i]
         if b == wheel_geoms[i]:
             s[0], s[1], s[2] = s[0] + fx, s[1] + fy, s[2] + fz
@@ -331,6 +341,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         viewer = _open_viewer(m, d)
 
     log = ColumnLog(n_steps)  # one preallocated row per control step
+    log.float_layout(LOG_FLOATS)
+    J_mat6 = st.J_contact_material.reshape(6, -1)  # a view, for the slip columns' contact velocities
     times = np.zeros((n_steps, 8))  # per-step stamps and distribution times, for RunResult.timings
     grf_meas = np.zeros((2, 3))
     perf = time.perf_counter
@@ -378,33 +390,22 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             break
         # measured GRFs, the contact truth and the fall check's non-wheel contact, in one pass
         truth, toucher = _scan_contacts(m, d, wheel_geoms, grf_meas, touchers)  # the state the step saw
-        # one row of the log (copies into preallocated columns; see _columns for the names)
-        log.row(
-            _step,
-            t_s=t,
-            com=st.com_in_world,
-            com_v=st.com_velocity_in_world,
-            phi=diag.phi,
-            fGx_desired_n=diag.fGx_desired,
-            fGx_command_n=diag.wrench[0],
-            p_x_desired=diag.p_x_desired,
-            p_x=diag.p_rel[:, 0],
-            grf_cmd=diag.grf,
-            grf_meas=grf_meas,
-            tau=diag.tau,
+        # one row of the log: the floats in one slice assignment (LOG_FLOATS), then the strings
+        ph0, ph1, ph2 = diag.phi.tolist()
+        com0, com1, com2 = st.com_in_world.tolist()
+        cv0, cv1, cv2 = st.com_velocity_in_world.tolist()
+        (px1, _, _), (px2, _, _) = diag.p_rel.tolist()
+        pd1, pd2 = diag.p_x_desired.tolist()
+        w0 = float(diag.wrench[0])
+        log.floats(_step, [
+            t, com0, com1, com2, cv0, cv1, cv2, ph0, ph1, ph2, diag.fGx_desired, w0, pd1, pd2, px1, px2,
+            *diag.grf.tolist(), *grf_meas.reshape(-1).tolist(), *diag.tau.tolist(),
             # velocity of each wheel's material point at the contact (for the slip columns)
-            v_contact=np.einsum("wij,j->wi", st.J_contact_material, st.v),
-            theta_g=slopes,  # also gives the contact normals, terrain_normal(theta_g)
-            strategy=diag.strategy,
-            solver=diag.solver,
-            status=diag.status,
-            solve_time_us=diag.solve_time_us,
-            step_time_us=diag.step_time_us,
-            contact_est=est,
-            contact_true=truth,
-            clearance=contact.clearance_m,
-            contact_weight=contact.weights,
-        )
+            *J_mat6.dot(st.v).tolist(),
+            *slopes,  # also gives the contact normals, terrain_normal(theta_g)
+            diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights,
+        ])  # fmt: skip
+        log.row(_step, strategy=diag.strategy, solver=diag.solver, status=diag.status)
         times[_step] = (t_start, t_state, t_control, t_mj, perf(), *_solver_times(distributor, ctrl.wbc))
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))

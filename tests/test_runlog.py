@@ -71,3 +71,21 @@ def test_loop_timings(strategy, solver):
     assert np.all(r.log["step_time_us"] <= (t["task"] + t["distribution_build"] + t["solve"]) * (1 + 1e-5) + 1e-3)
     if strategy == "qp":
         assert np.all(t["distribution_build"] > 0)
+
+
+def test_float_rows_are_views_of_one_matrix_and_grow():
+    log = ColumnLog(2)
+    log.float_layout([("t", ()), ("com", (3,)), ("grf", (2, 3))])
+    rows = [[float(k)] + [10.0 * k + i for i in range(3)] + [100.0 * k + i for i in range(6)] for k in range(5)]
+    for k, r in enumerate(rows):
+        log.floats(k, r)
+        log.row(k, status=f"s{k}")
+    cols = log.columns()
+    assert len(log) == 5 and log.capacity >= 5
+    np.testing.assert_array_equal(cols["t"], [0.0, 1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(cols["com"][3], [30.0, 31.0, 32.0])
+    assert cols["grf"].shape == (5, 2, 3)
+    np.testing.assert_array_equal(cols["grf"][4], [[400.0, 401.0, 402.0], [403.0, 404.0, 405.0]])
+    assert list(cols["status"]) == ["s0", "s1", "s2", "s3", "s4"]
+    with pytest.raises(ValueError):
+        log.float_layout([("late", ())])

@@ -279,6 +279,18 @@ def test_contact_scan_matches_separate_scans():
         f, out = wheel_grfs_measured(m, d, wg), np.full((2, 3), np.nan)
         truth, toucher = _scan_contacts(m, d, wg, out, table)
         assert np.array_equal(out, f)
+        # the GRFs from their definition, with numpy: frame^T (force of geom1 on geom2), signed
+        # so that it is the force on the wheel, summed over each wheel's contacts
+        expected_f = np.zeros((2, 3))
+        for k, c in enumerate(d.contact):
+            res = np.zeros(6)
+            mujoco.mj_contactForce(m, d, k, res)
+            world = c.frame.reshape(3, 3).T @ res[:3]
+            for i, g in enumerate(wg):
+                if g in (c.geom1, c.geom2):
+                    expected_f[i] += world if c.geom2 == g else -world
+                    break
+        np.testing.assert_allclose(f, expected_f, rtol=1e-12, atol=1e-9)
         assert truth == wheel_contacts_true(m, d, wg)
         bodies = [(int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])) for c in d.contact]
         expected = next((b2 if b1 == 0 else b1 for b1, b2 in bodies if (b1 == 0) != (b2 == 0)
