@@ -296,8 +296,9 @@ def test_projection_into_cones_matches_qp_facets():
 
 
 @pytest.mark.parametrize("name", ["wrench_tracking", "torque_limited"])
-def test_in_place_builder_matches_build_bit_for_bit(lwhr, name):
-    """QPBuilder (preallocated, updated in place) gives exactly the arrays of build(), step after step."""
+def test_in_place_builder_matches_build(lwhr, name):
+    """QPBuilder (preallocated, updated in place, P as one product A^T A) gives the arrays of build()
+    to rounding, step after step (G and h exactly: the same float operations)."""
     from lwhr_qp.distribution.qp import QPBuilder
 
     rng = np.random.default_rng(11)
@@ -312,9 +313,13 @@ def test_in_place_builder_matches_build_bit_for_bit(lwhr, name):
             lim = lwhr.torque_limit
         ref = build(form, w, p1, p2, n1, n2, mu, T, lim)
         got, frames = builder.build(w, p1, p2, n1, n2, mu, T, lim)
-        for key in ("P", "q", "G", "h"):
+        for key in ("G", "h"):
             a, b = getattr(ref, key), getattr(got, key)
             assert a.shape == b.shape and np.array_equal(a, b), key  # exact, not approximately
+        for key in ("P", "q"):
+            a, b = getattr(ref, key), getattr(got, key)
+            assert a.shape == b.shape, key
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max(), err_msg=key)
         np.testing.assert_array_equal(np.array(frames), terrain_frames(p1, p2, n1, n2))
 
 
@@ -328,3 +333,22 @@ def test_quadprog_iterations_read_without_a_spurious_error():
     n = np.array([0.0, 0.0, 1.0])
     d.solve(np.array([0.0, 0.0, 235.0, 0.0, 0.0, 0.0]), p1, p2, n, n, 1.0)
     assert d.last.found and d.last.error is None and d.last.iterations >= 1
+
+
+def test_in_place_builder_with_weights_and_regularisation():
+    """Non-unit wrench weights, w_int != 1 and eps > 0 enter A = [W G_C; sqrt(w_int) n; sqrt(eps) I]
+    as their square roots: P and q still equal build()'s to rounding (a missing sqrt is O(1) off)."""
+    from lwhr_qp.distribution.qp import QPBuilder
+    from lwhr_qp.formulation import Formulation
+
+    base = load_formulation("wrench_tracking")
+    form = Formulation(**{**base.__dict__, "wrench_weights": (1.0, 2.0, 0.5, 3.0, 0.1, 1.5), "w_int": 0.3, "eps": 1e-2})
+    builder = QPBuilder(form)
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        w, p1, p2, n1, n2 = random_case(rng)
+        ref = build(form, w, p1, p2, n1, n2, 0.7)
+        got, _ = builder.build(w, p1, p2, n1, n2, 0.7)
+        for key in ("P", "q", "G", "h"):
+            a, b = getattr(ref, key), getattr(got, key)
+            np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max(), err_msg=key)

@@ -217,10 +217,11 @@ class QPBuilder:
     """:func:`build_with_frames` into preallocated arrays, for the per-step path.
 
     One ``qpsolvers.Problem`` is kept and its ``P``, ``q``, ``G`` (and ``h`` where it changes)
-    are updated in place: the constant entries of ``G_C`` and of the inequality rows are written
-    once.  Every entry that changes is computed by the same floating-point operations, on
-    arrays of the same memory layout, as in :func:`build_with_frames`, so the problem is
-    bit-identical to the one ``build`` returns (``tests/test_distribution.py`` checks it).
+    are updated in place, each in one array operation: the facet and bound rows of ``G`` are
+    computed in floats and written in one assignment, and the Hessian is one product
+    ``P = A^T A`` with ``A = [W G_C; sqrt(w_int) n^T; sqrt(eps) I]`` (the cost's three terms
+    as a stacked least-squares matrix), ``q = -(W G_C)^T (W lambda)``.  The same problem as
+    :func:`build` to rounding (``tests/test_distribution.py`` checks it at 1e-12 relative).
     The returned problem is overwritten by the next :meth:`build`; copy it to keep it.
     Formulations with ``free_fx`` are built by :func:`build_with_frames`.
     """
@@ -231,16 +232,15 @@ class QPBuilder:
         F = self.formulation = formulation
         N = F.facets
         n_in = 2 * N + 4 + (16 if F.torque_limits else 0)
-        self._G_C = contact_map(np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, -1.0]))  # constant blocks
-        self._w2 = _squared_weights(F.wrench_weights)
-        # G_C^T W^2 has the layout of G_C.T (Fortran), as in build; with unit weights it *is* G_C.T
-        # (x * 1.0 == x), a view that follows G_C
-        self._unit_weights = bool(np.all(self._w2 == 1.0))
-        self._GW = self._G_C.T if self._unit_weights else np.empty((6, 6), order="F")
-        self._outer = np.empty((6, 6))
-        self._n_int = np.empty(6)
-        self._n_col, self._n_row = self._n_int[:, None], self._n_int[None, :]
-        self._eps_eye = F.eps * np.eye(6) if F.eps else None
+        self._w = np.sqrt(_squared_weights(F.wrench_weights)).tolist()  # |w_i|: W = diag(w), W^2 as in build
+        self._sqrt_w_int = math.sqrt(F.w_int)
+        # A = [W G_C; sqrt(w_int) n^T; sqrt(eps) I]: rows 0-2 and 6-12 are constant but for n
+        A = np.zeros((13, 6))
+        A[0:6] = contact_map(np.array([0.0, -1.0, -1.0]), np.array([0.0, 1.0, -1.0])) * np.array(self._w)[:, None]
+        A[7:13] = math.sqrt(F.eps) * np.eye(6)
+        self._A, self._A_low = A, A.reshape(-1)[18:42]  # rows 3-6: W [p1]x [p2]x, and the n row
+        self._WGc = A[0:6]
+        self._wlam = np.empty(6)
         P = np.empty((6, 6))
         q = np.empty(6)
         G = np.zeros((n_in, 6))
@@ -249,14 +249,10 @@ class QPBuilder:
         self.problem = qpsolvers.Problem(P, q, G, h)
         # the problem's own arrays are the buffers (whether or not Problem copied them)
         self._P, self._q, self._G, self._h = self.problem.P, self.problem.q, self.problem.G, self.problem.h
+        self._G_head = self._G[: 2 * N + 4].reshape(-1)  # the facet and bound rows, written in one go
         self._lim: np.ndarray | None = None
         self.h_scale = max(1.0, float(h.max()), -float(h.min()))
-        dirs = np.array(_facet_dirs(N))
-        self._ck, self._sk = dirs[None, :, 0:1], dirs[None, :, 1:2]  # (1, N, 1): cos phi_k, sin phi_k
-        self._cone_rows = G[: 2 * N].reshape(2, N, 6)  # a view: the facets of wheel 1, then wheel 2
-        self._bound_rows = G[2 * N : 2 * N + 4]
-        self._fr = np.empty((2, 3, 3))  # per wheel t, s, n (rows)
-        self._t, self._s, self._n = self._fr[:, None, 0], self._fr[:, None, 1], self._fr[:, None, 2]  # (2, 1, 3)
+        self._dirs = _facet_dirs(N)
 
     def build(self, wrench, p1, p2, n1, n2, mu=None, torque_map=None, torque_limit=None):
         """``(problem, frames)`` as :func:`build_with_frames` returns them, in the preallocated arrays."""
@@ -270,32 +266,31 @@ class QPBuilder:
             raise InvalidInputError(f"mu must be > 0, got {mu}")
         a, b, dx, dy, dz, nd = _geometry(p1, p2)  # the validation contact_map does
         frames = _frames_of_floats(a, b, n1, n2)
-        Gc = self._G_C
         ax, ay, az = a
         bx, by, bz = b
-        # the rows of contact_map(p1, p2) that depend on the contacts: [p1]x  [p2]x
-        Gc[3] = (0.0, -az, ay, 0.0, -bz, by)
-        Gc[4] = (az, 0.0, -ax, bz, 0.0, -bx)
-        Gc[5] = (-ay, ax, 0.0, -by, bx, 0.0)
         ux, uy, uz = bx - ax, by - ay, bz - az
-        k = 1.0 / math.sqrt(2.0 * (ux * ux + uy * uy + uz * uz))
-        n_int = self._n_int
-        n_int[:] = (-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k)  # unit, spans null(G_C)
-        N = F.facets
-        G = self._G
-        # the facet rows of _cone_row_lists, (ck t + sk s) - c n for both wheels, as array operations
-        fr = self._fr
-        fr[:] = frames
-        facets = self._ck * self._t + self._sk * self._s - pyramid_apothem(mu, N) * self._n  # (2, N, 3)
-        self._cone_rows[0, :, :3] = facets[0]
-        self._cone_rows[1, :, 3:] = facets[1]
-        rows = self._bound_rows  # n_i . f_i <= f_max, -n_i . f_i <= -f_min
-        n1, n2 = fr[0, 2], fr[1, 2]
-        rows[0, :3] = n1
-        rows[1, 3:] = n2
-        np.negative(n1, out=rows[2, :3])
-        np.negative(n2, out=rows[3, 3:])
+        k = self._sqrt_w_int / math.sqrt(2.0 * (ux * ux + uy * uy + uz * uz))  # sqrt(w_int) n, n unit in null(G_C)
+        _, _, _, w3, w4, w5 = self._w
+        # rows 3-5 of W G_C (contact_map's [p1]x [p2]x), then sqrt(w_int) n
+        self._A_low[:] = [0.0, -az * w3, ay * w3, 0.0, -bz * w3, by * w3,
+                          az * w4, 0.0, -ax * w4, bz * w4, 0.0, -bx * w4,
+                          -ay * w5, ax * w5, 0.0, -by * w5, bx * w5, 0.0,
+                          -ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k]  # fmt: skip
+        # facet rows (ck t + sk s) - c n per wheel, then n_i . f_i <= f_max and -n_i . f_i <= -f_min
+        c = pyramid_apothem(mu, F.facets)
+        rows: list[float] = []
+        z3 = (0.0, 0.0, 0.0)
+        for i, ((tx, ty, tz), (sx, sy, sz), (nx, ny, nz)) in enumerate(frames):
+            for ck, sk in self._dirs:
+                r = (ck * tx + sk * sx - c * nx, ck * ty + sk * sy - c * ny, ck * tz + sk * sz - c * nz)
+                rows += (*r, *z3) if i == 0 else (*z3, *r)
+        (m1x, m1y, m1z), (m2x, m2y, m2z) = frames[0][2], frames[1][2]
+        rows += (m1x, m1y, m1z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, m2x, m2y, m2z,
+                 -m1x, -m1y, -m1z, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -m2x, -m2y, -m2z)  # fmt: skip
+        self._G_head[:] = rows
         if F.torque_limits:
+            N = F.facets
+            G = self._G
             if torque_map is None or torque_limit is None:
                 raise InvalidInputError(f"formulation {F.name!r} needs torque_map and torque_limit (the robot state)")
             T = np.asarray(torque_map, float)
@@ -316,17 +311,8 @@ class QPBuilder:
                 f"formulation {F.name!r}: tracked wrench violates the output constraint, "
                 f"mu^O_O,y = {m:.3g} N m (re-set it first, eq. 18)"
             )
-        GW, P, outer = self._GW, self._P, self._outer
-        if not self._unit_weights:
-            np.multiply(Gc.T, self._w2, out=GW)  # G^T W^2
-        np.matmul(GW, Gc, out=P)
-        np.multiply(self._n_col, self._n_row, out=outer)  # np.outer(n_int, n_int)
-        if F.w_int != 1.0:  # (x * 1.0 == x)
-            outer *= F.w_int
-        P += outer
-        if self._eps_eye is not None:
-            P += self._eps_eye
-        q = self._q
-        np.matmul(GW, lam, out=q)
-        np.negative(q, out=q)
+        A = self._A
+        np.dot(A.T, A, out=self._P)  # G_C^T W^2 G_C + w_int n n^T + eps I
+        self._wlam[:] = [-w * x for w, x in zip(self._w, lam_f)]
+        np.dot(self._WGc.T, self._wlam, out=self._q)  # -G_C^T W^2 lambda
         return self.problem, frames
