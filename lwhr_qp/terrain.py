@@ -94,12 +94,18 @@ class Course:
     description: str = ""
     source: str = "<memory>"
 
+    def __post_init__(self):
+        # per panel (x, x_end, y0, y1, run, tan_slope, slope_rad) as plain floats: the per-step
+        # queries below test these without a method call per panel
+        spans = tuple((p.x, p.x_end, p.y_range[0], p.y_range[1], p.run, p.tan_slope, p.slope_rad) for p in self.panels)
+        object.__setattr__(self, "_spans", spans)
+
     # ------------------------------------------------------------ queries
     def height(self, x: float, y: float) -> float:
         """Terrain height (m) at world (x, y)."""
-        for p in self.panels:
-            if p.covers(x, y):
-                return p.height(x)
+        for x0, x1, y0, y1, run, tan, _ in self._spans:  # Panel.covers and Panel.height, inlined
+            if x0 <= x <= x1 and y0 <= y <= y1:
+                return min(x - x0, run) * tan
         return 0.0
 
     def heights(self, x, y) -> np.ndarray:
@@ -120,17 +126,16 @@ class Course:
 
     def level_height(self, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> float | None:
         """The ground height if the map is level (no panel) over the box, else ``None`` (a fast path)."""
-        for p in self.panels:
-            y0, y1 = p.y_range
-            if not (x_hi < p.x or x_lo > p.x_end or y_hi < y0 or y_lo > y1):
+        for x0, x1, y0, y1, _, _, _ in self._spans:
+            if not (x_hi < x0 or x_lo > x1 or y_hi < y0 or y_lo > y1):
                 return None
         return 0.0
 
     def slope(self, x: float, y: float) -> float:
         """Slope theta_g (rad) of the surface at (x, y): the panel's slope on a ramp face, else 0."""
-        for p in self.panels:
-            if p.covers(x, y) and x < p.x + p.run:
-                return p.slope_rad
+        for x0, x1, y0, y1, run, _, slope in self._spans:
+            if x0 <= x <= x1 and y0 <= y <= y1 and x < x0 + run:
+                return slope
         return 0.0
 
     def with_friction(self, friction: float) -> Course:

@@ -207,7 +207,8 @@ class ForceDistributor:
         lam = self._tracked(wrench, p1, p2)
         f = closed_form_forces(lam, p1, p2, self.theta_o)
         dt = (time.perf_counter() - t0) * 1e6
-        frames = _frames(p1, p2, n1, n2)  # validates the normals n1, n2 as the QP path does
+        _check_normal(n1, "n1")  # the normals' validation of the QP path; the terrain frames (and
+        _check_normal(n2, "n2")  # their degenerate cases) only when the cone margins are read
         F = self.formulation
         return DistributionResult(
             forces=f,
@@ -217,7 +218,7 @@ class ForceDistributor:
             found=True,
             solve_time_us=dt,
             _wrench_residual=lambda: wrench_residual(f, lam, p1, p2),
-            _cone_margins=lambda: cone_margins(f, frames, mu, F.facets, F.f_min, F.f_max),
+            _cone_margins=lambda: cone_margins(f, _frames(p1, p2, n1, n2), mu, F.facets, F.f_min, F.f_max),
         )
 
     def _qp(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
@@ -277,6 +278,18 @@ class ForceDistributor:
         )
         res.error = error
         return res
+
+
+def _check_normal(n, name: str) -> None:
+    """A terrain normal must be a finite, non-zero (3,) vector (the checks of ``qp._frames``)."""
+    if type(n) is not np.ndarray or n.dtype != np.float64:
+        n = np.asarray(n, dtype=float)
+    if n.shape != (3,):
+        raise InvalidInputError(f"{name} must have shape (3,), got {n.shape}")
+    x, y, z = n.tolist()
+    nn = math.sqrt(x * x + y * y + z * z)
+    if not math.isfinite(nn) or nn < 1e-9:
+        raise InvalidInputError(f"{name} must be a finite non-zero 3-vector, got {n}")
 
 
 def _check_mu(mu) -> float:
