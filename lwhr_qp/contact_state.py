@@ -53,6 +53,7 @@ _COARSE = np.radians(np.arange(-90.0, 90.0 + 1e-9, COARSE_STEP_DEG))
 _FINE = np.radians(np.arange(-COARSE_STEP_DEG, COARSE_STEP_DEG + 1e-9, FINE_STEP_DEG))
 _COARSE_COS, _COARSE_SIN = np.cos(_COARSE), np.sin(_COARSE)
 _FINE_COS, _FINE_SIN = np.cos(_FINE), np.sin(_FINE)
+_COARSE_CS = np.stack([_COARSE_COS, _COARSE_SIN], axis=1)  # (k, 2)
 
 
 def wheel_plane_basis(axis) -> tuple[np.ndarray, np.ndarray]:
@@ -75,30 +76,34 @@ def rim_clearances(centres, axes, heights, radius: float = P.R, half_width: floa
     terrain map (``Course.heights``).  Negative values mean the rim is below the map (the
     penetration of a soft contact).  Returns an (n,) array.
     """
-    centres = np.asarray(centres, dtype=float).reshape(-1, 3)
-    axes = np.asarray(axes, dtype=float).reshape(-1, 3)
+    centres = np.asarray(centres, dtype=float).reshape(-1, 3).tolist()
+    axes = np.asarray(axes, dtype=float).reshape(-1, 3).tolist()
     n = len(centres)
-    basis = [wheel_plane_basis(a) for a in axes]
-    down = np.array([b[0] for b in basis])  # (n, 3)
-    fwd = np.array([b[1] for b in basis])
-    unit = axes / np.sqrt(np.einsum("ij,ij->i", axes, axes))[:, None]
-    # both edge circles of every wheel, stacked: (2n, 3) origins, each wheel's basis repeated
-    base = np.concatenate([centres - half_width * unit, centres + half_width * unit])
-    down2, fwd2 = np.concatenate([down, down]), np.concatenate([fwd, fwd])
+    # both edge circles of every wheel, stacked (edge -w/2 of every wheel, then edge +w/2): each
+    # row's origin and its basis scaled by the radius, [R down; R forward], built in floats
+    origin, basis = [], []
+    for sign in (-half_width, half_width):
+        for (cx, cy, cz), a in zip(centres, axes):
+            (dx, dy, dz), (fx, fy, fz) = (v.tolist() for v in wheel_plane_basis(a))
+            ax, ay, az = a
+            na = math.sqrt(ax * ax + ay * ay + az * az)
+            k = sign / na
+            origin.append((cx + k * ax, cy + k * ay, cz + k * az))
+            basis.append(((radius * dx, radius * dy, radius * dz), (radius * fx, radius * fy, radius * fz)))
+    origin, basis = np.array(origin)[:, None, :], np.array(basis)  # (2n, 1, 3), (2n, 2, 3)
 
-    def gaps(cos_a, sin_a, origin, d, f):  # cos_a, sin_a (m, k) -> gaps (m, k)
-        pts = origin[:, None, :] + radius * (cos_a[..., None] * d[:, None, :] + sin_a[..., None] * f[:, None, :])
+    def gaps(cos_sin, rows):  # cos_sin (k, 2) or (m, k, 2) -> gaps (m, k): one product for every point
+        pts = np.matmul(cos_sin, basis[rows]) + origin[rows]
         return pts[..., 2] - heights(pts[..., 0], pts[..., 1])
 
-    ones = np.ones((2 * n, 1))
-    coarse = gaps(ones * _COARSE_COS, ones * _COARSE_SIN, base, down2, fwd2)  # (2n, k)
+    coarse = gaps(_COARSE_CS, slice(None))  # (2n, k)
     flat = coarse.reshape(2, n, -1).transpose(1, 0, 2).reshape(n, -1)  # per wheel: both edges
     best = flat.argmin(axis=1)
     edge, k = best // _COARSE.size, best % _COARSE.size
     rows = edge * n + np.arange(n)
     c0, s0 = _COARSE_COS[k][:, None], _COARSE_SIN[k][:, None]
     # angle sums without trigonometry: cos(a + b), sin(a + b)
-    fine = gaps(c0 * _FINE_COS - s0 * _FINE_SIN, s0 * _FINE_COS + c0 * _FINE_SIN, base[rows], down2[rows], fwd2[rows])
+    fine = gaps(np.stack([c0 * _FINE_COS - s0 * _FINE_SIN, s0 * _FINE_COS + c0 * _FINE_SIN], axis=-1), rows)
     return np.minimum(flat.min(axis=1), fine.min(axis=1))
 
 
