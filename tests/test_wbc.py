@@ -12,7 +12,8 @@ from lwhr_qp.contact_map import closed_form_forces, reset_wrench
 from lwhr_qp.errors import ConfigError
 from lwhr_qp.sim import wheel_grfs_measured
 from lwhr_qp.terrain import load_course
-from lwhr_qp.wbc import LAYOUT, TaskReferences, WholeBodyQP, dynamics_terms, wbc_formulation_from_dict
+from lwhr_qp.wbc import LAYOUT, TaskReferences, WholeBodyQP, build_wbc, dynamics_terms, wbc_formulation_from_dict
+from lwhr_qp.wbc.inplace import StackedTerms
 
 
 def _trajectory(robot, q0, v0, a0, T, n=400):
@@ -45,6 +46,7 @@ def test_drift_terms_match_finite_differences(lwhr, seed):
     v0, a0 = rng.normal(size=14) * 2.0, rng.normal(size=14)
     st = lwhr.state(q0, v0)
     terms = dynamics_terms(lwhr, st)
+    fast = StackedTerms(lwhr).update(st)  # the control loop's in-place terms, checked the same way
     material = lwhr.points_in_wheel_frame(q0, st.contact_in_world)
     centres = np.zeros((2, 3))
     h = 1e-4
@@ -56,6 +58,11 @@ def test_drift_terms_match_finite_differences(lwhr, seed):
             J, drift = (c.J_material, c.drift_material) if name == "material" else (c.J_centre, c.drift_centre)
             an = J @ a0 + drift
             assert np.abs(an - fd[i]).max() <= 1e-6 * np.abs(an).max(), (name, i, an, fd[i])
+            if name == "material":
+                an_fast = st.J_contact_material[i] @ a0 + fast.drift_material[i]
+            else:
+                an_fast = fast.J_centre[i] @ a0 + fast.drift_centre[i]
+            assert np.abs(an_fast - fd[i]).max() <= 1e-6 * np.abs(an).max(), (name, i, an_fast, fd[i])
 
     def vcom(q, v):
         pin.centerOfMass(lwhr.model, lwhr.data, q, v, False)
@@ -64,6 +71,7 @@ def test_drift_terms_match_finite_differences(lwhr, seed):
     fd = (vcom(qp, vp) - vcom(qm, vm)) / (2 * h)
     an = terms.J_com @ a0 + terms.drift_com
     assert np.abs(an - fd).max() <= 1e-6 * np.abs(an).max()
+    assert np.abs(st.J_com @ a0 + fast.drift_com - fd).max() <= 1e-6 * np.abs(an).max()
 
 
 @pytest.mark.parametrize("speed", [1.0, 3.0])
@@ -80,7 +88,9 @@ def test_rolling_acceleration_is_centripetal(lwhr, speed):
     q, v = lwhr.mj_to_pin(qpos, qvel)
     st = lwhr.state(q, v)
     terms = dynamics_terms(lwhr, st)
-    for c in terms.contacts:
+    fast = StackedTerms(lwhr).update(st)
+    for i, c in enumerate(terms.contacts):
+        np.testing.assert_allclose(fast.rolling_acceleration[i], omega**2 * P.R * np.array([0.0, 0.0, 1.0]), atol=1e-9)
         np.testing.assert_allclose(c.J_material @ v, 0.0, atol=1e-12)  # rolls: no slip velocity
         expected = omega**2 * P.R * np.array([0.0, 0.0, 1.0])  # up, towards the centre
         np.testing.assert_allclose(c.drift_material, expected, rtol=1e-9, atol=1e-12)  # v_dot = 0 keeps rolling
@@ -139,6 +149,66 @@ def test_solution_satisfies_rnea_and_rolling(lwhr):
         np.testing.assert_allclose(c.J_material @ res.v_dot + c.drift_material, c.rolling_acceleration, atol=1e-6)
 
 
+@pytest.mark.parametrize("active", [(True, True), (True, False), (False, True), (False, False)])
+def test_in_place_problem_is_the_slow_matrix_form(lwhr, active):
+    """The control loop's in-place problem against build_wbc (fresh arrays from the per-task functions):
+    P, q, A, b equal, G and h equal on every row build_wbc has (the in-place airborne blocks are zero
+    rows with h = 1), and both solve to the same x.  Random states, references, contact patterns and
+    friction; the same builder is reused across them, so a row left over from the previous pattern fails."""
+    import daqp
+
+    rng = np.random.default_rng(11)
+    wbc = WholeBodyQP(lwhr)
+    q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    patterns = [active, (True, True), active, (not active[0], active[1]), active]
+    for k, act in enumerate(patterns):
+        q = pin.integrate(lwhr.model, q_home, rng.normal(size=14) * 0.2)
+        v = rng.normal(size=14) * 1.5
+        th = tuple(rng.uniform(-0.3, 0.3, size=2))
+        st = lwhr.state(q, v, th)
+        refs = TaskReferences(
+            wrench=np.array([5.0, -3.0, 230.0, 2.0, -4.0, 1.0]) + rng.normal(size=6),
+            contact_force_task_in_world=rng.normal(size=(2, 3)) * 20,
+            contact_active=act,
+            ground_height_m=tuple(rng.uniform(-0.1, 0.1, size=2)),
+            heading_in_world=(np.cos(0.2 * k), np.sin(0.2 * k), 0.0),
+            clearance_m=tuple(rng.uniform(0.0, 0.08, size=2)),
+        )
+        mu = float(rng.uniform(0.3, 1.2))
+        terms, ref, ref_labels = wbc.build(st, refs, mu)
+        labels = wbc.builder.build(wbc._terms.update(st), refs, mu)
+        fast = wbc.builder.problem
+        for name in ("P", "q", "A", "b"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-12, atol=1e-9, err_msg=name)
+        assert labels[:12] == ref_labels[:12]
+        keep = [j for j, lab in enumerate(labels[12:]) if not lab.startswith("airborne")]
+        assert [labels[12 + j] for j in keep] == ref_labels[12:]
+        np.testing.assert_allclose(fast.G[keep], ref.G, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(fast.h[keep], ref.h, rtol=1e-12, atol=1e-9)
+        inert = [j for j in range(fast.G.shape[0]) if j not in keep]
+        assert len(inert) == 6 * (2 - sum(act))
+        assert not np.any(fast.G[inert]) and np.all(fast.h[inert] == 1.0)
+        x_ref = _daqp_solve(daqp, ref)
+        x_fast = _daqp_solve(daqp, fast)
+        np.testing.assert_allclose(x_fast, x_ref, atol=1e-7)
+        # the torques the loop applies: T x + h_a against RNEA's, independent of the rows above
+        tau_rnea = pin.rnea(lwhr.model, lwhr.data, q, v, x_fast[:14])
+        for i in range(2):
+            tau_rnea = tau_rnea - st.J_contact_material[i].T @ x_fast[14 + 3 * i : 17 + 3 * i]
+        np.testing.assert_allclose(wbc.builder.tau(x_fast), tau_rnea[6:], atol=1e-6)
+
+
+def _daqp_solve(daqp, prob):
+    C = np.vstack([prob.G, prob.A])
+    u = np.concatenate([prob.h, prob.b])
+    lo = np.concatenate([np.full(len(prob.h), -1e20), prob.b])
+    sense = np.zeros(len(u), dtype=np.int32)
+    sense[len(prob.h) :] = 5
+    x, _, exitflag, _ = daqp.solve(prob.P, prob.q, C, u, lo, sense)
+    assert exitflag >= 1
+    return np.asarray(x)
+
+
 def test_airborne_wheel_has_no_force_and_no_rolling_row(lwhr):
     m, d = _home()
     q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
@@ -150,7 +220,7 @@ def test_airborne_wheel_has_no_force_and_no_rolling_row(lwhr):
     assert res.found
     np.testing.assert_allclose(res.forces[3:], 0.0, atol=1e-9)
     assert "rolling_2" not in res.labels and "no_force_2" in res.labels and "rolling_1" in res.labels
-    assert "cone_2" not in res.labels
+    assert "cone_2" not in res.labels and res.labels.count("airborne_2") == 6  # inert rows, fixed shapes
     # the grounded wheel carries what the dynamics needs; it stays inside its cone (geometry: |f_t| <= mu f_n)
     f1 = res.forces[:3]
     assert f1[2] > 0 and np.hypot(f1[0], f1[1]) <= f1[2] + 1e-6

@@ -11,14 +11,15 @@ import pinocchio as pin
 import qpsolvers
 
 from .. import params as P
-from ..distribution import _primal_residual, solve_with
+from ..distribution import solve_with
 from ..distribution.solvers import NATIVE_SOLVERS, check_solver_name
 from ..distribution.workspaces import NATIVE
 from ..errors import SolverError
 from ..model import LwhrModel, RobotState
-from .build import FORCES, NV, V_DOT, TaskReferences, build_wbc, torque_rows
+from .build import FORCES, NV, V_DOT, TaskReferences, build_wbc
 from .formulation import WbcFormulation, load_wbc_formulation
-from .terms import DynamicsTerms, dynamics_terms
+from .inplace import InPlaceBuilder, StackedTerms, copy_problem
+from .terms import dynamics_terms
 
 FEASIBILITY_TOL = 1e-6
 
@@ -37,9 +38,9 @@ class WbcResult:
     build_time_us: float
     solve_time_us: float
     primal_residual: float
-    problem: qpsolvers.Problem
+    problem: qpsolvers.Problem  # the builder's live arrays: valid until the next solve (copy_problem keeps one)
     labels: list[str]
-    terms: DynamicsTerms
+    terms: StackedTerms  # live, like ``problem``; ``terms.records()`` copies them as DynamicsTerms
     error: SolverError | None = None
 
 
@@ -78,6 +79,19 @@ class WholeBodyQP:
         q_home, v0 = robot.mj_to_pin(robot.neutral_home(), np.zeros(14))
         pin.ccrba(model, robot.data, q_home, v0)
         self.inertia_diag = np.diag(robot.data.Ig.inertia).copy()
+        self.builder = InPlaceBuilder(
+            self.formulation,
+            inertia_diag=self.inertia_diag,
+            posture_joints=self._posture,
+            limited_joints=self._limited,
+            torque_limit_in_v_order=self._tau_limit_v,
+        )
+        self._terms = StackedTerms(robot)
+        self._daqp = None
+        if self.solver == "daqp-native":  # DAQP takes the builder's stacked l <= [G; A] x <= u as it is
+            import daqp
+
+            self._daqp = daqp.solve
 
     def reset(self) -> None:
         """Forget the solver workspace (a new run starts from the same state as the first)."""
@@ -86,6 +100,7 @@ class WholeBodyQP:
         self.last = None
 
     def build(self, st: RobotState, refs: TaskReferences, mu: float):
+        """The slow matrix form (:func:`build_wbc`, fresh arrays): ``(terms, problem, labels)``."""
         t = dynamics_terms(self.robot, st)
         problem, labels = build_wbc(
             t,
@@ -101,31 +116,43 @@ class WholeBodyQP:
 
     def solve(self, st: RobotState, refs: TaskReferences, mu: float) -> WbcResult:
         t0 = time.perf_counter()
-        terms, problem, labels = self.build(st, refs, mu)
+        terms = self._terms.update(st)
+        B = self.builder
+        labels = B.build(terms, refs, mu)
+        problem = B.problem
         t1 = time.perf_counter()
         x, status, iters, found, error = None, "exception", 0, False, None
         try:
-            x, status, iters, found = solve_with(self._workspace, self.solver, problem)
+            if self._daqp is not None:
+                x, _, exitflag, info = self._daqp(B.P, B.q, B.C, B.u, B.l, B.sense)
+                found = exitflag >= 1
+                status = "solved" if found else f"exitflag {exitflag}"
+                iters = info.get("iterations", 0)
+            else:
+                x, status, iters, found = solve_with(self._workspace, self.solver, problem)
         except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
-            error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=problem)
+            error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=copy_problem(problem))
         t2 = time.perf_counter()
         residual = math.inf
+        x = None if x is None else np.asarray(x, float)
         if x is not None and np.all(np.isfinite(x)):
-            residual = _primal_residual(problem, x)
-        scale = max(1.0, float(np.abs(problem.b).max()), float(np.abs(problem.h).max()))
+            r = B.C @ x - B.u  # [G x - h; A x - b]
+            n_in = B.n_in
+            residual = max(float(r[:n_in].max(initial=0.0)), float(np.abs(r[n_in:]).max()))
+        scale = max(1.0, float(np.abs(B.u).max()))
         ok = bool(found) and residual <= FEASIBILITY_TOL * scale
         tau = forces = v_dot = None
         if ok:
-            T, h_a = torque_rows(terms)
-            tau_v = T @ x + h_a
-            tau = tau_v[self.robot.v_index - 6]
-            forces, v_dot = np.array(x[FORCES]), np.array(x[V_DOT])
+            tau = B.tau(x)[self.robot.v_index - 6]
+            forces, v_dot = x[FORCES].copy(), x[V_DOT].copy()
         else:
             self.fallbacks += 1
             if error is None:
-                error = SolverError(f"{self.solver}: status {status}, primal residual {residual:.3g}", problem=problem)
+                error = SolverError(
+                    f"{self.solver}: status {status}, primal residual {residual:.3g}", problem=copy_problem(problem)
+                )
         if self.record is not None:
-            self.record.append((problem, labels, np.array(x) if ok else None))
+            self.record.append((copy_problem(problem), labels, x.copy() if ok else None))
         res = WbcResult(
             tau=tau,
             forces=forces,

@@ -1,0 +1,389 @@
+"""The whole-body QP of :mod:`lwhr_qp.wbc.build`, assembled in place (the control loop's fast path).
+
+:func:`lwhr_qp.wbc.build.build_wbc` stacks each task's and constraint's rows into new arrays every
+step; its shapes change with the contact state.  :class:`InPlaceBuilder` holds one set of
+preallocated arrays with a fixed row block per task and constraint over the same layout
+``x = [v_dot (14); f1 (3); f2 (3)]`` and overwrites them each step:
+
+* equalities, 12 rows: the floating-base dynamics (6), then per wheel 3 rows that are its rolling
+  rows in contact and ``f_i = 0`` in the air;
+* inequalities, ``2 (N + 2) + 16 + 2 n_limited`` rows: per wheel its N pyramid facets and two
+  normal bounds (an airborne wheel's block is zeroed with ``h = 1``: ``0 <= 1``, never active;
+  its force is zero through the equalities), the torque limits, the joint position limits;
+* task rows (least squares, 22): the wrench (6), the internal force (1), the base orientation
+  (3), the posture (6, an airborne leg's pitch and knee at weight 0), per wheel 3 rows (the
+  contact-x task at row 0 in contact, rows 1-2 at weight 0; the airborne wheel's three rows).
+
+The inequalities and equalities live in one stacked matrix ``C = [G; A]`` with bounds
+``l <= C x <= u`` (``l = u = b`` on the equality rows), which DAQP takes as it is; the
+``qpsolvers.Problem`` holds views of it.  ``tests/test_wbc.py`` checks the problem against
+:func:`build_wbc` (the slow matrix form) row by row, and their solutions against each other.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+import qpsolvers
+
+from .. import params as P
+from ..contact_map import closed_form_forces
+from ..distribution.qp import _facet_dirs, _frames, pyramid_apothem
+from ..errors import InvalidInputError
+from .build import LATERAL_SERVO_CLEARANCE_M, NV, NX
+from .formulation import WbcFormulation
+from .terms import ContactRecord, DynamicsTerms
+
+_BIG = 1e20  # "no lower bound" on an inequality row (the native workspaces' convention)
+_SQRT_HALF = math.sqrt(0.5)
+N_TASK_ROWS = 22
+
+
+class StackedTerms:
+    """:func:`lwhr_qp.wbc.terms.dynamics_terms` for both wheels at once, in preallocated arrays.
+
+    The same quantities (docs/WBC.md, "Points and Jacobians"), stacked per wheel: ``J_material``
+    (2, 3, 14) is the state's; ``J_centre`` (2, 3, 14), the drifts (2, 3), the wheel's angular
+    velocity ``w`` and centre velocity ``centre_velocity`` (2, 3, world) come from Pinocchio's
+    joint Jacobians, ``getClassicalAcceleration`` and ``getVelocity`` after one second-order
+    forward pass at ``v_dot = 0`` (``centerOfMass(q, v, 0)``, which also gives the CoM's drift).
+    ``rolling_acceleration = -w x centre_velocity`` (the rolling constraint's target).
+    ``update`` needs the state the control step made (:meth:`LwhrModel.state`).
+    """
+
+    def __init__(self, robot):
+        self.robot = robot
+        nv = robot.nv
+        self.h = np.zeros(nv)
+        self.J_centre = np.zeros((2, 3, nv))
+        self.drift_centre = np.zeros((2, 3))
+        self.drift_material = np.zeros((2, 3))
+        self.w = np.zeros((2, 3))
+        self.centre_velocity = np.zeros((2, 3))
+        self.rolling_acceleration = np.zeros((2, 3))
+        self.drift_com = np.zeros(3)
+        self._zero = np.zeros(nv)
+        self.st = None
+
+    def update(self, st) -> StackedTerms:
+        robot = self.robot
+        model, data = robot.model, robot.data
+        q, v = st.q, st.v
+        self.st = st
+        self.h[:] = st.nle if st.nle is not None else pin.nonLinearEffects(model, data, q, v)
+        # second-order kinematics at v_dot = 0 (data.a: bias accelerations; acom: the CoM's), and the
+        # joint Jacobians recomputed, so nothing depends on what last used ``data``
+        pin.centerOfMass(model, data, q, v, self._zero, False)
+        pin.computeJointJacobians(model, data, q)
+        self.drift_com[:] = data.acom[0]
+        lwa = pin.LOCAL_WORLD_ALIGNED
+        for i, jid in enumerate(robot.wheel_joint_id):
+            self.J_centre[i] = pin.getJointJacobian(model, data, jid, lwa)[:3]
+            acc = pin.getClassicalAcceleration(model, data, jid, lwa)
+            vel = pin.getVelocity(model, data, jid, lwa)
+            (a0, a1, a2), (l0, l1, l2) = acc.linear.tolist(), acc.angular.tolist()
+            (c0, c1, c2), (w0, w1, w2) = vel.linear.tolist(), vel.angular.tolist()
+            (p0, p1, p2), (o0, o1, o2) = st.contact_in_world[i].tolist(), st.wheel_centre_in_world[i].tolist()
+            r0, r1, r2 = p0 - o0, p1 - o1, p2 - o2
+            wr0, wr1, wr2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
+            self.drift_centre[i] = (a0, a1, a2)
+            # a_c + alpha x r + w x (w x r): the material point at the contact (terms._wheel_drifts)
+            self.drift_material[i] = (
+                a0 + (l1 * r2 - l2 * r1) + (w1 * wr2 - w2 * wr1),
+                a1 + (l2 * r0 - l0 * r2) + (w2 * wr0 - w0 * wr2),
+                a2 + (l0 * r1 - l1 * r0) + (w0 * wr1 - w1 * wr0),
+            )
+            self.w[i] = (w0, w1, w2)
+            self.centre_velocity[i] = (c0, c1, c2)
+            # -w x g_dot (ContactRecord.rolling_acceleration)
+            self.rolling_acceleration[i] = (-(w1 * c2 - w2 * c1), -(w2 * c0 - w0 * c2), -(w0 * c1 - w1 * c0))
+        return self
+
+    def records(self) -> DynamicsTerms:
+        """The same terms as a :class:`DynamicsTerms` (copies): for tests and inspection."""
+        st = self.st
+        recs = tuple(
+            ContactRecord(
+                point_in_world=st.contact_in_world[i].copy(),
+                centre_in_world=st.wheel_centre_in_world[i].copy(),
+                normal_in_world=st.contact_normal_in_world[i].copy(),
+                J_material=st.J_contact_material[i].copy(),
+                drift_material=self.drift_material[i].copy(),
+                J_centre=self.J_centre[i].copy(),
+                drift_centre=self.drift_centre[i].copy(),
+                wheel_angular_velocity_in_world=self.w[i].copy(),
+                centre_velocity_in_world=self.centre_velocity[i].copy(),
+            )
+            for i in range(2)
+        )
+        return DynamicsTerms(
+            M=st.M.copy(), h=self.h.copy(), J_com=st.J_com.copy(), drift_com=self.drift_com.copy(),
+            com_in_world=st.com_in_world.copy(), com_velocity_in_world=st.com_velocity_in_world.copy(),
+            base_rotation=st.base_rotation.copy(), contacts=recs, q=st.q.copy(), v=st.v.copy(),
+        )  # fmt: skip
+
+    @property
+    def contacts(self):
+        return self.records().contacts
+
+
+class InPlaceBuilder:
+    """Preallocated ``P, q, C = [G; A], l, u`` of the whole-body QP, overwritten by :meth:`build`.
+
+    ``problem`` is one ``qpsolvers.Problem`` whose arrays are views of the buffers: it is valid
+    until the next :meth:`build` (copy it to keep it, :func:`copy_problem`).
+    """
+
+    def __init__(
+        self,
+        F: WbcFormulation,
+        *,
+        inertia_diag: np.ndarray,
+        posture_joints,
+        limited_joints,
+        torque_limit_in_v_order: np.ndarray,
+    ):
+        self.F = F
+        N = F.facets
+        self.n_cone = N + 2
+        self.n_tau = (NV - 6) if F.torque_limits else 0
+        self.n_lim = 2 * len(limited_joints)
+        self.n_in = 2 * self.n_cone + 2 * self.n_tau + self.n_lim
+        self.n_eq = 12
+        n_c = self.n_in + self.n_eq
+        self.C = np.zeros((n_c, NX))
+        self.u = np.zeros(n_c)
+        self.l = np.full(n_c, -_BIG)
+        self.sense = np.zeros(n_c, dtype=np.int32)
+        self.sense[self.n_in :] = 5  # DAQP: equality rows
+        self.G, self.h = self.C[: self.n_in], self.u[: self.n_in]
+        self.A, self.b = self.C[self.n_in :], self.u[self.n_in :]
+        self.P = np.zeros((NX, NX))
+        self.q = np.zeros(NX)
+        self.problem = qpsolvers.Problem(self.P, self.q, self.G, self.h, self.A, self.b)
+        # the dynamics' rows [M | -J_m^T] over x: 6 floating-base rows, then the torques
+        # tau = D[6:] x + h_a (eliminated, Pinocchio's joint order)
+        self.D = np.zeros((NV, NX))
+        self.h_a = np.zeros(NV - 6)
+        self._tau_limit = np.asarray(torque_limit_in_v_order, float).copy()
+        # the task rows and their weights
+        self.At = np.zeros((N_TASK_ROWS, NX))
+        self.bt = np.zeros(N_TASK_ROWS)
+        self.wt = np.zeros(N_TASK_ROWS)
+        self._AwT = np.zeros((NX, N_TASK_ROWS))
+        self._diag = self.P.reshape(-1)[:: NX + 1]  # a view of P's diagonal
+        At, wt = self.At, self.wt
+        At[0:3, 14:17] = At[0:3, 17:20] = np.eye(3)  # f1 + f2 (eq. 13, force rows)
+        wt[0:3], wt[3:6], wt[6], wt[7:10] = F.wrench_force, F.wrench_moment, F.w_int, F.orientation
+        # posture rows: one per joint, constant columns
+        self._post = posture_joints
+        self._post_iv = np.array([j[0] for j in posture_joints], dtype=int)
+        self._post_iq = np.array([j[1] for j in posture_joints], dtype=int)
+        self._post_home = np.array([j[2] for j in posture_joints], dtype=float)
+        for r, j in enumerate(posture_joints):
+            At[10 + r, j[0]] = 1.0
+        self._post_weight = {}
+        for active in ((True, True), (True, False), (False, True), (False, False)):
+            w = [F.posture if (active[j[3]] or j[4] == "hip_roll") else 0.0 for j in posture_joints]
+            self._post_weight[active] = np.array(w)
+        self._inertia = np.asarray(inertia_diag, float)
+        # joint position limits: constant rows, h from (q, v)
+        o = 2 * self.n_cone + 2 * self.n_tau
+        self._lim_iv = np.array([j[0] for j in limited_joints], dtype=int)
+        self._lim_iq = np.array([j[1] for j in limited_joints], dtype=int)
+        self._lim_lo = np.array([j[2] for j in limited_joints], dtype=float)
+        self._lim_hi = np.array([j[3] for j in limited_joints], dtype=float)
+        for r, (iv, _, _, _) in enumerate(limited_joints):
+            self.G[o + 2 * r, iv] = 1.0
+            self.G[o + 2 * r + 1, iv] = -1.0
+        self._lim_h = self.h[o : o + self.n_lim]
+        self._facets = np.array([(ck, sk) for ck, sk in _facet_dirs(N)])
+        self._K_mu = None
+        self._labels: dict = {}
+        self._x_rows = np.array([16, 19])  # each wheel's contact-x task row
+        self._pattern = None
+
+    # ------------------------------------------------------------------ labels
+    def labels(self, active, capped: bool) -> list[str]:
+        """One label per equality row, then per inequality row (``build_wbc``'s, plus ``airborne_i``)."""
+        key = (active, capped)
+        if key not in self._labels:
+            lab = ["dynamics"] * 6
+            for i in range(2):
+                lab += [f"rolling_{i + 1}" if active[i] else f"no_force_{i + 1}"] * 3
+            upper = "support_cap" if capped else "f_max"
+            for i in range(2):
+                if active[i]:
+                    lab += [f"cone_{i + 1}"] * self.F.facets + [f"{upper}_{i + 1}", f"f_min_{i + 1}"]
+                else:
+                    lab += [f"airborne_{i + 1}"] * self.n_cone
+            lab += ["tau_max"] * self.n_tau + ["tau_min"] * self.n_tau + ["q_limit"] * self.n_lim
+            self._labels[key] = lab
+        return self._labels[key]
+
+    # ------------------------------------------------------------------ one step
+    def _set_pattern(self, active) -> None:
+        """The rows that change only with the contact state: rolling or ``f_i = 0``, the cone block's
+        zeros and its inert ``h = 1``, the per-wheel task rows' weights, the posture weights."""
+        F, A, G, hh = self.F, self.A, self.G, self.h
+        nc, N = self.n_cone, F.facets
+        for i in range(2):
+            r = 6 + 3 * i
+            A[r : r + 3] = 0.0
+            self.b[r : r + 3] = 0.0
+            o = i * nc
+            G[o : o + nc] = 0.0
+            if active[i]:
+                hh[o : o + N] = 0.0
+                hh[o + N + 1] = -F.f_min
+            else:
+                A[r : r + 3, NV + 3 * i : NV + 3 * i + 3] = np.eye(3)
+                hh[o : o + nc] = 1.0  # 0 <= 1: the rows are inert; f_i = 0 comes from the equalities
+            self.At[16 + 3 * i : 19 + 3 * i] = 0.0
+            self.bt[16 + 3 * i : 19 + 3 * i] = 0.0
+            self.wt[16 + 3 * i : 19 + 3 * i] = (F.contact_x, 0.0, 0.0) if active[i] else 0.0
+        self.wt[10:16] = self._post_weight[active]
+        self._pattern = active
+
+    def build(self, t: StackedTerms, refs, mu: float) -> list[str]:
+        """Overwrite the problem with step ``t``'s; returns the row labels (:meth:`labels`)."""
+        if not (math.isfinite(mu) and mu > 0):
+            raise InvalidInputError(f"mu must be > 0, got {mu}")
+        F = self.F
+        st = t.st
+        active = (bool(refs.contact_active[0]), bool(refs.contact_active[1]))
+        if active != self._pattern:
+            self._set_pattern(active)
+        com = st.com_in_world
+        pts = st.contact_in_world
+        p1, p2 = pts[0] - com, pts[1] - com
+        wrench = np.asarray(refs.wrench, float)
+        Jm = st.J_contact_material
+        Jm6 = Jm.reshape(6, NV)
+        A, b, G, hh = self.A, self.b, self.G, self.h
+
+        # ---- the dynamics' rows [M | -J_m^T]: floating base (equalities) and torques
+        #      tau = T x + h_a (build.floating_base_dynamics, torque_rows)
+        D = self.D
+        D[:, :NV] = st.M
+        np.negative(Jm6.T, out=D[:, NV:])
+        A[0:6] = D[:6]
+        np.negative(t.h[:6], out=b[0:6])
+        self.h_a[:] = t.h[6:]
+        # ---- rolling rows of each wheel in contact (build.rolling; f_i = 0 is set by _set_pattern)
+        if active[0] and active[1]:
+            A[6:12, :NV] = Jm6
+            np.subtract(t.rolling_acceleration.reshape(6), t.drift_material.reshape(6), out=b[6:12])
+        else:
+            for i in range(2):
+                if active[i]:
+                    r = 6 + 3 * i
+                    A[r : r + 3, :NV] = Jm[i]
+                    np.subtract(t.rolling_acceleration[i], t.drift_material[i], out=b[r : r + 3])
+
+        # ---- inequalities (build.friction_and_normal_bounds, torque_limits, joint_position_limits)
+        nc = self.n_cone
+        if self._K_mu != mu:
+            c = pyramid_apothem(mu, F.facets)
+            K = [(ck, sk, -c) for ck, sk in self._facets.tolist()] + [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
+            self._K = np.array(K)  # row k: ck t + sk s - c n; then n and -n (the normal bounds)
+            self._K_mu = mu
+        n1, n2 = st.contact_normal_in_world
+        frames = np.array(_frames(pts[0], pts[1], n1, n2))
+        rows = self._K @ frames  # (2, N + 2, 3)
+        cap = self._one_wheel_cap(st, wrench, p1, p2, active)
+        N = F.facets
+        for i in range(2):
+            if active[i]:
+                o = i * nc
+                G[o : o + nc, NV + 3 * i : NV + 3 * i + 3] = rows[i]
+                hh[o + N] = F.f_max if cap is None else max(F.f_min, min(F.f_max, cap[i]))
+        if self.n_tau:
+            o, n = 2 * nc, self.n_tau
+            G[o : o + n] = D[6:]
+            np.negative(D[6:], out=G[o + n : o + 2 * n])
+            np.subtract(self._tau_limit, self.h_a, out=hh[o : o + n])
+            np.add(self._tau_limit, self.h_a, out=hh[o + n : o + 2 * n])
+        if self.n_lim:  # lo <= q + v T + a T^2 / 2 <= hi, T the horizon
+            Th = F.joint_horizon_s
+            pred = st.q[self._lim_iq] + st.v[self._lim_iv] * Th
+            k = 2.0 / Th**2
+            np.multiply(self._lim_hi - pred, k, out=self._lim_h[0::2])
+            np.multiply(pred - self._lim_lo, k, out=self._lim_h[1::2])
+
+        # ---- task rows (build.wrench_tracking, base_orientation, leg_posture, contact_x / airborne_wheel)
+        At, bt = self.At, self.bt
+        (ax, ay, az), (bx, by, bz) = p1.tolist(), p2.tolist()
+        At[3:6, 14:20] = ((0.0, -az, ay, 0.0, -bz, by), (az, 0.0, -ax, bz, 0.0, -bx), (-ay, ax, 0.0, -by, bx, 0.0))
+        bt[0:6] = wrench
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        nu = math.sqrt(ux * ux + uy * uy + uz * uz) / _SQRT_HALF  # u / |u| / sqrt(2)
+        ux, uy, uz = ux / nu, uy / nu, uz / nu
+        At[6, 14:20] = (-ux, -uy, -uz, ux, uy, uz)
+        At[7:10, 3:6] = st.base_rotation
+        np.divide(wrench[3:], self._inertia, out=bt[7:10])
+        bt[10:16] = F.posture_kp * (self._post_home - st.q[self._post_iq]) - F.posture_kd * st.v[self._post_iv]
+        d = np.asarray(refs.heading_in_world, float)
+        rel_J = t.J_centre - st.J_com  # (2, 3, 14): contact velocity relative to the CoM
+        rel_drift = t.drift_centre - t.drift_com
+        f_p = np.asarray(refs.contact_force_task_in_world, float)
+        if active[0] and active[1]:  # eq. (32) as an acceleration of each contact relative to the CoM
+            At[self._x_rows, :NV] = d @ rel_J
+            bt[self._x_rows] = (f_p @ d) / F.task_mass_kg - rel_drift @ d
+        else:
+            for i in range(2):
+                r = 16 + 3 * i
+                if active[i]:
+                    At[r, :NV] = d @ rel_J[i]
+                    bt[r] = float(d @ f_p[i]) / F.task_mass_kg - float(d @ rel_drift[i])
+                else:
+                    self._airborne_rows(t, refs, i, d, r, rel_J[i], rel_drift[i])
+
+        # ---- P = A_t^T W A_t + reg I, q = -A_t^T W b_t
+        AwT = self._AwT
+        np.multiply(At.T, self.wt, out=AwT)
+        np.matmul(AwT, At, out=self.P)
+        self._diag += F.regularisation
+        np.matmul(AwT, bt, out=self.q)
+        np.negative(self.q, out=self.q)
+        return self.labels(active, cap is not None)
+
+    def _airborne_rows(self, t, refs, i, d, r, rel_J, rel_drift) -> None:
+        """build.airborne_wheel, written into task rows ``r .. r + 2``."""
+        F, st = self.F, t.st
+        At, bt, wt = self.At, self.bt, self.wt
+        lateral = np.array([-d[1], d[0], 0.0])
+        near = max(0.0, 1.0 - float(refs.clearance_m[i]) / LATERAL_SERVO_CLEARANCE_M)
+        Jm = st.J_contact_material[i]
+        vm = Jm @ st.v
+        for k, e in enumerate((d, lateral)):
+            At[r + k, :NV] = e @ Jm
+            bt[r + k] = -F.wheel_spin_k * float(e @ vm) - float(e @ t.drift_material[i])
+        At[r + 2, :NV] = rel_J[2]
+        rel = float(st.wheel_centre_in_world[i, 2] - st.com_in_world[2])
+        rel_target = refs.ground_height_m[i] + P.R - float(st.com_in_world[2])
+        rel_rate = float(t.centre_velocity[i, 2] - st.com_velocity_in_world[2])
+        bt[r + 2] = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(rel_drift[2])
+        wt[r], wt[r + 1], wt[r + 2] = F.wheel_spin, F.wheel_spin * near, F.touchdown
+
+    def _one_wheel_cap(self, st, wrench, p1, p2, active):
+        """build.one_wheel_cap: with one wheel down, its normal force at most its two-contact share."""
+        F = self.F
+        if active[0] == active[1] or F.one_wheel_support <= 0:
+            return None
+        f = closed_form_forces(wrench, p1, p2)
+        n = st.contact_normal_in_world
+        return tuple(F.one_wheel_support * max(0.0, float(n[i] @ f[3 * i : 3 * i + 3])) for i in range(2))
+
+    def tau(self, x: np.ndarray) -> np.ndarray:
+        """Joint torques ``T x + h_a`` (Pinocchio's joint order) of a solution of the current problem."""
+        return self.D[6:] @ x + self.h_a
+
+
+def copy_problem(problem: qpsolvers.Problem) -> qpsolvers.Problem:
+    """A ``qpsolvers.Problem`` that owns its arrays (the builder's views change every step)."""
+    return qpsolvers.Problem(
+        problem.P.copy(), problem.q.copy(), problem.G.copy(), problem.h.copy(), problem.A.copy(), problem.b.copy()
+    )
