@@ -30,8 +30,8 @@ import qpsolvers
 
 from .. import params as P
 from ..contact_map import closed_form_forces
-from ..distribution.qp import _facet_dirs, _frames, pyramid_apothem
-from ..errors import InvalidInputError
+from ..distribution.qp import _facet_dirs, pyramid_apothem
+from ..errors import DegenerateGeometryError, InvalidInputError
 from .build import LATERAL_SERVO_CLEARANCE_M, NV, NX
 from .formulation import WbcFormulation
 from .terms import ContactRecord, DynamicsTerms
@@ -202,6 +202,7 @@ class InPlaceBuilder:
         self._facets = np.array([(ck, sk) for ck, sk in _facet_dirs(N)])
         self._K_mu = None
         self._labels: dict = {}
+        self._frames = np.zeros((2, 3, 3))
         self._x_rows = np.array([16, 19])  # each wheel's contact-x task row
         self._pattern = None
 
@@ -290,8 +291,8 @@ class InPlaceBuilder:
             K = [(ck, sk, -c) for ck, sk in self._facets.tolist()] + [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
             self._K = np.array(K)  # row k: ck t + sk s - c n; then n and -n (the normal bounds)
             self._K_mu = mu
-        n1, n2 = st.contact_normal_in_world
-        frames = np.array(_frames(pts[0], pts[1], n1, n2))
+        frames = self._frames
+        _terrain_frames(pts.tolist(), st.contact_normal_in_world.tolist(), frames)
         rows = self._K @ frames  # (2, N + 2, 3)
         cap = self._one_wheel_cap(st, wrench, p1, p2, active)
         N = F.facets
@@ -380,6 +381,28 @@ class InPlaceBuilder:
     def tau(self, x: np.ndarray) -> np.ndarray:
         """Joint torques ``T x + h_a`` (Pinocchio's joint order) of a solution of the current problem."""
         return self.D[6:] @ x + self.h_a
+
+
+def _terrain_frames(points, normals, out: np.ndarray) -> None:
+    """:func:`lwhr_qp.distribution.qp._frames` (per wheel the rows ``t, s, n``: rolling direction
+    ``u x n`` with ``u`` the axle ``p2 - p1``, lateral ``n x t``, normal) written into ``out`` (2, 3, 3)."""
+    (a0, a1, a2), (b0, b1, b2) = points
+    ux, uy, uz = b0 - a0, b1 - a1, b2 - a2
+    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if not math.isfinite(nu) or nu < 1e-9:
+        raise DegenerateGeometryError(f"p2 - p1 has length {nu:.3g}: no axle direction")
+    ux, uy, uz = ux / nu, uy / nu, uz / nu
+    for i, (nx, ny, nz) in enumerate(normals):
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if not math.isfinite(nn) or nn < 1e-9:
+            raise InvalidInputError(f"n{i + 1} must be a finite non-zero 3-vector, got {(nx, ny, nz)}")
+        nx, ny, nz = nx / nn, ny / nn, nz / nn
+        tx, ty, tz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx  # t = u x n
+        nt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if nt < 1e-6:
+            raise DegenerateGeometryError(f"terrain normal n{i + 1} is parallel to the axle: no rolling direction")
+        tx, ty, tz = tx / nt, ty / nt, tz / nt
+        out[i] = ((tx, ty, tz), (ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx), (nx, ny, nz))
 
 
 def copy_problem(problem: qpsolvers.Problem) -> qpsolvers.Problem:

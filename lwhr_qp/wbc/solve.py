@@ -44,6 +44,51 @@ class WbcResult:
     error: SolverError | None = None
 
 
+class WarmProxQP:
+    """A native ProxSuite dense workspace for the whole-body QP's fixed shapes: set up once, then
+    updated in place and warm-started from the previous step's primal and dual solution.
+
+    ProxSuite's warm start reported a false "primal infeasible" on 5 of 4401 paper-course
+    problems (the steps after a wheel's contact state changes): a step that is not solved is
+    solved again at once from ProxSuite's equality-constrained initial guess (the force QP's
+    setting, ``lwhr_qp.distribution.workspaces``), and counts as solved only then (docs/WBC.md).
+    """
+
+    name = "proxqp-native"
+
+    def __init__(self, builder: InPlaceBuilder, eps_abs: float = 1e-9):
+        from proxsuite import proxqp
+
+        self._proxqp = proxqp
+        self.builder = builder
+        self.eps_abs = eps_abs
+        self._qp = None
+        self.cold_retries = 0
+
+    def solve(self, problem):
+        proxqp, B = self._proxqp, self.builder
+        l_in = B.l[: B.n_in]
+        if self._qp is None:
+            self._qp = proxqp.dense.QP(B.P.shape[0], B.n_eq, B.n_in)
+            s = self._qp.settings
+            s.eps_abs, s.eps_rel, s.verbose = self.eps_abs, 0.0, False
+            s.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            self._qp.init(B.P, B.q, B.A, B.b, B.G, l_in, B.h)
+            self._qp.solve()
+        else:
+            self._qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self._qp.update(B.P, B.q, B.A, B.b, B.G, l_in, B.h)
+            self._qp.solve()
+            if self._qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+                self.cold_retries += 1
+                self._qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+                self._qp.solve()
+        r = self._qp.results
+        found = r.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED
+        status = "solved" if found else str(r.info.status).split(".")[-1]
+        return r.x.copy(), status, int(r.info.iter), bool(found)
+
+
 class WholeBodyQP:
     """One QP per control step on ``M v_dot + h = S^T tau + J_m^T f`` (docs/WBC.md).
 
@@ -87,6 +132,9 @@ class WholeBodyQP:
             torque_limit_in_v_order=self._tau_limit_v,
         )
         self._terms = StackedTerms(robot)
+        self._tau_index = robot.v_index - 6  # Pinocchio's joint order -> actuator order
+        if self.solver == "proxqp-native":  # fixed shapes: one workspace, warm-started
+            self._workspace = WarmProxQP(self.builder)
         self._daqp = None
         if self.solver == "daqp-native":  # DAQP takes the builder's stacked l <= [G; A] x <= u as it is
             import daqp
@@ -96,6 +144,8 @@ class WholeBodyQP:
     def reset(self) -> None:
         """Forget the solver workspace (a new run starts from the same state as the first)."""
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
+        if self.solver == "proxqp-native":
+            self._workspace = WarmProxQP(self.builder)
         self.fallbacks = 0
         self.last = None
 
@@ -135,16 +185,18 @@ class WholeBodyQP:
         t2 = time.perf_counter()
         residual = math.inf
         x = None if x is None else np.asarray(x, float)
-        if x is not None and np.all(np.isfinite(x)):
-            r = B.C @ x - B.u  # [G x - h; A x - b]
+        if x is not None and np.isfinite(x).all():
+            r = B.C @ x
+            r -= B.u  # [G x - h; A x - b]
             n_in = B.n_in
-            residual = max(float(r[:n_in].max(initial=0.0)), float(np.abs(r[n_in:]).max()))
-        scale = max(1.0, float(np.abs(B.u).max()))
+            residual = max(0.0, float(r[:n_in].max()), float(r[n_in:].max()), -float(r[n_in:].min()))
+        u = B.u
+        scale = max(1.0, float(u.max()), -float(u.min()))
         ok = bool(found) and residual <= FEASIBILITY_TOL * scale
         tau = forces = v_dot = None
         if ok:
-            tau = B.tau(x)[self.robot.v_index - 6]
-            forces, v_dot = x[FORCES].copy(), x[V_DOT].copy()
+            tau = B.tau(x)[self._tau_index]
+            forces, v_dot = x[FORCES], x[V_DOT]  # views of the solver's fresh x
         else:
             self.fallbacks += 1
             if error is None:
