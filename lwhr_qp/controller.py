@@ -40,6 +40,7 @@ from .flight import AirborneLegs, landing_damping_force, lost_contact_torques
 from .indirect import eq23_solve, solve_vector
 from .model import LwhrModel, RobotState
 from .params import Gains
+from .task_layer import TaskShaper
 from .wbc import TaskReferences as WbcReferences
 from .wbc import WholeBodyQP
 
@@ -132,6 +133,7 @@ class Controller:
     mu: float = 1.0  # friction coefficient fed to the distributor
     dt: float = 1e-3
     wbc: WholeBodyQP | None = None  # set: the whole-body QP is the actuation layer (strategy "wbc")
+    task_layer: TaskShaper | None = None  # None: the paper's task layer; else lwhr_qp.task_layer's shaping
 
     def __post_init__(self):
         self._accel = 0.0
@@ -222,10 +224,16 @@ class Controller:
         n1, n2 = st.contact_normal_in_world
         if self.distributor.formulation.torque_limits:
             self.distributor.set_torque_map(self._grf_to_torque(st), self.model.torque_limit)
-        dist_wrench = wrench_set if self.distributor.formulation.free_fx else wrench
+        shaper = self.task_layer
+        shaped = wrench  # the friction-aware layer: the re-set's f_G,x inside the cones; (23) keeps mu_G
+        if shaper is not None:
+            shaped = shaper.shape_wrench(st, wrench_set, wrench, self.mu)
+        dist_wrench = wrench_set if self.distributor.formulation.free_fx else shaped
         f = self.distributor.solve(dist_wrench, p1, p2, n1, n2, self.mu)
 
         f_star = self._forward_command(float(vcom[0]))
+        if shaper is not None:  # ... and f*_G,x too, with the preview of the panel ahead
+            f_star = shaper.shape_forward_command(st, f_star, self.mu)
 
         # eq. (23): desired contact x-positions (local frame), delta*_x = 0 (wheels side by side)
         RLT = R_L.T
@@ -258,7 +266,7 @@ class Controller:
         return TaskReferences(
             phi=phi,
             wrench_set=wrench_set,
-            wrench=wrench,
+            wrench=shaped,
             fGx_desired=f_star,
             grf=f,
             p_rel_local=p_rel if ident else np.array([q1, q2]),

@@ -33,6 +33,7 @@ from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .runlog import ColumnLog
 from .strategies import make_actuation, solver_name
+from .task_layer import check_task_layer, make_task_layer
 from .terrain import Course
 
 FALL_HEIGHT_FRACTION = 0.6
@@ -84,6 +85,7 @@ class RunConfig:
     flight_handling: bool = False
     spawn_height_m: float = 0.0  # the home posture is spawned this far above the ground
     initial_wheel_speed_radps: float = 0.0  # both wheels spin at this rate at spawn (base at rest)
+    task_layer: str = "paper"  # "paper" or "friction-aware" (lwhr_qp.task_layer, docs/TASK_LAYER.md)
 
     def __post_init__(self):
         check_run_options(self.speed_mps, self.duration_s)
@@ -97,6 +99,7 @@ class RunConfig:
             )
         if self.friction is not None:
             self.course = self.course.with_friction(self.friction)
+        check_task_layer(self.task_layer)
 
 
 def check_run_options(speed_mps: float, duration_s: float) -> None:
@@ -313,6 +316,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         mu=course.friction,
         dt=substeps * m.opt.timestep,
         wbc=wbc,
+        task_layer=make_task_layer(cfg.task_layer, terrain=course),  # the map ahead: the course itself
     )
     q, v = robot.mj_to_pin(d.qpos, d.qvel)
     st = robot.state(q, v)
@@ -629,6 +633,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "friction": course.friction,
         "speed_desired_mps": cfg.speed_mps,
         "gains": cfg.gains,
+        "task_layer": cfg.task_layer,
         "real_time_factor": float(sim_time) / max(wall, 1e-9),
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
         "nonpositive_normal_command_steps": int(sum(nonpositive)),

@@ -1,0 +1,194 @@
+"""Task layers: the paper's (Sec. III, eqs. (18), (23), Sec. IV-B) and a friction-aware one.
+
+The task layer turns the state into the references of the actuation layer (the desired CoM
+wrench (18), the forward command ``f*_G,x`` of Sec. IV-B and the contact x-positions (23)).
+The paper's layer ignores the friction cones: on a 20 deg ramp at mu = 0.35 it still asks for
+forward force, which no cone allows.  The ``friction-aware`` layer keeps the paper's structure
+and shapes two of its quantities so that they lie inside each wheel's cone
+(derivation and measurements: docs/TASK_LAYER.md):
+
+* the horizontal force of the re-set wrench (18) that goes to the force distribution
+  (19)-(21) / the QPs is clipped to the range of world-x forces the cones allow under the
+  wheels' current loads and slopes;
+* the forward command ``f*_G,x`` is clipped to the same range, and, with the terrain map ahead
+  (:class:`lwhr_qp.terrain.Course`), to the range of the next panel once a wheel is within the
+  preview distance of it.  Eq. (23) then places the contacts where the re-set asks for a force
+  the cone holds: ahead of the CoM before an uphill that forbids forward force, so the robot
+  leans back and slows down before the ramp and coasts up it.
+
+Cone geometry (world x-z plane, a slope rising at ``theta_g`` along +x, normal
+``n = (-sin theta_g, 0, cos theta_g)``): a force inside the cone ``|f_t| <= mu f_n`` points
+within ``alpha = atan(mu)`` of the normal, so its world-x to world-z ratio lies in
+``[tan(-theta_g - alpha), tan(-theta_g + alpha)]``.  With ``f_n`` the normal component the
+largest world-x force is ``(mu cos theta_g - sin theta_g) f_n``: on 20 deg at mu = 0.35,
+``-0.013 f_n``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from .contact_map import closed_form_forces, reset_wrench
+from .errors import DegenerateGeometryError, InvalidInputError
+
+PAPER, FRICTION_AWARE = "paper", "friction-aware"
+TASK_LAYERS = (PAPER, FRICTION_AWARE)
+CONE_MARGIN = 0.85  # CHOICE: the layer plans with 0.85 mu, inside the QP's pyramid (docs/TASK_LAYER.md)
+PREVIEW_S = 0.4  # CHOICE: look this far ahead in time (at the current speed) for the next panel
+PREVIEW_MIN_M = 0.3  # CHOICE: and at least this far (m), so a slow robot still leans before a ramp
+PREVIEW_MARGIN = 0.5  # CHOICE: before a panel, plan with 0.5 mu: lean back further than the cone's edge
+PREVIEW_SAMPLES = 8  # terrain-map samples per wheel over the preview distance
+MIN_LOAD_N = 0.0  # a wheel's load is clipped at 0 before it scales its cone
+
+
+def check_task_layer(name: str) -> str:
+    """The name, or :class:`InvalidInputError` naming the bad value and the choices."""
+    if name not in TASK_LAYERS:
+        raise InvalidInputError(f"unknown task layer {name!r}; choose one of: {', '.join(TASK_LAYERS)}")
+    return name
+
+
+def slope_of_normal(n) -> float:
+    """``theta_g`` (rad) of a terrain normal ``(-sin theta_g, 0, cos theta_g)`` (the inverse of
+    :func:`lwhr_qp.model.terrain_normal`)."""
+    return math.atan2(-float(n[0]), float(n[2]))
+
+
+def cone_x_ratio_bounds(theta_g: float, mu: float) -> tuple[float, float]:
+    """``(lo, hi)``: the world ``f_x / f_z`` ratios a force inside the cone ``|f_t| <= mu f_n`` can
+    have on a slope rising at ``theta_g`` (rad) along +x: ``tan(-theta_g -/+ atan(mu))``."""
+    if not (mu > 0.0 and math.isfinite(mu)):
+        raise InvalidInputError(f"friction coefficient {mu}: must be > 0")
+    alpha = math.atan(mu)
+    lo, hi = -theta_g - alpha, -theta_g + alpha
+    half = 0.5 * math.pi - 1e-6  # a cone that reaches the horizontal: the ratio is unbounded that side
+    return (math.tan(lo) if lo > -half else -math.inf), (math.tan(hi) if hi < half else math.inf)
+
+
+def force_x_bounds(slopes, loads_n, mu: float, split: str = "equal") -> tuple[float, float]:
+    """``(lo, hi)`` (N): the total world-x force the two cones allow with the wheels' vertical loads
+    ``loads_n`` (N, world z; negative loads count as 0) on ``slopes`` (rad).
+
+    ``split="free"``: any split between the wheels, ``sum_i [r_lo,i f_iz, r_hi,i f_iz]``.
+    ``split="equal"``: the two wheels carry equal shares ``f_x / 2`` (the split of eqs. (19)-(21)
+    with no yaw moment, and of the QPs when the yaw moment is tracked), ``2 [max_i r_lo,i f_iz,
+    min_i r_hi,i f_iz]``: one wheel on an uphill caps the total at twice its own share.
+    """
+    per = []
+    for theta, fz in zip(slopes, loads_n):
+        fz = max(float(fz), MIN_LOAD_N)
+        r_lo, r_hi = cone_x_ratio_bounds(float(theta), mu)
+        per.append((r_lo * fz, r_hi * fz) if fz > 0.0 else (0.0, 0.0))
+    if split == "free":
+        return sum(a for a, _ in per), sum(b for _, b in per)
+    if split != "equal":
+        raise InvalidInputError(f"split {split!r}: choose 'equal' or 'free'")
+    lo, hi = 2.0 * max(a for a, _ in per), 2.0 * min(b for _, b in per)
+    return (lo, hi) if lo <= hi else (0.5 * (lo + hi),) * 2
+
+
+class TaskShaper(Protocol):
+    """The hook of :class:`lwhr_qp.controller.Controller` into its task layer."""
+
+    name: str
+
+    def shape_wrench(self, st, wrench_set: np.ndarray, wrench: np.ndarray, mu: float) -> np.ndarray:
+        """The re-set wrench (18) the actuation layer receives (it must keep the output constraint (17))."""
+        ...
+
+    def shape_forward_command(self, st, f_star: float, mu: float) -> float:
+        """``f*_G,x`` (Sec. IV-B) that eq. (23) places the contacts for."""
+        ...
+
+
+@dataclass
+class FrictionAwareTaskLayer:
+    """The friction-aware task layer (module docstring; docs/TASK_LAYER.md).
+
+    ``terrain``: an object with ``slope(x, y)`` (rad), e.g. a :class:`~lwhr_qp.terrain.Course`;
+    ``None``: no preview, the current slopes only (from the state's contact normals).
+    """
+
+    terrain: object | None = None
+    margin: float = CONE_MARGIN
+    preview_s: float = PREVIEW_S
+    preview_min_m: float = PREVIEW_MIN_M
+    preview_margin: float = PREVIEW_MARGIN
+    name: str = FRICTION_AWARE
+
+    def __post_init__(self):
+        if not (0.0 < self.margin <= 1.0):
+            raise InvalidInputError(f"cone margin {self.margin}: must be in (0, 1]")
+        self._loads = (0.0, 0.0)
+        self.last_bounds = (-math.inf, math.inf)  # the f*_G,x range of the last step (N), for logs and tests
+
+    def _loads_and_slopes(self, st, wrench) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Each wheel's vertical load (eqs. (19)-(21) on the wrench) and its current slope."""
+        p1, p2 = st.contact_relative_to_com
+        try:
+            f = closed_form_forces(wrench, p1, p2).tolist()
+            loads = (f[2], f[5])
+        except DegenerateGeometryError:
+            loads = (0.5 * float(wrench[2]), 0.5 * float(wrench[2]))
+        n1, n2 = st.contact_normal_in_world
+        return loads, (slope_of_normal(n1), slope_of_normal(n2))
+
+    def shape_wrench(self, st, wrench_set: np.ndarray, wrench: np.ndarray, mu: float) -> np.ndarray:
+        """The re-set wrench (18) with its horizontal force (world x) clipped to what the cones allow now.
+
+        The re-set ties ``f^O_G,x`` to the moment about the axle, ``mu^O_G,y`` (the output constraint
+        (17), ``mu^O_O,y = 0``), so the clip is made on that moment: the set wrench's moment along
+        ``o_y`` changes by ``delta`` and the re-set is linear in it, ``wrench(delta) = wrench +
+        delta (probe - wrench)`` with ``probe`` the re-set of the set wrench plus a unit moment on ``o_y``.
+        """
+        loads, slopes = self._loads_and_slopes(st, wrench)
+        self._loads, self._slopes = loads, slopes
+        lo, hi = force_x_bounds(slopes, loads, self.margin * mu)
+        fx = float(wrench[0])
+        if lo <= fx <= hi:
+            return wrench
+        p1, p2 = st.contact_relative_to_com
+        o_y = p2 - p1
+        o_y = o_y / math.sqrt(float(o_y @ o_y))
+        probe = wrench_set.copy()
+        probe[3:] += o_y
+        d = reset_wrench(probe, p1, p2) - wrench  # the change of the re-set wrench per N m on o_y
+        if abs(float(d[0])) < 1e-12:
+            return wrench
+        return wrench + ((min(max(fx, lo), hi) - fx) / float(d[0])) * d
+
+    def preview_slopes(self, st) -> tuple[float, float]:
+        """The steepest slope under each wheel's track within the preview distance ahead (rad)."""
+        if self.terrain is None:
+            return self._slopes
+        vx = max(0.0, float(st.com_velocity_in_world[0]))
+        dist = max(self.preview_min_m, vx * self.preview_s)
+        out = []
+        for i, (x, y, _) in enumerate(st.contact_in_world.tolist()):
+            worst = self._slopes[i]
+            for k in range(1, PREVIEW_SAMPLES + 1):
+                worst = max(worst, self.terrain.slope(x + dist * k / PREVIEW_SAMPLES, y))
+            out.append(worst)
+        return out[0], out[1]
+
+    def shape_forward_command(self, st, f_star: float, mu: float) -> float:
+        """Clip ``f*_G,x`` to the cones now and, ahead of a steeper panel, to that panel's cone."""
+        mu_eff = self.margin * mu
+        lo, hi = force_x_bounds(self._slopes, self._loads, mu_eff)
+        ahead = self.preview_slopes(st)
+        if ahead != self._slopes:
+            _, hi_ahead = force_x_bounds(ahead, self._loads, self.preview_margin * mu)
+            hi = min(hi, hi_ahead)
+        lo = min(lo, hi)
+        self.last_bounds = (lo, hi)
+        return min(max(f_star, lo), hi)
+
+
+def make_task_layer(name: str, terrain=None) -> FrictionAwareTaskLayer | None:
+    """``None`` for the paper's layer (the controller's own code path), else the friction-aware one."""
+    check_task_layer(name)
+    return None if name == PAPER else FrictionAwareTaskLayer(terrain=terrain)
