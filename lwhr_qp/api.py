@@ -29,6 +29,7 @@ from .params import Gains
 from .sim import RunConfig, simulate
 from .sim import RunResult as _SimResult
 from .strategies import check_strategy, make_actuation
+from .task_layer import check_task_layer, make_task_layer
 from .terrain import Course, load_course
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -112,6 +113,7 @@ def run(
     control_rate: float = 1000.0,
     out: str | Path | None = None,
     progress: bool = False,
+    task_layer: str = "paper",
 ) -> RunResult:
     """Run the balance controller on a course in MuJoCo, as ``lwhr-qp run`` does.
 
@@ -133,6 +135,9 @@ def run(
         control_rate: control rate (Hz); the MuJoCo step is 1 ms.
         out: when given, write ``log.csv``, ``metrics.json`` and the Fig. 7 / Fig. 8 PNGs there.
         progress: show a progress bar.
+        task_layer: ``paper`` (eqs. (18), (23) and Sec. IV-B as printed) or ``friction-aware``
+            (the desired wrench and contact targets shaped into the wheels' cones, with a preview
+            of the course ahead; docs/TASK_LAYER.md).
 
     Returns:
         A :class:`RunResult` with ``metrics`` (dict), ``log`` (dict of numpy arrays) and
@@ -144,6 +149,7 @@ def run(
     """
     c = load_course(course)
     check_strategy(strategy)
+    check_task_layer(task_layer)
     g = resolve_gains(gains)
     custom = not isinstance(gains, str)
     cfg = RunConfig(
@@ -158,6 +164,7 @@ def run(
         friction=friction,
         quiet=True,
         progress=progress,
+        task_layer=task_layer,
     )
     r = simulate(cfg)
     metrics = dict(r.metrics)
@@ -184,6 +191,8 @@ def make_controller(
     control_rate: float = 1000.0,
     com_height: float | None = None,
     model: LwhrModel | None = None,
+    task_layer: str = "paper",
+    course: str | Path | dict | Course | None = None,
 ) -> Controller:
     """The Sec. III controller, assembled as the simulator assembles it, for your own loop.
 
@@ -200,6 +209,9 @@ def make_controller(
         com_height: desired CoM height above the ground (m); ``None`` takes the home posture's,
             which is what the simulator uses.
         model: a :class:`LwhrModel` to share; ``None`` builds one.
+        task_layer: ``paper`` or ``friction-aware`` (docs/TASK_LAYER.md).
+        course: the terrain map the friction-aware layer previews (as in :func:`run`); ``None``:
+            no preview, only the slopes under the wheels (from the state's contact normals).
     """
     robot = model if model is not None else LwhrModel()
     distributor, wbc = make_actuation(
@@ -209,6 +221,8 @@ def make_controller(
         raise InvalidInputError(f"control_rate {control_rate}: must be > 0 Hz")
     if not (float(friction) > 0 and np.isfinite(friction)):
         raise InvalidInputError(f"friction {friction}: must be > 0")
+    check_task_layer(task_layer)
+    terrain = None if course is None else load_course(course)
     ctrl = Controller(
         robot,
         distributor=distributor,
@@ -217,6 +231,7 @@ def make_controller(
         mu=float(friction),
         dt=1.0 / float(control_rate),
         wbc=wbc,
+        task_layer=make_task_layer(task_layer, terrain=terrain),
     )
     if com_height is None:
         q, v = robot.mj_to_pin(robot.neutral_home(), np.zeros(robot.nv))

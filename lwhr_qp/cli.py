@@ -69,6 +69,7 @@ def _cmd_run(args) -> int:
         flight_handling=args.flight_handling,
         spawn_height_m=args.spawn_height,
         initial_wheel_speed_radps=args.wheel_speed,
+        task_layer=args.task_layer,
     )
     out = Path(args.out) if args.out else Path("runs") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     if args.video:
@@ -143,6 +144,7 @@ def _cmd_stress(args) -> int:
         parse_frictions,
         parse_pushes,
         parse_strategies,
+        parse_task_layers,
         run_sweep,
         summarise,
         write_stress,
@@ -152,18 +154,20 @@ def _cmd_stress(args) -> int:
     frictions = parse_frictions(args.friction)
     strategies = parse_strategies(args.strategies)
     pushes = parse_pushes(args.push)
+    task_layers = parse_task_layers(args.task_layer)
     load_course(args.course).build_model()  # validate (file and MuJoCo scene) before any worker starts
     check_run_options(args.speed, args.duration)
     if not 1 <= args.workers <= MAX_WORKERS:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
-    specs = build_specs(args.course, frictions, strategies, pushes, speed_mps=args.speed, duration_s=args.duration,
-                        flight_handling=args.flight_handling)  # fmt: skip
+    specs = build_specs(args.course, frictions, strategies, pushes, task_layers=task_layers, speed_mps=args.speed,
+                        duration_s=args.duration, flight_handling=args.flight_handling)  # fmt: skip
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
         (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
                             journal=out / JOURNAL_NAME, resume=args.resume)  # fmt: skip
         summary = summarise(records)
-        meta = {"course": args.course, "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
+        meta = {"course": args.course, "task_layers": task_layers,
+                "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
                 "machine": machine_info()}  # fmt: skip
         paths = write_stress(out, records, summary, meta)
     if not args.quiet:
@@ -204,7 +208,7 @@ def _cmd_evaluate(args) -> int:
     gain_sets = ev.parse_gain_sets(args.gains)
     strategies, courses = _sweep_setup(args)
     specs = ev.build_specs(courses, strategies, gain_sets, speed_mps=args.speed, duration_s=args.duration,
-                           flight_handling=args.flight_handling)  # fmt: skip
+                           flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
     with _out_dir(args, "evaluate") as out:
         (out / "evaluate.json").unlink(missing_ok=True)  # a stale study's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -214,7 +218,8 @@ def _cmd_evaluate(args) -> int:
         summary = ev.summarise(records, strategies, gain_sets)
         report = {"seed": args.seed, "courses": len(courses), "strategies": summary[gain_sets[0]],
                   "gains": gain_sets, "by_gains": summary, "ranges": ev.RANGES, "duration_s": args.duration,
-                  "speed_mps": args.speed, "executor": _executor_name(args), "machine": machine_info(),
+                  "speed_mps": args.speed, "task_layer": args.task_layer, "executor": _executor_name(args),
+                  "machine": machine_info(),
                   "course_definitions": courses}  # fmt: skip
         paths = ev.write_evaluate(out, records, report)
     if not args.quiet:
@@ -321,8 +326,9 @@ def _cmd_compare(args) -> int:
     strategies = parse_strategies(args.strategies)
     check_run_options(5.0, args.duration)
     with _out_dir(args, "compare") as out:
-        result = compare_study(course, strategies, duration_s=args.duration)
+        result = compare_study(course, strategies, duration_s=args.duration, task_layer=args.task_layer)
         paths = write_compare(out, result, course, {"course": course.name, "friction": course.friction,
+                                                    "task_layer": args.task_layer,
                                                     "machine": machine_info()})  # fmt: skip
     if not args.quiet:
         print(paths["markdown"].read_text())
@@ -407,6 +413,13 @@ def _finite_float(text: str) -> float:
     return v
 
 
+def _task_layer_option(parser) -> None:
+    from .task_layer import TASK_LAYERS
+
+    parser.add_argument("--task-layer", default="paper", choices=TASK_LAYERS,
+                        help="the task layer: the paper's, or friction-aware (docs/TASK_LAYER.md)")  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="lwhr-qp", description="Balance control of a legged-wheel hybrid robot (LWHR).")
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -440,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="let the controller see the per-wheel contact estimate and handle flight and landing "
         "(off by default: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
     )
+    _task_layer_option(run)
     run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
     run.add_argument("--wheel-speed", type=_finite_float, default=0.0, help="initial wheel rate of both wheels (rad/s)")
     run.add_argument("--out", default=None, help="output folder; default runs/<timestamp>")
@@ -471,6 +485,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="keep the finished runs in OUT/records.jsonl and run only the others")  # fmt: skip
     stress.add_argument("--flight-handling", action="store_true",
                         help="the paper's maps see the contact estimate (RunConfig.flight_handling)")  # fmt: skip
+    stress.add_argument("--task-layer", "--task-layers", dest="task_layer", default="paper",
+                        help="task layers, comma-separated: paper, friction-aware (docs/TASK_LAYER.md)")  # fmt: skip
     stress.add_argument("--quiet", action="store_true")
     stress.set_defaults(func=_cmd_stress)
 
@@ -497,6 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "evaluate":
             sp.add_argument("--flight-handling", action="store_true",
                         help="the paper's maps see the contact estimate (RunConfig.flight_handling)")  # fmt: skip
+            _task_layer_option(sp)
         sp.add_argument("--quiet", action="store_true")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 
@@ -520,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--friction", type=_positive_float, default=None)
     compare.add_argument("--strategies", default="closed-form,qp,auto,wbc")
     compare.add_argument("--duration", type=_positive_float, default=10.0)
+    _task_layer_option(compare)
     compare.add_argument("--out", default=None)
     compare.add_argument("--quiet", action="store_true")
     compare.set_defaults(func=_cmd_compare)

@@ -37,7 +37,7 @@ from .errors import DegenerateGeometryError, InvalidInputError
 
 PAPER, FRICTION_AWARE = "paper", "friction-aware"
 TASK_LAYERS = (PAPER, FRICTION_AWARE)
-CONE_MARGIN = 0.85  # CHOICE: the layer plans with 0.85 mu, inside the QP's pyramid (docs/TASK_LAYER.md)
+CONE_MARGIN = 0.75  # CHOICE: the layer plans with 0.75 mu, inside the QP's pyramid (docs/TASK_LAYER.md)
 PREVIEW_S = 0.4  # CHOICE: look this far ahead in time (at the current speed) for the next panel
 PREVIEW_MIN_M = 0.3  # CHOICE: and at least this far (m), so a slow robot still leans before a ramp
 PREVIEW_MARGIN = 0.5  # CHOICE: before a panel, plan with 0.5 mu: lean back further than the cone's edge

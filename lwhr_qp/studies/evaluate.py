@@ -125,7 +125,8 @@ def strategy_labels(text: str) -> list[tuple[str, str, str | None]]:
 
 
 def build_specs(courses: list[dict], strategies, gain_sets, speed_mps: float = 5.0,
-                duration_s: float = 10.0, flight_handling: bool = False) -> list[RunSpec]:  # fmt: skip
+                duration_s: float = 10.0, flight_handling: bool = False,
+                task_layer: str = "paper") -> list[RunSpec]:  # fmt: skip
     """One run per (course, strategy, gain set); the course carries its own friction and pushes."""
     return [
         RunSpec(
@@ -138,6 +139,7 @@ def build_specs(courses: list[dict], strategies, gain_sets, speed_mps: float = 5
             duration_s=duration_s,
             gains=g,
             flight_handling=flight_handling,
+            task_layer=task_layer,
         )  # fmt: skip
         for c in courses
         for g in gain_sets

@@ -32,7 +32,7 @@ from ..terrain import MAX_FRICTION
 JOURNAL_NAME = "records.jsonl"
 RECORD_FIELDS = (
     "friction", "strategy", "solver", "push", "completed", "fell", "unstable", "max_friction_ratio",
-    "max_slip_speed_mps", "avg_com_speed_mps", "fallbacks", "sim_time_s", "error",
+    "max_slip_speed_mps", "avg_com_speed_mps", "fallbacks", "sim_time_s", "error", "task_layer", "landing_slip_mps",
 )  # fmt: skip
 
 
@@ -50,6 +50,7 @@ class RunSpec:
     duration_s: float = 10.0
     flight_handling: bool = False  # RunConfig.flight_handling: the paper's maps see the contact estimate
     gains: str | dict = "tuned"
+    task_layer: str = "paper"  # RunConfig.task_layer: "paper" or "friction-aware" (lwhr_qp.task_layer)
 
 
 def spec_gains(gains: str | dict):
@@ -89,6 +90,16 @@ def parse_strategies(text: str) -> list[tuple[str, str | None]]:
     if not out:
         raise InvalidInputError("--strategies is empty")
     return out
+
+
+def parse_task_layers(text: str) -> list[str]:
+    """``"paper,friction-aware"`` -> the task layers, each checked (:func:`lwhr_qp.task_layer.check_task_layer`)."""
+    from ..task_layer import check_task_layer
+
+    out = [check_task_layer(t.strip()) for t in text.split(",") if t.strip()]
+    if not out:
+        raise InvalidInputError("--task-layer is empty")
+    return list(dict.fromkeys(out))
 
 
 def parse_frictions(text: str) -> list[float]:
@@ -144,11 +155,12 @@ def run_one(spec: RunSpec, extra=None) -> dict:
                 speed_mps=spec.speed_mps,
                 duration_s=spec.duration_s,
                 flight_handling=spec.flight_handling,
+                task_layer=spec.task_layer,
             )  # fmt: skip
         )
         m = result.metrics
         for k in ("completed", "fell", "unstable", "max_friction_ratio", "max_slip_speed_mps", "avg_com_speed_mps",
-                  "fallbacks", "sim_time_s"):  # fmt: skip
+                  "fallbacks", "sim_time_s", "landing_slip_mps"):  # fmt: skip
             rec[k] = m[k]
         if extra is not None:
             rec.update(extra(result))
@@ -306,29 +318,50 @@ def _failed_record(spec: RunSpec, error: str) -> dict:
         "push": "" if spec.push is None else ",".join(f"{x:g}" for x in spec.push), "completed": False,
         "fell": False, "unstable": False, "max_friction_ratio": None, "max_slip_speed_mps": None,
         "avg_com_speed_mps": None, "fallbacks": 0, "sim_time_s": 0.0, "error": error,
+        "task_layer": spec.task_layer, "landing_slip_mps": None,
     }  # fmt: skip
 
 
-def build_specs(course: str, frictions, strategies, pushes, **kw) -> list[RunSpec]:
+def build_specs(course: str, frictions, strategies, pushes, task_layers=("paper",), **kw) -> list[RunSpec]:
     return [
-        RunSpec(course=course, friction=f, strategy=s, solver=sv, push=p, **kw)
-        for f, (s, sv), p in itertools.product(frictions, strategies, pushes)
+        RunSpec(course=course, friction=f, strategy=s, solver=sv, push=p, task_layer=tl, **kw)
+        for f, (s, sv), p, tl in itertools.product(frictions, strategies, pushes, task_layers)
     ]
 
 
+def _group(r: dict) -> tuple:
+    """A record's combination: strategy, solver, push, task layer (records written before task layers: paper)."""
+    return r["strategy"], r["solver"], r["push"], r.get("task_layer", "paper")
+
+
+def _label(s: str, sv: str, p: str, tl: str) -> str:
+    return s + (f" ({sv})" if sv else "") + (f" push {p}" if p else "") + (f" [{tl}]" if tl != "paper" else "")
+
+
+def _worst(rows: list[dict], key: str):
+    vals = [r[key] for r in rows if r.get(key) is not None]
+    return max(vals) if vals else None
+
+
 def summarise(records: list[dict]) -> dict:
-    """Lowest friction each strategy (and push) completes the course at, and cone respect."""
+    """Lowest friction each combination (strategy, push, task layer) completes the course at, cone
+    respect and slip where it completed (the paper layer's labels are the strategy's alone)."""
     out = {}
-    keys = sorted({(r["strategy"], r["solver"], r["push"]) for r in records})
-    for s, sv, p in keys:
-        rows = [r for r in records if (r["strategy"], r["solver"], r["push"]) == (s, sv, p)]
-        done = sorted(r["friction"] for r in rows if r["completed"] and not r["error"])
-        label = s + (f" ({sv})" if sv else "") + (f" push {p}" if p else "")
-        ratios = [r["max_friction_ratio"] for r in rows if r["completed"]]
-        out[label] = {
+    for key in sorted({_group(r) for r in records}):
+        rows = [r for r in records if _group(r) == key]
+        done_rows = [r for r in rows if r["completed"] and not r["error"]]
+        done = sorted(r["friction"] for r in done_rows)
+        lowest = [r for r in done_rows if done and r["friction"] == done[0]]
+        out[_label(*key)] = {
+            "task_layer": key[3],
             "lowest_friction_completed": done[0] if done else None,
             "completed_frictions": done,
-            "max_friction_ratio_where_completed": max(ratios) if ratios else None,
+            "max_friction_ratio_where_completed": _worst(done_rows, "max_friction_ratio"),
+            "max_slip_speed_mps_where_completed": _worst(done_rows, "max_slip_speed_mps"),
+            "landing_slip_mps_where_completed": _worst(done_rows, "landing_slip_mps"),
+            "at_lowest_friction": {
+                k: _worst(lowest, k) for k in ("max_friction_ratio", "max_slip_speed_mps", "landing_slip_mps")
+            },
             "failed_runs": sum(1 for r in rows if r["error"]),
         }
     return out
@@ -358,15 +391,14 @@ def stress_figure(records: list[dict], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, layout="constrained")
-    groups = sorted({(r["strategy"], r["solver"], r["push"]) for r in records})
-    for s, sv, p in groups:
-        rows = sorted((r for r in records if (r["strategy"], r["solver"], r["push"]) == (s, sv, p)),
-                      key=lambda r: r["friction"])  # fmt: skip
+    for key in sorted({_group(r) for r in records}):
+        rows = sorted((r for r in records if _group(r) == key), key=lambda r: r["friction"])
         mu = [r["friction"] for r in rows]
-        label = s + (f" ({sv})" if sv else "") + (f", push {p} N" if p else "")
-        a1.plot(mu, [1.0 if r["completed"] else 0.0 for r in rows], "o-", label=label)
+        label = _label(*key)
+        style = "o-" if key[3] == "paper" else "s--"
+        a1.plot(mu, [1.0 if r["completed"] else 0.0 for r in rows], style, label=label)
         slip = [math.nan if r["max_slip_speed_mps"] is None else r["max_slip_speed_mps"] for r in rows]
-        a2.plot(mu, slip, "o-", label=label)
+        a2.plot(mu, slip, style, label=label)
     a1.set_ylabel("completed (1) / not (0)")
     a1.set_yticks([0, 1])
     a2.set_ylabel("max contact slip speed (m/s)")
@@ -394,4 +426,6 @@ def records_equal(a: list[dict], b: list[dict]) -> bool:
     return len(a) == len(b)
 
 
-__all__ = ["RunSpec", "build_specs", "run_one", "run_sweep", "spec_gains", "summarise", "write_stress"]
+__all__ = [
+    "RunSpec", "build_specs", "parse_task_layers", "run_one", "run_sweep", "spec_gains", "summarise", "write_stress",
+]  # fmt: skip
