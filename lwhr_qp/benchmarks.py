@@ -216,6 +216,62 @@ def loop_benchmarks(
     return out
 
 
+# the task layers, per strategy: (label, strategy, solver, task layer); the first is the reference
+TASK_LAYER_CONFIGS = (
+    ("closed-form", "closed-form", None, "paper"),
+    ("closed-form friction-aware", "closed-form", None, "friction-aware"),
+    ("qp proxqp-native", "qp", "proxqp-native", "paper"),
+    ("qp proxqp-native friction-aware", "qp", "proxqp-native", "friction-aware"),
+    ("wbc", "wbc", None, "paper"),
+    ("wbc friction-aware", "wbc", None, "friction-aware"),
+)
+
+
+def task_layer_benchmarks(
+    configs=TASK_LAYER_CONFIGS, course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None
+) -> dict:
+    """The controller step (``Controller.step``: task layer and actuation, median over the steps of a run)
+    of each configuration as a ratio to the closed form's with the paper's task layer, in the same
+    repeat: the configurations run interleaved, after one warm-up run each."""
+    from .sim import RunConfig, simulate
+    from .terrain import load_course
+
+    c = load_course(course)
+
+    def step_us(strategy, solver, layer, duration) -> float:
+        r = simulate(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration))
+        return float(r.metrics["controller_step_us"]["median"])
+
+    for _, strategy, solver, layer in configs:
+        step_us(strategy, solver, layer, 0.5)
+    per: dict[str, list[float]] = {label: [] for label, *_ in configs}
+    for r in range(repeats):
+        for label, strategy, solver, layer in configs:
+            per[label].append(step_us(strategy, solver, layer, duration_s))
+        if progress is not None:
+            progress(f"task layers, run {r + 1}/{repeats}: " + ", ".join(f"{k} {v[-1]:.0f} us" for k, v in per.items()))
+    ref = configs[0][0]
+    return {
+        label: {
+            "strategy": strategy,
+            "solver": solver,
+            "task_layer": layer,
+            "step_us": statistics.median(per[label]),
+            "step_per_closed_form": statistics.median(a / b for a, b in zip(per[label], per[ref])),
+            "step_per_closed_form_runs": [round(a / b, 3) for a, b in zip(per[label], per[ref])],
+        }
+        for label, strategy, solver, layer in configs
+    }
+
+
+def task_layer_table(rows: dict) -> str:
+    head = f"{'configuration':<34} {'step us':>8} {'step / closed-form step':>24}"
+    lines = [head, "-" * len(head)]
+    for label, r in rows.items():
+        lines.append(f"{label:<34} {r['step_us']:>8.1f} {r['step_per_closed_form']:>24.2f}")
+    return "\n".join(lines)
+
+
 def loop_table(rows: dict) -> str:
     """The loop benchmark as a fixed-width table (one line per configuration)."""
     parts = TIMING_PARTS_REPORTED
@@ -240,6 +296,7 @@ def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int =
 
     load_course(course)  # a bad name fails here, before any run
     loop = loop_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress)
+    layers = task_layer_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress)
     try:
         load = os.getloadavg()
     except OSError:  # pragma: no cover - not on every platform
@@ -260,6 +317,7 @@ def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int =
             "other": "the rest of the step (termination checks, loop overhead)",
         },
         "loop": loop,
+        "task_layer": layers,
         "load_average": load,
         "command": " ".join(sys.argv),
         "machine": machine_info(),

@@ -340,7 +340,7 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .benchmarks import bench_report, loop_table
+    from .benchmarks import bench_report, loop_table, task_layer_table
     from .outputs import write_json_atomic
     from .terrain import load_course
 
@@ -353,6 +353,8 @@ def _cmd_bench(args) -> int:
         write_json_atomic(out / "bench.json", report)
     if not args.quiet:
         print(loop_table(report["loop"]))
+        print("\ncontroller step per task layer, as a multiple of the closed form's (paper layer), same repeats")
+        print(task_layer_table(report["task_layer"]))
         print(f"outputs in {out}/: bench.json")
     return 0
 

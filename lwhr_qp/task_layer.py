@@ -41,7 +41,6 @@ CONE_MARGIN = 0.75  # CHOICE: the layer plans with 0.75 mu, inside the QP's pyra
 PREVIEW_S = 0.4  # CHOICE: look this far ahead in time (at the current speed) for the next panel
 PREVIEW_MIN_M = 0.3  # CHOICE: and at least this far (m), so a slow robot still leans before a ramp
 PREVIEW_MARGIN = 0.5  # CHOICE: before a panel, plan with 0.5 mu: lean back further than the cone's edge
-PREVIEW_SAMPLES = 8  # terrain-map samples per wheel over the preview distance
 MIN_LOAD_N = 0.0  # a wheel's load is clipped at 0 before it scales its cone
 
 
@@ -91,6 +90,17 @@ def force_x_bounds(slopes, loads_n, mu: float, split: str = "equal") -> tuple[fl
     return (lo, hi) if lo <= hi else (0.5 * (lo + hi),) * 2
 
 
+def steepest_ramp_ahead(course, x: float, y: float, dist_m: float) -> float:
+    """The steepest ramp face (rad) of ``course``'s panels that covers the track ``y`` and overlaps
+    ``(x, x + dist_m]`` along +x; 0 when there is none (:class:`lwhr_qp.terrain.Panel` geometry)."""
+    worst = 0.0
+    for p in course.panels:
+        y0, y1 = p.y_range
+        if y0 <= y <= y1 and p.x <= x + dist_m and x < p.x + p.run:
+            worst = max(worst, p.slope_rad)
+    return worst
+
+
 class TaskShaper(Protocol):
     """The hook of :class:`lwhr_qp.controller.Controller` into its task layer."""
 
@@ -109,8 +119,8 @@ class TaskShaper(Protocol):
 class FrictionAwareTaskLayer:
     """The friction-aware task layer (module docstring; docs/TASK_LAYER.md).
 
-    ``terrain``: an object with ``slope(x, y)`` (rad), e.g. a :class:`~lwhr_qp.terrain.Course`;
-    ``None``: no preview, the current slopes only (from the state's contact normals).
+    ``terrain``: the map ahead, a :class:`~lwhr_qp.terrain.Course` (its panels); ``None``: no
+    preview, the current slopes only (from the state's contact normals).
     """
 
     terrain: object | None = None
@@ -165,15 +175,10 @@ class FrictionAwareTaskLayer:
         """The steepest slope under each wheel's track within the preview distance ahead (rad)."""
         if self.terrain is None:
             return self._slopes
-        vx = max(0.0, float(st.com_velocity_in_world[0]))
-        dist = max(self.preview_min_m, vx * self.preview_s)
-        out = []
-        for i, (x, y, _) in enumerate(st.contact_in_world.tolist()):
-            worst = self._slopes[i]
-            for k in range(1, PREVIEW_SAMPLES + 1):
-                worst = max(worst, self.terrain.slope(x + dist * k / PREVIEW_SAMPLES, y))
-            out.append(worst)
-        return out[0], out[1]
+        dist = max(self.preview_min_m, max(0.0, float(st.com_velocity_in_world[0])) * self.preview_s)
+        (x1, y1, _), (x2, y2, _) = st.contact_in_world.tolist()
+        return (max(self._slopes[0], steepest_ramp_ahead(self.terrain, x1, y1, dist)),
+                max(self._slopes[1], steepest_ramp_ahead(self.terrain, x2, y2, dist)))  # fmt: skip
 
     def shape_forward_command(self, st, f_star: float, mu: float) -> float:
         """Clip ``f*_G,x`` to the cones now and, ahead of a steeper panel, to that panel's cone."""
