@@ -1,0 +1,265 @@
+"""The friction-aware task layer (lwhr_qp.task_layer, docs/TASK_LAYER.md).
+
+The caps are checked against hand computations of the cone on known slopes and against forces
+sampled on the cone written from its geometry (normal and tangent, not the package's helpers);
+the shaped wrench against the output constraint (17) computed from (14)-(16) by hand and the
+wheels' cones built in tests/geometry.py; the option against the CLI, the API and the studies.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+import lwhr_qp
+from lwhr_qp.cli import main
+from lwhr_qp.contact_map import closed_form_forces, reset_wrench
+from lwhr_qp.errors import InvalidInputError
+from lwhr_qp.model import LwhrModel, terrain_normal
+from lwhr_qp.sim import RunConfig
+from lwhr_qp.studies import evaluate as ev
+from lwhr_qp.studies.stress import build_specs, parse_task_layers, summarise
+from lwhr_qp.task_layer import (
+    CONE_MARGIN,
+    PREVIEW_MARGIN,
+    FrictionAwareTaskLayer,
+    cone_x_ratio_bounds,
+    force_x_bounds,
+    steepest_ramp_ahead,
+)
+from lwhr_qp.terrain import course_from_dict, load_course
+
+from .geometry import frames_from_geometry
+
+D20 = math.radians(20.0)
+
+
+# ---------------------------------------------------------------- the cone, by hand
+def test_cap_on_a_20_deg_ramp_is_the_hand_computation():
+    """(mu cos 20 - sin 20) f_n = -0.013 f_n at mu = 0.35: no forward force at all on the ramp."""
+    mu = 0.35
+    lo, hi = cone_x_ratio_bounds(D20, mu)
+    c, s = math.cos(D20), math.sin(D20)
+    # at the uphill edge f = f_n n + mu f_n t, t = (cos, 0, sin): world x = (mu c - s) f_n, z = (c + mu s) f_n
+    assert hi == pytest.approx((mu * c - s) / (c + mu * s), rel=1e-12)
+    assert hi * (c + mu * s) == pytest.approx(-0.0131, abs=5e-5)  # per newton of normal force
+    assert lo == pytest.approx(-(mu * c + s) / (c - mu * s), rel=1e-12)
+    assert cone_x_ratio_bounds(0.0, mu) == pytest.approx((-mu, mu), rel=1e-12)  # flat ground: +-mu
+    lo_d, hi_d = cone_x_ratio_bounds(-D20, mu)  # downhill: the mirror image
+    assert (lo_d, hi_d) == pytest.approx((-hi, -lo), rel=1e-12)
+
+
+def test_ratio_bounds_against_forces_sampled_on_the_cone():
+    """Random slopes and frictions: the extreme x/z ratios of forces on the cone's x-z edge."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        theta, mu = rng.uniform(-0.7, 0.7), rng.uniform(0.1, 1.2)
+        if abs(theta) + math.atan(mu) > math.radians(85):
+            continue
+        n = terrain_normal(theta)
+        t = np.array([math.cos(theta), 0.0, math.sin(theta)])  # uphill tangent, n . t = 0
+        k = np.linspace(-1.0, 1.0, 4001)
+        f = n[None, :] + (mu * k)[:, None] * t[None, :]  # |f_t| <= mu f_n, f_n = 1
+        ratios = f[:, 0] / f[:, 2]
+        lo, hi = cone_x_ratio_bounds(theta, mu)
+        assert lo == pytest.approx(ratios.min(), abs=1e-9) and hi == pytest.approx(ratios.max(), abs=1e-9)
+
+
+def test_total_force_bounds_by_hand():
+    mu, c, s = 0.35, math.cos(D20), math.sin(D20)
+    up = (mu * c - s) / (c + mu * s)  # right wheel on 20 deg, left wheel on flat ground
+    down = -(mu * c + s) / (c - mu * s)
+    loads = (100.0, 140.0)
+    free = force_x_bounds((D20, 0.0), loads, mu, split="free")
+    assert free == pytest.approx((100 * down - 140 * mu, 100 * up + 140 * mu), rel=1e-12)
+    equal = force_x_bounds((D20, 0.0), loads, mu)  # equal shares: the ramp wheel's cap, twice
+    assert equal == pytest.approx((2 * max(100 * down, -140 * mu), 2 * 100 * up), rel=1e-12)
+    assert equal[1] < 0 < free[1]  # only the free split could push forward
+    # a wheel without load (airborne) contributes nothing
+    assert force_x_bounds((D20, 0.0), (0.0, -5.0), mu, split="free") == (0.0, 0.0)
+    with pytest.raises(InvalidInputError, match="split"):
+        force_x_bounds((0, 0), loads, mu, split="half")
+
+
+# ---------------------------------------------------------------- the shaped wrench
+@pytest.fixture(scope="module")
+def ramp_state():
+    robot = LwhrModel()
+    q, v = robot.mj_to_pin(robot.neutral_home(), np.zeros(robot.nv))
+    return robot.state(q, v, (D20, D20))
+
+
+def _output_constraint(wrench, p1, p2) -> float:
+    """mu^O_O,y of eq. (17) written from (14)-(16): the moment about the axle's midpoint, along the axle."""
+    p_go = 0.5 * (p1 + p2)
+    mu_o = wrench[3:] - np.cross(p_go, wrench[:3])
+    o_y = (p2 - p1) / np.linalg.norm(p2 - p1)
+    return float(mu_o @ o_y)
+
+
+def _circular_cone_slack(f, frames, mu):
+    """Per wheel, mu f.n - |f_t| (N) with f_t the force's part in the tangent plane."""
+    out = []
+    for i, (t, s, n) in enumerate(frames):
+        fi = f[3 * i : 3 * i + 3]
+        out.append(mu * (fi @ n) - math.hypot(fi @ t, fi @ s))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("pitch_moment", [-40.0, -10.0, 10.0, 40.0])
+def test_shaped_wrench_keeps_the_re_set_and_lies_in_the_cones(ramp_state, pitch_moment):
+    st, mu = ramp_state, 0.35
+    p1, p2 = st.contact_relative_to_com
+    wrench_set = np.array([0.0, 0.0, 240.0, 0.0, pitch_moment, 0.0])
+    wrench = reset_wrench(wrench_set, p1, p2)
+    layer = FrictionAwareTaskLayer()
+    shaped = layer.shape_wrench(st, wrench_set, wrench, mu)
+    assert abs(_output_constraint(wrench, p1, p2)) < 1e-9
+    assert abs(_output_constraint(shaped, p1, p2)) < 1e-9  # (17) still holds: the QPs accept it
+    assert shaped[2] == wrench[2]  # f_G,z untouched
+    d_mu = shaped[3:] - wrench[3:]  # only the moment about the axle gives way
+    o_y = (p2 - p1) / np.linalg.norm(p2 - p1)
+    assert np.linalg.norm(d_mu - (d_mu @ o_y) * o_y) < 1e-9
+    frames = frames_from_geometry(p1, p2, *st.contact_normal_in_world)
+    f_shaped = closed_form_forces(shaped, p1, p2)  # eqs. (19)-(21) on the shaped wrench
+    slack = _circular_cone_slack(f_shaped, frames, CONE_MARGIN * mu)
+    assert np.all(slack > -1e-9), slack  # inside the margin cone, so inside mu's
+    f_paper = closed_form_forces(wrench, p1, p2)
+    if wrench[0] > 0:  # forward force on this ramp: more than any cone at mu = 0.35 holds
+        assert np.any(_circular_cone_slack(f_paper, frames, mu) < -1.0)
+    if np.all(_circular_cone_slack(f_paper, frames, CONE_MARGIN * mu) >= 0):
+        assert np.array_equal(shaped, wrench)  # feasible already: returned as it came
+
+
+def test_forward_command_previews_the_panel_ahead(ramp_state):
+    """On flat ground, 0.2 m before a 20 deg panel: f*_G,x is capped at the panel's (braking) cap."""
+    robot = LwhrModel()
+    q, v = robot.mj_to_pin(robot.neutral_home(), np.zeros(robot.nv))
+    st = robot.state(q, v, (0.0, 0.0))
+    x_contact = float(st.contact_in_world[0, 0])
+    mu = 0.35
+
+    def course(x0, wheels="both"):
+        panel = {"x": x0, "slope_deg": 20.0, "length": 0.5, "wheels": wheels}
+        return course_from_dict({"course": {"friction": mu, "length": 5.0, "panel": [panel]}})
+
+    wrench_set = np.array([0.0, 0.0, 235.0, 0.0, 0.0, 0.0])
+    p1, p2 = st.contact_relative_to_com
+    wrench = reset_wrench(wrench_set, p1, p2)
+    loads = closed_form_forces(wrench, p1, p2)[[2, 5]]
+    a = math.atan(PREVIEW_MARGIN * mu)
+    r = math.tan(-D20 + a)  # hand: the ramp's x/z cap at the preview margin, < 0
+    braking = 2.0 * r * max(loads)  # both wheels on the ramp: the heavier wheel's (negative) cap binds
+    # only one wheel before its ramp: its share must brake harder than the flat wheel's cone
+    # (-0.175 f_z at the preview margin) allows, so no equal split exists; the cap is the midpoint
+    # of the crossed bounds, 2 r f_ramp and -2 (0.5 mu) f_flat
+    braking_right = 0.5 * (2.0 * r * loads[0] - 2.0 * PREVIEW_MARGIN * mu * loads[1])
+    braking_left = 0.5 * (2.0 * r * loads[1] - 2.0 * PREVIEW_MARGIN * mu * loads[0])
+    flat_cap = 2.0 * min(loads) * CONE_MARGIN * mu
+    for terrain, want in ((course(x_contact + 0.2), braking), (course(x_contact + 2.0), min(50.0, flat_cap)),
+                          (course(x_contact + 0.2, "right"), braking_right),
+                          (course(x_contact + 0.2, "left"), braking_left),
+                          (None, min(50.0, flat_cap))):  # fmt: skip
+        layer = FrictionAwareTaskLayer(terrain=terrain)
+        layer.shape_wrench(st, wrench_set, wrench, mu)
+        assert layer.shape_forward_command(st, 50.0, mu) == pytest.approx(want, rel=1e-9), terrain
+    assert braking < -40.0  # lean back and slow down before the ramp
+    # an airborne, unloaded robot: nothing to push with, f* = 0
+    layer = FrictionAwareTaskLayer()
+    layer.shape_wrench(st, wrench_set * 0.0, wrench * 0.0, mu)
+    assert layer.shape_forward_command(st, 50.0, mu) == 0.0
+
+
+def test_steepest_ramp_ahead_against_the_terrain_map():
+    course = load_course("paper")
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(150):
+        x, y, dist = rng.uniform(0.0, 8.0), rng.choice([-0.3, 0.3, 0.0]), rng.uniform(0.05, 1.5)
+        xs = x + np.linspace(1e-9, dist, 2001)
+        sampled = max(course.slope(float(xi), float(y)) for xi in xs)
+        edges = [e for p in course.panels for e in (p.x, p.x + p.run)]
+        if min(abs(x - e) for e in edges) < 1e-3 or min(abs(x + dist - e) for e in edges) < 1e-3:
+            continue  # within a sample of a ramp's edge: the sampling cannot decide
+        assert steepest_ramp_ahead(course, x, y, dist) == pytest.approx(sampled, abs=1e-12), (x, y, dist)
+        checked += 1
+    assert checked > 120
+
+
+# ---------------------------------------------------------------- the option, through the layers above
+@pytest.fixture(scope="module")
+def ramp_runs():
+    """The paper course at mu = 0.35 up to the first ramp's top, both task layers (closed form)."""
+    kw = dict(course="paper", strategy="closed-form", friction=0.35, duration=2.05)
+    return {layer: lwhr_qp.run(task_layer=layer, **kw) for layer in ("paper", "friction-aware")}
+
+
+def test_friction_aware_layer_stays_in_the_cones_on_the_ramp(ramp_runs):
+    """Logged f*_G,x and re-set f_G,x on the ramp within the equal-split cap from the logged loads."""
+    caps = {}
+    for layer, r in ramp_runs.items():
+        log = r.log
+        on_ramp = (np.abs(log["theta_g1_rad"] - D20) < 1e-9) & (np.abs(log["theta_g2_rad"] - D20) < 1e-9)
+        assert on_ramp.sum() > 50, layer
+        up = math.tan(-D20 + math.atan(CONE_MARGIN * 0.35))  # the ratio cap of the margin cone, by hand
+        loads = np.minimum(log["grf_cmd_1z_n"], log["grf_cmd_2z_n"])[on_ramp]
+        caps[layer] = (log["fGx_desired_n"][on_ramp] - 2 * up * loads, log["fGx_command_n"][on_ramp] - 2 * up * loads)
+        assert r.metrics["task_layer"] == layer
+    assert caps["friction-aware"][0].max() < 1e-6 and caps["friction-aware"][1].max() < 1e-6
+    assert caps["paper"][0].max() > 20.0 and caps["paper"][1].max() > 20.0  # the paper asks for forward force
+    assert ramp_runs["friction-aware"].metrics["max_friction_ratio"] <= 1.0
+    assert ramp_runs["paper"].metrics["max_friction_ratio"] > 1.0
+
+
+def test_task_layer_cli_flag_reaches_the_run(tmp_path, capsys):
+    out = tmp_path / "fa"
+    assert main(["run", "--course", "flat", "--duration", "0.05", "--task-layer", "friction-aware",
+                 "--out", str(out), "--quiet"]) == 0  # fmt: skip
+    assert json.loads((out / "metrics.json").read_text())["task_layer"] == "friction-aware"
+    assert RunConfig(load_course("flat")).task_layer == "paper"  # the default
+    capsys.readouterr()
+    assert main(["run", "--task-layer", "slippery", "--out", str(tmp_path / "bad"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "slippery" in err and "Traceback" not in err
+    assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("command", ["stress", "evaluate", "compare"])
+def test_bad_task_layer_in_the_studies_exits_2(command, tmp_path, capsys):
+    assert main([command, "--task-layer", "paper,grippy" if command == "stress" else "grippy",
+                 "--out", str(tmp_path / "o"), "--quiet"]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "grippy" in err and "Traceback" not in err
+
+
+def test_task_layer_in_the_api():
+    ctrl = lwhr_qp.make_controller(strategy="qp", task_layer="friction-aware", course="paper")
+    assert isinstance(ctrl.task_layer, FrictionAwareTaskLayer) and ctrl.task_layer.terrain.name == "paper"
+    assert lwhr_qp.make_controller().task_layer is None  # the paper's layer: the controller's own path
+    for bad in (lambda: lwhr_qp.make_controller(task_layer="sticky"),
+                lambda: lwhr_qp.run(course="flat", duration=0.01, task_layer="sticky"),
+                lambda: RunConfig(load_course("flat"), task_layer="sticky")):  # fmt: skip
+        with pytest.raises(InvalidInputError, match="sticky"):
+            bad()
+
+
+def test_stress_sweeps_both_task_layers(tmp_path):
+    assert parse_task_layers("paper, friction-aware,paper") == ["paper", "friction-aware"]
+    code = main(["stress", "--friction", "1.0", "--strategies", "closed-form", "--course", "flat",
+                 "--duration", "0.3", "--task-layers", "paper,friction-aware", "--workers", "1",
+                 "--out", str(tmp_path), "--quiet"])  # fmt: skip
+    assert code == 0
+    data = json.loads((tmp_path / "stress.json").read_text())
+    assert sorted(r["task_layer"] for r in data["runs"]) == ["friction-aware", "paper"]
+    assert set(data["summary"]) == {"closed-form", "closed-form [friction-aware]"}
+    assert data["summary"]["closed-form [friction-aware]"]["task_layer"] == "friction-aware"
+    assert data["task_layers"] == ["paper", "friction-aware"]
+    # the journal keys on the layer too: a resumed sweep does not mix the layers' records
+    specs = build_specs("flat", [1.0], [("closed-form", None)], [None], task_layers=["paper", "friction-aware"])
+    assert [s.task_layer for s in specs] == ["paper", "friction-aware"]
+    specs = ev.build_specs([{"course": {"friction": 1.0, "length": 1.0}}], [("cf", "closed-form", None)], ["tuned"],
+                           task_layer="friction-aware")  # fmt: skip
+    assert specs[0].task_layer == "friction-aware"
+    rec = dict(data["runs"][0], task_layer="paper", completed=True, landing_slip_mps=0.2)
+    assert summarise([rec])["closed-form"]["landing_slip_mps_where_completed"] == 0.2
