@@ -390,7 +390,7 @@ def stress_figure(records: list[dict], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True, layout="constrained")
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(8, 9), sharex=True, layout="constrained")
     for key in sorted({_group(r) for r in records}):
         rows = sorted((r for r in records if _group(r) == key), key=lambda r: r["friction"])
         mu = [r["friction"] for r in rows]
@@ -399,11 +399,16 @@ def stress_figure(records: list[dict], path: Path) -> Path:
         a1.plot(mu, [1.0 if r["completed"] else 0.0 for r in rows], style, label=label)
         slip = [math.nan if r["max_slip_speed_mps"] is None else r["max_slip_speed_mps"] for r in rows]
         a2.plot(mu, slip, style, label=label)
+        ratio = [math.nan if r["max_friction_ratio"] is None else r["max_friction_ratio"] for r in rows]
+        a3.plot(mu, ratio, style, label=label)
     a1.set_ylabel("completed (1) / not (0)")
     a1.set_yticks([0, 1])
     a2.set_ylabel("max contact slip speed (m/s)")
-    a2.set_xlabel("ground friction coefficient μ")
-    for a in (a1, a2):
+    a3.set_ylabel("max friction ratio |f_t| / (μ f_n)")
+    a3.set_yscale("log")
+    a3.axhline(1.0, color="k", lw=0.8)
+    a3.set_xlabel("ground friction coefficient μ")
+    for a in (a1, a2, a3):
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
     a1.set_title("Friction-limit stress test: success and slip against friction")
