@@ -2,8 +2,13 @@
 
 * ``settle_time_s``: per axis (roll, pitch, yaw), the time from the CoM leaving the last
   panel until the start of the first stretch of at least ``SETTLE_HOLD_S`` during which
-  ``|error| <= SETTLE_BAND_DEG``; ``None`` when the log ends first (the run is not extended
-  past the finish: the course must be long enough).
+  ``|error| <= SETTLE_BAND_DEG``; ``None`` when the log ends first.  The run goes on past the
+  finish until every axis has had that stretch (:class:`SettleWatch`), at most
+  ``SETTLE_CAP_S`` (``lwhr_qp.sim``); this metric is the only one that reads those steps.
+* ``avg_com_speed_window_mps``: the average CoM x-speed between the first crossings of
+  ``SPEED_WINDOW_M`` (a fixed stretch, so that courses of different lengths compare; the
+  whole-course ``avg_com_speed_mps`` grows with the course length while the robot still
+  accelerates); ``None`` when the run does not reach the window's end before the finish.
 * ``fGx_tracking_rmse_n``: RMS of ``f*_G,x`` (Sec. IV-B) minus the re-set ``f_G,x`` of (18)
   (``"command"``) and minus the measured sum of the wheels' x-forces (``"measured"``).
 * ``contact_x_error_rms_m``: RMS over both wheels of ``p*_ix - p_ix`` (eq. 23 against the
@@ -23,6 +28,8 @@ import numpy as np
 SETTLE_BAND_DEG = 0.5
 SETTLE_HOLD_S = 0.5
 PANEL_LANDING_M = 0.3  # CHOICE: the landing after a panel's drop counts as on the panel
+SETTLE_CAP_S = 5.0  # CHOICE: the longest the run goes on past the finish to see the errors settle
+SPEED_WINDOW_M = (0.0, 10.0)  # CHOICE: CoM x from 0 to 10 m (the paper course's finish is at 12 m)
 
 
 def on_panel_mask(log, course) -> np.ndarray:
@@ -68,6 +75,50 @@ def settle_times(log, course, band_deg: float = SETTLE_BAND_DEG, hold_s: float =
     return out
 
 
+class SettleWatch:
+    """Online, per control step: has every axis had the stretch that :func:`settle_times` looks for?
+
+    ``update(t, com_x, phi)`` (``phi`` in rad, roll/pitch/yaw) returns True from the step at which
+    the last axis completes its first ``hold_s`` stretch within ``band_deg`` after the CoM passed
+    the end of the last panel; on a log that ends at that step, :func:`settle_times` finds every
+    axis settled.  Without panels it never returns True (there is nothing to settle after).
+    """
+
+    def __init__(self, course, band_deg: float = SETTLE_BAND_DEG, hold_s: float = SETTLE_HOLD_S):
+        self.x_leave = max(p.x_end for p in course.panels) if course.panels else math.inf
+        self.band_deg, self.hold_s = band_deg, hold_s
+        self.start: list[float | None] = [None, None, None]  # time the current inside stretch began
+        self.done = [False, False, False]
+        self.active = False
+
+    def update(self, t: float, com_x: float, phi) -> bool:
+        if not self.active:
+            if com_x < self.x_leave:
+                return False
+            self.active = True
+        for k, a in enumerate(phi):
+            if self.done[k]:
+                continue
+            if abs(math.degrees(a)) <= self.band_deg:
+                if self.start[k] is None:
+                    self.start[k] = t
+                if t - self.start[k] >= self.hold_s:
+                    self.done[k] = True
+            else:
+                self.start[k] = None
+        return all(self.done)
+
+
+def window_speed(log, window_m: tuple[float, float] = SPEED_WINDOW_M) -> float | None:
+    """Average CoM x-speed between the first steps at which CoM x reaches ``window_m[0]`` and ``window_m[1]``."""
+    t, x = log["t_s"], log["com_x_m"]
+    i0, i1 = np.flatnonzero(x >= window_m[0]), np.flatnonzero(x >= window_m[1])
+    if i0.size == 0 or i1.size == 0 or i1[0] <= i0[0]:
+        return None
+    a, b = int(i0[0]), int(i1[0])
+    return float((x[b] - x[a]) / (t[b] - t[a]))
+
+
 def claim_metrics(log, course) -> dict:
     on = on_panel_mask(log, course)
     f_star = log["fGx_desired_n"]
@@ -80,4 +131,6 @@ def claim_metrics(log, course) -> dict:
         },
         "contact_x_error_rms_m": _split(contact_err, on),
         "on_panel_fraction": float(np.mean(on)),
+        "avg_com_speed_window_mps": window_speed(log),
+        "speed_window_m": list(SPEED_WINDOW_M),
     }

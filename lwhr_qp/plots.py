@@ -25,6 +25,14 @@ def _panel_times(log, course) -> list[tuple[float, str]]:
     return out
 
 
+def _finish_time(log, course) -> float | None:
+    """The time of the first step with the CoM past the course's end (None if none)."""
+    if course is None or not len(log["t_s"]):
+        return None
+    idx = np.flatnonzero(np.asarray(log["com_x_m"]) > course.length)
+    return float(log["t_s"][idx[0]]) if idx.size else None
+
+
 def _longest(logs: dict[str, dict]) -> dict:
     return max(logs.values(), key=lambda lg: float(lg["com_x_m"][-1]) if len(lg["com_x_m"]) else -1e9)
 
@@ -81,12 +89,16 @@ def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str =
         ax.set_ylabel(f"{n} error φ (deg)")
         ax.grid(alpha=0.3)
     marks = _panel_times(_longest(logs), course)
+    finish = _finish_time(_longest(logs), course)
+    if finish is not None:  # the run goes on past the finish until the errors settle (lwhr_qp.sim)
+        marks.append((finish, "finish"))
     for ax in axes:
         _mark_panels(ax, marks)
+        ax.axhspan(-0.5, 0.5, color="tab:green", alpha=0.12, lw=0)  # the settling band of settle_time_s
     _shade_airborne(axes, _longest(logs))
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(loc="upper right", fontsize=8)
-    fig.suptitle(title or "Orientation errors (paper Fig. 7)")
+    fig.suptitle(title or "Orientation errors (paper Fig. 7; green: the 0.5 deg settling band)")
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

@@ -3,7 +3,8 @@
 A reference is what the closed loop produced on the paper course for each strategy in
 :data:`REFERENCE_CONFIGS`, minus the wall-clock fields (:data:`TIMING_KEYS`), plus the
 log columns in :data:`REFERENCE_COLUMNS` every :data:`REFERENCE_EVERY` control steps and
-at the last step.  ``scripts/record_reference.py`` writes it to
+at the last step before the finish (the run's settling past the finish enters through
+``settle_time_s`` and ``settle_run``).  ``scripts/record_reference.py`` writes it to
 ``tests/data/paper_reference.json``; ``tests/test_reference.py`` reruns the configurations
 and compares.  A change to the control law legitimately changes the reference: re-record it
 with that script (and say why in the commit).
@@ -58,7 +59,9 @@ def reference_record(result) -> dict:
     """``{"metrics": ..., "n_steps": ..., "steps": [...], "columns": {name: [values]}}`` of one run."""
     metrics = {k: v for k, v in result.metrics.items() if k not in TIMING_KEYS}
     metrics = json.loads(json.dumps(metrics))  # plain JSON types (tuples -> lists), as stored
-    n = len(result.log["t_s"])
+    # the columns up to the finish: the steps after it (the settling, lwhr_qp.sim) are
+    # summarised by settle_time_s and settle_run among the metrics
+    n = result.metrics.get("settle_run", {}).get("steps_to_finish", len(result.log["t_s"]))
     steps = reference_steps(n)
     columns = {}
     for c in REFERENCE_COLUMNS:

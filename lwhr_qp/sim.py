@@ -8,6 +8,12 @@ time going backwards after MuJoCo's automatic reset) ends as a fall with an
 ``unstable`` event; the step that blew up is not logged.  SIGINT or SIGTERM during the
 run ends it after the current step with an ``interrupted`` event: what was simulated
 is returned, never ``completed``.
+
+**Past the finish** (``RunConfig.settle``, on by default): a completed run on a course with
+panels goes on until every orientation error has stayed within 0.5 deg for 0.5 s after the
+last panel (``settle_time_s``, :mod:`lwhr_qp.claim_metrics`), at most ``SETTLE_CAP_S`` past the
+finish, or a fall.  The log holds those steps; every metric except ``settle_time_s`` is computed
+up to the finish, as without them (``settle_run`` says how the extension ended).
 """
 
 from __future__ import annotations
@@ -26,12 +32,13 @@ import numpy as np
 
 from . import __version__
 from . import params as P
-from .claim_metrics import claim_metrics
+from .claim_metrics import SETTLE_CAP_S, SettleWatch, claim_metrics, settle_times
 from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
 from .controller import Controller, gains_by_name
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .runlog import ColumnLog
+from .singular import singular_margins
 from .strategies import make_actuation, solver_name
 from .terrain import Course
 
@@ -84,6 +91,8 @@ class RunConfig:
     flight_handling: bool = False
     spawn_height_m: float = 0.0  # the home posture is spawned this far above the ground
     initial_wheel_speed_radps: float = 0.0  # both wheels spin at this rate at spawn (base at rest)
+    # True: a completed run goes on past the finish until the errors settle (module docstring)
+    settle: bool = True
 
     def __post_init__(self):
         check_run_options(self.speed_mps, self.duration_s)
@@ -323,6 +332,11 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     nominal_base_height = P.HOME_BASE_HEIGHT
 
     n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
+    watch = SettleWatch(course) if cfg.settle and course.panels else None
+    cap_steps = int(math.ceil(SETTLE_CAP_S / (substeps * m.opt.timestep) - 1e-9)) if watch is not None else 0
+    finish_step = None  # the number of steps logged up to the finish
+    finish = {"time": 0.0, "fallbacks": 0}
+    settle_end = "not completed"
     renderer = frames = None
     if cfg.video_path:
         renderer, frames = _open_video(m)
@@ -331,7 +345,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         viewer = _open_viewer(m, d)
 
     log = ColumnLog(n_steps)  # one preallocated row per control step
-    times = np.zeros((n_steps, 8))  # per-step stamps and distribution times, for RunResult.timings
+    times = np.zeros((n_steps + cap_steps, 8))  # per-step stamps and distribution times, for RunResult.timings
     grf_meas = np.zeros((2, 3))
     perf = time.perf_counter
     events: list[str] = []
@@ -342,12 +356,15 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop allocates many small arrays and frees them by refcount; no cycles to collect
     wall0 = time.perf_counter()
-    for _step in range(n_steps):
+    for _step in range(n_steps + cap_steps):
+        if finish_step is None and _step >= n_steps:  # the time limit (the extension has its own cap)
+            break
         t_start = perf()
         t = d.time
         if stop.signal:
             interrupted = True
             events.append(f"interrupted by {stop.signal} at t = {t:.3f} s: the log holds the steps simulated so far")
+            settle_end = "interrupted" if finish_step is not None else settle_end
             break
         q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(st.q, st.v))
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
@@ -373,8 +390,13 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         t_mj = perf()
         why = _unstable(m, d, t, mj_views)
         if why:
-            fell = unstable = True
-            events.append(f"unstable at t = {t:.3f} s: {why}; reported as a fall")
+            unstable = True
+            if finish_step is None:
+                fell = True
+                events.append(f"unstable at t = {t:.3f} s: {why}; reported as a fall")
+            else:
+                settle_end = "unstable"
+                events.append(f"unstable at t = {t:.3f} s, after the finish: {why}")
             break
         # measured GRFs, the contact truth and the fall check's non-wheel contact, in one pass
         truth, toucher = _scan_contacts(m, d, wheel_geoms, grf_meas, touchers)  # the state the step saw
@@ -404,6 +426,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             contact_true=truth,
             clearance=contact.clearance_m,
             contact_weight=contact.weights,
+            p_rel=diag.p_rel,  # for singular_margins (not a log.csv column)
+            wheel_axis=st.wheel_axis_in_world,
         )
         times[_step] = (t_start, t_state, t_control, t_mj, perf(), *_solver_times(distributor, ctrl.wbc))
         if renderer is not None and len(frames) < int(d.time * 30):
@@ -411,15 +435,28 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             frames.append(renderer.render())
         if viewer is not None:
             if not viewer.is_running():
+                settle_end = "viewer closed" if finish_step is not None else settle_end
                 break
             viewer.sync()
         if bar is not None and _step % 100 == 99:
             bar.update(100)
         # termination
         com_x = float(st.com_in_world[0])
-        if com_x > course.length:
-            completed = True
-            events.append(f"completed: CoM passed x = {course.length} m at t = {d.time:.3f} s")
+        settled = watch is not None and watch.update(t, com_x, diag.phi.tolist())
+        if finish_step is None:
+            if com_x > course.length:
+                completed = True
+                events.append(f"completed: CoM passed x = {course.length} m at t = {d.time:.3f} s")
+                finish_step, finish["time"], finish["fallbacks"] = _step + 1, d.time, ctrl.fallbacks
+                settle_end = "settled" if settled else "not extended" if watch is None else settle_end
+                if settled or watch is None:
+                    break
+                continue
+        elif settled:
+            settle_end = "settled"
+            break
+        elif _step + 1 - finish_step >= cap_steps:
+            settle_end = "cap"
             break
         R_B = d.xmat[base_id].reshape(3, 3)
         roll, pitch = _tilt_deg(R_B)
@@ -431,6 +468,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         elif toucher > 0:  # the first contact of a non-wheel robot body with the world (_scan_contacts)
             fell, fall_reason = True, f"non-wheel geom of body '{m.body(toucher).name}' touched the ground"
         if fell:
+            if finish_step is not None:  # after the finish: ends the extension, not a fall of the run
+                fell, settle_end = False, "fell"
+                events.append(f"fell at t = {d.time:.3f} s, after the finish: {fall_reason}")
+                break
             events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
             break
     wall_end = time.perf_counter()
@@ -446,11 +487,29 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         raise SimulationError(f"{events[-1]}; no control step completed, nothing to write")
     cols = log.columns()
     timings = _timings(times[:n_logged], wall_end) if n_logged else None
+    extra = {k: cols.pop(k, np.zeros((0, 2, 3))) for k in ("p_rel", "wheel_axis")}
     log = _columns(cols)
-    metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, ctrl.fallbacks, course)
+    # every metric but settle_time_s up to the finish: the steps after it only measure the settling
+    n_fin = n_logged if finish_step is None else finish_step
+    sim_time, fallbacks = (d.time, ctrl.fallbacks) if finish_step is None else (finish["time"], finish["fallbacks"])
+    upto = {k: v[:n_fin] for k, v in log.items()}
+    metrics = compute_metrics(upto, cfg, completed, fell, sim_time, wall, fallbacks, course)
+    metrics["settle_time_s"] = settle_times(log, course)
+    metrics["settle_run"] = {
+        "steps_to_finish": n_fin,
+        "past_finish_s": float(d.time - sim_time) if finish_step is not None else 0.0,
+        "ended": settle_end,
+        "cap_s": SETTLE_CAP_S,
+    }
+    metrics["real_time_factor"] = float(d.time) / max(wall, 1e-9)  # every simulated step
+    metrics["singular_margins"] = singular_margins(
+        upto["t_s"], extra["p_rel"][:n_fin], extra["wheel_axis"][:n_fin],
+        _normals(np.stack([upto["theta_g1_rad"], upto["theta_g2_rad"]], axis=1)),
+        np.stack([upto[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1),
+    )  # fmt: skip
     metrics["unstable"] = unstable
     metrics["interrupted"] = interrupted
-    metrics["fallback_fraction"] = ctrl.fallbacks / max(1, n_logged)
+    metrics["fallback_fraction"] = fallbacks / max(1, n_fin)
     metrics["events"] = events
     if renderer is not None:
         _write_video(cfg.video_path, frames)

@@ -46,9 +46,13 @@ def mixed_run(tmp_path_factory):
     # every step, the slip and settling of that loop on this course)
     result = simulate(RunConfig(course, strategy="closed-form", duration_s=5.0, flight_handling=False))
     write_run(tmp / "out", result, course)
-    header, log = read_log_csv(tmp / "out" / "log.csv")
+    header, full = read_log_csv(tmp / "out" / "log.csv")
     metrics = json.loads((tmp / "out" / "metrics.json").read_text())
-    return log, metrics
+    # docs/OUTPUTS.md: the metrics but settle_time_s cover the rows before sim_time_s (the finish);
+    # the rows after it are the settling extension
+    pre = full["t_s"] < metrics["sim_time_s"] - 0.5 * DT
+    log = {k: v[pre] for k, v in full.items()}
+    return log, metrics, full
 
 
 def _friction_ratio(log, wheel, slope_column):
@@ -62,7 +66,7 @@ def _friction_ratio(log, wheel, slope_column):
 
 
 def test_course_exercises_both_wheels_slopes_and_tops(mixed_run):
-    log, m = mixed_run
+    log, m, _ = mixed_run
     assert m["completed"] and not m["fell"]
     for w, deg in ((1, 12.0), (2, 22.0)):
         th = log[f"theta_g{w}_rad"]
@@ -77,7 +81,7 @@ def test_course_exercises_both_wheels_slopes_and_tops(mixed_run):
 
 
 def test_metrics_recomputed_from_log_csv(mixed_run):
-    log, m = mixed_run
+    log, m, _ = mixed_run
     t, x = log["t_s"], log["com_x_m"]
     rel = 1e-4  # log.csv keeps 6 significant digits
     assert m["sim_time_s"] == pytest.approx(t[-1] + DT, abs=1e-6)
@@ -111,7 +115,7 @@ def _rms(a):
 
 
 def test_fgx_and_contact_tracking_recomputed(mixed_run):
-    log, m = mixed_run
+    log, m, _ = mixed_run
     ends = [x0 + length * math.cos(math.radians(deg)) + top for x0, deg, length, top in PANELS]
     on = np.zeros(len(log["t_s"]), dtype=bool)
     for w in (1, 2):
@@ -137,8 +141,9 @@ def test_fgx_and_contact_tracking_recomputed(mixed_run):
 
 
 def test_settle_time_recomputed(mixed_run):
-    """From the CoM leaving the last panel to the start of the first 0.5 s inside |error| <= 0.5 deg."""
-    log, m = mixed_run
+    """From the CoM leaving the last panel to the start of the first 0.5 s inside |error| <= 0.5 deg,
+    over every row of log.csv (the run goes on past the finish until all three axes settle)."""
+    _, m, log = mixed_run
     t = log["t_s"]
     i0 = int(np.argmax(log["com_x_m"] >= max(x0 + length * math.cos(math.radians(deg)) + top
                                              for x0, deg, length, top in PANELS)))  # fmt: skip
@@ -159,4 +164,97 @@ def test_settle_time_recomputed(mixed_run):
         else:
             settled += 1
             assert got == pytest.approx(expected, abs=1.5e-3), axis
-    assert settled >= 1  # the course is long enough for at least one axis to settle
+    assert settled == 3
+    # on this course every axis settles before the finish: the run is not extended
+    assert m["settle_run"] == {"steps_to_finish": len(t), "past_finish_s": 0.0, "ended": "settled", "cap_s": 5.0}
+    assert t[i0] + max(m["settle_time_s"].values()) + 0.5 <= m["sim_time_s"]
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    """The paper course, closed form: roll settles only after the finish (docs/REPRODUCTION.md)."""
+    tmp = tmp_path_factory.mktemp("paper")
+    course = load_course("paper")
+    write_run(tmp / "out", simulate(RunConfig(course, strategy="closed-form", duration_s=10.0)), course)
+    _, log = read_log_csv(tmp / "out" / "log.csv")
+    return log, json.loads((tmp / "out" / "metrics.json").read_text())
+
+
+def _first_hold(t, inside, hold_s=0.5):
+    """Index of the start of the first run of ``inside`` lasting ``hold_s`` (written apart from the package)."""
+    k = 0
+    while k < len(inside):
+        if not inside[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(inside) and inside[j + 1]:
+            j += 1
+            if t[j] - t[k] >= hold_s:
+                return k, j
+        k = j + 1
+    return None, None
+
+
+def test_settling_past_the_finish_recomputed(paper_run):
+    log, m = paper_run
+    t, x = log["t_s"], log["com_x_m"]
+    # the paper course's panels end at x = 6 + 0.5 cos(20 deg) + 0 (no level top)
+    i0 = int(np.argmax(x >= 6.0 + 0.5 * math.cos(math.radians(20.0))))
+    done = {}
+    for axis in ("roll", "pitch", "yaw"):
+        s, e = _first_hold(t[i0:], np.abs(np.degrees(log[f"phi_{axis}_rad"][i0:])) <= 0.5)
+        assert s is not None, axis
+        done[axis] = (t[i0 + s] - t[i0], i0 + e)
+        assert m["settle_time_s"][axis] == pytest.approx(done[axis][0], abs=1.5e-3), axis
+    # roll is the slowest axis and settles after the finish; the run stops at the step where it
+    # has held for 0.5 s
+    assert done["roll"][0] > done["pitch"][0] > done["yaw"][0]
+    finish = m["sim_time_s"]
+    assert t[i0] + done["roll"][0] + 0.5 > finish
+    assert len(t) - 1 == max(e for _, e in done.values())
+    run = m["settle_run"]
+    assert run["ended"] == "settled" and run["steps_to_finish"] == int(np.sum(t < finish - 0.5 * DT))
+    assert run["past_finish_s"] == pytest.approx(t[-1] + DT - finish, abs=1e-6)
+    # the metrics keep their meaning: up to the finish (the last pre-finish row is past 12 m)
+    pre = t < finish - 0.5 * DT
+    assert x[pre][-1] > 12.0 and x[pre][-2] <= 12.0
+    roll = np.abs(np.degrees(log["phi_roll_rad"]))
+    assert m["max_abs_orientation_error_deg"]["roll"] == pytest.approx(roll[pre].max(), rel=1e-4)
+    assert m["avg_com_speed_mps"] == pytest.approx((x[pre][-1] - x[0]) / finish, rel=1e-4)
+
+
+def test_window_speed_on_the_paper_course(paper_run):
+    log, m = paper_run
+    t, x = log["t_s"], log["com_x_m"]
+    a, b = int(np.argmax(x >= 0.0)), int(np.argmax(x >= 10.0))
+    assert m["avg_com_speed_window_mps"] == pytest.approx((x[b] - x[a]) / (t[b] - t[a]), rel=1e-4)
+    assert m["avg_com_speed_window_mps"] > m["avg_com_speed_mps"] * 1.02  # the window leaves out the start
+
+
+def test_window_speed_recomputed(mixed_run):
+    """``avg_com_speed_window_mps``: CoM x from 0 to the window's end (first crossings), up to the finish."""
+    log, m, _ = mixed_run
+    assert m["speed_window_m"] == [0.0, 10.0]
+    t, x = log["t_s"], log["com_x_m"]
+    assert x.max() < 10.0  # this 8 m course does not reach the window's end before the finish
+    assert m["avg_com_speed_window_mps"] is None
+    # a window inside the course, from the same columns, against the package's function
+    from lwhr_qp.claim_metrics import window_speed
+
+    a, b = int(np.argmax(x >= 1.0)), int(np.argmax(x >= 6.0))
+    expected = (x[b] - x[a]) / (t[b] - t[a])
+    assert window_speed({"t_s": t, "com_x_m": x}, (1.0, 6.0)) == pytest.approx(expected, rel=1e-12)
+    assert expected != pytest.approx(m["avg_com_speed_mps"], rel=1e-2)  # not the whole-course average
+
+
+def test_vertical_load_margin_recomputed(mixed_run):
+    """``singular_margins.vertical_load_n``: the smallest commanded f1z + f2z before the finish."""
+    log, m, _ = mixed_run
+    fz = log["grf_cmd_1z_n"] + log["grf_cmd_2z_n"]
+    got = m["singular_margins"]["vertical_load_n"]
+    assert got["min"] == pytest.approx(fz.min(), rel=1e-4)
+    at = int(np.argmin(np.abs(log["t_s"] - got["t_s"])))
+    assert fz[at] == pytest.approx(fz.min(), rel=1e-4)  # the time of the minimum (6-digit CSV: ties)
+    # the contacts stay about a track width apart: |p1y - p2y| within 0.3-0.7 m (track 0.6 m)
+    assert 0.3 < m["singular_margins"]["lateral_separation_m"]["min"] < 0.7

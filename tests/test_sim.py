@@ -161,7 +161,9 @@ def test_contact_estimate_on_the_paper_course(paper_runs):
     from lwhr_qp.sim import LANDING_WINDOW_S
 
     r = paper_runs["closed-form"]
-    m, log = r.metrics, r.log
+    m = r.metrics
+    pre = r.log["t_s"] < m["sim_time_s"] - 5e-4  # the metrics cover the steps up to the finish
+    log = {k: v[pre] for k, v in r.log.items()}
     assert m["contact_estimate_accuracy"] >= 0.99
     est = np.stack([log["contact_est_1"], log["contact_est_2"]], axis=1)
     true = np.stack([log["contact_true_1"], log["contact_true_2"]], axis=1)
