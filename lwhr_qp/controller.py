@@ -132,6 +132,9 @@ class Controller:
     mu: float = 1.0  # friction coefficient fed to the distributor
     dt: float = 1e-3
     wbc: WholeBodyQP | None = None  # set: the whole-body QP is the actuation layer (strategy "wbc")
+    # (6,) N, world frame: added to eq. (32)'s f_p when set (the decoupling study of (28),
+    # lwhr_qp/studies/decoupling.py); None in every run
+    position_task_offset_n: np.ndarray | None = None
 
     def __post_init__(self):
         self._accel = 0.0
@@ -255,6 +258,8 @@ class Controller:
             err = np.array([[p_x_star[0] - q1[0], 0.0, 0.0], [p_x_star[1] - q2[0], 0.0, 0.0]])
             f_p_local = self._kp_i * err - self._kd_i * v_rel_l  # eq. (32)
             f_p = (R_L @ f_p_local.T).T.ravel()
+        if self.position_task_offset_n is not None:
+            f_p = f_p + self.position_task_offset_n
         return TaskReferences(
             phi=phi,
             wrench_set=wrench_set,
