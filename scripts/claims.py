@@ -3,9 +3,11 @@
     python scripts/claims.py long-course       # the paper course's panels on a 20 m course
     python scripts/claims.py mass-scaled-a     # Sec. IV-B's "- a" scaled by the mass, printed gains, standing
     python scripts/claims.py facet-alignment   # QP pyramid with facets (not a vertex) on the rolling direction
-    python scripts/claims.py tracking          # settle_time_s, fGx_tracking_rmse_n, contact_x_error_rms_m: 12 and 25 m
+    python scripts/claims.py tracking          # settle_time_s, window speed, fGx and contact tracking: 12, 20, 25 m
     python scripts/claims.py uphill            # slope.toml with the tuned and stiff-height gains; stiff-height's roll
-    python scripts/claims.py                   # all three (a few minutes on 2 cores)
+    python scripts/claims.py singular          # singular_margins on the paper course, every strategy
+    python scripts/claims.py actuation         # "fully actuated by 6 forces + 2 positions": rank of the torque maps
+    python scripts/claims.py                   # all of them (a few minutes on 2 cores)
 """
 
 from __future__ import annotations
@@ -79,19 +81,66 @@ def facet_alignment(mu: float = 0.5) -> None:
 
 
 def tracking() -> None:
-    """Fig. 7 and Fig. 8 metrics (``lwhr_qp/claim_metrics.py``) on the paper course and on a 25 m copy of it."""
-    for length in (12.0, 25.0):
+    """Fig. 7 and Fig. 8 metrics (``lwhr_qp/claim_metrics.py``) on the paper course and on 20 and 25 m copies."""
+    for length in (12.0, 20.0, 25.0):
         course = replace(load_course("paper"), length=length, name=f"paper-{length:g}m")
         for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
             m = simulate(_paper_loop(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
             settle = {k: (None if v is None else round(v, 3)) for k, v in m["settle_time_s"].items()}
             f, c = m["fGx_tracking_rmse_n"], m["contact_x_error_rms_m"]
-            print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s, settle_time_s {settle}; "
+            run = m["settle_run"]
+            print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s, over x = 0-10 m "
+                  f"{m['avg_com_speed_window_mps']:.3f} m/s; settle_time_s {settle} (run ended "
+                  f"{run['past_finish_s']:.3f} s after the finish: {run['ended']}); "
                   f"fGx RMS command {f['command']['all']:.1f} N (panels {f['command']['on_panels']:.1f}, "
                   f"away {f['command']['off_panels']:.1f}), measured {f['measured']['all']:.1f} N (panels "
                   f"{f['measured']['on_panels']:.1f}, away {f['measured']['off_panels']:.1f}); contact x RMS "
                   f"{100 * c['all']:.1f} cm (panels {100 * c['on_panels']:.1f}, away {100 * c['off_panels']:.1f})",
                   flush=True)  # fmt: skip
+
+
+def singular() -> None:
+    """``singular_margins`` (``lwhr_qp/singular.py``) on the paper course, every strategy."""
+    from lwhr_qp.singular import SINGULAR_SETS
+
+    rows = {}
+    for strategy, solver in (("closed-form", None), ("qp", "proxqp"), ("auto", "proxqp"), ("wbc", None)):
+        rows[strategy] = simulate(_paper_loop(load_course("paper"), strategy=strategy, solver=solver)).metrics
+    for k in SINGULAR_SETS:
+        mins = ", ".join(f"{s} {m['singular_margins'][k]['min']:.4g} (t = {m['singular_margins'][k]['t_s']:.3f} s)"
+                         for s, m in rows.items())  # fmt: skip
+        print(f"{k:<26} threshold {SINGULAR_SETS[k][2]:g}: {mins}", flush=True)
+
+
+def actuation(samples: int = 200) -> None:
+    """Sec. IV-A, "fully actuated by regulating the 6 contact forces and the 2 relative positions":
+    the 8 joint torques against [eq. (22)'s map of the 6 GRFs | eq. (27)'s map of f_p1,x, f_p2,x],
+    an 8 x 8 matrix, at the home posture and at random leg configurations (flat ground)."""
+    import numpy as np
+
+    from lwhr_qp.model import LwhrModel
+
+    robot = LwhrModel()
+    rng = np.random.default_rng(0)
+    cols = robot.v_index - 6  # Pinocchio's joint columns in actuator order
+
+    def leg():
+        return [rng.uniform(-0.2, 0.2), rng.uniform(0.2, 0.8), rng.uniform(-1.4, -0.5), rng.uniform(-3.0, 3.0)]
+
+    ranks, ratios = [], []
+    for k in range(samples + 1):
+        legs = list(P.HOME_LEG_Q) * 2 if k == 0 else leg() + leg()
+        q, v = robot.mj_to_pin(np.array([0.0, 0.0, 1.2, 1.0, 0.0, 0.0, 0.0] + legs), np.zeros(14))
+        st = robot.state(q, v, (0.0, 0.0))
+        T = np.hstack([-(st.J_contact_material[i][:, 6:] - st.J_com[:, 6:])[:, cols].T for i in range(2)])  # (22)
+        J, M = st.J_contact_geometric.reshape(6, -1), st.M
+        J_Cg = J[:, 6:] - J[:, :6] @ np.linalg.solve(M[:6, :6], M[:6, 6:])  # (26)
+        A = np.hstack([T, J_Cg.T[cols][:, [0, 3]]])  # (27), the x rows of f_p
+        sv = np.linalg.svd(A, compute_uv=False)
+        ranks.append(int(np.linalg.matrix_rank(A)))
+        ratios.append(float(sv[-1] / sv[0]))
+    print(f"[(22) GRF map | (27) x-position map], 8 x 8: rank {min(ranks)}-{max(ranks)} over home and {samples} "
+          f"random configurations; sigma_8/sigma_1 at home {ratios[0]:.4f}, smallest {min(ratios):.4f}", flush=True)
 
 
 def uphill() -> None:
@@ -111,6 +160,8 @@ CLAIMS = {
     "facet-alignment": facet_alignment,
     "tracking": tracking,
     "uphill": uphill,
+    "singular": singular,
+    "actuation": actuation,
 }
 
 if __name__ == "__main__":

@@ -44,6 +44,8 @@ CSV_FIELDS = (
     "course", "strategy", "solver", "gains", "friction", "panels", "course_length_m", "completed", "fell", "unstable",
     "sim_time_s", "avg_com_speed_mps", "max_abs_roll_deg", "max_abs_pitch_deg", "max_abs_yaw_deg",
     "rms_orientation_deg", "rms_torque_nm", "max_friction_ratio", "max_slip_speed_mps", "fallbacks", "error",
+    "avg_com_speed_window_mps", "margin_p_GO_z_m", "margin_vertical_load_n", "margin_axle_horizontal",
+    "margin_lateral_separation_m",
 )  # fmt: skip
 MAX_COURSES = 10_000
 
@@ -146,16 +148,20 @@ def build_specs(courses: list[dict], strategies, gain_sets, speed_mps: float = 5
 
 
 def run_extra(result) -> dict:
-    """The evaluation's columns beyond the stress record (``rms_torque_nm``: over every joint and step)."""
+    """The evaluation's columns beyond the stress record (``rms_torque_nm``: over every joint and step up to the
+    finish; the window speed and the singular margins of ``metrics.json``)."""
     from .. import params as P
 
     m, log = result.metrics, result.log
-    tau = np.stack([log[f"tau_{n}_nm"] for n in P.JOINT_NAMES], axis=1)
+    n = m.get("settle_run", {}).get("steps_to_finish", len(log["t_s"]))  # up to the finish, as every metric
+    tau = np.stack([log[f"tau_{n_}_nm"][:n] for n_ in P.JOINT_NAMES], axis=1)
     rms = m["rms_orientation_error_deg"]
     return {
         **{f"max_abs_{k}_deg": m["max_abs_orientation_error_deg"][k] for k in ("roll", "pitch", "yaw")},
         "rms_orientation_deg": math.sqrt(sum(rms[k] ** 2 for k in ("roll", "pitch", "yaw"))),
         "rms_torque_nm": float(np.sqrt(np.mean(tau**2))),
+        "avg_com_speed_window_mps": m.get("avg_com_speed_window_mps"),
+        **{f"margin_{k}": v["min"] for k, v in m.get("singular_margins", {}).items()},
     }
 
 
@@ -196,7 +202,20 @@ def summarise(records: list[dict], strategies, gain_sets) -> dict[str, dict[str,
                 "worst_pitch_deg_all_runs": max(pitch_all) if pitch_all else None,
                 "failed_runs": sum(1 for r in rows if r["error"]),
                 "not_completed": sorted(r["course"] for r in rows if r not in done),
+                # the smallest singular margin over every run with a result (lwhr_qp/singular.py)
+                "min_singular_margins": _min_margins(rows),
             }
+    return out
+
+
+def _min_margins(rows: list[dict]) -> dict[str, float | None]:
+    """``{name: min}`` of the ``margin_<name>`` fields over the runs that have them."""
+    from ..singular import SINGULAR_SETS
+
+    out = {}
+    for k in SINGULAR_SETS:
+        vals = [r[f"margin_{k}"] for r in rows if r.get(f"margin_{k}") is not None]
+        out[k] = min(vals) if vals else None
     return out
 
 
