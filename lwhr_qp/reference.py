@@ -47,11 +47,15 @@ def reference_steps(n: int, every: int = REFERENCE_EVERY) -> list[int]:
 
 
 def run_reference(strategy: str, solver: str | None, duration_s: float = REFERENCE_DURATION_S):
-    """One reference configuration on the paper course (default gains, speed and formulation)."""
+    """One reference configuration on the paper course (default gains, speed and formulation).
+
+    Pinned to the paper's two-contact loop (``flight_handling=False``) whatever ``RunConfig``'s
+    default is, so that the recorded runs keep their meaning."""
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
-    return simulate(RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=duration_s))
+    course = load_course("paper")
+    return simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s, flight_handling=False))
 
 
 def reference_record(result) -> dict:
