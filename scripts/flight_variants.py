@@ -1,0 +1,283 @@
+"""Flight-handling variants on the paper course and on held-out courses: why a slip-free landing falls.
+
+A diagnostic study, not part of the library: each variant replaces the controller's step for a
+wheel airborne or landing (``Controller._step_lost_contact``, the step ``RunConfig(flight_handling=True)``
+takes) by a composition of the pieces named below, inside the worker process that runs it.
+
+Pieces (joined with ``+``; ``two-contact`` is the paper's loop, ``shipped`` the shipped flight handling
+of ``lwhr_qp.flight``):
+
+* ``servo``: the paper's two-contact step (distribution (19)-(21) or the QP, eq. (22), the position
+  task (23), (32)), except that an airborne wheel's motor torque becomes the spin servo to ``v / R``
+  (``lwhr_qp.flight.spin_servo_torque``), blended with the landing ramp: ``w tau + (1 - w) tau_servo``;
+* ``zero_force``: the airborne wheel's GRF in eq. (22) scaled by its contact weight (zero in the air);
+* ``no_position_task``: the position task (32) on the airborne wheel scaled by its contact weight;
+* ``landing_term``: the shipped landing term on ``f_G,z`` (``lwhr_qp.flight.landing_damping_force``);
+* ``flight_hips``: with both wheels airborne, the shipped handling's orientation PD through the hips;
+* ``hip_reaction``: the two-contact torque the servo takes off an airborne wheel goes to that leg's
+  hip pitch joint instead (same axis), so the body feels the reaction it felt in the paper's loop;
+* ``landing_pulse``: the angular momentum the paper's loop would have put into an airborne wheel
+  (``integral (tau_two - tau_servo) dt``) is handed to the ground after touchdown as extra wheel
+  torque (time constant 40 ms, at the motor limit), the slip-free version of the landing slip's impulse;
+  ``pulse_friction_bound`` bounds the total wheel torque by ``0.7 mu f_z R`` (``f_z`` commanded);
+  ``traction`` scales the pulse by ``max(0, 1 - |v_t| / 0.3 m/s)``, ``v_t`` the contact point's rolling-direction
+  velocity from the state (a traction control);
+* ``shipped_one_wheel``: with exactly one wheel airborne, the shipped handling's step;
+* ``flight.NAME=value``: a constant of ``lwhr_qp.flight`` overridden (e.g. ``flight.KD_LEG_NSPM=150``).
+
+Per run: completion, fall time, max slip, landing slip, peak roll/pitch/yaw error, the contact-estimate
+accuracy, and at the first touchdown of the right wheel after a flight of both wheels: the flight's
+length, the pitch error, the right contact's x relative to the CoM and the CoM's vertical speed at the
+touchdown, and the largest CoM speed within 0.5 s after it.
+
+Usage: python scripts/flight_variants.py [--strategy closed-form] [--workers 2] [--out docs/flight_variants.json]
+       [--variants two-contact,shipped,servo,...] [--courses paper,random-1-006,...] [--logs DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import csv
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+# Where the shipped handling falls on the held-out courses of seed 1, closed form (19 of 50; from
+# `lwhr-qp evaluate --random 50 --seed 1 --strategies closed-form --flight-handling`), and three it completes.
+# The default set takes ten of them: six that fall with roll below 1 deg at a landing after both wheels flew
+# (006, 011, 026, 038, 048, 049) and four that fall rolling (002, 005, 007, 012).
+HELD_OUT_FAILS = ("002", "005", "006", "007", "011", "012", "014", "016", "017", "026", "027", "028", "038", "039",
+                  "041", "044", "047", "048", "049")  # fmt: skip
+HELD_OUT_DEFAULT = ("002", "005", "006", "007", "011", "012", "026", "038", "048", "049", "000", "001")
+DEFAULT_COURSES = ("paper",) + tuple(f"random-1-{k}" for k in HELD_OUT_DEFAULT)
+DEFAULT_VARIANTS = (
+    "two-contact",
+    "shipped",
+    "servo",
+    "servo+zero_force+no_position_task",
+    "servo+landing_term",
+    "servo+shipped_one_wheel+flight_hips+landing_term",
+    "servo+landing_pulse",
+    "shipped+flight.KD_LEG_NSPM=150",
+)
+PAPER_KEYS = ("completed", "max_slip_speed_mps", "peak_roll_deg", "peak_pitch_deg", "peak_yaw_deg",
+              "first_both_landing")  # fmt: skip
+PULSE_S = 0.04
+PULSE_FRICTION_MARGIN = 0.7
+TRACTION_SLIP_MPS = 0.3
+MIN_FLIGHT_STEPS = 20  # both wheels airborne for at least 20 control steps (20 ms at the 1 ms control step)
+
+
+def _course(name: str):
+    from lwhr_qp.studies.evaluate import random_course
+    from lwhr_qp.terrain import load_course
+
+    if name.startswith("random-"):
+        _, seed, index = name.split("-")
+        return load_course(random_course(int(seed), int(index)))
+    return load_course(name)
+
+
+def _install(variant: str) -> None:
+    """Put the variant's step in place of ``Controller._step_lost_contact`` (this process only)."""
+    from lwhr_qp import controller as C
+    from lwhr_qp import flight as F
+
+    if not hasattr(C.Controller, "_shipped_step_lost_contact"):
+        C.Controller._shipped_step_lost_contact = C.Controller._step_lost_contact
+        F._shipped_constants = {k: getattr(F, k) for k in dir(F) if k.isupper()}
+    C.Controller._step_lost_contact = C.Controller._shipped_step_lost_contact
+    for k, v in F._shipped_constants.items():
+        setattr(F, k, v)
+    parts = variant.split("+")
+    for p in parts:
+        if p.startswith("flight."):
+            k, v = p[len("flight.") :].split("=")
+            if k not in F._shipped_constants:
+                raise SystemExit(f"unknown constant {k!r} of lwhr_qp.flight")
+            setattr(F, k, float(v))
+    opts = {p for p in parts if not p.startswith("flight.")}
+    if opts <= {"two-contact", "shipped"}:
+        return
+    shipped = C.Controller._shipped_step_lost_contact
+
+    def step(self, st, contact, t0, phi, wrench_set, wrench, z_d):
+        w = contact.weights
+        if "shipped_one_wheel" in opts and (w[0] < 1.0) != (w[1] < 1.0):
+            return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
+        if "landing_term" in opts and contact.landing > 0.0:
+            wrench_set = wrench_set.copy()
+            fade = contact.landing * min(w)
+            com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
+            wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
+            wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+        task = self._contact_task(st, phi, wrench_set, wrench)
+        f, f_p = task.grf.copy(), task.position_task_force.copy()
+        for i in (0, 1):
+            if "zero_force" in opts:
+                f[3 * i : 3 * i + 3] *= w[i]
+            if "no_position_task" in opts:
+                f_p[3 * i : 3 * i + 3] *= w[i]
+        task = replace(task, grf=f, position_task_force=f_p)
+        tau = self._actuate_paper_maps(st, task)  # actuator order, clipped
+        vi = self.model.v_index
+
+        def act(col):  # actuator index of Pinocchio v column ``col``
+            return int(np.flatnonzero(self._v_idx == col - 6)[0])
+
+        none = (1.0 - w[0]) * (1.0 - w[1])
+        if "flight_hips" in opts and none > 0.0:
+            mu_body = st.base_rotation.T @ np.asarray(wrench_set[3:])
+            for i in (0, 1):
+                tau[act(vi[4 * i])] -= none * 0.5 * mu_body[0]
+                tau[act(vi[4 * i + 1])] -= none * 0.5 * mu_body[1]
+        p1, p2 = st.contact_relative_to_com
+        if "landing_pulse" in opts:
+            h = self.__dict__.setdefault("_wheel_momentum_nms", [0.0, 0.0])
+            for i in (0, 1):
+                if w[i] > 0.0 and h[i] != 0.0:
+                    k = act(int(self.model.wheel_v_index[i]))
+                    lim = float(self.model.torque_limit[k])
+                    if "pulse_friction_bound" in opts:
+                        fz = max(0.0, float(task.grf[3 * i + 2]))
+                        lim = min(lim, PULSE_FRICTION_MARGIN * self.mu * fz * 0.15)
+                    p = min(max(h[i] / PULSE_S, -lim - tau[k]), lim - tau[k])
+                    if "traction" in opts:  # cut the pulse as the contact point starts to slide
+                        n_i = st.contact_normal_in_world[i]
+                        v_t = float(F._rolling_direction(p1, p2, n_i) @ (st.J_contact_material[i] @ st.v))
+                        p *= max(0.0, 1.0 - abs(v_t) / TRACTION_SLIP_MPS)
+                    tau[k] += w[i] * p
+                    h[i] -= w[i] * p * self.dt
+                    if abs(h[i]) < 1e-4:
+                        h[i] = 0.0
+        p1, p2 = st.contact_relative_to_com
+        for i in (0, 1):
+            if w[i] >= 1.0 or "servo" not in opts:
+                continue
+            a = 1.0 - w[i]
+            col = int(self.model.wheel_v_index[i])
+            k = act(col)
+            servo = F.spin_servo_torque(st, i, col, F._rolling_direction(p1, p2, st.contact_normal_in_world[i]))
+            if "hip_reaction" in opts:
+                tau[act(vi[4 * i + 1])] += a * (tau[k] - servo)
+            if "landing_pulse" in opts:
+                h[i] += a * (tau[k] - servo) * self.dt
+            tau[k] = w[i] * tau[k] + a * servo
+        tau = np.minimum(np.maximum(tau, self._neg_limit), self.model.torque_limit)
+        res = self.distributor.last
+        return tau, self._diagnostics(task, tau, res.strategy, res.solver, res.status, res.solve_time_us, t0)
+
+    C.Controller._step_lost_contact = step
+
+
+def _first_both_landing(log) -> dict | None:
+    """The right wheel's first touchdown after a flight of both wheels (MuJoCo's truth, >= 20 ms)."""
+    t = log["t_s"]
+    c1, c2 = np.asarray(log["contact_true_1"], bool), np.asarray(log["contact_true_2"], bool)
+    both_air = ~c1 & ~c2
+    wheels = np.asarray(log["tau_right_wheel_nm"]) + np.asarray(log["tau_left_wheel_nm"])
+    for k in np.flatnonzero(c1[1:] & ~c1[:-1]) + 1:
+        start = k - 1
+        while start > 0 and not c1[start - 1]:
+            start -= 1
+        if both_air[start:k].sum() >= MIN_FLIGHT_STEPS:  # a flight, not a one-step flicker of the contact
+            after = (t >= t[k]) & (t <= t[k] + 0.5)
+            return {
+                "t_s": round(float(t[k]), 3),
+                "flight_s": round(float(t[k] - t[start]), 3),
+                "pitch_error_deg": round(math.degrees(float(log["phi_pitch_rad"][k])), 2),
+                "contact_x_rel_com_m": round(float(log["p1x_m"][k]), 3),
+                "com_vz_mps": round(float(log["com_vz_mps"][k]), 2),
+                "peak_fz_n": round(float(np.max(log["grf_meas_1z_n"][(t >= t[k]) & (t <= t[k] + 0.1)]))),
+                "max_com_vx_after_mps": round(float(np.max(log["com_vx_mps"][after])), 2),
+                "slip_after_mps": round(float(np.max(log["slip_1_mps"][(t >= t[k]) & (t <= t[k] + 0.1)])), 3),
+                # angular momentum the wheel motors put into both wheels during the flight (about their axes)
+                "wheel_torque_impulse_nms": round(float(np.sum(wheels[start:k] * np.diff(t)[start:k])), 3),
+            }
+    return None
+
+
+def _write_log(path: Path, log) -> None:
+    names = list(log.keys())
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(names)
+        for k in range(len(log["t_s"])):
+            w.writerow([log[n][k] for n in names])
+
+
+def run(job) -> dict:
+    course, strategy, variant, logs = job
+    _install(variant)
+    from lwhr_qp.sim import RunConfig, simulate
+
+    cfg = RunConfig(
+        _course(course),
+        strategy=strategy,
+        solver=None if strategy == "closed-form" else "proxqp",
+        duration_s=10.0,
+        flight_handling=variant != "two-contact",
+    )
+    r = simulate(cfg)
+    if logs:
+        _write_log(Path(logs) / f"{course}_{strategy}_{variant}.csv", r.log)
+    m = r.metrics
+    oe = m["max_abs_orientation_error_deg"]
+    return {
+        "course": course,
+        "strategy": strategy,
+        "variant": variant,
+        "completed": m["completed"],
+        "end_s": round(m["sim_time_s"], 3),
+        "avg_com_speed_mps": round(m["avg_com_speed_mps"], 3),
+        "max_slip_speed_mps": round(m["max_slip_speed_mps"], 3),
+        "landing_slip_mps": None if m["landing_slip_mps"] is None else round(m["landing_slip_mps"], 3),
+        "peak_roll_deg": round(oe["roll"], 2),
+        "peak_pitch_deg": round(oe["pitch"], 2),
+        "peak_yaw_deg": round(oe["yaw"], 2),
+        "contact_estimate_accuracy": round(m["contact_estimate_accuracy"], 4),
+        "first_both_landing": _first_both_landing(r.log),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--strategy", default="closed-form")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--variants", default=",".join(DEFAULT_VARIANTS))
+    ap.add_argument("--courses", default=",".join(DEFAULT_COURSES))
+    ap.add_argument("--logs", default=None, help="folder for each run's log (CSV, the log.csv columns)")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "docs" / "flight_variants.json"))
+    args = ap.parse_args()
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    courses = [c.strip() for c in args.courses.split(",") if c.strip()]
+    if args.logs:
+        Path(args.logs).mkdir(parents=True, exist_ok=True)
+    jobs = [(c, args.strategy, v, args.logs) for v in variants for c in courses]
+    rows = []
+    with cf.ProcessPoolExecutor(max_workers=args.workers) as ex:
+        for row in ex.map(run, jobs):
+            rows.append(row)
+            print(json.dumps({k: row[k] for k in ("variant", "course", "completed", "max_slip_speed_mps")}), flush=True)
+    summary = {}
+    for v in variants:
+        mine = [r for r in rows if r["variant"] == v]
+        held = [r for r in mine if r["course"] != "paper"]
+        paper = [r for r in mine if r["course"] == "paper"]
+        summary[v] = {
+            "held_out_completed": sum(r["completed"] for r in held),
+            "held_out_total": len(held),
+            "paper": {k: paper[0][k] for k in PAPER_KEYS} if paper else None,
+        }
+    Path(args.out).write_text(json.dumps({"strategy": args.strategy, "summary": summary, "runs": rows}, indent=1))
+    for v, s in summary.items():
+        print(f"{v:58s} held-out {s['held_out_completed']}/{s['held_out_total']}  paper {s['paper']}")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
