@@ -48,7 +48,7 @@ import numpy as np
 
 # Where the shipped handling falls on the held-out courses of seed 1, closed form (19 of 50; from
 # `lwhr-qp evaluate --random 50 --seed 1 --strategies closed-form --flight-handling`), and three it completes.
-# The default set takes ten of them: six that fall with roll below 1 deg at a landing after both wheels flew
+# The default set takes ten of them: six that fall with at most 1.3 deg of roll after both wheels flew
 # (006, 011, 026, 038, 048, 049) and four that fall rolling (002, 005, 007, 012).
 HELD_OUT_FAILS = ("002", "005", "006", "007", "011", "012", "014", "016", "017", "026", "027", "028", "038", "039",
                   "041", "044", "047", "048", "049")  # fmt: skip
