@@ -23,6 +23,7 @@ of ``lwhr_qp.flight``):
   ``traction`` scales the pulse by ``max(0, 1 - |v_t| / 0.3 m/s)``, ``v_t`` the contact point's rolling-direction
   velocity from the state (a traction control);
 * ``shipped_one_wheel``: with exactly one wheel airborne, the shipped handling's step;
+* ``shipped_both_wheels``: with both wheels airborne (or both landing), the shipped handling's step;
 * ``flight.NAME=value``: a constant of ``lwhr_qp.flight`` overridden (e.g. ``flight.KD_LEG_NSPM=150``).
 
 Per run: completion, fall time, max slip, landing slip, peak roll/pitch/yaw error, the contact-estimate
@@ -108,6 +109,8 @@ def _install(variant: str) -> None:
     def step(self, st, contact, t0, phi, wrench_set, wrench, z_d):
         w = contact.weights
         if "shipped_one_wheel" in opts and (w[0] < 1.0) != (w[1] < 1.0):
+            return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
+        if "shipped_both_wheels" in opts and w[0] < 1.0 and w[1] < 1.0:
             return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
         if "landing_term" in opts and contact.landing > 0.0:
             wrench_set = wrench_set.copy()
