@@ -62,6 +62,9 @@ class TaskReferences:
     ground_height_m: tuple[float, float] = (0.0, 0.0)
     heading_in_world: tuple[float, float, float] = (1.0, 0.0, 0.0)
     clearance_m: tuple[float, float] = (0.0, 0.0)  # rim clearance per wheel (lwhr_qp.contact_state)
+    # an airborne wheel's centre, fore-aft relative to the CoM (d . (c - com), m) at takeoff: held in
+    # the air (WholeBodyQP fills it); NaN: not held
+    takeoff_x_m: tuple[float, float] = (math.nan, math.nan)
 
 
 def _rows(n: int) -> np.ndarray:
@@ -191,7 +194,10 @@ def leg_posture(t: DynamicsTerms, F: WbcFormulation, joints, active=(True, True)
     for r, (iv, iq, q_home, _, _) in enumerate(joints):
         A[r, iv] = 1.0
         b[r] = F.posture_kp * (q_home - float(t.q[iq])) - F.posture_kd * float(t.v[iv])
-    return A, b, np.full(len(joints), F.posture)
+    # an airborne leg's hip roll at its own weight: at the posture weight the QP swung the free leg
+    # out to its roll limit (0.5 rad) and it landed there, unable to take load (docs/WBC.md)
+    w = [F.posture if active[j[3]] else F.airborne_hip_roll for j in joints]
+    return A, b, np.array(w)
 
 
 def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i: int):
@@ -206,8 +212,11 @@ def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i:
     with 1.6 m/s of lateral slip (docs/WBC.md).
 
     Touchdown: the wheel centre's height *relative to the CoM* is driven towards the height that
-    puts the wheel on the ground.  A PD on the absolute height would damp the robot's ballistic
-    fall by folding the leg up, and the body lands on the ground (docs/WBC.md).
+    puts the wheel on the ground, and its fore-aft place relative to the CoM is held where it was
+    at takeoff (``refs.takeoff_x_m``): with nothing holding it, the legs of a robot in flight
+    swung back by up to 0.5 m and the robot landed ahead of its wheels and fell.  A PD on the
+    absolute height would damp the robot's ballistic fall by folding the leg up, and the body
+    lands on the ground (docs/WBC.md).
     """
     c = t.contacts[i]
     d = np.asarray(refs.heading_in_world, float)
@@ -223,7 +232,22 @@ def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i:
     rel_target = refs.ground_height_m[i] + P.R - float(t.com_in_world[2])
     rel_rate = float(c.centre_velocity_in_world[2] - t.com_velocity_in_world[2])
     b[2] = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(c.drift_centre[2] - t.drift_com[2])
-    return A, b, np.array([F.wheel_spin, F.wheel_spin * near, F.touchdown])
+    # fore-aft: the same PD holds the centre where it was at takeoff, relative to the CoM
+    hold = float(refs.takeoff_x_m[i])
+    A_x = _rows(1)
+    A_x[0, V_DOT] = d @ (c.J_centre - t.J_com)
+    if math.isfinite(hold):
+        x_rel = float(d @ (c.centre_in_world - t.com_in_world))
+        v_rel = float(d @ (c.centre_velocity_in_world - t.com_velocity_in_world))
+        b_x = F.touchdown_kp * (hold - x_rel) - F.touchdown_kd * v_rel - float(d @ (c.drift_centre - t.drift_com))
+        w_x = F.touchdown
+    else:
+        b_x, w_x = 0.0, 0.0
+    return (
+        np.vstack([A, A_x]),
+        np.append(b, b_x),
+        np.array([F.wheel_spin, F.wheel_spin * near, F.touchdown, w_x]),
+    )
 
 
 def one_wheel_cap(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, active):

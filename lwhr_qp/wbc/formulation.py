@@ -25,6 +25,7 @@ _COST_KEYS = (
     "posture",
     "posture_kp",
     "posture_kd",
+    "airborne_hip_roll",
     "wheel_spin",
     "wheel_spin_k",
     "touchdown",
@@ -61,6 +62,7 @@ class WbcFormulation:
     posture: float = 1.0
     posture_kp: float = 100.0
     posture_kd: float = 20.0
+    airborne_hip_roll: float = 10.0
     wheel_spin: float = 10.0
     wheel_spin_k: float = 50.0
     touchdown: float = 1.0

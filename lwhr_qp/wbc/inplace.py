@@ -10,9 +10,9 @@ preallocated arrays with a fixed row block per task and constraint over the same
 * inequalities, ``2 (N + 2) + 16 + 2 n_limited`` rows: per wheel its N pyramid facets and two
   normal bounds (an airborne wheel's block is zeroed with ``h = 1``: ``0 <= 1``, never active;
   its force is zero through the equalities), the torque limits, the joint position limits;
-* task rows (least squares, 22): the wrench (6), the internal force (1), the base orientation
-  (3), the posture (6, an airborne leg's pitch and knee at weight 0), per wheel 3 rows (the
-  contact-x task at row 0 in contact, rows 1-2 at weight 0; the airborne wheel's three rows).
+* task rows (least squares, 24): the wrench (6), the internal force (1), the base orientation
+  (3), the posture (6, an airborne leg's pitch and knee at weight 0), per wheel 4 rows (the
+  contact-x task of eq. (32), then the airborne wheel's three rows, at weight 0 in contact).
 
 The inequalities and equalities live in one stacked matrix ``C = [G; A]`` with bounds
 ``l <= C x <= u`` (``l = u = b`` on the equality rows), which DAQP takes as it is; the
@@ -38,7 +38,7 @@ from .terms import ContactRecord, DynamicsTerms
 
 _BIG = 1e20  # "no lower bound" on an inequality row (the native workspaces' convention)
 _SQRT_HALF = math.sqrt(0.5)
-N_TASK_ROWS = 22
+N_TASK_ROWS = 24
 
 
 class StackedTerms:
@@ -186,7 +186,10 @@ class InPlaceBuilder:
             At[10 + r, j[0]] = 1.0
         self._post_weight = {}
         for active in ((True, True), (True, False), (False, True), (False, False)):
-            w = [F.posture if (active[j[3]] or j[4] == "hip_roll") else 0.0 for j in posture_joints]
+            w = [
+                F.posture if active[j[3]] else (F.airborne_hip_roll if j[4] == "hip_roll" else 0.0)
+                for j in posture_joints
+            ]
             self._post_weight[active] = np.array(w)
         self._inertia = np.asarray(inertia_diag, float)
         # joint position limits: constant rows, h from (q, v)
@@ -203,7 +206,7 @@ class InPlaceBuilder:
         self._K_mu = None
         self._labels: dict = {}
         self._frames = np.zeros((2, 3, 3))
-        self._x_rows = np.array([16, 19])  # each wheel's contact-x task row
+        self._x_rows = np.array([16, 20])  # each wheel's contact-x task row
         self._pattern = None
 
     # ------------------------------------------------------------------ labels
@@ -242,9 +245,11 @@ class InPlaceBuilder:
             else:
                 A[r : r + 3, NV + 3 * i : NV + 3 * i + 3] = np.eye(3)
                 hh[o : o + nc] = 1.0  # 0 <= 1: the rows are inert; f_i = 0 comes from the equalities
-            self.At[16 + 3 * i : 19 + 3 * i] = 0.0
-            self.bt[16 + 3 * i : 19 + 3 * i] = 0.0
-            self.wt[16 + 3 * i : 19 + 3 * i] = (F.contact_x, 0.0, 0.0) if active[i] else 0.0
+            r = 16 + 4 * i
+            self.At[r : r + 4] = 0.0
+            self.bt[r : r + 4] = 0.0
+            self.wt[r : r + 4] = 0.0
+            self.wt[r] = F.contact_x if active[i] else 0.0
         self.wt[10:16] = self._post_weight[active]
         self._pattern = active
 
@@ -330,17 +335,13 @@ class InPlaceBuilder:
         rel_J = t.J_centre - st.J_com  # (2, 3, 14): contact velocity relative to the CoM
         rel_drift = t.drift_centre - t.drift_com
         f_p = np.asarray(refs.contact_force_task_in_world, float)
-        if active[0] and active[1]:  # eq. (32) as an acceleration of each contact relative to the CoM
-            At[self._x_rows, :NV] = d @ rel_J
-            bt[self._x_rows] = (f_p @ d) / F.task_mass_kg - rel_drift @ d
-        else:
-            for i in range(2):
-                r = 16 + 3 * i
-                if active[i]:
-                    At[r, :NV] = d @ rel_J[i]
-                    bt[r] = float(d @ f_p[i]) / F.task_mass_kg - float(d @ rel_drift[i])
-                else:
-                    self._airborne_rows(t, refs, i, d, r, rel_J[i], rel_drift[i])
+        # eq. (32) as an acceleration of each contact relative to the CoM; an airborne wheel's row 0
+        # is its fore-aft hold (the same row, another target) and rows 1-3 its other tasks
+        At[self._x_rows, :NV] = d @ rel_J
+        bt[self._x_rows] = (f_p @ d) / F.task_mass_kg - rel_drift @ d
+        for i in range(2):
+            if not active[i]:
+                self._airborne_rows(t, refs, i, d, 16 + 4 * i, rel_J[i], rel_drift[i])
 
         # ---- P = A_t^T W A_t + reg I, q = -A_t^T W b_t
         AwT = self._AwT
@@ -352,7 +353,7 @@ class InPlaceBuilder:
         return self.labels(active, cap is not None)
 
     def _airborne_rows(self, t, refs, i, d, r, rel_J, rel_drift) -> None:
-        """build.airborne_wheel, written into task rows ``r .. r + 2``."""
+        """build.airborne_wheel, written into task rows ``r .. r + 3`` (row ``r``: the fore-aft hold)."""
         F, st = self.F, t.st
         At, bt, wt = self.At, self.bt, self.wt
         lateral = np.array([-d[1], d[0], 0.0])
@@ -360,14 +361,23 @@ class InPlaceBuilder:
         Jm = st.J_contact_material[i]
         vm = Jm @ st.v
         for k, e in enumerate((d, lateral)):
-            At[r + k, :NV] = e @ Jm
-            bt[r + k] = -F.wheel_spin_k * float(e @ vm) - float(e @ t.drift_material[i])
-        At[r + 2, :NV] = rel_J[2]
-        rel = float(st.wheel_centre_in_world[i, 2] - st.com_in_world[2])
-        rel_target = refs.ground_height_m[i] + P.R - float(st.com_in_world[2])
-        rel_rate = float(t.centre_velocity[i, 2] - st.com_velocity_in_world[2])
-        bt[r + 2] = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(rel_drift[2])
-        wt[r], wt[r + 1], wt[r + 2] = F.wheel_spin, F.wheel_spin * near, F.touchdown
+            At[r + 1 + k, :NV] = e @ Jm
+            bt[r + 1 + k] = -F.wheel_spin_k * float(e @ vm) - float(e @ t.drift_material[i])
+        At[r + 3, :NV] = rel_J[2]
+        com, vcom = st.com_in_world, st.com_velocity_in_world
+        rel = float(st.wheel_centre_in_world[i, 2] - com[2])
+        rel_target = refs.ground_height_m[i] + P.R - float(com[2])
+        rel_rate = float(t.centre_velocity[i, 2] - vcom[2])
+        bt[r + 3] = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(rel_drift[2])
+        hold = float(refs.takeoff_x_m[i])
+        if math.isfinite(hold):  # row r (d @ rel_J, set by build) holds the takeoff place
+            x_rel = float(d @ (st.wheel_centre_in_world[i] - com))
+            v_rel = float(d @ (t.centre_velocity[i] - vcom))
+            bt[r] = F.touchdown_kp * (hold - x_rel) - F.touchdown_kd * v_rel - float(d @ rel_drift)
+            wt[r] = F.touchdown
+        else:
+            bt[r], wt[r] = 0.0, 0.0
+        wt[r + 1], wt[r + 2], wt[r + 3] = F.wheel_spin, F.wheel_spin * near, F.touchdown
 
     def _one_wheel_cap(self, st, wrench, p1, p2, active):
         """build.one_wheel_cap: with one wheel down, its normal force at most its two-contact share."""

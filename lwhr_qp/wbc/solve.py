@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
@@ -104,6 +104,7 @@ class WholeBodyQP:
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
         self.fallbacks = 0
         self.last: WbcResult | None = None
+        self._takeoff = [math.nan, math.nan]  # airborne wheels' fore-aft places at takeoff (m)
         # set to [] to keep every step's (problem, row labels, solution or None): studies/timing.py, compare.py
         self.record: list | None = None
         model = robot.model
@@ -148,6 +149,7 @@ class WholeBodyQP:
             self._workspace = WarmProxQP(self.builder)
         self.fallbacks = 0
         self.last = None
+        self._takeoff = [math.nan, math.nan]
 
     def build(self, st: RobotState, refs: TaskReferences, mu: float):
         """The slow matrix form (:func:`build_wbc`, fresh arrays): ``(terms, problem, labels)``."""
@@ -164,8 +166,23 @@ class WholeBodyQP:
         )
         return t, problem, labels
 
+    def _hold_takeoff_places(self, st: RobotState, refs: TaskReferences) -> TaskReferences:
+        """Fill ``refs.takeoff_x_m``: each airborne wheel centre's fore-aft place relative to the CoM
+        at the step it left the ground (unless the caller gave one)."""
+        d = refs.heading_in_world
+        for i in range(2):
+            if refs.contact_active[i]:
+                self._takeoff[i] = math.nan
+            elif not math.isfinite(self._takeoff[i]):
+                c, com = st.wheel_centre_in_world[i], st.com_in_world
+                self._takeoff[i] = sum(d[k] * float(c[k] - com[k]) for k in range(3))
+        if all(refs.contact_active) or any(math.isfinite(x) for x in refs.takeoff_x_m):
+            return refs
+        return replace(refs, takeoff_x_m=(self._takeoff[0], self._takeoff[1]))
+
     def solve(self, st: RobotState, refs: TaskReferences, mu: float) -> WbcResult:
         t0 = time.perf_counter()
+        refs = self._hold_takeoff_places(st, refs)
         terms = self._terms.update(st)
         B = self.builder
         labels = B.build(terms, refs, mu)
