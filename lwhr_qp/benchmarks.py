@@ -142,6 +142,7 @@ LOOP_CONFIGS = (
     ("qp proxqp-native", "qp", "proxqp-native"),
     ("auto proxqp-native", "auto", "proxqp-native"),
     ("wbc", "wbc", None),
+    ("wbc proxqp-native", "wbc", "proxqp-native"),
 )
 
 

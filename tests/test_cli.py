@@ -113,7 +113,9 @@ def test_bench_writes_bench_json(tmp_path, capsys):
     code = main(["bench", "--duration", "0.2", "--repeats", "1", "--out", str(tmp_path)])
     assert code == 0
     report = json.loads((tmp_path / "bench.json").read_text())
-    assert set(report["loop"]) == {"closed-form", "qp daqp-native", "qp proxqp-native", "auto proxqp-native", "wbc"}
+    assert set(report["loop"]) == {
+        "closed-form", "qp daqp-native", "qp proxqp-native", "auto proxqp-native", "wbc", "wbc proxqp-native"
+    }
     for row in report["loop"].values():
         assert row["steps"] == 200
         # the ratio is the loop's median over mj_step's, measured on the same steps

@@ -198,6 +198,31 @@ def test_in_place_problem_is_the_slow_matrix_form(lwhr, active):
         np.testing.assert_allclose(wbc.builder.tau(x_fast), tau_rnea[6:], atol=1e-6)
 
 
+def test_warm_proxqp_workspace_matches_daqp(lwhr):
+    """proxqp-native (one fixed-shape workspace, warm-started, a cold retry when the warm start fails)
+    answers every step of a sequence with contact changes as DAQP does."""
+    pytest.importorskip("proxsuite")
+    rng = np.random.default_rng(5)
+    daqp_qp, prox_qp = WholeBodyQP(lwhr, solver="daqp-native"), WholeBodyQP(lwhr, solver="proxqp-native")
+    q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    q, v = q_home, np.zeros(14)
+    for k in range(40):  # a slowly moving state, as in the loop, with the contact pattern switching
+        q = pin.integrate(lwhr.model, q, rng.normal(size=14) * 0.01)
+        v = 0.9 * v + rng.normal(size=14) * 0.1
+        st = lwhr.state(q, v)
+        act = ((True, True), (True, False), (False, False), (False, True))[(k // 10) % 4]
+        refs = TaskReferences(
+            wrench=np.array([0.0, 0.0, 235.0, 1.0, -2.0, 0.5]) + rng.normal(size=6),
+            contact_force_task_in_world=rng.normal(size=(2, 3)) * 10,
+            contact_active=act,
+        )
+        a, b = daqp_qp.solve(st, refs, 1.0), prox_qp.solve(st, refs, 1.0)
+        assert a.found and b.found, (k, b.status)
+        np.testing.assert_allclose(b.forces, a.forces, atol=1e-5)
+        np.testing.assert_allclose(b.tau, a.tau, atol=1e-5)
+    assert prox_qp.fallbacks == 0
+
+
 def _daqp_solve(daqp, prob):
     C = np.vstack([prob.G, prob.A])
     u = np.concatenate([prob.h, prob.b])
