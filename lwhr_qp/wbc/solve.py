@@ -176,8 +176,8 @@ class WholeBodyQP:
             elif not math.isfinite(self._takeoff[i]):
                 c, com = st.wheel_centre_in_world[i], st.com_in_world
                 self._takeoff[i] = sum(d[k] * float(c[k] - com[k]) for k in range(3))
-        if any(refs.contact_active) or any(math.isfinite(x) for x in refs.takeoff_x_m):
-            return refs  # CHOICE: held only with both wheels in the air (docs/WBC.md, "Flight")
+        if all(refs.contact_active) or any(math.isfinite(x) for x in refs.takeoff_x_m):
+            return refs
         return replace(refs, takeoff_x_m=(self._takeoff[0], self._takeoff[1]))
 
     def solve(self, st: RobotState, refs: TaskReferences, mu: float) -> WbcResult:
