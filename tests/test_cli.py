@@ -114,7 +114,12 @@ def test_bench_writes_bench_json(tmp_path, capsys):
     assert code == 0
     report = json.loads((tmp_path / "bench.json").read_text())
     assert set(report["loop"]) == {
-        "closed-form", "qp daqp-native", "qp proxqp-native", "auto proxqp-native", "wbc", "wbc proxqp-native"
+        "closed-form",
+        "qp daqp-native",
+        "qp proxqp-native",
+        "auto proxqp-native",
+        "wbc",
+        "wbc proxqp-native",
     }
     for row in report["loop"].values():
         assert row["steps"] == 200
