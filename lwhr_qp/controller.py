@@ -42,6 +42,7 @@ from .model import LwhrModel, RobotState
 from .params import Gains
 from .wbc import TaskReferences as WbcReferences
 from .wbc import WholeBodyQP
+from .wbc.build import LANDING_SINK_M
 
 # Gain sets (see docs/REPRODUCTION.md for the evidence behind each):
 # * "paper": eq. (33) and Sec. IV-B as printed.  Stands still; falls after the first panel.
@@ -169,6 +170,17 @@ class Controller:
         phi, wrench_set, wrench, z_d = self._wrench_task(st, ground_height_m)
         if self.wbc is None and contact is not None and not contact.full:  # one or no wheel down, or landing
             return self._step_lost_contact(st, contact, t0, phi, wrench_set, wrench, z_d)
+        if self.wbc is not None and contact is not None and contact.landing > 0.0:
+            # a landing that has sunk the CoM more than LANDING_SINK_M below its height target: the
+            # paper maps' landing support (lwhr_qp.flight) on the sink beyond it, then the re-set
+            # (18) again; the soft height loop (29) alone lets the legs fold (docs/WBC.md)
+            com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
+            sink = z_d - com_z - LANDING_SINK_M
+            if sink > 0.0:
+                wrench_set = wrench_set.copy()
+                fade = contact.landing * min(contact.weights)
+                wrench_set[2] += landing_damping_force(fade, sink, com_vz)
+                wrench = reset_wrench(wrench_set, *st.contact_relative_to_com)
         task = self._contact_task(st, phi, wrench_set, wrench)
         if self.wbc is not None:
             heights = wheel_ground_heights_m or (ground_height_m, ground_height_m)

@@ -432,3 +432,32 @@ def test_wbc_strategy_from_the_cli_and_the_api(tmp_path):
 
     ctrl = make_controller(strategy="wbc")
     assert ctrl.wbc is not None and ctrl.wbc.formulation.name == "wbc"
+
+
+@pytest.mark.parametrize("sunk_m, vz", [(0.20, 0.0), (0.25, -0.8), (0.10, -0.8)])
+def test_wbc_landing_support_acts_beyond_the_sink_allowance(lwhr, sunk_m, vz):
+    """A landing with the CoM ``sunk_m`` below its height target and falling at ``vz``: the wbc step adds
+    landing * (K_P max(0, sunk - LANDING_SINK_M) + K_D max(0, -vz)) to f_G,z once the sink exceeds the
+    allowance, and nothing before; written from lwhr_qp.flight's gains, not its function."""
+    from lwhr_qp import make_controller
+    from lwhr_qp.contact_state import ContactState
+    from lwhr_qp.flight import KD_LANDING_NSPM, KP_LANDING_NPM
+    from lwhr_qp.wbc.build import LANDING_SINK_M
+
+    qvel = np.zeros(14)
+    qvel[2] = vz  # base (and, with the legs at rest, CoM) vertical velocity
+    q, v = lwhr.mj_to_pin(lwhr.neutral_home(), qvel)
+    st = lwhr.state(q, v)
+    z_com = float(st.com_in_world[2])
+    f_z = {}
+    for landing in (0.0, 0.5):
+        ctrl = make_controller(strategy="wbc", com_height=z_com + sunk_m, model=lwhr)
+        contact = ContactState(weights=(1.0, 1.0), clearance_m=(0.0, 0.0), landing=landing)
+        _, diag = ctrl.step(st, 0.0, contact)
+        f_z[landing] = float(diag.wrench_set[2])
+    excess = sunk_m - LANDING_SINK_M
+    vz_com = float(st.com_velocity_in_world[2])
+    expected = 0.5 * (KP_LANDING_NPM * excess + KD_LANDING_NSPM * max(0.0, -vz_com)) if excess > 0 else 0.0
+    assert f_z[0.5] - f_z[0.0] == pytest.approx(expected, abs=1e-6)
+    if excess > 0:
+        assert expected > 10.0  # the support is a real force here, not a rounding

@@ -30,6 +30,9 @@ V_DOT = slice(0, NV)
 FORCE = (slice(NV, NV + 3), slice(NV + 3, NV + 6))
 FORCES = slice(NV, NV + 6)
 LATERAL_SERVO_CLEARANCE_M = 0.05  # CHOICE: an airborne rim's sideways servo fades in below 5 cm
+# CHOICE: a landing sinks the CoM this far below its height target before the landing support acts
+# (the controller's wbc step; 0.12 gave the paper course 22.9 deg of roll, 0.15 gave 7.8: docs/WBC.md)
+LANDING_SINK_M = 0.15
 
 
 class Layout:
