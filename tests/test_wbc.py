@@ -198,6 +198,31 @@ def test_in_place_problem_is_the_slow_matrix_form(lwhr, active):
         np.testing.assert_allclose(wbc.builder.tau(x_fast), tau_rnea[6:], atol=1e-6)
 
 
+def test_warm_proxqp_workspace_matches_daqp(lwhr):
+    """proxqp-native (one fixed-shape workspace, warm-started, a cold retry when the warm start fails)
+    answers every step of a sequence with contact changes as DAQP does."""
+    pytest.importorskip("proxsuite")
+    rng = np.random.default_rng(5)
+    daqp_qp, prox_qp = WholeBodyQP(lwhr, solver="daqp-native"), WholeBodyQP(lwhr, solver="proxqp-native")
+    q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    q, v = q_home, np.zeros(14)
+    for k in range(40):  # a slowly moving state, as in the loop, with the contact pattern switching
+        q = pin.integrate(lwhr.model, q, rng.normal(size=14) * 0.01)
+        v = 0.9 * v + rng.normal(size=14) * 0.1
+        st = lwhr.state(q, v)
+        act = ((True, True), (True, False), (False, False), (False, True))[(k // 10) % 4]
+        refs = TaskReferences(
+            wrench=np.array([0.0, 0.0, 235.0, 1.0, -2.0, 0.5]) + rng.normal(size=6),
+            contact_force_task_in_world=rng.normal(size=(2, 3)) * 10,
+            contact_active=act,
+        )
+        a, b = daqp_qp.solve(st, refs, 1.0), prox_qp.solve(st, refs, 1.0)
+        assert a.found and b.found, (k, b.status)
+        np.testing.assert_allclose(b.forces, a.forces, atol=1e-5)
+        np.testing.assert_allclose(b.tau, a.tau, atol=1e-5)
+    assert prox_qp.fallbacks == 0
+
+
 def _daqp_solve(daqp, prob):
     C = np.vstack([prob.G, prob.A])
     u = np.concatenate([prob.h, prob.b])
@@ -407,3 +432,32 @@ def test_wbc_strategy_from_the_cli_and_the_api(tmp_path):
 
     ctrl = make_controller(strategy="wbc")
     assert ctrl.wbc is not None and ctrl.wbc.formulation.name == "wbc"
+
+
+@pytest.mark.parametrize("sunk_m, vz", [(0.20, 0.0), (0.25, -0.8), (0.10, -0.8)])
+def test_wbc_landing_support_acts_beyond_the_sink_allowance(lwhr, sunk_m, vz):
+    """A landing with the CoM ``sunk_m`` below its height target and falling at ``vz``: the wbc step adds
+    landing * (K_P max(0, sunk - LANDING_SINK_M) + K_D max(0, -vz)) to f_G,z once the sink exceeds the
+    allowance, and nothing before; written from lwhr_qp.flight's gains, not its function."""
+    from lwhr_qp import make_controller
+    from lwhr_qp.contact_state import ContactState
+    from lwhr_qp.flight import KD_LANDING_NSPM, KP_LANDING_NPM
+    from lwhr_qp.wbc.build import LANDING_SINK_M
+
+    qvel = np.zeros(14)
+    qvel[2] = vz  # base (and, with the legs at rest, CoM) vertical velocity
+    q, v = lwhr.mj_to_pin(lwhr.neutral_home(), qvel)
+    st = lwhr.state(q, v)
+    z_com = float(st.com_in_world[2])
+    f_z = {}
+    for landing in (0.0, 0.5):
+        ctrl = make_controller(strategy="wbc", com_height=z_com + sunk_m, model=lwhr)
+        contact = ContactState(weights=(1.0, 1.0), clearance_m=(0.0, 0.0), landing=landing)
+        _, diag = ctrl.step(st, 0.0, contact)
+        f_z[landing] = float(diag.wrench_set[2])
+    excess = sunk_m - LANDING_SINK_M
+    vz_com = float(st.com_velocity_in_world[2])
+    expected = 0.5 * (KP_LANDING_NPM * excess + KD_LANDING_NSPM * max(0.0, -vz_com)) if excess > 0 else 0.0
+    assert f_z[0.5] - f_z[0.0] == pytest.approx(expected, abs=1e-6)
+    if excess > 0:
+        assert expected > 10.0  # the support is a real force here, not a rounding
