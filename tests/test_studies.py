@@ -171,14 +171,16 @@ def test_bad_study_arguments(case, tmp_path, capsys):
     assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
 
 
-def test_unreachable_dask_is_a_clear_error_within_10_s(tmp_path):
+def test_unreachable_dask_is_a_clear_error_promptly(tmp_path):
+    """Not a speed test: the connection attempt is bounded (Dask's own default waits 30 s or more);
+    20 s leaves room for the interpreter's start on a loaded machine."""
     t0 = time.monotonic()
     r = subprocess.run(
         [sys.executable, "-m", "lwhr_qp.cli", "stress", "--friction", "1.0", "--strategies", "closed-form",
          "--dask", "tcp://127.0.0.1:9", "--quiet", "--out", str(tmp_path)],  # fmt: skip
-        capture_output=True, text=True, timeout=30,
+        capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    assert time.monotonic() - t0 < 10.0
+    assert time.monotonic() - t0 < 20.0
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "Dask" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "stress.json").exists()
