@@ -85,11 +85,14 @@ def tracking() -> None:
     for length in (12.0, 20.0, 25.0):
         course = replace(load_course("paper"), length=length, name=f"paper-{length:g}m")
         for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
-            m = simulate(_paper_loop(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
+            r = simulate(_paper_loop(course, strategy=strategy, solver=solver, duration_s=15.0))
+            m = r.metrics
+            v_end = float(r.log["com_vx_mps"][m["settle_run"]["steps_to_finish"] - 1])  # at the finish
             settle = {k: (None if v is None else round(v, 3)) for k, v in m["settle_time_s"].items()}
             f, c = m["fGx_tracking_rmse_n"], m["contact_x_error_rms_m"]
             run = m["settle_run"]
-            print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s, over x = 0-10 m "
+            print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s (at the finish {v_end:.2f} m/s, "
+                  f"v_d = 5), over x = 0-10 m "
                   f"{m['avg_com_speed_window_mps']:.3f} m/s; settle_time_s {settle} (run ended "
                   f"{run['past_finish_s']:.3f} s after the finish: {run['ended']}); "
                   f"fGx RMS command {f['command']['all']:.1f} N (panels {f['command']['on_panels']:.1f}, "
