@@ -506,6 +506,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         upto["t_s"], extra["p_rel"][:n_fin], extra["wheel_axis"][:n_fin],
         _normals(np.stack([upto["theta_g1_rad"], upto["theta_g2_rad"]], axis=1)),
         np.stack([upto[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1),
+        (upto["contact_true_1"] == 1) & (upto["contact_true_2"] == 1),  # MuJoCo's truth: both wheels down
     )  # fmt: skip
     metrics["unstable"] = unstable
     metrics["interrupted"] = interrupted

@@ -62,8 +62,12 @@ SINGULAR_SETS: dict[str, tuple[str, str, float, str]] = {
 }  # fmt: skip
 
 
-def singular_margins(t, p_rel, wheel_axes, normals, grf) -> dict[str, dict]:
-    """``{name: {"min": value, "t_s": time, "threshold": ...}}`` over the steps of a run.
+def singular_margins(t, p_rel, wheel_axes, normals, grf, both_in_contact=None) -> dict[str, dict]:
+    """``{name: {"min": value, "t_s": time, "threshold": ..., "min_in_contact": ..., "t_s_in_contact": ...}}``.
+
+    ``min``, ``t_s``: over every step; ``min_in_contact``, ``t_s_in_contact``: over the steps at
+    which ``both_in_contact`` (n,) is true (the paper's condition, "as long as the constraints of
+    each wheel are active"; ``None`` when there is no such step or no mask is given).
 
     ``t`` (n,); ``p_rel`` (n, 2, 3) the geometric contacts relative to the CoM (local frame,
     heading 0: world axes); ``wheel_axes`` (n, 2, 3) unit wheel axes; ``normals`` (n, 2, 3) unit
@@ -71,7 +75,9 @@ def singular_margins(t, p_rel, wheel_axes, normals, grf) -> dict[str, dict]:
     """
     t = np.asarray(t, dtype=float)
     if t.size == 0:
-        return {k: {"min": None, "t_s": None, "threshold": v[2]} for k, v in SINGULAR_SETS.items()}
+        return {k: {"min": None, "t_s": None, "threshold": v[2], "min_in_contact": None, "t_s_in_contact": None}
+                for k, v in SINGULAR_SETS.items()}  # fmt: skip
+    mask = np.zeros(t.shape, bool) if both_in_contact is None else np.asarray(both_in_contact, bool)
     p = np.asarray(p_rel, dtype=float)
     a = np.asarray(wheel_axes, dtype=float)
     n = np.asarray(normals, dtype=float)
@@ -109,9 +115,14 @@ def singular_margins(t, p_rel, wheel_axes, normals, grf) -> dict[str, dict]:
         "contact_height_m": height,
     }
     out = {}
+    idx = np.flatnonzero(mask)
     for k, v in values.items():
         i = int(np.argmin(v))
-        out[k] = {"min": float(v[i]), "t_s": float(t[i]), "threshold": SINGULAR_SETS[k][2]}
+        out[k] = {"min": float(v[i]), "t_s": float(t[i]), "threshold": SINGULAR_SETS[k][2],
+                  "min_in_contact": None, "t_s_in_contact": None}  # fmt: skip
+        if idx.size:
+            j = int(idx[np.argmin(v[idx])])
+            out[k]["min_in_contact"], out[k]["t_s_in_contact"] = float(v[j]), float(t[j])
     return out
 
 

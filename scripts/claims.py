@@ -110,7 +110,8 @@ def singular() -> None:
     for strategy, solver in (("closed-form", None), ("qp", "proxqp"), ("auto", "proxqp"), ("wbc", None)):
         rows[strategy] = simulate(_paper_loop(load_course("paper"), strategy=strategy, solver=solver)).metrics
     for k in SINGULAR_SETS:
-        mins = ", ".join(f"{s} {m['singular_margins'][k]['min']:.4g} (t = {m['singular_margins'][k]['t_s']:.3f} s)"
+        mins = ", ".join(f"{s} {m['singular_margins'][k]['min']:.4g} (t = {m['singular_margins'][k]['t_s']:.3f} s; "
+                         f"both wheels down {m['singular_margins'][k]['min_in_contact']:.4g})"
                          for s, m in rows.items())  # fmt: skip
         print(f"{k:<26} threshold {SINGULAR_SETS[k][2]:g}: {mins}", flush=True)
 

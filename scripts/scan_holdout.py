@@ -71,7 +71,7 @@ def paper_course(best: dict, a) -> int:
     with output_folder(Path(a.out)) as out:
         records = run_sweep(specs, workers=a.workers, runner=ev.run_eval, desc="paper course")
         keys = ("completed", "fell", "sim_time_s", "avg_com_speed_mps", "max_abs_roll_deg", "max_abs_pitch_deg",
-                "max_abs_yaw_deg", "rms_orientation_deg", "rms_torque_nm")  # fmt: skip
+                "max_abs_yaw_deg", "rms_orientation_deg", "rms_torque_nm", "avg_com_speed_window_mps")  # fmt: skip
         n = len(strategies)
         table = {name: {lab: {k: r[k] for k in keys} for (lab, _, _), r in zip(strategies, records[i * n : i * n + n])}
                  for i, name in enumerate(sets)}  # fmt: skip

@@ -193,3 +193,32 @@ def test_bad_flags_exit_2_with_one_line(case, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
+
+
+def test_min_singular_margins_over_runs():
+    """The summary's margin is the smallest per-run minimum; runs without one (an error) are skipped."""
+    from lwhr_qp.singular import SINGULAR_SETS
+
+    rows = [{f"margin_{k}": 1.0 + i for k in SINGULAR_SETS} for i in range(3)]
+    rows[1]["margin_p_GO_z_m"] = 0.25
+    rows.append({"error": "boom"})
+    got = ev._min_margins(rows)
+    assert got["p_GO_z_m"] == 0.25 and got["vertical_load_n"] == 1.0
+    assert ev._min_margins([{"error": "boom"}])["axle_horizontal"] is None
+
+
+def test_run_extra_torque_stops_at_the_finish():
+    """The steps past the finish (the settling) do not count in ``rms_torque_nm``."""
+    from types import SimpleNamespace
+
+    from lwhr_qp import params as P
+
+    n, k = 100, 60
+    log = {"t_s": np.arange(n) * 1e-3}
+    for j, name in enumerate(P.JOINT_NAMES):
+        log[f"tau_{name}_nm"] = np.where(np.arange(n) < k, float(j + 1), 1000.0)
+    axes = {"roll": 1.0, "pitch": 2.0, "yaw": 3.0}
+    m = {"settle_run": {"steps_to_finish": k}, "max_abs_orientation_error_deg": axes,
+         "rms_orientation_error_deg": axes, "singular_margins": {}}  # fmt: skip
+    x = ev.run_extra(SimpleNamespace(metrics=m, log=log))
+    assert x["rms_torque_nm"] == pytest.approx(math.sqrt(np.mean(np.arange(1, 9) ** 2)), rel=1e-12)

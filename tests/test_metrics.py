@@ -256,5 +256,9 @@ def test_vertical_load_margin_recomputed(mixed_run):
     assert got["min"] == pytest.approx(fz.min(), rel=1e-4)
     at = int(np.argmin(np.abs(log["t_s"] - got["t_s"])))
     assert fz[at] == pytest.approx(fz.min(), rel=1e-4)  # the time of the minimum (6-digit CSV: ties)
+    # over the steps with both wheels on the ground by MuJoCo's truth (the wheels fly off each drop)
+    both = (log["contact_true_1"] == 1) & (log["contact_true_2"] == 1)
+    assert 0.5 < both.mean() < 1.0
+    assert got["min_in_contact"] == pytest.approx(fz[both].min(), rel=1e-4)
     # the contacts stay about a track width apart: |p1y - p2y| within 0.3-0.7 m (track 0.6 m)
     assert 0.3 < m["singular_margins"]["lateral_separation_m"]["min"] < 0.7

@@ -106,7 +106,13 @@ def test_minimum_and_its_time_over_steps():
     normals = np.tile(UP, (3, 2, 1))
     grf = np.tile(WEIGHT, (3, 1))
     m = singular_margins(t, p, axes, normals, grf)
-    assert m["contact_separation_m"] == {"min": pytest.approx(0.4), "t_s": 0.001, "threshold": 1e-6}
+    assert m["contact_separation_m"] == {"min": pytest.approx(0.4), "t_s": 0.001, "threshold": 1e-6,
+                                         "min_in_contact": None, "t_s_in_contact": None}  # fmt: skip
+    # the narrow step had a wheel in the air: over the steps with both wheels down the minimum is 0.6
+    m = singular_margins(t, p, axes, normals, grf, both_in_contact=[True, False, True])
+    assert m["contact_separation_m"]["min"] == pytest.approx(0.4)
+    assert m["contact_separation_m"]["min_in_contact"] == pytest.approx(0.6)
+    assert m["contact_separation_m"]["t_s_in_contact"] == 0.0
     assert singular_margins([], np.zeros((0, 2, 3)), np.zeros((0, 2, 3)), np.zeros((0, 2, 3)), np.zeros((0, 6)))[
         "p_GO_z_m"
     ]["min"] is None

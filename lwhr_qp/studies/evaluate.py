@@ -162,6 +162,7 @@ def run_extra(result) -> dict:
         "rms_torque_nm": float(np.sqrt(np.mean(tau**2))),
         "avg_com_speed_window_mps": m.get("avg_com_speed_window_mps"),
         **{f"margin_{k}": v["min"] for k, v in m.get("singular_margins", {}).items()},
+        **{f"margin_in_contact_{k}": v.get("min_in_contact") for k, v in m.get("singular_margins", {}).items()},
     }
 
 
@@ -204,17 +205,18 @@ def summarise(records: list[dict], strategies, gain_sets) -> dict[str, dict[str,
                 "not_completed": sorted(r["course"] for r in rows if r not in done),
                 # the smallest singular margin over every run with a result (lwhr_qp/singular.py)
                 "min_singular_margins": _min_margins(rows),
+                "min_singular_margins_in_contact": _min_margins(rows, "margin_in_contact_"),
             }
     return out
 
 
-def _min_margins(rows: list[dict]) -> dict[str, float | None]:
-    """``{name: min}`` of the ``margin_<name>`` fields over the runs that have them."""
+def _min_margins(rows: list[dict], prefix: str = "margin_") -> dict[str, float | None]:
+    """``{name: min}`` of the ``<prefix><name>`` fields over the runs that have them."""
     from ..singular import SINGULAR_SETS
 
     out = {}
     for k in SINGULAR_SETS:
-        vals = [r[f"margin_{k}"] for r in rows if r.get(f"margin_{k}") is not None]
+        vals = [r[f"{prefix}{k}"] for r in rows if r.get(f"{prefix}{k}") is not None]
         out[k] = min(vals) if vals else None
     return out
 
