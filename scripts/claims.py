@@ -85,11 +85,14 @@ def tracking() -> None:
     for length in (12.0, 20.0, 25.0):
         course = replace(load_course("paper"), length=length, name=f"paper-{length:g}m")
         for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
-            m = simulate(_paper_loop(course, strategy=strategy, solver=solver, duration_s=15.0)).metrics
+            r = simulate(_paper_loop(course, strategy=strategy, solver=solver, duration_s=15.0))
+            m = r.metrics
+            v_end = float(r.log["com_vx_mps"][m["settle_run"]["steps_to_finish"] - 1])  # at the finish
             settle = {k: (None if v is None else round(v, 3)) for k, v in m["settle_time_s"].items()}
             f, c = m["fGx_tracking_rmse_n"], m["contact_x_error_rms_m"]
             run = m["settle_run"]
-            print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s, over x = 0-10 m "
+            print(f"{length:g} m, {strategy}: v = {m['avg_com_speed_mps']:.2f} m/s (at the finish {v_end:.2f} m/s, "
+                  f"v_d = 5), over x = 0-10 m "
                   f"{m['avg_com_speed_window_mps']:.3f} m/s; settle_time_s {settle} (run ended "
                   f"{run['past_finish_s']:.3f} s after the finish: {run['ended']}); "
                   f"fGx RMS command {f['command']['all']:.1f} N (panels {f['command']['on_panels']:.1f}, "
@@ -107,7 +110,8 @@ def singular() -> None:
     for strategy, solver in (("closed-form", None), ("qp", "proxqp"), ("auto", "proxqp"), ("wbc", None)):
         rows[strategy] = simulate(_paper_loop(load_course("paper"), strategy=strategy, solver=solver)).metrics
     for k in SINGULAR_SETS:
-        mins = ", ".join(f"{s} {m['singular_margins'][k]['min']:.4g} (t = {m['singular_margins'][k]['t_s']:.3f} s)"
+        mins = ", ".join(f"{s} {m['singular_margins'][k]['min']:.4g} (t = {m['singular_margins'][k]['t_s']:.3f} s; "
+                         f"both wheels down {m['singular_margins'][k]['min_in_contact']:.4g})"
                          for s, m in rows.items())  # fmt: skip
         print(f"{k:<26} threshold {SINGULAR_SETS[k][2]:g}: {mins}", flush=True)
 
