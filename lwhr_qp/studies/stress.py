@@ -156,6 +156,7 @@ def run_one(spec: RunSpec, extra=None) -> dict:
                 duration_s=spec.duration_s,
                 flight_handling=spec.flight_handling,
                 task_layer=spec.task_layer,
+                settle=False,  # sweeps record nothing past the finish: every metric they keep ends there
             )  # fmt: skip
         )
         m = result.metrics
