@@ -308,6 +308,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     wheel_body_ids = (m.body("right_wheel").id, m.body("left_wheel").id)
     touchers = _ground_touchers(m, wheel_body_ids)
     mj_views = (d.warning.number, d.qpos, d.qvel)  # views into d, for _unstable
+    # views into d fetched once (each attribute access builds a new array object)
+    _, qpos_v, qvel_v = mj_views
+    ctrl_v = d.ctrl
+    R_base = d.xmat[m.body("base").id].reshape(3, 3)
     base_id = m.body("base").id
 
     distributor, wbc = make_actuation(robot, cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
@@ -361,7 +365,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             interrupted = True
             events.append(f"interrupted by {stop.signal} at t = {t:.3f} s: the log holds the steps simulated so far")
             break
-        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(st.q, st.v))
+        q, v = robot.mj_to_pin(qpos_v, qvel_v, out=(st.q, st.v))
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
         # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
         slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
@@ -376,7 +380,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         # the whole-body QP always sees the contact estimate; the paper's maps only with flight handling
         sees_contact = cfg.flight_handling or ctrl.wbc is not None
         tau, diag = ctrl.step(st, ground, contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
-        d.ctrl[:] = tau
+        ctrl_v[:] = tau
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         t_control = perf()
@@ -422,9 +426,9 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             completed = True
             events.append(f"completed: CoM passed x = {course.length} m at t = {d.time:.3f} s")
             break
-        R_B = d.xmat[base_id].reshape(3, 3)
-        roll, pitch = _tilt_deg(R_B)
-        base_h = d.qpos[2] - course.height(d.qpos[0], d.qpos[1])
+        roll, pitch = _tilt_deg(R_base)
+        bx, by, bz = qpos_v[0:3].tolist()
+        base_h = bz - course.height(bx, by)
         if base_h < FALL_HEIGHT_FRACTION * nominal_base_height:
             fell, fall_reason = True, f"base height {base_h:.3f} m < 60% of nominal"
         elif abs(roll) > FALL_TILT_DEG or abs(pitch) > FALL_TILT_DEG:
