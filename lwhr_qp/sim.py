@@ -63,9 +63,10 @@ LOG_COLUMNS = (
 LOG_FLOATS = (
     ("t_s", ()), ("com", (3,)), ("com_v", (3,)), ("phi", (3,)), ("fGx_desired_n", ()), ("fGx_command_n", ()),
     ("p_x_desired", (2,)), ("p_x", (2,)), ("grf_cmd", (6,)), ("grf_meas", (2, 3)), ("tau", (8,)),
-    ("v_contact", (2, 3)), ("theta_g", (2,)), ("solve_time_us", ()), ("step_time_us", ()),
+    ("theta_g", (2,)), ("solve_time_us", ()), ("step_time_us", ()),
     ("contact_est", (2,)), ("contact_true", (2,)), ("clearance", (2,)), ("contact_weight", (2,)),
 )  # fmt: skip
+METRICS_CHUNK = 4096  # steps per chunk of compute_metrics' per-step arithmetic
 LANDING_WINDOW_S = 0.1  # landing_slip_mps: the worst slip within this time after a touchdown
 
 
@@ -347,6 +348,9 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     log = ColumnLog(n_steps)  # one preallocated row per control step
     log.float_layout(LOG_FLOATS)
     J_mat6 = st.J_contact_material.reshape(6, -1)  # a view, for the slip columns' contact velocities
+    # the velocity of each wheel's material point at the contact, per step: only the slip columns use
+    # it, so it is kept apart from the log's float rows and freed once they are computed (_columns)
+    v_contact = np.zeros((max(1, n_steps), 6))
     times = np.zeros((n_steps, 8))  # per-step stamps and distribution times, for RunResult.timings
     grf_meas = np.zeros((2, 3))
     perf = time.perf_counter
@@ -404,12 +408,11 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         log.floats(_step, [
             t, com0, com1, com2, cv0, cv1, cv2, ph0, ph1, ph2, diag.fGx_desired, w0, pd1, pd2, px1, px2,
             *diag.grf.tolist(), *grf_meas.reshape(-1).tolist(), *diag.tau.tolist(),
-            # velocity of each wheel's material point at the contact (for the slip columns)
-            *J_mat6.dot(st.v).tolist(),
             *slopes,  # also gives the contact normals, terrain_normal(theta_g)
             diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights,
         ])  # fmt: skip
         log.row(_step, strategy=diag.strategy, solver=diag.solver, status=diag.status)
+        np.dot(J_mat6, st.v, out=v_contact[_step])
         times[_step] = (t_start, t_state, t_control, t_mj, perf(), *_solver_times(distributor, ctrl.wbc))
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
@@ -450,7 +453,9 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     if not n_logged and events:  # unstable or interrupted before the first control step completed
         raise SimulationError(f"{events[-1]}; no control step completed, nothing to write")
     cols = log.columns()
+    cols["v_contact"] = v_contact[:n_logged].reshape(-1, 2, 3)
     timings = _timings(times[:n_logged], wall_end) if n_logged else None
+    del times  # the stamps (64 bytes a step) are not needed past here: keep them out of the peak below
     log = _columns(cols)
     metrics = compute_metrics(log, cfg, completed, fell, d.time, wall, ctrl.fallbacks, course)
     metrics["unstable"] = unstable
@@ -504,17 +509,24 @@ def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
     nxt = np.append(start[1:], wall_end)
     us = 1e6
     loop = (nxt - start) * us
-    out = {
-        "state": (state - start) * us,
-        "task": (control - state) * us - dist,
-        "distribution_build": dist - solve,
-        "solve": solve,
-        "mj_step": (mj - control) * us,
-        "logging": (logged - mj) * us,
-    }
-    out["other"] = loop - sum(out.values())
-    out["loop"] = loop
-    return {k: v.astype(np.float32) for k, v in out.items()}  # us to 7 digits: half the memory
+    # each part stored as float32 (us to 7 digits: half the memory) as soon as it is computed, and
+    # "other" accumulated in place, so that few float64 temporaries of the run's length coexist
+    other = loop.copy()
+    out = {}
+    for name, part in (
+        ("state", lambda: (state - start) * us),
+        ("task", lambda: (control - state) * us - dist),
+        ("distribution_build", lambda: dist - solve),
+        ("solve", lambda: solve),
+        ("mj_step", lambda: (mj - control) * us),
+        ("logging", lambda: (logged - mj) * us),
+    ):
+        v = part()
+        other -= v
+        out[name] = v.astype(np.float32)
+    out["other"] = other.astype(np.float32)
+    out["loop"] = loop.astype(np.float32)
+    return out
 
 
 def _normals(theta_g: np.ndarray) -> np.ndarray:
@@ -595,21 +607,31 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
     t = log["t_s"]
     if t.size == 0:
         raise InvalidInputError("the run produced no control steps")
-    deg = {k: np.degrees(log[f"phi_{k}_rad"]) for k in ("roll", "pitch", "yaw")}
-    grf_cmd = np.stack([log[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
-    grf_meas = np.stack([log[f"grf_meas_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1)
-    ratios, nonpositive = [], []
-    for w in range(2):
-        f = grf_cmd[:, 3 * w : 3 * w + 3]
-        th = log[f"theta_g{w + 1}_rad"]
-        n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
-        fn = np.einsum("ij,ij->i", f, n)
-        ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
-        # a non-positive commanded normal force (pulling on the ground) is outside every cone:
-        # its ratio is reported as FRICTION_RATIO_CAP, and such steps are counted
-        ratio = np.where(fn > 1e-6, ft / (course.friction * np.maximum(fn, 1e-6)), np.where(ft > 1e-6, np.inf, 0.0))
-        ratios.append(np.minimum(ratio, FRICTION_RATIO_CAP))
-        nonpositive.append(int(np.sum(fn <= 1e-6)))
+    # computed in chunks of steps, one wheel at a time, so that the temporaries stay small on long
+    # runs (a 60 s run has 60000 steps; each row's arithmetic does not depend on the chunking)
+    max_abs, rms = {}, {}
+    for k in ("roll", "pitch", "yaw"):
+        peak, squares_deg = 0.0, 0.0
+        for i in range(0, t.size, METRICS_CHUNK):
+            v = np.degrees(log[f"phi_{k}_rad"][i : i + METRICS_CHUNK])
+            peak, squares_deg = max(peak, float(np.abs(v).max())), squares_deg + float(np.sum(v**2))
+        max_abs[k], rms[k] = peak, math.sqrt(squares_deg / t.size)
+    max_ratio, nonpositive, squares = 0.0, [0, 0], 0.0
+    for i in range(0, t.size, METRICS_CHUNK):
+        rows = slice(i, i + METRICS_CHUNK)
+        for w in range(2):
+            f = np.stack([log[f"grf_cmd_{w + 1}{a}_n"][rows] for a in "xyz"], axis=1)
+            th = log[f"theta_g{w + 1}_rad"][rows]
+            n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
+            fn = np.einsum("ij,ij->i", f, n)
+            ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
+            # a non-positive commanded normal force (pulling on the ground) is outside every cone:
+            # its ratio is reported as FRICTION_RATIO_CAP, and such steps are counted
+            ratio = np.where(fn > 1e-6, ft / (course.friction * np.maximum(fn, 1e-6)), np.where(ft > 1e-6, np.inf, 0.0))
+            max_ratio = max(max_ratio, float(np.minimum(ratio, FRICTION_RATIO_CAP).max()))
+            nonpositive[w] += int(np.sum(fn <= 1e-6))
+            meas = np.stack([log[f"grf_meas_{w + 1}{a}_n"][rows] for a in "xyz"], axis=1)
+            squares += float(np.sum((f - meas) ** 2))
     step_us = log["step_time_us"]
     distance = float(log["com_x_m"][-1] - log["com_x_m"][0])
     recovery = panel_recovery(log, course)
@@ -619,12 +641,12 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "sim_time_s": float(sim_time),
         "distance_m": distance,
         "avg_com_speed_mps": distance / max(float(sim_time), 1e-9),
-        "max_abs_orientation_error_deg": {k: float(np.abs(v).max()) for k, v in deg.items()},
-        "rms_orientation_error_deg": {k: float(np.sqrt(np.mean(v**2))) for k, v in deg.items()},
+        "max_abs_orientation_error_deg": max_abs,
+        "rms_orientation_error_deg": rms,
         "com_height_range_m": float(log["com_z_m"].max() - log["com_z_m"].min()),
-        "max_friction_ratio": float(np.max(np.concatenate(ratios))),
+        "max_friction_ratio": max_ratio,
         "max_slip_speed_mps": float(max(log["slip_1_mps"].max(), log["slip_2_mps"].max())),
-        "grf_tracking_rmse_n": float(np.sqrt(np.mean((grf_cmd - grf_meas) ** 2))),
+        "grf_tracking_rmse_n": math.sqrt(squares / (6 * t.size)),
         "controller_step_us": {"median": float(np.median(step_us)), "p99": float(np.percentile(step_us, 99))},
         "strategy": cfg.strategy,
         "solver": distributor_solver_name(cfg),
