@@ -135,3 +135,19 @@ def test_reference_record_drops_timing():
         R.REFERENCE_COLUMNS = cols
     assert rec["metrics"] == {"completed": True, "x": [1, 2]}
     assert rec["steps"] == [0, 2] and rec["columns"]["t_s"] == [0.0, 2.0]
+
+
+def test_noise_peaks_are_left_out_of_the_metric_comparison():
+    """Only the peak and return time of an axis whose recorded error stayed inside the recovery band go."""
+    from lwhr_qp.reference import _without_noise_peaks
+
+    entry = {"panel": 1, "peak_pitch_deg": 8.5, "pitch_return_s": 0.3, "pitch_settle_s": 0.4,
+             "peak_yaw_deg": 0.006, "yaw_return_s": 0.21, "yaw_settle_s": 0.0}  # fmt: skip
+    metrics = {"panel_recovery_s": [entry], "fell": False}
+    out = _without_noise_peaks(metrics)
+    assert out["panel_recovery_s"] == [{"panel": 1, "peak_pitch_deg": 8.5, "pitch_return_s": 0.3,
+                                        "pitch_settle_s": 0.4, "yaw_settle_s": 0.0}]  # fmt: skip
+    assert out["fell"] is False and metrics["panel_recovery_s"][0] is entry and "peak_yaw_deg" in entry
+    # judged by the recorded peak: a rerun whose noise peak grew past the band is still left out
+    grown = {"panel_recovery_s": [{**entry, "peak_yaw_deg": 2.5}], "fell": False}
+    assert "peak_yaw_deg" not in _without_noise_peaks(grown, metrics)["panel_recovery_s"][0]
