@@ -24,6 +24,21 @@ of ``lwhr_qp.flight``):
   velocity from the state (a traction control);
 * ``shipped_one_wheel``: with exactly one wheel airborne, the shipped handling's step;
 * ``shipped_both_wheels``: with both wheels airborne (or both landing), the shipped handling's step;
+* ``place``: with both wheels airborne, each airborne wheel's contact point is placed for touchdown
+  relative to the CoM (a runner placing a foot): a PD along the heading, ``f_x = PLACE_KP (x* - x) -
+  PLACE_KD v_x`` on the contact point's heading-frame ``x`` relative to the CoM and its velocity
+  relative to the CoM, applied through the leg joints (``J^T f``), weighted by ``(1 - w_1)(1 - w_2)``
+  and bounded by ``PLACE_FMAX``; ``place_one`` applies it to any airborne wheel (weight ``1 - w_i``);
+  the constants are set with ``place.X=...``, ``place.KP=...``, ``place.KD=...``, ``place.FMAX=...``;
+* ``preview``: the terrain map ahead of the wheels lowers the take-off pitch momentum: while a drop
+  (a height decrease of more than 5 cm between map samples 2 cm apart) lies between ``B`` m behind
+  and ``D`` m ahead of a wheel's contact point, the pitch component of ``mu_G`` (31) gets the bias
+  ``K_P,o,y * LEAN`` (a desired pitch of ``LEAN`` deg, in both modes of the step; set with
+  ``preview.LEAN=...``, ``preview.D=...``, ``preview.B=...``; with ``preview.BOTH=1`` only where a
+  drop lies ahead of both wheels; ``preview.DX=...`` also moves both contacts' targets of eq. (23)
+  by ``DX`` m along the heading there);
+* ``traction_cap``: during a landing (``contact.landing > 0``) each wheel's motor torque is clipped to
+  ``0.7 mu f_z R``, ``f_z`` the wheel's commanded vertical GRF (a traction limit from the command);
 * ``flight.NAME=value``: a constant of ``lwhr_qp.flight`` overridden (e.g. ``flight.KD_LEG_NSPM=150``).
 
 Per run: completion, fall time, max slip, landing slip, peak roll/pitch/yaw error, the contact-estimate
@@ -70,6 +85,10 @@ PAPER_KEYS = ("completed", "max_slip_speed_mps", "peak_roll_deg", "peak_pitch_de
 PULSE_S = 0.04
 PULSE_FRICTION_MARGIN = 0.7
 TRACTION_SLIP_MPS = 0.3
+PREVIEW = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0}
+PREVIEW_ACTIVE = [False]  # ``preview``: deg, m ahead, m behind
+PREVIEW_COURSE = []  # the course of the run in this worker (the controller does not hold it)
+PLACE = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}  # ``place``: target x (m), N/m, N s/m, N
 MIN_FLIGHT_STEPS = 20  # both wheels airborne for at least 20 control steps (20 ms at the 1 ms control step)
 
 
@@ -95,13 +114,34 @@ def _install(variant: str) -> None:
     for k, v in F._shipped_constants.items():
         setattr(F, k, v)
     parts = variant.split("+")
+    place = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}
+    preview = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0}
     for p in parts:
-        if p.startswith("flight."):
+        if p.startswith("preview."):
+            k, v = p[len("preview.") :].split("=")
+            preview[k] = float(v)
+        elif p.startswith("place."):
+            k, v = p[len("place.") :].split("=")
+            place[k] = float(v)
+        elif p.startswith("flight."):
             k, v = p[len("flight.") :].split("=")
             if k not in F._shipped_constants:
                 raise SystemExit(f"unknown constant {k!r} of lwhr_qp.flight")
             setattr(F, k, float(v))
-    opts = {p for p in parts if not p.startswith("flight.")}
+    PLACE.update(place)
+    PREVIEW.update(preview)
+    opts = {p for p in parts if not p.startswith(("flight.", "place.", "preview."))}
+    if not hasattr(C.Controller, "_shipped_wrench_task"):
+        C.Controller._shipped_wrench_task = C.Controller._wrench_task
+    C.Controller._wrench_task = C.Controller._shipped_wrench_task
+    from lwhr_qp import indirect
+
+    C.eq23_solve = F.eq23_solve = indirect.eq23_solve
+    if "preview" in opts:
+        C.Controller._wrench_task = _preview_wrench_task
+        opts.discard("preview")
+        if PREVIEW["DX"]:
+            C.eq23_solve = F.eq23_solve = _preview_eq23
     if opts <= {"two-contact", "shipped"}:
         return
     shipped = C.Controller._shipped_step_lost_contact
@@ -139,6 +179,21 @@ def _install(variant: str) -> None:
                 tau[act(vi[4 * i])] -= none * 0.5 * mu_body[0]
                 tau[act(vi[4 * i + 1])] -= none * 0.5 * mu_body[1]
         p1, p2 = st.contact_relative_to_com
+        if "place" in opts or "place_one" in opts:
+            RL = self._R_L
+            J_all = st.J_contact_geometric
+            for i in (0, 1):
+                wt = none if "place" in opts else 1.0 - w[i]
+                if wt <= 0.0:
+                    continue
+                x = float(RL[:, 0] @ st.contact_relative_to_com[i])
+                vx = float(RL[:, 0] @ (J_all[i] @ st.v - st.com_velocity_in_world))
+                fx = PLACE["KP"] * (PLACE["X"] - x) - PLACE["KD"] * vx
+                fx = min(max(fx, -PLACE["FMAX"]), PLACE["FMAX"])
+                cols = vi[4 * i : 4 * i + 3]
+                g = J_all[i][:, cols].T @ (fx * RL[:, 0])
+                for c, gc in zip(cols, g):
+                    tau[act(int(c))] += wt * gc
         if "landing_pulse" in opts:
             h = self.__dict__.setdefault("_wheel_momentum_nms", [0.0, 0.0])
             for i in (0, 1):
@@ -170,11 +225,48 @@ def _install(variant: str) -> None:
             if "landing_pulse" in opts:
                 h[i] += a * (tau[k] - servo) * self.dt
             tau[k] = w[i] * tau[k] + a * servo
+        if "traction_cap" in opts and contact.landing > 0.0:
+            for i in (0, 1):
+                k = act(int(self.model.wheel_v_index[i]))
+                cap = PULSE_FRICTION_MARGIN * self.mu * max(0.0, float(task.grf[3 * i + 2])) * 0.15
+                tau[k] = min(max(tau[k], -cap), cap)
         tau = np.minimum(np.maximum(tau, self._neg_limit), self.model.torque_limit)
         res = self.distributor.last
         return tau, self._diagnostics(task, tau, res.strategy, res.solver, res.status, res.solve_time_us, t0)
 
     C.Controller._step_lost_contact = step
+
+
+def _drop_near(course, x: float, y: float) -> bool:
+    xs = np.arange(x - PREVIEW["B"], x + PREVIEW["D"] + 1e-9, 0.02)
+    h = course.heights(xs, np.full_like(xs, y))
+    return bool(np.any(np.diff(h) < -0.05))
+
+
+def _preview_eq23(*args):
+    from lwhr_qp import indirect
+
+    x = list(indirect.eq23_solve(*args))
+    if PREVIEW_ACTIVE[0]:
+        x[2] += PREVIEW["DX"]
+        x[3] += PREVIEW["DX"]
+    return x
+
+
+def _preview_wrench_task(self, st, ground_height_m):
+    """The shipped task layer (29)-(31), (18), with the pitch bias of ``preview`` near a drop."""
+    from lwhr_qp import controller as C
+
+    phi, wrench_set, wrench, z_d = C.Controller._shipped_wrench_task(self, st, ground_height_m)
+    course = PREVIEW_COURSE[0]
+    (x1, y1, _), (x2, y2, _) = st.contact_in_world.tolist()
+    d1, d2 = _drop_near(course, x1, y1), _drop_near(course, x2, y2)
+    PREVIEW_ACTIVE[0] = bool((d1 and d2) or (not PREVIEW["BOTH"] and (d1 or d2)))
+    if PREVIEW_ACTIVE[0]:
+        wrench_set = wrench_set.copy()
+        wrench_set[3:] += self._R_L @ np.array([0.0, float(self._kp_o[1]) * math.radians(PREVIEW["LEAN"]), 0.0])
+        wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+    return phi, wrench_set, wrench, z_d
 
 
 def _first_both_landing(log) -> dict | None:
@@ -218,12 +310,13 @@ def run(job) -> dict:
     _install(variant)
     from lwhr_qp.sim import RunConfig, simulate
 
+    PREVIEW_COURSE[:] = [_course(course)]
     cfg = RunConfig(
-        _course(course),
+        PREVIEW_COURSE[0],
         strategy=strategy,
         solver=None if strategy == "closed-form" else "proxqp",
         duration_s=10.0,
-        flight_handling=variant != "two-contact",
+        flight_handling="two-contact" not in variant.split("+"),
     )
     r = simulate(cfg)
     if logs:
