@@ -36,7 +36,8 @@ of ``lwhr_qp.flight``):
   ``K_P,o,y * LEAN`` (a desired pitch of ``LEAN`` deg, in both modes of the step; set with
   ``preview.LEAN=...``, ``preview.D=...``, ``preview.B=...``; with ``preview.BOTH=1`` only where a
   drop lies ahead of both wheels; ``preview.DX=...`` also moves both contacts' targets of eq. (23)
-  by ``DX`` m along the heading there);
+  by ``DX`` m along the heading there; ``preview.ROLL=...`` adds a roll bias ``K_P,o,x * ROLL`` deg,
+  signed ``+`` for a drop under the left wheel only and ``-`` under the right wheel only);
 * ``traction_cap``: during a landing (``contact.landing > 0``) each wheel's motor torque is clipped to
   ``0.7 mu f_z R``, ``f_z`` the wheel's commanded vertical GRF (a traction limit from the command);
 * ``flight.NAME=value``: a constant of ``lwhr_qp.flight`` overridden (e.g. ``flight.KD_LEG_NSPM=150``).
@@ -85,7 +86,7 @@ PAPER_KEYS = ("completed", "max_slip_speed_mps", "peak_roll_deg", "peak_pitch_de
 PULSE_S = 0.04
 PULSE_FRICTION_MARGIN = 0.7
 TRACTION_SLIP_MPS = 0.3
-PREVIEW = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0}
+PREVIEW = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0, "ROLL": 0.0}
 PREVIEW_ACTIVE = [False]  # ``preview``: deg, m ahead, m behind
 PREVIEW_COURSE = []  # the course of the run in this worker (the controller does not hold it)
 PLACE = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}  # ``place``: target x (m), N/m, N s/m, N
@@ -115,7 +116,7 @@ def _install(variant: str) -> None:
         setattr(F, k, v)
     parts = variant.split("+")
     place = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}
-    preview = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0}
+    preview = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0, "ROLL": 0.0}
     for p in parts:
         if p.startswith("preview."):
             k, v = p[len("preview.") :].split("=")
@@ -264,7 +265,9 @@ def _preview_wrench_task(self, st, ground_height_m):
     PREVIEW_ACTIVE[0] = bool((d1 and d2) or (not PREVIEW["BOTH"] and (d1 or d2)))
     if PREVIEW_ACTIVE[0]:
         wrench_set = wrench_set.copy()
-        wrench_set[3:] += self._R_L @ np.array([0.0, float(self._kp_o[1]) * math.radians(PREVIEW["LEAN"]), 0.0])
+        side = 1.0 if (d2 and not d1) else -1.0 if (d1 and not d2) else 0.0
+        roll = side * float(self._kp_o[0]) * math.radians(PREVIEW["ROLL"])
+        wrench_set[3:] += self._R_L @ np.array([roll, float(self._kp_o[1]) * math.radians(PREVIEW["LEAN"]), 0.0])
         wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
     return phi, wrench_set, wrench, z_d
 
