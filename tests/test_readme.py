@@ -85,6 +85,7 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
         assert m["strategy"] == _flag(argv, "--strategy", "closed-form")
         assert m["course"] == _flag(argv, "--course", "paper")
         assert m["gains"] == _flag(argv, "--gains", "tuned")
+        assert m["task_layer"] == _flag(argv, "--task-layer", "paper")
         assert m["speed_desired_mps"] == float(_flag(argv, "--speed", 5.0))
         if "--friction" in argv:
             assert m["friction"] == float(_flag(argv, "--friction"))
@@ -101,8 +102,9 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
         runs = json.loads((out / "stress.json").read_text())["runs"]
         frictions = [float(x) for x in _flag(argv, "--friction").split(",")]
         strategies = _flag(argv, "--strategies", "closed-form,qp,auto").split(",")
-        assert sorted((r["strategy"], r["friction"]) for r in runs) == sorted(
-            (s, mu) for s in strategies for mu in frictions
+        layers = _flag(argv, "--task-layer", "paper").split(",")
+        assert sorted((r["strategy"], r["friction"], r["task_layer"]) for r in runs) == sorted(
+            (s, mu, tl) for s in strategies for mu in frictions for tl in layers
         )
         assert not any(r["error"] for r in runs)
     elif argv[0] == "timing":
