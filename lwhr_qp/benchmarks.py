@@ -242,8 +242,8 @@ def task_layer_benchmarks(
         r = simulate(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration))
         return float(r.metrics["controller_step_us"]["median"])
 
-    for _, strategy, solver, layer in configs:
-        step_us(strategy, solver, layer, 0.5)
+    for _, strategy, solver, layer in configs:  # warm-up
+        step_us(strategy, solver, layer, min(0.5, duration_s))
     per: dict[str, list[float]] = {label: [] for label, *_ in configs}
     for r in range(repeats):
         for label, strategy, solver, layer in configs:

@@ -1,6 +1,7 @@
 """The CLI: bad input is one clear line on stderr and exit code 2; nothing half-written."""
 
 import os
+import statistics
 import subprocess
 import sys
 
@@ -124,7 +125,17 @@ def test_bench_writes_bench_json(tmp_path, capsys):
     assert report["loop"]["closed-form"]["parts_us"]["solve"] > 0
     assert report["loop"]["wbc"]["strategy"] == "wbc" and report["loop"]["wbc"]["parts_us"]["solve"] > 0
     assert "packages" in report["machine"]
-    assert "loop/mj_step" in capsys.readouterr().out
+    layers = report["task_layer"]  # the controller step per task layer, against the closed form's
+    assert set(layers) == {"closed-form", "closed-form friction-aware", "qp proxqp-native",
+                           "qp proxqp-native friction-aware", "wbc", "wbc friction-aware"}  # fmt: skip
+    assert layers["closed-form"]["step_per_closed_form"] == 1.0
+    for row in layers.values():
+        assert row["step_us"] > 0 and row["step_per_closed_form"] > 0
+        runs = row["step_per_closed_form_runs"]
+        assert row["step_per_closed_form"] == pytest.approx(statistics.median(runs), abs=1e-3)
+    assert layers["wbc friction-aware"]["task_layer"] == "friction-aware"
+    out = capsys.readouterr().out
+    assert "loop/mj_step" in out and "step / closed-form step" in out
 
 
 def test_bench_bad_arguments(tmp_path, capsys):
