@@ -3,7 +3,8 @@
 A reference is what the closed loop produced on the paper course for each strategy in
 :data:`REFERENCE_CONFIGS`, minus the wall-clock fields (:data:`TIMING_KEYS`), plus the
 log columns in :data:`REFERENCE_COLUMNS` every :data:`REFERENCE_EVERY` control steps and
-at the last step.  ``scripts/record_reference.py`` writes it to
+at the last step before the finish (the run's settling past the finish enters through
+``settle_time_s`` and ``settle_run``).  ``scripts/record_reference.py`` writes it to
 ``tests/data/paper_reference.json``; ``tests/test_reference.py`` reruns the configurations
 and compares.  A change to the control law legitimately changes the reference: re-record it
 with that script (and say why in the commit).
@@ -47,18 +48,24 @@ def reference_steps(n: int, every: int = REFERENCE_EVERY) -> list[int]:
 
 
 def run_reference(strategy: str, solver: str | None, duration_s: float = REFERENCE_DURATION_S):
-    """One reference configuration on the paper course (default gains, speed and formulation)."""
+    """One reference configuration on the paper course (default gains, speed and formulation).
+
+    Pinned to the paper's two-contact loop (``flight_handling=False``) whatever ``RunConfig``'s
+    default is, so that the recorded runs keep their meaning."""
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
-    return simulate(RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=duration_s))
+    course = load_course("paper")
+    return simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s, flight_handling=False))
 
 
 def reference_record(result) -> dict:
     """``{"metrics": ..., "n_steps": ..., "steps": [...], "columns": {name: [values]}}`` of one run."""
     metrics = {k: v for k, v in result.metrics.items() if k not in TIMING_KEYS}
     metrics = json.loads(json.dumps(metrics))  # plain JSON types (tuples -> lists), as stored
-    n = len(result.log["t_s"])
+    # the columns up to the finish: the steps after it (the settling, lwhr_qp.sim) are
+    # summarised by settle_time_s and settle_run among the metrics
+    n = result.metrics.get("settle_run", {}).get("steps_to_finish", len(result.log["t_s"]))
     steps = reference_steps(n)
     columns = {}
     for c in REFERENCE_COLUMNS:
@@ -117,9 +124,69 @@ def differences(recorded, rerun, rtol: float = 0.0, atol: float = 0.0, where: st
 
 
 def compare_run(recorded_run: dict, result, rtol: float = 0.0, atol: float = 0.0) -> list[str]:
-    """Differences between a stored reference run and a fresh :class:`~lwhr_qp.sim.RunResult`."""
+    """Differences between a stored reference run and a fresh :class:`~lwhr_qp.sim.RunResult`,
+    every recorded column and metric at the same ``rtol``, ``atol`` (default: bit for bit)."""
     rec = reference_record(result)
     if rec["n_steps"] != recorded_run["n_steps"]:
         return [f"n_steps: recorded {recorded_run['n_steps']}, now {rec['n_steps']}"]
     return differences({"metrics": recorded_run["metrics"], "columns": recorded_run["columns"]},
                        {"metrics": rec["metrics"], "columns": rec["columns"]}, rtol, atol)  # fmt: skip
+
+
+# The stated tolerance of the regression test (docs/PERFORMANCE.md, "Third pass", has the
+# measurements).  The loop amplifies rounding: a reordered sum is a change of about 1e-16 relative,
+# and a 1e-15 m/s nudge of the initial velocity moves the recorded columns after the first panel
+# by up to 1e-4 (closed form) and 0.1 (QP) relative, the metrics by up to 1.3e-4.  Up to step
+# EARLY_STEPS (2 s, before the first panel's drop) the same nudge moves no column by more than
+# about 1e-11, so the columns of that first part are compared tightly; the later columns are not
+# compared, and the metrics of the whole run are compared at METRIC_RTOL.
+EARLY_STEPS = 2000
+EARLY_RTOL = 1e-8  # of |recorded| + EARLY_SCALE
+EARLY_SCALE = 1e-3
+METRIC_RTOL = 2e-3
+METRIC_ATOL = 1e-3  # the metrics' units: deg, m, N, s; peak_yaw_deg of the first panel is 0.006
+
+
+def compare_run_within_tolerance(recorded_run: dict, result) -> list[str]:
+    """Differences beyond the stated tolerance: the columns of the steps up to ``EARLY_STEPS`` at
+    ``EARLY_RTOL`` (of ``|recorded| + EARLY_SCALE``), the metrics at ``METRIC_RTOL`` (of
+    ``|recorded|``) plus ``METRIC_ATOL``; counts, flags and strings exactly, and the number of steps."""
+    rec = reference_record(result)
+    out = []
+    if rec["n_steps"] != recorded_run["n_steps"]:  # the run ended elsewhere; its first part is still compared
+        out.append(f"n_steps: recorded {recorded_run['n_steps']}, now {rec['n_steps']}")
+
+    def early(run):  # the recorded steps up to EARLY_STEPS, by step number
+        keep = [k for k, step in enumerate(run["steps"]) if step <= EARLY_STEPS]
+        return {c: [v[k] for k in keep] for c, v in run["columns"].items()}
+
+    out += differences(early(recorded_run), early(rec), EARLY_RTOL, EARLY_RTOL * EARLY_SCALE, "columns")
+    recorded, now = (
+        _without_noise_peaks(recorded_run["metrics"]),
+        _without_noise_peaks(rec["metrics"], recorded_run["metrics"]),
+    )
+    return out + differences(recorded, now, METRIC_RTOL, METRIC_ATOL, "metrics")
+
+
+def _without_noise_peaks(metrics: dict, recorded: dict | None = None) -> dict:
+    """``metrics`` without the ``panel_recovery_s`` peak and return time of an axis whose recorded
+    error never left the recovery band on that panel: the peak is then noise (0.006 deg of yaw on
+    the paper course's first, two-wheel panel) and the return time the place of its maximum, which
+    rounding moves by several steps (docs/PERFORMANCE.md, "Third pass")."""
+    from .sim import RECOVERY_BAND_DEG
+
+    recorded = metrics if recorded is None else recorded
+    out = dict(metrics)
+    panels = []
+    for k, entry in enumerate(metrics.get("panel_recovery_s", [])):
+        entry = dict(entry)
+        ref = recorded["panel_recovery_s"][k] if k < len(recorded.get("panel_recovery_s", [])) else entry
+        for axis in ("pitch", "yaw"):
+            peak = ref.get(f"peak_{axis}_deg")
+            if peak is not None and peak <= RECOVERY_BAND_DEG:
+                entry.pop(f"peak_{axis}_deg", None)
+                entry.pop(f"{axis}_return_s", None)
+        panels.append(entry)
+    if "panel_recovery_s" in metrics:
+        out["panel_recovery_s"] = panels
+    return out

@@ -161,7 +161,9 @@ def test_contact_estimate_on_the_paper_course(paper_runs):
     from lwhr_qp.sim import LANDING_WINDOW_S
 
     r = paper_runs["closed-form"]
-    m, log = r.metrics, r.log
+    m = r.metrics
+    pre = r.log["t_s"] < m["sim_time_s"] - 5e-4  # the metrics cover the steps up to the finish
+    log = {k: v[pre] for k, v in r.log.items()}
     assert m["contact_estimate_accuracy"] >= 0.99
     est = np.stack([log["contact_est_1"], log["contact_est_2"]], axis=1)
     true = np.stack([log["contact_true_1"], log["contact_true_2"]], axis=1)
@@ -279,6 +281,18 @@ def test_contact_scan_matches_separate_scans():
         f, out = wheel_grfs_measured(m, d, wg), np.full((2, 3), np.nan)
         truth, toucher = _scan_contacts(m, d, wg, out, table)
         assert np.array_equal(out, f)
+        # the GRFs from their definition, with numpy: frame^T (force of geom1 on geom2), signed
+        # so that it is the force on the wheel, summed over each wheel's contacts
+        expected_f = np.zeros((2, 3))
+        for k, c in enumerate(d.contact):
+            res = np.zeros(6)
+            mujoco.mj_contactForce(m, d, k, res)
+            world = c.frame.reshape(3, 3).T @ res[:3]
+            for i, g in enumerate(wg):
+                if g in (c.geom1, c.geom2):
+                    expected_f[i] += world if c.geom2 == g else -world
+                    break
+        np.testing.assert_allclose(f, expected_f, rtol=1e-12, atol=1e-9)
         assert truth == wheel_contacts_true(m, d, wg)
         bodies = [(int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])) for c in d.contact]
         expected = next((b2 if b1 == 0 else b1 for b1, b2 in bodies if (b1 == 0) != (b2 == 0)

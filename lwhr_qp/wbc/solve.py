@@ -4,21 +4,22 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pinocchio as pin
 import qpsolvers
 
 from .. import params as P
-from ..distribution import _primal_residual, solve_with
+from ..distribution import solve_with
 from ..distribution.solvers import NATIVE_SOLVERS, check_solver_name
 from ..distribution.workspaces import NATIVE
 from ..errors import SolverError
 from ..model import LwhrModel, RobotState
-from .build import FORCES, NV, V_DOT, TaskReferences, build_wbc, torque_rows
+from .build import FORCES, NV, V_DOT, TaskReferences, build_wbc
 from .formulation import WbcFormulation, load_wbc_formulation
-from .terms import DynamicsTerms, dynamics_terms
+from .inplace import InPlaceBuilder, StackedTerms, copy_problem
+from .terms import dynamics_terms
 
 FEASIBILITY_TOL = 1e-6
 
@@ -37,10 +38,55 @@ class WbcResult:
     build_time_us: float
     solve_time_us: float
     primal_residual: float
-    problem: qpsolvers.Problem
+    problem: qpsolvers.Problem  # the builder's live arrays: valid until the next solve (copy_problem keeps one)
     labels: list[str]
-    terms: DynamicsTerms
+    terms: StackedTerms  # live, like ``problem``; ``terms.records()`` copies them as DynamicsTerms
     error: SolverError | None = None
+
+
+class WarmProxQP:
+    """A native ProxSuite dense workspace for the whole-body QP's fixed shapes: set up once, then
+    updated in place and warm-started from the previous step's primal and dual solution.
+
+    ProxSuite's warm start reported a false "primal infeasible" on 5 of 4401 paper-course
+    problems (the steps after a wheel's contact state changes): a step that is not solved is
+    solved again at once from ProxSuite's equality-constrained initial guess (the force QP's
+    setting, ``lwhr_qp.distribution.workspaces``), and counts as solved only then (docs/WBC.md).
+    """
+
+    name = "proxqp-native"
+
+    def __init__(self, builder: InPlaceBuilder, eps_abs: float = 1e-9):
+        from proxsuite import proxqp
+
+        self._proxqp = proxqp
+        self.builder = builder
+        self.eps_abs = eps_abs
+        self._qp = None
+        self.cold_retries = 0
+
+    def solve(self, problem):
+        proxqp, B = self._proxqp, self.builder
+        l_in = B.l[: B.n_in]
+        if self._qp is None:
+            self._qp = proxqp.dense.QP(B.P.shape[0], B.n_eq, B.n_in)
+            s = self._qp.settings
+            s.eps_abs, s.eps_rel, s.verbose = self.eps_abs, 0.0, False
+            s.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+            self._qp.init(B.P, B.q, B.A, B.b, B.G, l_in, B.h)
+            self._qp.solve()
+        else:
+            self._qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self._qp.update(B.P, B.q, B.A, B.b, B.G, l_in, B.h)
+            self._qp.solve()
+            if self._qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+                self.cold_retries += 1
+                self._qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+                self._qp.solve()
+        r = self._qp.results
+        found = r.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED
+        status = "solved" if found else str(r.info.status).split(".")[-1]
+        return r.x.copy(), status, int(r.info.iter), bool(found)
 
 
 class WholeBodyQP:
@@ -58,6 +104,7 @@ class WholeBodyQP:
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
         self.fallbacks = 0
         self.last: WbcResult | None = None
+        self._takeoff = [math.nan, math.nan]  # airborne wheels' fore-aft places at takeoff (m)
         # set to [] to keep every step's (problem, row labels, solution or None): studies/timing.py, compare.py
         self.record: list | None = None
         model = robot.model
@@ -78,14 +125,34 @@ class WholeBodyQP:
         q_home, v0 = robot.mj_to_pin(robot.neutral_home(), np.zeros(14))
         pin.ccrba(model, robot.data, q_home, v0)
         self.inertia_diag = np.diag(robot.data.Ig.inertia).copy()
+        self.builder = InPlaceBuilder(
+            self.formulation,
+            inertia_diag=self.inertia_diag,
+            posture_joints=self._posture,
+            limited_joints=self._limited,
+            torque_limit_in_v_order=self._tau_limit_v,
+        )
+        self._terms = StackedTerms(robot)
+        self._tau_index = robot.v_index - 6  # Pinocchio's joint order -> actuator order
+        if self.solver == "proxqp-native":  # fixed shapes: one workspace, warm-started
+            self._workspace = WarmProxQP(self.builder)
+        self._daqp = None
+        if self.solver == "daqp-native":  # DAQP takes the builder's stacked l <= [G; A] x <= u as it is
+            import daqp
+
+            self._daqp = daqp.solve
 
     def reset(self) -> None:
         """Forget the solver workspace (a new run starts from the same state as the first)."""
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
+        if self.solver == "proxqp-native":
+            self._workspace = WarmProxQP(self.builder)
         self.fallbacks = 0
         self.last = None
+        self._takeoff = [math.nan, math.nan]
 
     def build(self, st: RobotState, refs: TaskReferences, mu: float):
+        """The slow matrix form (:func:`build_wbc`, fresh arrays): ``(terms, problem, labels)``."""
         t = dynamics_terms(self.robot, st)
         problem, labels = build_wbc(
             t,
@@ -99,33 +166,62 @@ class WholeBodyQP:
         )
         return t, problem, labels
 
+    def _hold_takeoff_places(self, st: RobotState, refs: TaskReferences) -> TaskReferences:
+        """Fill ``refs.takeoff_x_m``: each airborne wheel centre's fore-aft place relative to the CoM
+        at the step it left the ground (unless the caller gave one)."""
+        d = refs.heading_in_world
+        for i in range(2):
+            if refs.contact_active[i]:
+                self._takeoff[i] = math.nan
+            elif not math.isfinite(self._takeoff[i]):
+                c, com = st.wheel_centre_in_world[i], st.com_in_world
+                self._takeoff[i] = sum(d[k] * float(c[k] - com[k]) for k in range(3))
+        if all(refs.contact_active) or any(math.isfinite(x) for x in refs.takeoff_x_m):
+            return refs
+        return replace(refs, takeoff_x_m=(self._takeoff[0], self._takeoff[1]))
+
     def solve(self, st: RobotState, refs: TaskReferences, mu: float) -> WbcResult:
         t0 = time.perf_counter()
-        terms, problem, labels = self.build(st, refs, mu)
+        refs = self._hold_takeoff_places(st, refs)
+        terms = self._terms.update(st)
+        B = self.builder
+        labels = B.build(terms, refs, mu)
+        problem = B.problem
         t1 = time.perf_counter()
         x, status, iters, found, error = None, "exception", 0, False, None
         try:
-            x, status, iters, found = solve_with(self._workspace, self.solver, problem)
+            if self._daqp is not None:
+                x, _, exitflag, info = self._daqp(B.P, B.q, B.C, B.u, B.l, B.sense)
+                found = exitflag >= 1
+                status = "solved" if found else f"exitflag {exitflag}"
+                iters = info.get("iterations", 0)
+            else:
+                x, status, iters, found = solve_with(self._workspace, self.solver, problem)
         except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
-            error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=problem)
+            error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=copy_problem(problem))
         t2 = time.perf_counter()
         residual = math.inf
-        if x is not None and np.all(np.isfinite(x)):
-            residual = _primal_residual(problem, x)
-        scale = max(1.0, float(np.abs(problem.b).max()), float(np.abs(problem.h).max()))
+        x = None if x is None else np.asarray(x, float)
+        if x is not None and np.isfinite(x).all():
+            r = B.C @ x
+            r -= B.u  # [G x - h; A x - b]
+            n_in = B.n_in
+            residual = max(0.0, float(r[:n_in].max()), float(r[n_in:].max()), -float(r[n_in:].min()))
+        u = B.u
+        scale = max(1.0, float(u.max()), -float(u.min()))
         ok = bool(found) and residual <= FEASIBILITY_TOL * scale
         tau = forces = v_dot = None
         if ok:
-            T, h_a = torque_rows(terms)
-            tau_v = T @ x + h_a
-            tau = tau_v[self.robot.v_index - 6]
-            forces, v_dot = np.array(x[FORCES]), np.array(x[V_DOT])
+            tau = B.tau(x)[self._tau_index]
+            forces, v_dot = x[FORCES], x[V_DOT]  # views of the solver's fresh x
         else:
             self.fallbacks += 1
             if error is None:
-                error = SolverError(f"{self.solver}: status {status}, primal residual {residual:.3g}", problem=problem)
+                error = SolverError(
+                    f"{self.solver}: status {status}, primal residual {residual:.3g}", problem=copy_problem(problem)
+                )
         if self.record is not None:
-            self.record.append((problem, labels, np.array(x) if ok else None))
+            self.record.append((copy_problem(problem), labels, x.copy() if ok else None))
         res = WbcResult(
             tau=tau,
             forces=forces,
