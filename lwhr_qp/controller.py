@@ -211,7 +211,9 @@ class Controller:
             raise InvalidInputError("com_height_desired_m is not set (the simulator sets it at spawn)")
         z_d = ground_height_m + self.com_height_desired_m
         vz = float(st.com_velocity_in_world[2])
-        f_Gz = g.kp_z * (z_d - com[2]) + g.kd_z * (0.0 - vz) + m * P.GRAVITY_MPS2
+        # the paper's desired vertical velocity is 0; the friction-aware layer gives the ground's rise rate
+        vz_d = 0.0 if self.task_layer is None else self.task_layer.height_rate(st)
+        f_Gz = g.kp_z * (z_d - com[2]) + g.kd_z * (vz_d - vz) + m * P.GRAVITY_MPS2
 
         # eqs. (30)-(31): orientation error in the local frame, R~_B = R(z, psi)^T R_B, R_d = I
         ident = self._heading_is_zero

@@ -41,6 +41,7 @@ CONE_MARGIN = 0.75  # CHOICE: the layer plans with 0.75 mu, inside the QP's pyra
 PREVIEW_S = 0.4  # CHOICE: look this far ahead in time (at the current speed) for the next panel
 PREVIEW_MIN_M = 0.3  # CHOICE: and at least this far (m), so a slow robot still leans before a ramp
 PREVIEW_MARGIN = 0.5  # CHOICE: before a panel, plan with 0.5 mu: lean back further than the cone's edge
+RAMP_WINDOW_M = 1.0  # CHOICE: a ramp that rises over the next 1 m is followed by the height PD (29)
 MIN_LOAD_N = 0.0  # a wheel's load is clipped at 0 before it scales its cone
 
 
@@ -114,6 +115,10 @@ class TaskShaper(Protocol):
         """``f*_G,x`` (Sec. IV-B) that eq. (23) places the contacts for."""
         ...
 
+    def height_rate(self, st) -> float:
+        """The desired vertical CoM velocity (m/s) of the height PD (29); the paper's is 0."""
+        ...
+
 
 @dataclass
 class FrictionAwareTaskLayer:
@@ -128,6 +133,7 @@ class FrictionAwareTaskLayer:
     preview_s: float = PREVIEW_S
     preview_min_m: float = PREVIEW_MIN_M
     preview_margin: float = PREVIEW_MARGIN
+    ramp_window_m: float = RAMP_WINDOW_M
     name: str = FRICTION_AWARE
 
     def __post_init__(self):
@@ -170,6 +176,30 @@ class FrictionAwareTaskLayer:
         if abs(float(d[0])) < 1e-12:
             return wrench
         return wrench + ((min(max(fx, lo), hi) - fx) / float(d[0])) * d
+
+    def height_rate(self, st) -> float:
+        """The desired vertical CoM velocity (m/s) of the height PD (29) on a long ramp.
+
+        ``z_d`` is the mean ground height under the contacts plus the nominal height, so on a ramp
+        it rises at ``v_x tan theta_g``.  The paper's (29) asks for ``v_z = 0``; its damping then
+        pulls against the climb, and the height lags the rising target by ``K_D,z / K_P,z v_x tan
+        theta_g`` (0.3 m at 3.4 m/s on 10 deg with the default gains: the robot crouches until it
+        trips the fall limit; docs/TASK_LAYER.md).  Per wheel the rate is ``v_x min(tan theta_g,
+        max(0, (h(x + L) - h(x)) / L))`` with ``h`` the course's height on the wheel's track and
+        ``L = RAMP_WINDOW_M``: the rise of a ramp that goes on at least ``L`` ahead, tapering to 0
+        towards its top, and 0 on a short ramp that ends in a drop within ``L`` (the paper's panels),
+        where the target's rise is not followed.  0 without a terrain map."""
+        if self.terrain is None:
+            return 0.0
+        n1, n2 = st.contact_normal_in_world
+        L = self.ramp_window_m
+        rise = 0.0
+        for n, (x, y, _) in zip((n1, n2), st.contact_in_world.tolist()):
+            tan_now = math.tan(slope_of_normal(n))
+            if tan_now > 0.0:
+                ahead = (self.terrain.height(x + L, y) - self.terrain.height(x, y)) / L
+                rise += min(tan_now, max(0.0, ahead))
+        return float(st.com_velocity_in_world[0]) * 0.5 * rise
 
     def preview_slopes(self, st) -> tuple[float, float]:
         """The steepest slope under each wheel's track within the preview distance ahead (rad)."""

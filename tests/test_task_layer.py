@@ -263,3 +263,79 @@ def test_stress_sweeps_both_task_layers(tmp_path):
     assert specs[0].task_layer == "friction-aware"
     rec = dict(data["runs"][0], task_layer="paper", completed=True, landing_slip_mps=0.2)
     assert summarise([rec])["closed-form"]["landing_slip_mps_where_completed"] == 0.2
+
+
+# ---------------------------------------------------------------- the height target on a long ramp
+D10 = math.radians(10.0)
+
+
+@pytest.fixture(scope="module")
+def moving_state():
+    """The home posture 5 m along x, moving at 2 m/s along +x, both wheels read on a 10 deg slope."""
+    robot = LwhrModel()
+    q, v = robot.mj_to_pin(robot.neutral_home(), np.zeros(robot.nv))
+    q[0] += 5.0  # the free flyer's position
+    v[0] = 2.0  # the free flyer's linear velocity (base frame = world frame at the home posture)
+    return robot, robot.state(q, v, (D10, D10))
+
+
+def _ramp(x0, slope_deg, length, top, wheels="both"):
+    panel = {"x": x0, "slope_deg": slope_deg, "length": length, "wheels": wheels, "top_length": top}
+    return course_from_dict({"course": {"friction": 1.0, "length": 12.0, "panel": [panel]}})
+
+
+def test_height_rate_follows_long_ramps_only(moving_state):
+    """dz_d/dt of (29), by hand from the ramp's geometry: v_x tan 10 deg on a long ramp, the
+    remaining rise over the 1 m window near its top, 0 on a short ramp that ends in a drop."""
+    _, st = moving_state
+    vx = float(st.com_velocity_in_world[0])
+    assert vx == pytest.approx(2.0, abs=1e-6)
+    xc = float(st.contact_in_world[:, 0].mean())
+    run10 = 4.0 * math.cos(D10)
+    cases = (
+        (_ramp(xc - 0.5, 10.0, 4.0, 6.0), vx * math.tan(D10)),  # 0.5 m up a 4 m ramp
+        (_ramp(xc - run10 + 0.4, 10.0, 4.0, 6.0), vx * 0.4 * math.tan(D10) / 1.0),  # 0.4 m below the top
+        (_ramp(xc - 0.1, 10.0, 0.5, 0.0), 0.0),  # a short ramp with a drop 0.39 m ahead
+        (_ramp(xc - 0.5, 10.0, 4.0, 6.0, "right"), 0.5 * vx * math.tan(D10)),  # one wheel on it
+        (None, 0.0),  # no map: the paper's v_z = 0
+    )
+    for terrain, want in cases:
+        assert FrictionAwareTaskLayer(terrain=terrain).height_rate(st) == pytest.approx(want, rel=1e-9, abs=1e-12)
+
+
+def test_height_rate_enters_the_height_pd(moving_state):
+    """f_G,z of the set wrench (29): the two layers differ by exactly K_D,z times the rise rate."""
+    robot, st = moving_state
+    xc = float(st.contact_in_world[:, 0].mean())
+    course = _ramp(xc - 0.5, 10.0, 4.0, 6.0)
+    f_gz = {}
+    for layer in ("paper", "friction-aware"):
+        ctrl = lwhr_qp.make_controller(task_layer=layer, course=course, model=robot)
+        _, diag = ctrl.step(st, 0.0)
+        f_gz[layer] = float(diag.wrench_set[2])
+    kd_z = lwhr_qp.make_controller().gains.kd_z
+    assert f_gz["friction-aware"] - f_gz["paper"] == pytest.approx(kd_z * 2.0 * math.tan(D10), rel=1e-6)
+
+
+@pytest.mark.slow
+def test_slope_course_completes_with_the_default_gains():
+    """slope.toml (10 deg over 4 m) with the tuned gains: the paper's layer crouches into the
+    base-height limit, the friction-aware layer's rising height target climbs it (closed form)."""
+    layers = ("paper", "friction-aware")
+    runs = {layer: lwhr_qp.run(course="slope", strategy="closed-form", task_layer=layer) for layer in layers}
+    assert not runs["paper"].metrics["completed"]
+    assert any("base height" in e for e in runs["paper"].metrics["events"])
+    fa = runs["friction-aware"].metrics
+    assert fa["completed"] and not fa["fell"]
+    assert fa["avg_com_speed_mps"] > 2.1
+
+
+@pytest.mark.slow
+def test_wbc_friction_aware_meets_the_aim_at_mu_035():
+    """The aim of docs/TASK_LAYER.md: wbc with the friction-aware layer completes the paper course at
+    mu = 0.35 inside the cones and without slip above 0.5 m/s (0.474 m/s measured)."""
+    m = lwhr_qp.run(course="paper", strategy="wbc", friction=0.35, task_layer="friction-aware").metrics
+    assert m["completed"] and not m["fell"]
+    assert m["max_friction_ratio"] <= 1.0 + 1e-6
+    assert m["max_slip_speed_mps"] <= 0.5
+    assert m["landing_slip_mps"] <= 0.5
