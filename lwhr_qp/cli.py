@@ -260,14 +260,17 @@ def _cmd_scan(args) -> int:
         report = {"seed": args.seed, "courses": len(courses), "strategies": [lab for lab, _, _ in strategies],
                   "grid": {"orientation": orientation, "position": position}, "rows": rows, "best": best,
                   "tuned": tuned, "best_is_tuned": tuned is not None and best is tuned,
-                  "score": {"tracking_weight_per_deg": sc.TRACKING_WEIGHT, "effort_weight_per_nm": sc.EFFORT_WEIGHT},
+                  "tuned_against_best": None if tuned is None else sc.paired_against(specs, records, tuned, best),
+                  "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
+                            "effort_weight_per_nm": sc.EFFORT_WEIGHT},
                   "ranges": RANGES, "duration_s": args.duration, "speed_mps": args.speed,
                   "machine": machine_info(), "course_definitions": courses}  # fmt: skip
         paths = sc.write_scan(out, rows, orientation, position, report)
     if not args.quiet:
-        for r in sorted(rows, key=lambda r: -r["score"]):
-            print(f"K_P,o/K_D,o {r['kp_o']:g}/{r['kd_o']:g}  K_P,i/K_D,i {r['kp_i']:g}/{r['kd_i']:g}  "
-                  f"score {r['score']:.3f}  completed {r['completed']}/{r['runs']}")  # fmt: skip
+        for r in sorted(rows, key=lambda r: r["rank"]):
+            score = "none" if r["score"] is None else f"{r['score']:.4f}"
+            print(f"#{r['rank']:<3} K_P,o/K_D,o {r['kp_o']:g}/{r['kd_o']:g}  K_P,i/K_D,i {r['kp_i']:g}/{r['kd_i']:g}  "
+                  f"completed {r['completed']}/{r['runs']}  score {score}")  # fmt: skip
         print(f"best: {best['kp_o']:g}/{best['kd_o']:g}, {best['kp_i']:g}/{best['kd_i']:g}"
               f"{' (the shipped tuned set)' if report['best_is_tuned'] else ''}")  # fmt: skip
         print(f"{len(records)} runs; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
@@ -495,10 +498,14 @@ def build_parser() -> argparse.ArgumentParser:
     for name, helptext in (("evaluate", "every strategy on random held-out courses (evaluate.json, .csv, .png)"),
                            ("scan", "grid scan of the orientation and position gains on random training courses")):
         sp = sub.add_parser(name, help=helptext)
-        sp.add_argument("--random", type=int, default=50 if name == "evaluate" else 6, metavar="N",
+        from .studies import scan as _sc
+
+        sp.add_argument("--random", type=int, default=50 if name == "evaluate" else _sc.DEFAULT_COURSES, metavar="N",
                         help="number of random courses")  # fmt: skip
-        sp.add_argument("--seed", type=int, default=1 if name == "evaluate" else 1000, help="course seed, >= 0")
-        sp.add_argument("--strategies", default="closed-form,qp,auto,wbc" if name == "evaluate" else "closed-form")
+        sp.add_argument("--seed", type=int, default=1 if name == "evaluate" else _sc.DEFAULT_SEED,
+                        help="course seed, >= 0")  # fmt: skip
+        strategies = "closed-form,qp,auto,wbc" if name == "evaluate" else _sc.DEFAULT_STRATEGIES
+        sp.add_argument("--strategies", default=strategies)
         if name == "evaluate":
             sp.add_argument("--gains", default="tuned", help="comma-separated gain sets, e.g. tuned,paper")
         else:

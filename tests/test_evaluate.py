@@ -139,7 +139,8 @@ def test_evaluate_outputs_fixed_keys_and_resume(tmp_path, monkeypatch):
 
 def test_scan_scores_from_its_records(tmp_path):
     out = tmp_path / "s"
-    args = ["scan", "--random", "2", "--seed", "11", "--orientation", "30/10,100/30", "--position", "200/60",
+    args = ["scan", "--random", "2", "--seed", "11", "--strategies", "closed-form", "--orientation", "30/10,100/30",
+            "--position", "200/60",
             "--duration", "0.3", "--workers", "1", "--quiet", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     rep = json.loads((out / "scan.json").read_text())
@@ -153,10 +154,76 @@ def test_scan_scores_from_its_records(tmp_path):
         rate = sum(x["completed"] for x in recs) / 2
         track = np.mean([x["rms_orientation_deg"] for x in recs])
         effort = np.mean([x["rms_torque_nm"] for x in recs])
-        assert float(r["score"]) == pytest.approx(rate - track / 100 - effort / 1000, rel=1e-9)
+        assert float(r["completion_rate"]) == rate
+        assert float(r["score"]) == pytest.approx(-(track / 100 + effort / 1000), rel=1e-9)
     assert rep["tuned"]["kp_o"] == 100.0 and rep["best"] in rep["rows"]
-    assert rep["best"]["score"] == max(float(r["score"]) for r in rows)
+    by_hand = max(rows, key=lambda r: (float(r["completion_rate"]), float(r["score"])))  # completion first
+    assert rep["best"]["kp_o"] == float(by_hand["kp_o"]) and int(by_hand["rank"]) == 1
+    assert sorted(int(r["rank"]) for r in rows) == [1, 2]
     assert (out / "scan.png").stat().st_size > 10_000
+
+
+def _table(points, courses=4):
+    """Specs of a grid (``points``: {(kp_o, kd_o, kp_i, kd_i): [(completed, rms_deg, torque_nm) per run]})
+    and records made by hand, one per course x the closed form."""
+    cs = ev.random_courses(courses, 5)
+    specs, recs = [], []
+    for (kp_o, kd_o, kp_i, kd_i), runs in points.items():
+        specs += sc.build_specs(cs, [("closed-form", "closed-form", None)], [(kp_o, kd_o)], [(kp_i, kd_i)])
+        recs += [{"completed": c, "error": "" if t is not None else "ValueError: boom", "rms_orientation_deg": t,
+                  "rms_torque_nm": e, "avg_com_speed_mps": 2.0} for c, t, e in runs]  # fmt: skip
+    return specs, recs
+
+
+def test_scan_ranks_completion_before_tracking():
+    """One more fall never ranks above fewer, however much better it tracks; equal completion ranks on the score."""
+    specs, recs = _table({
+        (1, 1, 1, 1): [(True, 40.0, 50.0)] * 4,  # completes all, tracks badly
+        (2, 2, 2, 2): [(True, 0.01, 5.0)] * 3 + [(False, 0.01, 5.0)],  # one fall, tracks perfectly
+        (3, 3, 3, 3): [(True, 30.0, 50.0)] * 4,  # completes all, tracks a little better than (1, ...)
+        (4, 4, 4, 4): [(False, None, None)] * 4,  # no result at all
+    })  # fmt: skip
+    rows = {r["kp_o"]: r for r in sc.score_grid(specs, recs)}
+    assert [rows[k]["rank"] for k in (1, 2, 3, 4)] == [2, 3, 1, 4]
+    assert rows[3]["score"] == pytest.approx(-(30 / 100 + 50 / 1000)) and rows[4]["score"] is None
+    assert rows[2]["completion_rate"] == 0.75 and rows[4]["failed_runs"] == 4
+    assert sc.best_row(list(rows.values())) is rows[3]
+    # the weighted sum this replaces (completion - RMS/100 - torque/1000) would put (2, ...) first
+    assert 0.75 - 0.01 / 100 - 5 / 1000 > 1 - 30 / 100 - 50 / 1000
+
+
+def test_scan_ranking_on_random_tables():
+    rng = np.random.default_rng(3)
+
+    def run():
+        return bool(rng.random() < 0.8), float(rng.uniform(0, 50)), float(rng.uniform(5, 60))
+
+    for _ in range(30):
+        points = {(float(k), 1.0, 1.0, 1.0): [run() for _ in range(4)] for k in range(6)}
+        rows = sc.score_grid(*_table(points))
+        for a in rows:
+            runs = points[(a["kp_o"], 1.0, 1.0, 1.0)]
+            assert a["completed"] == sum(c for c, _, _ in runs)
+            assert a["score"] == pytest.approx(-np.mean([t / 100 + e / 1000 for _, t, e in runs]), rel=1e-12)
+            for b in rows:
+                if a["completed"] > b["completed"] or (a["completed"] == b["completed"] and a["score"] > b["score"]):
+                    assert a["rank"] < b["rank"]
+        assert sc.best_row(rows)["rank"] == 1
+
+
+def test_scan_paired_counts_by_hand():
+    """Discordant runs of two grid points and the exact two-sided sign test, computed by hand."""
+    specs, recs = _table({
+        (1, 1, 1, 1): [(True, 1.0, 10.0), (True, 1.0, 10.0), (True, 1.0, 10.0), (False, 1.0, 10.0)],
+        (2, 2, 2, 2): [(False, 1.0, 10.0), (False, 1.0, 10.0), (True, 1.0, 10.0), (True, 1.0, 10.0)],
+    })  # fmt: skip
+    a, b = sc.score_grid(specs, recs)
+    got = sc.paired_against(specs, recs, a, b)
+    assert (got["row_only"], got["other_only"]) == (2, 1)
+    assert got["p_value"] == pytest.approx(1.0)  # P(X <= 1) for Binomial(3, 1/2) = 4/8, two-sided 1
+    specs, recs = _table({(1, 1, 1, 1): [(True, 1.0, 10.0)] * 6, (2, 2, 2, 2): [(False, 1.0, 10.0)] * 6}, courses=6)
+    a, b = sc.score_grid(specs, recs)
+    assert sc.paired_against(specs, recs, b, a) == {"row_only": 0, "other_only": 6, "p_value": pytest.approx(2 / 64)}
 
 
 def test_run_extra_columns_from_the_log():

@@ -3,15 +3,20 @@
 Each grid point replaces ``kp_o, kd_o`` (all three axes, as eq. (33) does) and ``kp_i, kd_i``
 (x only, as eq. (33)) of the ``tuned`` set's other gains, and runs on a *training* set of
 random courses (:func:`lwhr_qp.studies.evaluate.random_courses`, a seed of its own; the paper
-course is never among them).  Score of a grid point, over its runs (every course and strategy)::
+course is never among them).  Grid points are ranked lexicographically, completion first::
 
-    score = completion_rate - rms_orientation_deg / 100 - rms_torque_nm / 1000
+    1. completion_rate (completed runs / runs, every course and strategy), higher first;
+    2. score = -(rms_orientation_deg / 100 + rms_torque_nm / 1000), higher first;
+    3. the grid order (ties).
 
 with ``rms_orientation_deg`` (the RMS roll/pitch/yaw error, combined) and ``rms_torque_nm``
-(over every joint and step) averaged over the runs that produced a result (a fall's large
-errors count against it; a grid point with no result at all scores ``completion_rate - 1``).
-CHOICE: the weights make completion dominate (one course of ten is 0.1; a 1 deg tracking
-difference 0.01, a 10 N m effort difference 0.01).
+(over every joint and step) averaged over the runs that produced a result (a grid point with no
+result at all has ``score`` None and ranks below every point with one at its completion rate).
+CHOICE: completion comes first because a gain set that falls on one more course is worse for
+whoever runs the robot, whatever its tracking; a weighted sum cannot promise that, since a
+fall's tracking error is unbounded and one fall is 1/runs of the rate (docs/REPRODUCTION.md,
+"Held-out courses and the gain scan").  Among equal completion the score ranks on tracking,
+with 1 deg of RMS error worth 10 N m of RMS torque.
 """
 
 from __future__ import annotations
@@ -25,14 +30,16 @@ import numpy as np
 from ..errors import InvalidInputError
 from .stress import RunSpec
 
-DEFAULT_ORIENTATION = "30/10,60/20,100/30,150/45"  # K_P,o / K_D,o pairs: eq. (33), ..., tuned, ...
-DEFAULT_POSITION = "500/30,300/60,200/60,150/40"  # K_P,i / K_D,i pairs: eq. (33), ..., tuned, ...
-DEFAULT_SEED = 1000  # the training seed; docs/REPRODUCTION.md evaluates on seed 1
+DEFAULT_ORIENTATION = "60/20,100/30,150/45,400/120,2400/720"  # K_P,o / K_D,o pairs around tuned (100/30)
+DEFAULT_POSITION = "150/40,200/60,300/60"  # K_P,i / K_D,i pairs around tuned (200/60)
+DEFAULT_SEED = 2000  # the training seed; docs/REPRODUCTION.md evaluates on seeds 1 and 7
+DEFAULT_COURSES = 30
+DEFAULT_STRATEGIES = "closed-form,qp"
 TRACKING_WEIGHT = 1.0 / 100.0  # per deg of RMS orientation error
 EFFORT_WEIGHT = 1.0 / 1000.0  # per N m of RMS joint torque
 TUNED = {"kp_o": 100.0, "kd_o": 30.0, "kp_i": 200.0, "kd_i": 60.0}  # the shipped set (lwhr_qp.controller)
 SCAN_FIELDS = (
-    "kp_o", "kd_o", "kp_i", "kd_i", "score", "completion_rate", "completed", "runs", "rms_orientation_deg",
+    "kp_o", "kd_o", "kp_i", "kd_i", "rank", "score", "completion_rate", "completed", "runs", "rms_orientation_deg",
     "rms_torque_nm", "median_avg_speed_mps", "failed_runs",
 )  # fmt: skip
 
@@ -101,19 +108,53 @@ def score_grid(specs: list[RunSpec], records: list[dict]) -> list[dict]:
         rate = len(done) / len(recs)
         track = float(np.mean([r["rms_orientation_deg"] for r in ran])) if ran else None
         effort = float(np.mean([r["rms_torque_nm"] for r in ran])) if ran else None
-        score = rate - (TRACKING_WEIGHT * track + EFFORT_WEIGHT * effort if ran else 1.0)
+        score = -(TRACKING_WEIGHT * track + EFFORT_WEIGHT * effort) if ran else None
         rows.append({
-            "kp_o": kp_o, "kd_o": kd_o, "kp_i": kp_i, "kd_i": kd_i, "score": score, "completion_rate": rate,
+            "kp_o": kp_o, "kd_o": kd_o, "kp_i": kp_i, "kd_i": kd_i, "rank": None, "score": score,
+            "completion_rate": rate,
             "completed": len(done), "runs": len(recs), "rms_orientation_deg": track, "rms_torque_nm": effort,
             "median_avg_speed_mps": float(np.median([r["avg_com_speed_mps"] for r in done])) if done else None,
             "failed_runs": sum(1 for r in recs if r["error"]),
         })  # fmt: skip
+    for k, i in enumerate(sorted(range(len(rows)), key=lambda i: rank_key(rows[i], i))):
+        rows[i]["rank"] = k + 1
     return rows
 
 
+def rank_key(row: dict, order: int = 0) -> tuple:
+    """Sort key, best first: completion rate, then score (None last), then the grid order."""
+    score = row["score"]
+    return (-row["completion_rate"], score is None, -(score or 0.0), order)
+
+
 def best_row(rows: list[dict]) -> dict:
-    """The highest score (ties: the first in grid order)."""
-    return max(rows, key=lambda r: r["score"])
+    """The first in rank (completion first; ties: the first in grid order)."""
+    return min(enumerate(rows), key=lambda t: rank_key(t[1], t[0]))[1]
+
+
+def paired_against(specs: list[RunSpec], records: list[dict], row: dict, other: dict) -> dict:
+    """Courses x strategies on which exactly one of two grid points completes (the discordant pairs).
+
+    ``row_only`` / ``other_only``: the runs that ``row`` / ``other`` completes and the other does not.
+    Under "both sets fall equally often" the smaller count is Binomial(n, 1/2) of n = their sum; the
+    two-sided exact sign-test p-value is ``p_value``."""
+
+    def done(point):
+        key = tuple(point[k] for k in ("kp_o", "kd_o", "kp_i", "kd_i"))
+        out = {}
+        for spec, rec in zip(specs, records):
+            g = spec.gains
+            if (g["kp_o"][0], g["kd_o"][0], g["kp_i"][0], g["kd_i"][0]) == key:
+                run = (spec.course["course"]["name"], spec.strategy, spec.solver)
+                out[run] = bool(rec["completed"] and not rec["error"])
+        return out
+
+    a, b = done(row), done(other)
+    a_only = sum(1 for k in a if a[k] and not b.get(k, False))
+    b_only = sum(1 for k in b if b[k] and not a.get(k, False))
+    n, k = a_only + b_only, min(a_only, b_only)
+    p = min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n) if n else 1.0
+    return {"row_only": a_only, "other_only": b_only, "p_value": p}
 
 
 def write_scan(out_dir: Path, rows: list[dict], orientation, position, report: dict) -> dict[str, Path]:
@@ -142,22 +183,25 @@ def scan_heatmap(rows: list[dict], orientation, position, path: Path) -> Path:
     rate = np.full_like(score, np.nan)
     for r in rows:
         i, j = orientation.index((r["kp_o"], r["kd_o"])), position.index((r["kp_i"], r["kd_i"]))
-        score[i, j], rate[i, j] = r["score"], r["completion_rate"]
+        score[i, j] = np.nan if r["score"] is None else r["score"]
+        rate[i, j] = r["completion_rate"]
     fig, ax = plt.subplots(figsize=(1.6 * len(position) + 2.5, 1.0 * len(orientation) + 1.8), layout="constrained")
-    im = ax.imshow(score, cmap="viridis", vmin=min(0.0, np.nanmin(score)), vmax=1.0)
-    for i in range(len(orientation)):
-        for j in range(len(position)):
-            ax.text(j, i, f"{score[i, j]:.3f}\n{100 * rate[i, j]:.0f}% done", ha="center", va="center", fontsize=8,
-                    color="w" if score[i, j] < 0.6 else "k")  # fmt: skip
+    im = ax.imshow(100 * rate, cmap="viridis", vmin=min(50.0, np.nanmin(100 * rate)), vmax=100.0)
+    for r in rows:
+        i, j = orientation.index((r["kp_o"], r["kd_o"])), position.index((r["kp_i"], r["kd_i"]))
+        ax.text(j, i, f"#{r['rank']}  {r['completed']}/{r['runs']}\nscore {score[i, j]:.4f}", ha="center",
+                va="center", fontsize=8, color="k" if rate[i, j] > 0.8 else "w")  # fmt: skip
     ax.set_xticks(range(len(position)), [f"{kp:g}/{kd:g}" for kp, kd in position])
     ax.set_yticks(range(len(orientation)), [f"{kp:g}/{kd:g}" for kp, kd in orientation])
     ax.set_xlabel("position task K_P,i / K_D,i (x)")
     ax.set_ylabel("orientation K_P,o / K_D,o")
-    fig.colorbar(im, ax=ax, label="score: completion - RMS error/100 deg - RMS torque/1000 N m")
+    fig.colorbar(im, ax=ax, label="completed runs (%); ranked on this first, then on the score")
     ax.set_title("Gain scan on the training courses")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
-__all__ = ["build_specs", "gains_of", "parse_pairs", "score_grid", "write_scan"]
+__all__ = [
+    "best_row", "build_specs", "gains_of", "paired_against", "parse_pairs", "rank_key", "score_grid", "write_scan",
+]  # fmt: skip
