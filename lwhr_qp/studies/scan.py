@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
+from .evaluate import build_specs as evaluate_specs
 from .stress import RunSpec
 
 DEFAULT_ORIENTATION = "60/20,100/30,150/45,400/120,2400/720"  # K_P,o / K_D,o pairs around tuned (100/30)
@@ -77,21 +78,12 @@ def gains_of(o: tuple[float, float], p: tuple[float, float]) -> dict:
 
 
 def build_specs(courses, strategies, orientation, position, speed_mps=5.0, duration_s=10.0) -> list[RunSpec]:
+    """One run per (grid point, course, strategy), grid point outermost (evaluate's runs per point)."""
     return [
-        RunSpec(
-            course=c,
-            friction=c["course"]["friction"],
-            strategy=s,
-            solver=sv,
-            push=None,
-            speed_mps=speed_mps,
-            duration_s=duration_s,
-            gains=gains_of(o, p),
-        )  # fmt: skip
+        spec
         for o in orientation
         for p in position
-        for c in courses
-        for _, s, sv in strategies
+        for spec in evaluate_specs(courses, strategies, [gains_of(o, p)], speed_mps=speed_mps, duration_s=duration_s)
     ]
 
 
