@@ -30,8 +30,8 @@ import qpsolvers
 
 from .. import params as P
 from ..contact_map import closed_form_forces
-from ..distribution.qp import _facet_dirs, pyramid_apothem
-from ..errors import DegenerateGeometryError, InvalidInputError
+from ..distribution.qp import _facet_dirs, _frames_of_floats, pyramid_apothem
+from ..errors import InvalidInputError
 from .build import LATERAL_SERVO_CLEARANCE_M, NV, NX
 from .formulation import WbcFormulation
 from .terms import ContactRecord, DynamicsTerms
@@ -394,25 +394,11 @@ class InPlaceBuilder:
 
 
 def _terrain_frames(points, normals, out: np.ndarray) -> None:
-    """:func:`lwhr_qp.distribution.qp._frames` (per wheel the rows ``t, s, n``: rolling direction
-    ``u x n`` with ``u`` the axle ``p2 - p1``, lateral ``n x t``, normal) written into ``out`` (2, 3, 3)."""
-    (a0, a1, a2), (b0, b1, b2) = points
-    ux, uy, uz = b0 - a0, b1 - a1, b2 - a2
-    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
-    if not math.isfinite(nu) or nu < 1e-9:
-        raise DegenerateGeometryError(f"p2 - p1 has length {nu:.3g}: no axle direction")
-    ux, uy, uz = ux / nu, uy / nu, uz / nu
-    for i, (nx, ny, nz) in enumerate(normals):
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if not math.isfinite(nn) or nn < 1e-9:
-            raise InvalidInputError(f"n{i + 1} must be a finite non-zero 3-vector, got {(nx, ny, nz)}")
-        nx, ny, nz = nx / nn, ny / nn, nz / nn
-        tx, ty, tz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx  # t = u x n
-        nt = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if nt < 1e-6:
-            raise DegenerateGeometryError(f"terrain normal n{i + 1} is parallel to the axle: no rolling direction")
-        tx, ty, tz = tx / nt, ty / nt, tz / nt
-        out[i] = ((tx, ty, tz), (ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx), (nx, ny, nz))
+    """:func:`lwhr_qp.distribution.qp._frames_of_floats` (per wheel the rows ``t, s, n``: rolling
+    direction ``u x n`` with ``u`` the axle ``p2 - p1``, lateral ``n x t``, normal) written into
+    ``out`` (2, 3, 3)."""
+    a, b = points
+    out[:] = _frames_of_floats(a, b, *normals)
 
 
 def copy_problem(problem: qpsolvers.Problem) -> qpsolvers.Problem:
