@@ -65,6 +65,7 @@ class StackedTerms:
         self.rolling_acceleration = np.zeros((2, 3))
         self.drift_com = np.zeros(3)
         self._zero = np.zeros(nv)
+        self._acom0 = robot.data.acom[0]  # a view of Pinocchio's CoM acceleration, fetched once
         self.st = None
 
     def update(self, st) -> StackedTerms:
@@ -77,7 +78,7 @@ class StackedTerms:
         # joint Jacobians recomputed, so nothing depends on what last used ``data``
         pin.centerOfMass(model, data, q, v, self._zero, False)
         pin.computeJointJacobians(model, data, q)
-        self.drift_com[:] = data.acom[0]
+        self.drift_com[:] = self._acom0
         lwa = pin.LOCAL_WORLD_ALIGNED
         for i, jid in enumerate(robot.wheel_joint_id):
             self.J_centre[i] = pin.getJointJacobian(model, data, jid, lwa)[:3]
@@ -206,7 +207,11 @@ class InPlaceBuilder:
         self._K_mu = None
         self._labels: dict = {}
         self._frames = np.zeros((2, 3, 3))
-        self._x_rows = np.array([16, 20])  # each wheel's contact-x task row
+        self._frames_flat = self._frames.reshape(-1)
+        self._rows = np.zeros((2, self.n_cone, 3))  # each wheel's cone rows, _K @ frames
+        self._rel_J = np.zeros((2, 3, NV))
+        # each wheel's contact-x task row (16 and 20): a view of both, so that no fancy index is needed
+        self._At_x, self._bt_x = self.At[16:21:4, :NV], self.bt[16:21:4]
         self._pattern = None
 
     # ------------------------------------------------------------------ labels
@@ -262,9 +267,9 @@ class InPlaceBuilder:
         active = (bool(refs.contact_active[0]), bool(refs.contact_active[1]))
         if active != self._pattern:
             self._set_pattern(active)
-        com = st.com_in_world
-        pts = st.contact_in_world
-        p1, p2 = pts[0] - com, pts[1] - com
+        (c0, c1, c2), pts = st.com_in_world.tolist(), st.contact_in_world.tolist()
+        (ax, ay, az), (bx, by, bz) = pts
+        ax, ay, az, bx, by, bz = ax - c0, ay - c1, az - c2, bx - c0, by - c1, bz - c2  # p_i - com
         wrench = np.asarray(refs.wrench, float)
         Jm = st.J_contact_material
         Jm6 = Jm.reshape(6, NV)
@@ -296,10 +301,12 @@ class InPlaceBuilder:
             K = [(ck, sk, -c) for ck, sk in self._facets.tolist()] + [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
             self._K = np.array(K)  # row k: ck t + sk s - c n; then n and -n (the normal bounds)
             self._K_mu = mu
-        frames = self._frames
-        _terrain_frames(pts.tolist(), st.contact_normal_in_world.tolist(), frames)
-        rows = self._K @ frames  # (2, N + 2, 3)
-        cap = self._one_wheel_cap(st, wrench, p1, p2, active)
+        normals = st.contact_normal_in_world
+        _terrain_frames(pts, (normals[0], normals[1]), self._frames_flat)
+        rows = np.matmul(self._K, self._frames, out=self._rows)  # (2, N + 2, 3)
+        cap = None
+        if active[0] != active[1]:
+            cap = self._one_wheel_cap(st, wrench, np.array((ax, ay, az)), np.array((bx, by, bz)), active)
         N = F.facets
         for i in range(2):
             if active[i]:
@@ -321,7 +328,6 @@ class InPlaceBuilder:
 
         # ---- task rows (build.wrench_tracking, base_orientation, leg_posture, contact_x / airborne_wheel)
         At, bt = self.At, self.bt
-        (ax, ay, az), (bx, by, bz) = p1.tolist(), p2.tolist()
         At[3:6, 14:20] = ((0.0, -az, ay, 0.0, -bz, by), (az, 0.0, -ax, bz, 0.0, -bx), (-ay, ax, 0.0, -by, bx, 0.0))
         bt[0:6] = wrench
         ux, uy, uz = bx - ax, by - ay, bz - az
@@ -332,13 +338,13 @@ class InPlaceBuilder:
         np.divide(wrench[3:], self._inertia, out=bt[7:10])
         bt[10:16] = F.posture_kp * (self._post_home - st.q[self._post_iq]) - F.posture_kd * st.v[self._post_iv]
         d = np.asarray(refs.heading_in_world, float)
-        rel_J = t.J_centre - st.J_com  # (2, 3, 14): contact velocity relative to the CoM
+        rel_J = np.subtract(t.J_centre, st.J_com, out=self._rel_J)  # (2, 3, 14): contact velocity relative to the CoM
         rel_drift = t.drift_centre - t.drift_com
         f_p = np.asarray(refs.contact_force_task_in_world, float)
         # eq. (32) as an acceleration of each contact relative to the CoM; an airborne wheel's row 0
         # is its fore-aft hold (the same row, another target) and rows 1-3 its other tasks
-        At[self._x_rows, :NV] = d @ rel_J
-        bt[self._x_rows] = (f_p @ d) / F.task_mass_kg - rel_drift @ d
+        self._At_x[:] = d @ rel_J
+        self._bt_x[:] = (f_p @ d) / F.task_mass_kg - rel_drift @ d
         for i in range(2):
             if not active[i]:
                 self._airborne_rows(t, refs, i, d, 16 + 4 * i, rel_J[i], rel_drift[i])
@@ -396,9 +402,10 @@ class InPlaceBuilder:
 def _terrain_frames(points, normals, out: np.ndarray) -> None:
     """:func:`lwhr_qp.distribution.qp._frames_of_floats` (per wheel the rows ``t, s, n``: rolling
     direction ``u x n`` with ``u`` the axle ``p2 - p1``, lateral ``n x t``, normal) written into
-    ``out`` (2, 3, 3)."""
+    ``out``, the (18,) flat view of a (2, 3, 3) array, in one assignment."""
     a, b = points
-    out[:] = _frames_of_floats(a, b, *normals)
+    (t1, s1, n1), (t2, s2, n2) = _frames_of_floats(a, b, *normals)
+    out[:] = (*t1, *s1, *n1, *t2, *s2, *n2)
 
 
 def copy_problem(problem: qpsolvers.Problem) -> qpsolvers.Problem:

@@ -63,11 +63,13 @@ class WarmProxQP:
         self.builder = builder
         self.eps_abs = eps_abs
         self._qp = None
+        self._l_in = builder.l[: builder.n_in]  # a view: the builder overwrites its arrays in place
+        self._warm = False  # whether the workspace's initial guess is set to the warm start
+        self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
         self.cold_retries = 0
 
     def solve(self, problem):
-        proxqp, B = self._proxqp, self.builder
-        l_in = B.l[: B.n_in]
+        proxqp, B, l_in = self._proxqp, self.builder, self._l_in
         if self._qp is None:
             self._qp = proxqp.dense.QP(B.P.shape[0], B.n_eq, B.n_in)
             s = self._qp.settings
@@ -75,18 +77,23 @@ class WarmProxQP:
             s.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
             self._qp.init(B.P, B.q, B.A, B.b, B.G, l_in, B.h)
             self._qp.solve()
+            self._warm = False
         else:
-            self._qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            if not self._warm:  # the setting is kept between steps; written only when it changes
+                self._qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+                self._warm = True
             self._qp.update(B.P, B.q, B.A, B.b, B.G, l_in, B.h)
             self._qp.solve()
-            if self._qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
+            if self._qp.results.info.status != self._solved:
                 self.cold_retries += 1
                 self._qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+                self._warm = False
                 self._qp.solve()
         r = self._qp.results
-        found = r.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED
-        status = "solved" if found else str(r.info.status).split(".")[-1]
-        return r.x.copy(), status, int(r.info.iter), bool(found)
+        info = r.info
+        found = info.status == self._solved
+        status = "solved" if found else str(info.status).split(".")[-1]
+        return r.x.copy(), status, info.iter, found
 
 
 class WholeBodyQP:
@@ -133,6 +140,9 @@ class WholeBodyQP:
             torque_limit_in_v_order=self._tau_limit_v,
         )
         self._terms = StackedTerms(robot)
+        self._r = np.zeros(self.builder.C.shape[0])  # the solution's constraint residuals, per step
+        self._r_eq = self._r[self.builder.n_in :]
+        self._u_abs = np.zeros_like(self._r)
         self._tau_index = robot.v_index - 6  # Pinocchio's joint order -> actuator order
         if self.solver == "proxqp-native":  # fixed shapes: one workspace, warm-started
             self._workspace = WarmProxQP(self.builder)
@@ -202,13 +212,13 @@ class WholeBodyQP:
         t2 = time.perf_counter()
         residual = math.inf
         x = None if x is None else np.asarray(x, float)
-        if x is not None and np.isfinite(x).all():
-            r = B.C @ x
+        if x is not None and math.isfinite(x.dot(x)):  # NaN or inf in x: not finite (nor is an overflow)
+            r = np.dot(B.C, x, out=self._r)
             r -= B.u  # [G x - h; A x - b]
-            n_in = B.n_in
-            residual = max(0.0, float(r[:n_in].max()), float(r[n_in:].max()), -float(r[n_in:].min()))
+            np.abs(self._r_eq, out=self._r_eq)
+            residual = max(0.0, float(r.max()))  # max(G x - h, |A x - b|)
         u = B.u
-        scale = max(1.0, float(u.max()), -float(u.min()))
+        scale = max(1.0, float(np.abs(u, out=self._u_abs).max()))
         ok = bool(found) and residual <= FEASIBILITY_TOL * scale
         tau = forces = v_dot = None
         if ok:
