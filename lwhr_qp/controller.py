@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import params as P
-from .contact_map import reset_wrench, reset_wrench_floats
+from .contact_map import closed_form_forces_floats, reset_wrench, reset_wrench_floats
 from .contact_state import ContactState
 from .distribution import ForceDistributor, make_distributor, project_into_cones
 from .distribution.qp import _frames
@@ -44,6 +44,8 @@ from .task_layer import TaskShaper
 from .wbc import TaskReferences as WbcReferences
 from .wbc import WholeBodyQP
 from .wbc.build import LANDING_SINK_M
+
+_HALF_PI = math.pi / 2  # theta_o of the minimum-norm closed form (20)
 
 # Gain sets (see docs/REPRODUCTION.md for the evidence behind each):
 # * "paper": eq. (33) and Sec. IV-B as printed.  Stands still; falls after the first panel.
@@ -252,8 +254,15 @@ class Controller:
         shaped = wrench  # the friction-aware layer: the re-set's f_G,x inside the cones; (23) keeps mu_G
         if shaper is not None:
             shaped = shaper.shape_wrench(st, wrench_set, wrench, self.mu)
-        dist_wrench = wrench_set if self.distributor.formulation.free_fx else shaped
-        f = self.distributor.solve(dist_wrench, p1, p2, n1, n2, self.mu)
+        dist = self.distributor
+        dist_wrench = wrench_set if dist.formulation.free_fx else shaped
+        fast = self.wbc is not None and dist.strategy == "closed-form" and dist.theta_o == _HALF_PI
+        if fast and not dist.formulation.free_fx:
+            # the whole-body QP's eq. (23) input: (19)-(21) on floats, the distributor's own arithmetic
+            # without its result object (the builder checks the normals and mu)
+            f = np.array(closed_form_forces_floats(np.asarray(dist_wrench, dtype=float).tolist(), *self._p_rel))
+        else:
+            f = dist.solve(dist_wrench, p1, p2, n1, n2, self.mu)
 
         vcom_f = vcom.tolist()
         f_star = self._forward_command(vcom_f[0])
@@ -346,7 +355,7 @@ class Controller:
         res = self.wbc.solve(st, refs, self.mu)
         if res.found:
             tau = np.minimum(np.maximum(res.tau, self._neg_limit), self.model.torque_limit)
-            task = replace(task, grf=res.forces)
+            grf = res.forces
         else:
             p1, p2 = st.contact_relative_to_com
             frames = _frames(p1, p2, *st.contact_normal_in_world)
@@ -354,16 +363,19 @@ class Controller:
             grf = project_into_cones(task.grf, frames, self.mu, F.facets, F.f_min, F.f_max)
             task = replace(task, grf=grf)
             tau = self._actuate_paper_maps(st, task)
-        diag = self._diagnostics(task, tau, "wbc", res.solver, res.status, res.solve_time_us, t0)
+        diag = self._diagnostics(task, tau, "wbc", res.solver, res.status, res.solve_time_us, t0, grf=grf)
         return tau, diag
 
-    def _diagnostics(self, task: TaskReferences, tau, strategy, solver, status, solve_time_us, t0) -> StepDiagnostics:
+    def _diagnostics(
+        self, task: TaskReferences, tau, strategy, solver, status, solve_time_us, t0, grf=None
+    ) -> StepDiagnostics:
+        """``grf``: the forces to report, when they are not ``task.grf`` (the whole-body QP's)."""
         return StepDiagnostics(
             phi=task.phi,
             wrench_set=task.wrench_set,
             wrench=task.wrench,
             fGx_desired=task.fGx_desired,
-            grf=task.grf,
+            grf=task.grf if grf is None else grf,
             p_rel=task.p_rel_local,
             p_x_desired=task.p_x_desired,
             tau=tau,
