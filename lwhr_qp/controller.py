@@ -342,7 +342,11 @@ class Controller:
 
         A failed solve falls back to the paper's maps with the closed form's forces projected
         into the cones (the force QP's policy); it is counted in ``wbc.fallbacks``."""
-        active = (True, True) if contact is None else tuple(w > 0.0 for w in contact.weights)
+        if contact is None:
+            active = (True, True)
+        else:
+            w1, w2 = contact.weights
+            active = (w1 > 0.0, w2 > 0.0)
         clearance = (0.0, 0.0) if contact is None else tuple(contact.clearance_m)
         refs = WbcReferences(
             wrench=task.wrench,

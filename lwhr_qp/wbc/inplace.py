@@ -203,6 +203,12 @@ class InPlaceBuilder:
             self.G[o + 2 * r, iv] = 1.0
             self.G[o + 2 * r + 1, iv] = -1.0
         self._lim_h = self.h[o : o + self.n_lim]
+        # the limited joints' q and v, gathered once per step; the posture rows reuse them when
+        # their joints are the same (WholeBodyQP's: roll, pitch and knee of both legs)
+        self._q_lim, self._v_lim = np.zeros(len(limited_joints)), np.zeros(len(limited_joints))
+        self._posture_is_limited = np.array_equal(self._post_iq, self._lim_iq) and np.array_equal(
+            self._post_iv, self._lim_iv
+        )
         self._facets = np.array([(ck, sk) for ck, sk in _facet_dirs(N)])
         self._K_mu = None
         self._labels: dict = {}
@@ -321,7 +327,8 @@ class InPlaceBuilder:
             np.add(self._tau_limit, self.h_a, out=hh[o + n : o + 2 * n])
         if self.n_lim:  # lo <= q + v T + a T^2 / 2 <= hi, T the horizon
             Th = F.joint_horizon_s
-            pred = st.q[self._lim_iq] + st.v[self._lim_iv] * Th
+            q_l, v_l = np.take(st.q, self._lim_iq, out=self._q_lim), np.take(st.v, self._lim_iv, out=self._v_lim)
+            pred = q_l + v_l * Th
             k = 2.0 / Th**2
             np.multiply(self._lim_hi - pred, k, out=self._lim_h[0::2])
             np.multiply(pred - self._lim_lo, k, out=self._lim_h[1::2])
@@ -336,7 +343,11 @@ class InPlaceBuilder:
         At[6, 14:20] = (-ux, -uy, -uz, ux, uy, uz)
         At[7:10, 3:6] = st.base_rotation
         np.divide(wrench[3:], self._inertia, out=bt[7:10])
-        bt[10:16] = F.posture_kp * (self._post_home - st.q[self._post_iq]) - F.posture_kd * st.v[self._post_iv]
+        if self.n_lim and self._posture_is_limited:
+            q_p, v_p = self._q_lim, self._v_lim
+        else:
+            q_p, v_p = st.q[self._post_iq], st.v[self._post_iv]
+        bt[10:16] = F.posture_kp * (self._post_home - q_p) - F.posture_kd * v_p
         d = np.asarray(refs.heading_in_world, float)
         rel_J = np.subtract(t.J_centre, st.J_com, out=self._rel_J)  # (2, 3, 14): contact velocity relative to the CoM
         rel_drift = t.drift_centre - t.drift_com

@@ -179,6 +179,9 @@ class WholeBodyQP:
     def _hold_takeoff_places(self, st: RobotState, refs: TaskReferences) -> TaskReferences:
         """Fill ``refs.takeoff_x_m``: each airborne wheel centre's fore-aft place relative to the CoM
         at the step it left the ground (unless the caller gave one)."""
+        if refs.contact_active[0] and refs.contact_active[1]:  # both wheels down: nothing to hold
+            self._takeoff[0] = self._takeoff[1] = math.nan
+            return refs
         d = refs.heading_in_world
         for i in range(2):
             if refs.contact_active[i]:
