@@ -146,6 +146,7 @@ class Controller:
         self._prev_vx: float | None = None
         self._R_L = rotz(self.heading_rad)
         self._heading_is_zero = self.heading_rad == 0.0
+        self._heading_in_world = tuple(self._R_L[:, 0].tolist())  # the local x axis (the whole-body QP's d)
         self._v_idx = self.model.v_index - 6  # joint columns of Pinocchio v in actuator order
         g = self.gains
         self._kp_o, self._kd_o = np.asarray(g.kp_o), np.asarray(g.kd_o)
@@ -353,7 +354,7 @@ class Controller:
             contact_force_task_in_world=task.position_task_force.reshape(2, 3),
             contact_active=active,
             ground_height_m=heights,
-            heading_in_world=tuple(self._R_L[:, 0]),
+            heading_in_world=self._heading_in_world,
             clearance_m=clearance,
         )
         res = self.wbc.solve(st, refs, self.mu)

@@ -84,8 +84,8 @@ class StackedTerms:
             self.J_centre[i] = pin.getJointJacobian(model, data, jid, lwa)[:3]
             acc = pin.getClassicalAcceleration(model, data, jid, lwa)
             vel = pin.getVelocity(model, data, jid, lwa)
-            (a0, a1, a2), (l0, l1, l2) = acc.linear.tolist(), acc.angular.tolist()
-            (c0, c1, c2), (w0, w1, w2) = vel.linear.tolist(), vel.angular.tolist()
+            a0, a1, a2, l0, l1, l2 = acc.vector.tolist()  # [linear; angular]
+            c0, c1, c2, w0, w1, w2 = vel.vector.tolist()
             (p0, p1, p2), (o0, o1, o2) = st.contact_in_world[i].tolist(), st.wheel_centre_in_world[i].tolist()
             r0, r1, r2 = p0 - o0, p1 - o1, p2 - o2
             wr0, wr1, wr2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
@@ -167,6 +167,7 @@ class InPlaceBuilder:
         # the dynamics' rows [M | -J_m^T] over x: 6 floating-base rows, then the torques
         # tau = D[6:] x + h_a (eliminated, Pinocchio's joint order)
         self.D = np.zeros((NV, NX))
+        self._neg_Jm6 = np.zeros((6, NV))
         self.h_a = np.zeros(NV - 6)
         self._tau_limit = np.asarray(torque_limit_in_v_order, float).copy()
         # the task rows and their weights
@@ -205,7 +206,7 @@ class InPlaceBuilder:
         self._lim_h = self.h[o : o + self.n_lim]
         # the limited joints' q and v, gathered once per step; the posture rows reuse them when
         # their joints are the same (WholeBodyQP's: roll, pitch and knee of both legs)
-        self._q_lim, self._v_lim = np.zeros(len(limited_joints)), np.zeros(len(limited_joints))
+        self._q_lim = self._v_lim = None
         self._posture_is_limited = np.array_equal(self._post_iq, self._lim_iq) and np.array_equal(
             self._post_iv, self._lim_iv
         )
@@ -285,7 +286,7 @@ class InPlaceBuilder:
         #      tau = T x + h_a (build.floating_base_dynamics, torque_rows)
         D = self.D
         D[:, :NV] = st.M
-        np.negative(Jm6.T, out=D[:, NV:])
+        D[:, NV:] = np.negative(Jm6, out=self._neg_Jm6).T  # negated contiguously, then one strided copy
         A[0:6] = D[:6]
         np.negative(t.h[:6], out=b[0:6])
         self.h_a[:] = t.h[6:]
@@ -327,7 +328,8 @@ class InPlaceBuilder:
             np.add(self._tau_limit, self.h_a, out=hh[o + n : o + 2 * n])
         if self.n_lim:  # lo <= q + v T + a T^2 / 2 <= hi, T the horizon
             Th = F.joint_horizon_s
-            q_l, v_l = np.take(st.q, self._lim_iq, out=self._q_lim), np.take(st.v, self._lim_iv, out=self._v_lim)
+            q_l = self._q_lim = st.q[self._lim_iq]
+            v_l = self._v_lim = st.v[self._lim_iv]
             pred = q_l + v_l * Th
             k = 2.0 / Th**2
             np.multiply(self._lim_hi - pred, k, out=self._lim_h[0::2])
