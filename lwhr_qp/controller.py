@@ -258,9 +258,10 @@ class Controller:
         dist = self.distributor
         dist_wrench = wrench_set if dist.formulation.free_fx else shaped
         fast = self.wbc is not None and dist.strategy == "closed-form" and dist.theta_o == _HALF_PI
-        if fast and not dist.formulation.free_fx:
+        if fast and not dist.formulation.free_fx and dist.record is None:
             # the whole-body QP's eq. (23) input: (19)-(21) on floats, the distributor's own arithmetic
-            # without its result object (the builder checks the normals and mu)
+            # without its result object (the builder checks the normals and mu); a distributor that
+            # records its inputs (the compare study) is called as before
             f = np.array(closed_form_forces_floats(np.asarray(dist_wrench, dtype=float).tolist(), *self._p_rel))
         else:
             f = dist.solve(dist_wrench, p1, p2, n1, n2, self.mu)

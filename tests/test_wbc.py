@@ -461,3 +461,35 @@ def test_wbc_landing_support_acts_beyond_the_sink_allowance(lwhr, sunk_m, vz):
     assert f_z[0.5] - f_z[0.0] == pytest.approx(expected, abs=1e-6)
     if excess > 0:
         assert expected > 10.0  # the support is a real force here, not a rounding
+
+
+def test_wbc_task_layer_closed_form_fast_path_equals_the_distributor(lwhr):
+    """With ``wbc``, the task layer's closed form (19)-(21) for eq. (23) runs on floats instead of
+    through the distributor: its forces, eq. (23)'s targets and the position task equal the
+    distributor path's exactly, on moving, tilted states (a recording distributor takes that path)."""
+    from lwhr_qp.controller import Controller
+    from lwhr_qp.distribution import make_distributor
+
+    rng = np.random.default_rng(2)
+    q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    for _ in range(5):
+        q = pin.integrate(lwhr.model, q_home, rng.normal(size=14) * 0.05)
+        st = lwhr.state(q, rng.normal(size=14) * 0.5, tuple(rng.uniform(-0.2, 0.2, size=2)))
+        out, dists = [], []
+        for record in (None, []):
+            dist = make_distributor("closed-form")
+            dist.record = record
+            ctrl = Controller(lwhr, distributor=dist, wbc=WholeBodyQP(lwhr), com_height_desired_m=0.9)
+            phi, wrench_set, wrench, _ = ctrl._wrench_task(st, 0.0)
+            out.append(ctrl._contact_task(st, phi, wrench_set, wrench))
+            dists.append(dist)
+        fast, slow = out
+        assert dists[0].last is None  # the first took the fast path
+        assert dist.last is not None and dist.last.strategy == "closed-form"  # the second took the distributor
+        np.testing.assert_array_equal(fast.grf, slow.grf)
+        np.testing.assert_array_equal(fast.grf, dist.last.forces)
+        np.testing.assert_array_equal(fast.p_x_desired, slow.p_x_desired)
+        np.testing.assert_array_equal(fast.position_task_force, slow.position_task_force)
+        # and both are the closed form of the re-set wrench at the CoM-relative contacts
+        p1, p2 = st.contact_relative_to_com
+        np.testing.assert_allclose(fast.grf, closed_form_forces(reset_wrench(wrench_set, p1, p2), p1, p2), atol=1e-9)
