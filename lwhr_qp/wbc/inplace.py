@@ -58,11 +58,10 @@ class StackedTerms:
         nv = robot.nv
         self.h = np.zeros(nv)
         self.J_centre = np.zeros((2, 3, nv))
-        self.drift_centre = np.zeros((2, 3))
-        self.drift_material = np.zeros((2, 3))
-        self.w = np.zeros((2, 3))
-        self.centre_velocity = np.zeros((2, 3))
-        self.rolling_acceleration = np.zeros((2, 3))
+        # the per-wheel vectors, each a (2, 3) view of one buffer that update() writes in one assignment
+        self._buf = np.zeros((5, 2, 3))
+        self._flat = self._buf.reshape(-1)
+        self.drift_centre, self.drift_material, self.w, self.centre_velocity, self.rolling_acceleration = self._buf
         self.drift_com = np.zeros(3)
         self._zero = np.zeros(nv)
         self._acom0 = robot.data.acom[0]  # a view of Pinocchio's CoM acceleration, fetched once
@@ -80,26 +79,30 @@ class StackedTerms:
         pin.computeJointJacobians(model, data, q)
         self.drift_com[:] = self._acom0
         lwa = pin.LOCAL_WORLD_ALIGNED
+        pts, centres = st.contact_in_world.tolist(), st.wheel_centre_in_world.tolist()
+        per_wheel = []
         for i, jid in enumerate(robot.wheel_joint_id):
             self.J_centre[i] = pin.getJointJacobian(model, data, jid, lwa)[:3]
             acc = pin.getClassicalAcceleration(model, data, jid, lwa)
             vel = pin.getVelocity(model, data, jid, lwa)
             a0, a1, a2, l0, l1, l2 = acc.vector.tolist()  # [linear; angular]
             c0, c1, c2, w0, w1, w2 = vel.vector.tolist()
-            (p0, p1, p2), (o0, o1, o2) = st.contact_in_world[i].tolist(), st.wheel_centre_in_world[i].tolist()
+            (p0, p1, p2), (o0, o1, o2) = pts[i], centres[i]
             r0, r1, r2 = p0 - o0, p1 - o1, p2 - o2
             wr0, wr1, wr2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
-            self.drift_centre[i] = (a0, a1, a2)
-            # a_c + alpha x r + w x (w x r): the material point at the contact (terms._wheel_drifts)
-            self.drift_material[i] = (
-                a0 + (l1 * r2 - l2 * r1) + (w1 * wr2 - w2 * wr1),
-                a1 + (l2 * r0 - l0 * r2) + (w2 * wr0 - w0 * wr2),
-                a2 + (l0 * r1 - l1 * r0) + (w0 * wr1 - w1 * wr0),
-            )
-            self.w[i] = (w0, w1, w2)
-            self.centre_velocity[i] = (c0, c1, c2)
-            # -w x g_dot (ContactRecord.rolling_acceleration)
-            self.rolling_acceleration[i] = (-(w1 * c2 - w2 * c1), -(w2 * c0 - w0 * c2), -(w0 * c1 - w1 * c0))
+            per_wheel.append((
+                (a0, a1, a2),  # drift_centre
+                # a_c + alpha x r + w x (w x r): the material point at the contact (terms._wheel_drifts)
+                (a0 + (l1 * r2 - l2 * r1) + (w1 * wr2 - w2 * wr1),
+                 a1 + (l2 * r0 - l0 * r2) + (w2 * wr0 - w0 * wr2),
+                 a2 + (l0 * r1 - l1 * r0) + (w0 * wr1 - w1 * wr0)),
+                (w0, w1, w2),
+                (c0, c1, c2),  # centre_velocity
+                # -w x g_dot (ContactRecord.rolling_acceleration)
+                (-(w1 * c2 - w2 * c1), -(w2 * c0 - w0 * c2), -(w0 * c1 - w1 * c0)),
+            ))  # fmt: skip
+        (dc1, dm1, w_1, cv1, ra1), (dc2, dm2, w_2, cv2, ra2) = per_wheel
+        self._flat[:] = (*dc1, *dc2, *dm1, *dm2, *w_1, *w_2, *cv1, *cv2, *ra1, *ra2)  # _buf's layout
         return self
 
     def records(self) -> DynamicsTerms:
@@ -337,12 +340,13 @@ class InPlaceBuilder:
 
         # ---- task rows (build.wrench_tracking, base_orientation, leg_posture, contact_x / airborne_wheel)
         At, bt = self.At, self.bt
-        At[3:6, 14:20] = ((0.0, -az, ay, 0.0, -bz, by), (az, 0.0, -ax, bz, 0.0, -bx), (-ay, ax, 0.0, -by, bx, 0.0))
-        bt[0:6] = wrench
         ux, uy, uz = bx - ax, by - ay, bz - az
         nu = math.sqrt(ux * ux + uy * uy + uz * uz) / _SQRT_HALF  # u / |u| / sqrt(2)
         ux, uy, uz = ux / nu, uy / nu, uz / nu
-        At[6, 14:20] = (-ux, -uy, -uz, ux, uy, uz)
+        # the moment rows [p_1]x, [p_2]x (eq. 13) and the internal force along the axle, in one write
+        At[3:7, 14:20] = ((0.0, -az, ay, 0.0, -bz, by), (az, 0.0, -ax, bz, 0.0, -bx), (-ay, ax, 0.0, -by, bx, 0.0),
+                          (-ux, -uy, -uz, ux, uy, uz))  # fmt: skip
+        bt[0:6] = wrench
         At[7:10, 3:6] = st.base_rotation
         np.divide(wrench[3:], self._inertia, out=bt[7:10])
         if self.n_lim and self._posture_is_limited:
