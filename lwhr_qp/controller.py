@@ -35,8 +35,9 @@ from .contact_map import reset_wrench, reset_wrench_floats
 from .contact_state import ContactState
 from .distribution import ForceDistributor, make_distributor, project_into_cones
 from .distribution.qp import _frames
+from .drop_preview import DropPreview
 from .errors import DegenerateGeometryError, InvalidInputError
-from .flight import AirborneLegs, landing_damping_force, lost_contact_torques
+from .flight import AirborneLegs, landing_damping_force, lost_contact_torques, one_wheel_airborne_torques
 from .indirect import eq23_solve, solve_vector
 from .model import LwhrModel, RobotState
 from .params import Gains
@@ -138,6 +139,9 @@ class Controller:
     # (6,) N, world frame: added to eq. (32)'s f_p when set (the decoupling study of (28),
     # lwhr_qp/studies/decoupling.py); None in every run
     position_task_offset_n: np.ndarray | None = None
+    # set: the terrain map ahead biases the pitch moment (31) and shifts the targets (23) before a
+    # drop (lwhr_qp.drop_preview; the flight handling of the paper's maps sets it, never wbc)
+    drop_preview: DropPreview | None = None
 
     def __post_init__(self):
         self._accel = 0.0
@@ -145,6 +149,7 @@ class Controller:
         self._R_L = rotz(self.heading_rad)
         self._heading_is_zero = self.heading_rad == 0.0
         self._v_idx = self.model.v_index - 6  # joint columns of Pinocchio v in actuator order
+        self._act_of_v = np.argsort(self._v_idx)  # the inverse: actuator index of each joint column
         g = self.gains
         self._kp_o, self._kd_o = np.asarray(g.kp_o), np.asarray(g.kd_o)
         self._kp_i, self._kd_i = np.asarray(g.kp_i), np.asarray(g.kd_i)
@@ -158,6 +163,7 @@ class Controller:
         self._zeros9 = [0.0] * 9
         self._p_rel = None
         self._airborne_legs = AirborneLegs()  # fore-aft places of airborne legs at takeoff (lwhr_qp.flight)
+        self._preview_shift_m = 0.0  # this step's shift of the targets of (23) (lwhr_qp.drop_preview)
 
     # ------------------------------------------------------------------ the step
     def step(
@@ -177,6 +183,13 @@ class Controller:
         """
         t0 = time.perf_counter()
         phi, wrench_set, wrench, z_d = self._wrench_task(st, ground_height_m)
+        if self.drop_preview is not None:  # a drop ahead: lean (31) and step forward (23) before it
+            self._preview_shift_m = 0.0
+            if self.drop_preview.active(st.contact_in_world):
+                self._preview_shift_m = self.drop_preview.shift_m
+                wrench_set = wrench_set.copy()
+                wrench_set[3:] += self._R_L @ np.array([0.0, self.drop_preview.pitch_bias_nm(self._kp_o[1]), 0.0])
+                wrench = reset_wrench(wrench_set, *st.contact_relative_to_com)
         if self.wbc is None and contact is not None and not contact.full:  # one or no wheel down, or landing
             return self._step_lost_contact(st, contact, t0, phi, wrench_set, wrench, z_d)
         if self.wbc is not None and contact is not None and contact.landing > 0.0:
@@ -271,6 +284,8 @@ class Controller:
         try:
             x_star = eq23_solve(f_star, 0.0, mu_l[1], mu_l[2], -fl[2], -fl[5], fl[1], fl[4], q1[2], q2[2], q1[1], q2[1])
             px = x_star[2:]
+            if self._preview_shift_m:  # lwhr_qp.drop_preview: both targets forward before a drop
+                px = (px[0] + self._preview_shift_m, px[1] + self._preview_shift_m)
         except DegenerateGeometryError:  # e.g. no vertical load: hold the positions
             px = (float(q1[0]), float(q2[0]))
         p_x_star = np.array(px)
@@ -390,8 +405,12 @@ class Controller:
         return g.kd_x * (self.v_desired_mps - vx) - g.accel_feedback * self._accel
 
     def _step_lost_contact(self, st, contact, t0, phi, wrench_set, wrench, z_d) -> tuple[np.ndarray, StepDiagnostics]:
-        """Steps 4-9 with a wheel airborne or landing: :func:`lwhr_qp.flight.lost_contact_torques`."""
-        f_star = self._forward_command(float(st.com_velocity_in_world[0]))
+        """Steps 4-9 with a wheel airborne or landing: :func:`lwhr_qp.flight.lost_contact_torques`,
+        or, with one wheel airborne or landing and the other in contact, :meth:`_step_one_wheel`."""
+        w1, w2 = contact.weights
+        one_wheel = (w1 < 1.0) != (w2 < 1.0)
+        if not one_wheel:
+            f_star = self._forward_command(float(st.com_velocity_in_world[0]))
         if contact.landing > 0.0:  # landing: extra vertical damping on f_G,z, then the re-set again
             wrench_set = wrench_set.copy()
             com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
@@ -400,6 +419,8 @@ class Controller:
             wrench_set[2] += landing_damping_force(fade, z_d - com_z, com_vz)
             p1, p2 = st.contact_relative_to_com
             wrench = reset_wrench(wrench_set, p1, p2)
+        if one_wheel:
+            return self._step_one_wheel(st, contact, t0, phi, wrench_set, wrench)
         out = lost_contact_torques(self, st, contact, wrench_set, wrench, f_star)
         tau = np.minimum(np.maximum(out.tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
         res = out.result
@@ -418,6 +439,25 @@ class Controller:
             solve_time_us=res.solve_time_us,
             step_time_us=(time.perf_counter() - t0) * 1e6,
         )
+        return tau, diag
+
+    def _step_one_wheel(self, st, contact, t0, phi, wrench_set, wrench) -> tuple[np.ndarray, StepDiagnostics]:
+        """One wheel airborne (or landing), the other in contact: the paper's two-contact step for
+        the body and the supporting leg, the airborne leg and wheel as in
+        :func:`lwhr_qp.flight.one_wheel_airborne_torques`; the airborne wheel's force is zero."""
+        a = 0 if contact.weights[0] < 1.0 else 1
+        w_a = contact.weights[a]
+        task = self._contact_task(st, phi, wrench_set, wrench)
+        f_p = task.position_task_force.copy()
+        f_p[3 * a : 3 * a + 3] *= w_a  # the position task (32) does not push on a wheel in the air
+        tau = self._actuate_paper_maps(st, replace(task, position_task_force=f_p))
+        tau = one_wheel_airborne_torques(self, st, contact, a, tau)
+        tau = np.minimum(np.maximum(tau, self._neg_limit), self.model.torque_limit)
+        grf = task.grf.copy()
+        grf[3 * a : 3 * a + 3] *= w_a  # commanded: zero in the air, ramped in after the touchdown
+        res = self.distributor.last
+        diag = self._diagnostics(replace(task, grf=grf), tau, res.strategy, res.solver, res.status,
+                                 res.solve_time_us, t0)  # fmt: skip
         return tau, diag
 
     def _grf_to_torque(self, st: RobotState) -> np.ndarray:

@@ -7,7 +7,17 @@ touchdown), every quantity is blended over the three contact modes:
 
 * both wheels, weight ``w_1 w_2``: the two-contact distribution (19)-(21) or the QP, and the
   position task of (23), (32);
-* wheel ``j`` alone, weight ``w_j (1 - w_k)``: the single-contact distribution of
+* **one wheel airborne or landing, the other in contact** (exactly one weight below 1; the
+  controller's ``_step_one_wheel``, :func:`one_wheel_airborne_torques`): the paper's two-contact
+  step (19)-(22), (26)-(27) for the body and the supporting leg, the airborne wheel's commanded
+  force scaled by its weight (zero in the air) and its position task (32) too; its leg gets a
+  stiffer touchdown task (``KP_EXTEND_NPM``, ``KD_EXTEND_NSPM``, up to ``EXTEND_FORCE_MAX_N``)
+  and the fore-aft hold, its wheel the spin servo.  In the paper's loop (22) pushes the
+  airborne leg down as if the ground were there, so it reaches the lower ground soon and its
+  reaction holds the body up on that side; the single-contact distribution below, with a slow
+  leg, let the body roll towards the airborne side (docs/REPRODUCTION.md, "Flight and landing");
+* with both weights below 1 (both wheels airborne or landing), the blend below; there, wheel
+  ``j`` alone, weight ``w_j (1 - w_k)``: the single-contact distribution of
   :mod:`lwhr_qp.distribution.single` (zero force on the other wheel) for the set wrench with
   ``f_G,z`` capped at wheel ``j``'s two-contact share (:func:`one_wheel_wrench`), and the full
   position task (32) on wheel ``j`` with its target (23) from the two-contact share (19)-(21):
@@ -28,7 +38,9 @@ Each airborne part of a wheel (weight ``1 - w_i``) gets two tasks instead of gro
 
 With no contact at all, the orientation PD (31) acts through the hips: the body is turned
 against the legs, the only thing it can push on in flight.  A landing adds a one-sided PD on
-the CoM height to ``f_G,z`` (:func:`landing_damping_force`).
+the CoM height to ``f_G,z`` (:func:`landing_damping_force`).  Before a drop, the terrain map
+ahead leans the body and moves the targets of (23) forward (:mod:`lwhr_qp.drop_preview`, on with
+the flight handling).
 """
 
 from __future__ import annotations
@@ -46,12 +58,15 @@ from .indirect import eq23_solve
 
 K_SPIN_NMS = 4.0  # CHOICE: N m per rad/s; time constant I_w / K = 8.4 ms for I_w = 0.03375 kg m^2
 KP_LEG_NPM = 4000.0  # CHOICE: touchdown task stiffness, N/m
-KD_LEG_NSPM = 500.0  # CHOICE: touchdown task damping, N s/m: a slow, overdamped approach (no bounce)
+KD_LEG_NSPM = 300.0  # CHOICE: touchdown task damping, N s/m: an overdamped approach (no bounce)
 LEG_FORCE_MAX_N = 400.0  # CHOICE: bound on the touchdown force, both wheels airborne
 LEG_FORCE_ONE_N = 50.0  # CHOICE: ... and with the other wheel on the ground
 TOUCHDOWN_PRESS_M = 0.01  # CHOICE: the extended leg aims 1 cm into the ground
 KP_SWING_NPM = 1000.0  # CHOICE: fore-aft hold of an airborne leg while the other wheel supports
 KD_SWING_NSPM = 60.0
+KP_EXTEND_NPM = 4000.0  # CHOICE: one wheel airborne, the other down: leg-extension stiffness, N/m
+KD_EXTEND_NSPM = 300.0  # CHOICE: ... its damping on the leg's lengthening rate, N s/m
+EXTEND_FORCE_MAX_N = 250.0  # CHOICE: ... and its bound, N
 KD_LANDING_NSPM = 800.0  # CHOICE: landing damper on the CoM's downward speed, N s/m
 KP_LANDING_NPM = 800.0  # CHOICE: landing stiffness on the CoM height error, N/m
 
@@ -135,22 +150,60 @@ def hip_in_world(st, wheel: int) -> np.ndarray:
     return st.base_position_in_world + st.base_rotation @ np.asarray(P.HIP_OFFSET_IN_BASE[P.SIDES[wheel]])
 
 
-def leg_length_torque(st, wheel: int, leg_cols, clearance: float, force_max_n: float) -> np.ndarray:
+def leg_length_torque(st, wheel: int, leg_cols, clearance: float, force_max_n: float,
+                      kp: float | None = None, kd: float | None = None) -> np.ndarray:  # fmt: skip
     """Generalized force (14,) of the touchdown task: extend the leg along its hip-to-contact line.
 
     A force along the line through the hip and the geometric contact point, applied through the
     leg joints with the base held fixed, has no moment about the hip: it lengthens the leg (knee)
     without swinging it, so the body is not pitched or rolled by it.  Its size is a PD that drives
-    the rim clearance to ``-TOUCHDOWN_PRESS_M``, bounded by ``LEG_FORCE_MAX_N``.
+    the rim clearance to ``-TOUCHDOWN_PRESS_M`` (gains ``kp``, ``kd``; default ``KP_LEG_NPM``,
+    ``KD_LEG_NSPM``), bounded by ``force_max_n``.
     """
     J = st.J_contact_geometric[wheel]
     d = st.contact_in_world[wheel] - hip_in_world(st, wheel)
     u = d / np.linalg.norm(d)  # hip -> contact, pointing down the leg
     rate = float(u @ (J[:, 6:] @ st.v[6:]))  # leg lengthening rate from the leg joints
-    f_len = KP_LEG_NPM * (clearance + TOUCHDOWN_PRESS_M) - KD_LEG_NSPM * rate
+    kp = KP_LEG_NPM if kp is None else kp
+    kd = KD_LEG_NSPM if kd is None else kd
+    f_len = kp * (clearance + TOUCHDOWN_PRESS_M) - kd * rate
     f_len = min(max(f_len, -force_max_n), force_max_n)
     tau = np.zeros(st.v.shape[0])
     tau[leg_cols] = J[:, leg_cols].T @ (f_len * u)
+    return tau
+
+
+def one_wheel_airborne_torques(ctrl, st, contact: ContactState, airborne: int, tau) -> np.ndarray:
+    """Wheel ``airborne`` in the air (or landing), the other in contact: its leg and wheel torques.
+
+    ``tau`` (8,), actuator order, is the paper's two-contact step (19)-(22), (26)-(27) with the
+    airborne wheel's position task (32) scaled by its contact weight ``w``; the body and the
+    supporting leg keep it.  The airborne leg's joints get, instead of their share of (22),
+    ``w tau + (1 - w) (extension + hold)``: the touchdown task of :func:`leg_length_torque` towards
+    the terrain map under the wheel (``KP_EXTEND_NPM``, ``KD_EXTEND_NSPM``, ``EXTEND_FORCE_MAX_N``)
+    plus the fore-aft hold of :func:`leg_swing_torque` at the place of takeoff; its wheel gets
+    ``w tau + (1 - w) tau_servo`` (:func:`spin_servo_torque`, ``v / R``).  Returns a new array.
+    """
+    w_a = contact.weights[airborne]
+    vi = ctrl.model.v_index
+    tau = np.array(tau, dtype=float)
+    leg_cols = vi[4 * airborne : 4 * airborne + 3]
+    g = leg_length_torque(st, airborne, leg_cols, contact.clearance_m[airborne], EXTEND_FORCE_MAX_N,
+                          KP_EXTEND_NPM, KD_EXTEND_NSPM)  # fmt: skip
+    legs = ctrl._airborne_legs
+    if legs.targets[airborne] is None:  # takeoff: keep the leg's fore-aft place under the body
+        rel_base = st.base_rotation.T @ (st.contact_in_world[airborne] - st.base_position_in_world)
+        legs.targets[airborne] = float(rel_base[0])
+    g = g + leg_swing_torque(st, airborne, leg_cols, legs.targets[airborne])
+    act = ctrl._act_of_v  # actuator index of each joint column of v (column - 6)
+    for c in leg_cols:
+        k = act[int(c) - 6]
+        tau[k] = w_a * tau[k] + (1.0 - w_a) * g[c]
+    p1, p2 = st.contact_relative_to_com
+    col = int(ctrl.model.wheel_v_index[airborne])
+    servo = spin_servo_torque(st, airborne, col, _rolling_direction(p1, p2, st.contact_normal_in_world[airborne]))
+    k = act[col - 6]
+    tau[k] = w_a * tau[k] + (1.0 - w_a) * servo
     return tau
 
 
@@ -199,7 +252,7 @@ def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_
         mu_l = (RLT @ wrench[3:]).tolist()
         try:
             x_star = eq23_solve(f_star, 0.0, mu_l[1], mu_l[2], -fl[2], -fl[5], fl[1], fl[4], q1[2], q2[2], q1[1], q2[1])
-            p_x_star = np.array(x_star[2:])
+            p_x_star = np.array(x_star[2:]) + ctrl._preview_shift_m  # lwhr_qp.drop_preview
         except DegenerateGeometryError:
             pass
     J_geo = st.J_contact_geometric.reshape(6, -1)

@@ -35,6 +35,7 @@ from . import params as P
 from .claim_metrics import SETTLE_CAP_S, SettleWatch, claim_metrics, settle_times
 from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
 from .controller import Controller, gains_by_name
+from .drop_preview import DropPreview
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .runlog import ColumnLog
@@ -345,6 +346,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     q, v = robot.mj_to_pin(d.qpos, d.qvel)
     st = robot.state(q, v)
     ctrl.com_height_desired_m = com_height_home
+    if cfg.flight_handling and wbc is None:  # the terrain map ahead (lwhr_qp.drop_preview)
+        ctrl.drop_preview = DropPreview(course.heights, heading_rad=ctrl.heading_rad)
     estimator = ContactEstimator(course.heights, level_height=course.level_height)
     weights = ContactWeights(ctrl.dt)
     weights.reset(estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world))

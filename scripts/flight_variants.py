@@ -90,6 +90,7 @@ PREVIEW = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0, "ROLL": 0.0}
 PREVIEW_ACTIVE = [False]  # ``preview``: deg, m ahead, m behind
 PREVIEW_COURSE = []  # the course of the run in this worker (the controller does not hold it)
 PLACE = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}  # ``place``: target x (m), N/m, N s/m, N
+EXTEND = {"KP": 4000.0, "KD": 100.0, "FMAX": 400.0, "FF": 1.0}  # ``extend_one``: N/m, N s/m, N, share factor
 MIN_FLIGHT_STEPS = 20  # both wheels airborne for at least 20 control steps (20 ms at the 1 ms control step)
 
 
@@ -116,6 +117,7 @@ def _install(variant: str) -> None:
         setattr(F, k, v)
     parts = variant.split("+")
     place = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}
+    extend = {"KP": 4000.0, "KD": 100.0, "FMAX": 400.0, "FF": 1.0}
     preview = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0, "ROLL": 0.0}
     for p in parts:
         if p.startswith("preview."):
@@ -124,14 +126,18 @@ def _install(variant: str) -> None:
         elif p.startswith("place."):
             k, v = p[len("place.") :].split("=")
             place[k] = float(v)
+        elif p.startswith("extend."):
+            k, v = p[len("extend.") :].split("=")
+            extend[k] = float(v)
         elif p.startswith("flight."):
             k, v = p[len("flight.") :].split("=")
             if k not in F._shipped_constants:
                 raise SystemExit(f"unknown constant {k!r} of lwhr_qp.flight")
             setattr(F, k, float(v))
     PLACE.update(place)
+    EXTEND.update(extend)
     PREVIEW.update(preview)
-    opts = {p for p in parts if not p.startswith(("flight.", "place.", "preview."))}
+    opts = {p for p in parts if not p.startswith(("flight.", "place.", "preview.", "extend."))}
     if not hasattr(C.Controller, "_shipped_wrench_task"):
         C.Controller._shipped_wrench_task = C.Controller._wrench_task
     C.Controller._wrench_task = C.Controller._shipped_wrench_task
@@ -149,6 +155,10 @@ def _install(variant: str) -> None:
 
     def step(self, st, contact, t0, phi, wrench_set, wrench, z_d):
         w = contact.weights
+        if "extend_one" in opts:
+            if (w[0] < 1.0) != (w[1] < 1.0):
+                return _extend_one_step(self, st, contact, t0, wrench_set, wrench, z_d, phi, opts)
+            return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
         if "shipped_one_wheel" in opts and (w[0] < 1.0) != (w[1] < 1.0):
             return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
         if "shipped_both_wheels" in opts and w[0] < 1.0 and w[1] < 1.0:
@@ -236,6 +246,74 @@ def _install(variant: str) -> None:
         return tau, self._diagnostics(task, tau, res.strategy, res.solver, res.status, res.solve_time_us, t0)
 
     C.Controller._step_lost_contact = step
+
+
+def _extend_one_step(self, st, contact, t0, wrench_set, wrench, z_d, phi, opts=()):
+    """``extend_one``: one wheel airborne (or landing), the other in contact.
+
+    The paper's two-contact step (distribution (19)-(21) or the QP, eqs. (22), (26)-(27)) for the
+    body and the supporting leg; the airborne wheel's commanded force is zero (its position task
+    (32) scaled by its contact weight), its leg's joints get, instead of their (22) share, a
+    leg-extension task along the hip-to-contact line towards the terrain map under the wheel
+    (``EXTEND``: a PD on the rim clearance plus ``FF`` times the wheel's two-contact vertical share
+    as feed-forward, bounded by ``FMAX``), and its wheel the spin servo to ``v / R``.  All blended
+    with the contact weight ``w`` of the airborne wheel: ``w paper + (1 - w) airborne``.
+    """
+    from lwhr_qp import controller as C
+    from lwhr_qp import flight as F
+
+    w = contact.weights
+    a = 0 if w[0] < 1.0 else 1
+    wa = w[a]
+    if contact.landing > 0.0:  # the shipped landing term on f_G,z (as in Controller._step_lost_contact)
+        wrench_set = wrench_set.copy()
+        fade = contact.landing * min(w)
+        com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
+        wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
+        wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+    task = self._contact_task(st, phi, wrench_set, wrench)
+    f_p = task.position_task_force.copy()
+    f_p[3 * a : 3 * a + 3] *= wa
+    share_z = max(0.0, float(task.grf[3 * a + 2]))
+    tau = self._actuate_paper_maps(st, replace(task, position_task_force=f_p))
+    vi = self.model.v_index
+
+    def act(col):
+        return int(np.flatnonzero(self._v_idx == col - 6)[0])
+
+    leg_cols = vi[4 * a : 4 * a + 3]
+    J = st.J_contact_geometric[a]
+    d = st.contact_in_world[a] - F.hip_in_world(st, a)
+    u = d / np.linalg.norm(d)
+    rate = float(u @ (J[:, 6:] @ st.v[6:]))
+    f_len = EXTEND["FF"] * share_z + EXTEND["KP"] * (contact.clearance_m[a] + F.TOUCHDOWN_PRESS_M) - EXTEND["KD"] * rate
+    f_len = min(max(f_len, -EXTEND["FMAX"]), EXTEND["FMAX"])
+    g = J[:, leg_cols].T @ (f_len * u)
+    if "ext_swing" in opts:  # the shipped fore-aft hold of the airborne leg (place at takeoff, base frame)
+        legs = self._airborne_legs
+        if legs.targets[a] is None:
+            rel = st.base_rotation.T @ (st.contact_in_world[a] - st.base_position_in_world)
+            legs.targets[a] = float(rel[0])
+        g = g + F.leg_swing_torque(st, a, leg_cols, legs.targets[a])[leg_cols]
+    for c, gc in zip(leg_cols, g):
+        k = act(int(c))
+        tau[k] = wa * tau[k] + (1.0 - wa) * gc
+    p1, p2 = st.contact_relative_to_com
+    col = int(self.model.wheel_v_index[a])
+    k = act(col)
+    servo = F.spin_servo_torque(st, a, col, F._rolling_direction(p1, p2, st.contact_normal_in_world[a]))
+    missing = (1.0 - wa) * (tau[k] - servo)  # the airborne wheel's (22) torque that the servo replaces
+    if "ext_hip" in opts:  # ... to the airborne leg's hip pitch (same axis): the body feels its reaction
+        tau[act(int(vi[4 * a + 1]))] += missing
+    if "ext_support" in opts:  # ... to the supporting wheel's motor
+        tau[act(int(self.model.wheel_v_index[1 - a]))] += missing
+    tau[k] = wa * tau[k] + (1.0 - wa) * servo
+    tau = np.minimum(np.maximum(tau, self._neg_limit), self.model.torque_limit)
+    grf = task.grf.copy()
+    grf[3 * a : 3 * a + 3] *= wa
+    res = self.distributor.last
+    return tau, self._diagnostics(replace(task, grf=grf), tau, res.strategy, res.solver, res.status,
+                                  res.solve_time_us, t0)  # fmt: skip
 
 
 def _drop_near(course, x: float, y: float) -> bool:

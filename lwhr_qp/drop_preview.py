@@ -1,0 +1,60 @@
+"""The terrain map ahead of the wheels: lean and step forward before a drop (flight handling).
+
+The paper is silent on flight.  Every panel of its course ends in a vertical drop; in the air
+only the joints act, so the angular momentum about the CoM that the robot takes off with stays
+with it until it lands (docs/REPRODUCTION.md, "Flight and landing").  The controller already
+knows the terrain map (the slope feed-forward uses it), so it knows where each drop is.  While
+a drop lies within ``AHEAD_M`` ahead of a wheel's contact point, two references of the task
+layer change:
+
+* the pitch moment of (31) gets the bias ``K_P,o,y * LEAN_DEG`` (a desired pitch of ``LEAN_DEG``,
+  entered in the set wrench (18), so the re-set and every contact mode of the step see it);
+* both contact targets of eq. (23) move ``SHIFT_M`` forward along the heading.
+
+A *drop* is a height decrease of more than ``DROP_M`` between map samples ``SAMPLE_M`` apart,
+sampled along the heading from the contact point to ``AHEAD_M`` ahead.  Measured effect and the
+alternatives tried: docs/REPRODUCTION.md, "Flight and landing".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+LEAN_DEG = -16.0  # CHOICE: desired pitch before a drop (deg), on the pitch gain K_P,o,y
+SHIFT_M = 0.15  # CHOICE: forward shift of both targets of eq. (23) before a drop (m)
+AHEAD_M = 0.4  # CHOICE: look this far ahead of each contact point (m)
+SAMPLE_M = 0.02  # map samples this far apart along the heading (m)
+DROP_M = 0.05  # a height decrease of more than this between two samples is a drop (m)
+
+
+def drop_ahead(heights, x: float, y: float, heading_rad: float = 0.0, ahead_m: float = AHEAD_M) -> bool:
+    """Whether the map ``heights(xs, ys)`` drops by more than ``DROP_M`` within ``ahead_m`` of ``(x, y)``."""
+    s = np.arange(0.0, ahead_m + 1e-9, SAMPLE_M)
+    c, si = math.cos(heading_rad), math.sin(heading_rad)
+    h = np.asarray(heights(x + c * s, y + si * s), dtype=float)
+    return bool(np.any(np.diff(h) < -DROP_M))
+
+
+@dataclass
+class DropPreview:
+    """The preview of the module docstring over one terrain map (``Course.heights``)."""
+
+    heights: object  # callable (xs, ys) -> heights, vectorised
+    heading_rad: float = 0.0
+    lean_deg: float = LEAN_DEG
+    shift_m: float = SHIFT_M
+    ahead_m: float = AHEAD_M
+
+    def active(self, contact_in_world) -> bool:
+        """A drop within ``ahead_m`` ahead of either contact point ((2, 3), world frame)."""
+        (x1, y1, _), (x2, y2, _) = np.asarray(contact_in_world, dtype=float).tolist()
+        return drop_ahead(self.heights, x1, y1, self.heading_rad, self.ahead_m) or drop_ahead(
+            self.heights, x2, y2, self.heading_rad, self.ahead_m
+        )
+
+    def pitch_bias_nm(self, kp_pitch: float) -> float:
+        """The bias on the pitch moment of (31): ``K_P,o,y * lean`` (N m)."""
+        return float(kp_pitch) * math.radians(self.lean_deg)
