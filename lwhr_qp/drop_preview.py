@@ -43,6 +43,9 @@ class DropPreview:
     """The preview of the module docstring over one terrain map (``Course.heights``)."""
 
     heights: object  # callable (xs, ys) -> heights, vectorised
+    # optional callable (x_lo, x_hi, y_lo, y_hi) -> height or None (``Course.level_height``): where the
+    # map is level over the segment ahead there is no drop, and the map is not sampled
+    level_height: object = None
     heading_rad: float = 0.0
     lean_deg: float = LEAN_DEG
     shift_m: float = SHIFT_M
@@ -51,9 +54,15 @@ class DropPreview:
     def active(self, contact_in_world) -> bool:
         """A drop within ``ahead_m`` ahead of either contact point ((2, 3), world frame)."""
         (x1, y1, _), (x2, y2, _) = np.asarray(contact_in_world, dtype=float).tolist()
-        return drop_ahead(self.heights, x1, y1, self.heading_rad, self.ahead_m) or drop_ahead(
-            self.heights, x2, y2, self.heading_rad, self.ahead_m
-        )
+        return self._drop_ahead_of(x1, y1) or self._drop_ahead_of(x2, y2)
+
+    def _drop_ahead_of(self, x: float, y: float) -> bool:
+        if self.level_height is not None:
+            xe = x + math.cos(self.heading_rad) * self.ahead_m
+            ye = y + math.sin(self.heading_rad) * self.ahead_m
+            if self.level_height(min(x, xe), max(x, xe), min(y, ye), max(y, ye)) is not None:
+                return False  # level over the whole segment ahead: no drop
+        return drop_ahead(self.heights, x, y, self.heading_rad, self.ahead_m)
 
     def pitch_bias_nm(self, kp_pitch: float) -> float:
         """The bias on the pitch moment of (31): ``K_P,o,y * lean`` (N m)."""

@@ -347,7 +347,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     st = robot.state(q, v)
     ctrl.com_height_desired_m = com_height_home
     if cfg.flight_handling and wbc is None:  # the terrain map ahead (lwhr_qp.drop_preview)
-        ctrl.drop_preview = DropPreview(course.heights, heading_rad=ctrl.heading_rad)
+        ctrl.drop_preview = DropPreview(course.heights, course.level_height, heading_rad=ctrl.heading_rad)
     estimator = ContactEstimator(course.heights, level_height=course.level_height)
     weights = ContactWeights(ctrl.dt)
     weights.reset(estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world))

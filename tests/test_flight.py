@@ -146,3 +146,18 @@ def test_one_wheel_step_keeps_the_two_contact_torques_and_tasks_the_airborne_leg
     # d(v_t)/d(omega) is the wheel radius, foreshortened by the wheel plane's tilt from the rolling direction
     assert abs(t @ Jm[:, col]) == pytest.approx(P.R, rel=0.02)
     assert abs(servo) > 1.0  # the wheel is off its ground speed: the servo acts
+
+
+def test_drop_preview_level_fast_path_decides_as_the_sampled_map():
+    """With ``Course.level_height`` the preview skips the samples over level ground, never changing a decision."""
+    from lwhr_qp.terrain import load_course
+
+    course = load_course("paper")
+    fast, sampled = DropPreview(course.heights, course.level_height), DropPreview(course.heights)
+    seen = set()
+    for x in np.linspace(-1.0, course.length + 0.5, 1201):
+        for dy in (0.0, 0.3, -0.3):
+            contacts = np.array([[x, -0.25 + dy, 0.0], [x + 0.05, 0.25 + dy, 0.0]])
+            seen.add(sampled.active(contacts))
+            assert fast.active(contacts) == sampled.active(contacts), (x, dy)
+    assert seen == {True, False}
