@@ -5,6 +5,10 @@ measured vertical GRF per landing, the largest joint-torque step (per control st
 fraction of the motor limit) within 100 ms of a touchdown, and the contact-estimate accuracy.
 Then the drop test on flat ground, and the lowest friction each strategy completes the paper
 course at.  Writes docs/flight_study.json.  Usage: python scripts/flight_study.py [--quick]
+
+``--flight-only [--workers N] [--out PATH]``: the flight handling's side only (every course,
+drop and friction run of the handling), N runs at a time, written to PATH
+(default docs/flight_default.json).
 """
 
 from __future__ import annotations
@@ -98,7 +102,50 @@ def main(quick: bool = False) -> dict:
     return report
 
 
+def _flight_job(job):
+    kind, a, b, c = job
+    if kind == "course":
+        return job, summary(run(a, b, True, gains=c))
+    if kind == "drop":
+        cfg = RunConfig(load_course("flat"), strategy=a, solver=None if a == "closed-form" else "proxqp",
+                        speed_mps=0.0, duration_s=2.0, spawn_height_m=0.05, initial_wheel_speed_radps=b,
+                        flight_handling=True)  # fmt: skip
+        return job, summary(simulate(cfg))
+    r = run("paper", a, True, friction=b)
+    return job, {k: r.metrics[k] for k in ("completed", "fell", "max_slip_speed_mps", "avg_com_speed_mps")}
+
+
+def flight_only(workers: int) -> dict:
+    import concurrent.futures as cf
+
+    jobs = [("course", c, s, g) for c, g in (("paper", "tuned"), ("flat", "tuned"), ("slope", "stiff-height"))
+            for s in STRATEGIES]  # fmt: skip
+    jobs += [("drop", s, w, None) for s in STRATEGIES for w in (20.0, -20.0)]
+    jobs += [("friction", s, mu, None) for s in STRATEGIES for mu in (0.3, 0.35, 0.4, 0.45, 0.5)]
+    report: dict = {"courses": {}, "drop": {}, "friction": {}}
+    with cf.ProcessPoolExecutor(max_workers=workers) as ex:
+        for (kind, a, b, _), out in ex.map(_flight_job, jobs):
+            if kind == "course":
+                report["courses"][f"{a}/{b}/flight"] = out
+            elif kind == "drop":
+                report["drop"][f"{a}/flight/{b:+.0f}radps"] = out
+            else:
+                report["friction"].setdefault(f"{a}/flight", {})[str(b)] = out
+            print(kind, a, b, {k: out[k] for k in ("completed", "max_slip_speed_mps")}, flush=True)
+    for runs in report["friction"].values():
+        done = [float(mu) for mu, r in runs.items() if r["completed"]]
+        runs["lowest"] = min(done) if done else None
+    return report
+
+
 if __name__ == "__main__":
+    if "--flight-only" in sys.argv:
+        args = sys.argv[1:]
+        workers = int(args[args.index("--workers") + 1]) if "--workers" in args else 2
+        path = args[args.index("--out") + 1] if "--out" in args else "docs/flight_default.json"
+        Path(path).write_text(json.dumps(flight_only(workers), indent=1))
+        print(f"wrote {path}")
+        sys.exit(0)
     rep = main("--quick" in sys.argv)
     out = Path(__file__).resolve().parent.parent / "docs" / "flight_study.json"
     out.write_text(json.dumps(rep, indent=1))
