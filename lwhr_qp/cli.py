@@ -454,9 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--flight-handling",
         action=argparse.BooleanOptionalAction,
-        default=False,
+        default=True,
         help="let the controller see the per-wheel contact estimate and handle flight and landing "
-        "(off by default: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
+        "(the default; --no-flight-handling: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
     )
     _task_layer_option(run)
     run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
@@ -488,8 +488,8 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--out", default=None)
     stress.add_argument("--resume", action="store_true",
                         help="keep the finished runs in OUT/records.jsonl and run only the others")  # fmt: skip
-    stress.add_argument("--flight-handling", action="store_true",
-                        help="the paper's maps see the contact estimate (RunConfig.flight_handling)")  # fmt: skip
+    stress.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
+                        help="the paper's maps see the contact estimate (the default)")  # fmt: skip
     stress.add_argument("--task-layer", "--task-layers", dest="task_layer", default="paper",
                         help="task layers, comma-separated: paper, friction-aware (docs/TASK_LAYER.md)")  # fmt: skip
     stress.add_argument("--quiet", action="store_true")
@@ -520,8 +520,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--out", default=None)
         sp.add_argument("--resume", action="store_true", help="keep the finished runs in OUT/records.jsonl")
         if name == "evaluate":
-            sp.add_argument("--flight-handling", action="store_true",
-                        help="the paper's maps see the contact estimate (RunConfig.flight_handling)")  # fmt: skip
+            sp.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
+                        help="the paper's maps see the contact estimate (the default)")  # fmt: skip
             _task_layer_option(sp)
         sp.add_argument("--quiet", action="store_true")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)

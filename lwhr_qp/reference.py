@@ -26,6 +26,9 @@ REFERENCE_CONFIGS = (
     ("qp proxqp-native", "qp", "proxqp-native"),
     ("qp daqp-native", "qp", "daqp-native"),
 )
+# (label, strategy, solver): the default loop (RunConfig's flight handling, lwhr_qp.flight), its own
+# entries; the ones above stay pinned to the paper's two-contact loop
+DEFAULT_LOOP_CONFIGS = (("closed-form flight-handling", "closed-form", None),)
 # metrics that measure the machine, not the controller
 TIMING_KEYS = ("controller_step_us", "real_time_factor")
 REFERENCE_EVERY = 500
@@ -47,16 +50,20 @@ def reference_steps(n: int, every: int = REFERENCE_EVERY) -> list[int]:
     return steps
 
 
-def run_reference(strategy: str, solver: str | None, duration_s: float = REFERENCE_DURATION_S):
+def run_reference(strategy: str, solver: str | None, duration_s: float = REFERENCE_DURATION_S,
+                  flight_handling: bool = False):  # fmt: skip
     """One reference configuration on the paper course (default gains, speed and formulation).
 
     Pinned to the paper's two-contact loop (``flight_handling=False``) whatever ``RunConfig``'s
-    default is, so that the recorded runs keep their meaning."""
+    default is, so that the recorded runs keep their meaning; ``flight_handling=True`` for the
+    entries of :data:`DEFAULT_LOOP_CONFIGS`."""
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
     course = load_course("paper")
-    return simulate(RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s, flight_handling=False))
+    return simulate(
+        RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s, flight_handling=flight_handling)
+    )
 
 
 def reference_record(result) -> dict:
@@ -85,6 +92,9 @@ def record_all(path: Path = REFERENCE_PATH) -> dict:
         "recorded_on": machine_info(),
         "runs": {label: reference_record(run_reference(s, sol)) for label, s, sol in REFERENCE_CONFIGS},
     }
+    doc["runs"].update(
+        {label: reference_record(run_reference(s, sol, flight_handling=True)) for label, s, sol in DEFAULT_LOOP_CONFIGS}
+    )
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(Path(path), doc)
     return doc

@@ -95,11 +95,11 @@ class RunConfig:
     viewer: bool = False
     progress: bool = False
     record_distribution: bool = False  # keep every step's distribution inputs (studies/timing.py)
-    # True: the controller sees the contact estimate (lwhr_qp.contact_state) and handles flight and
-    # landing (lwhr_qp.flight).  False (default): the paper's two contacts at every step; the estimate
-    # is still computed, logged and scored.  Why it is opt-in (held-out completion 98 % -> 62-66 %,
-    # no completion at friction 0.3-0.5): docs/REPRODUCTION.md, "Flight and landing".
-    flight_handling: bool = False
+    # True (default): the controller sees the contact estimate (lwhr_qp.contact_state) and handles
+    # flight and landing (lwhr_qp.flight, lwhr_qp.drop_preview).  False: the paper's two contacts at
+    # every step; the estimate is still computed, logged and scored (docs/REPRODUCTION.md, "Flight
+    # and landing").
+    flight_handling: bool = True
     spawn_height_m: float = 0.0  # the home posture is spawned this far above the ground
     initial_wheel_speed_radps: float = 0.0  # both wheels spin at this rate at spawn (base at rest)
     task_layer: str = "paper"  # "paper" or "friction-aware" (lwhr_qp.task_layer, docs/TASK_LAYER.md)
@@ -729,6 +729,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "speed_desired_mps": cfg.speed_mps,
         "gains": cfg.gains,
         "task_layer": cfg.task_layer,
+        "flight_handling": bool(cfg.flight_handling),
         "real_time_factor": float(sim_time) / max(wall, 1e-9),
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
         "nonpositive_normal_command_steps": int(sum(nonpositive)),

@@ -153,10 +153,14 @@ def test_bench_bad_arguments(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
-def test_flight_handling_flag_defaults_off_and_can_be_turned_on():
+def test_flight_handling_flag_defaults_on_and_can_be_turned_off():
     from lwhr_qp.cli import build_parser
+    from lwhr_qp.sim import RunConfig
+    from lwhr_qp.terrain import load_course
 
     p = build_parser()
-    assert p.parse_args(["run"]).flight_handling is False
-    assert p.parse_args(["run", "--flight-handling"]).flight_handling is True
-    assert p.parse_args(["run", "--no-flight-handling"]).flight_handling is False
+    assert RunConfig(load_course("flat")).flight_handling is True
+    for cmd in (["run"], ["stress"], ["evaluate"]):
+        assert p.parse_args(cmd).flight_handling is True, cmd
+        assert p.parse_args([*cmd, "--flight-handling"]).flight_handling is True, cmd
+        assert p.parse_args([*cmd, "--no-flight-handling"]).flight_handling is False, cmd

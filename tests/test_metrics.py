@@ -175,7 +175,9 @@ def paper_run(tmp_path_factory):
     """The paper course, closed form: roll settles only after the finish (docs/REPRODUCTION.md)."""
     tmp = tmp_path_factory.mktemp("paper")
     course = load_course("paper")
-    write_run(tmp / "out", simulate(RunConfig(course, strategy="closed-form", duration_s=10.0)), course)
+    # the two-contact loop (docs/REPRODUCTION.md's settling numbers are that loop's)
+    cfg = RunConfig(course, strategy="closed-form", duration_s=10.0, flight_handling=False)
+    write_run(tmp / "out", simulate(cfg), course)
     _, log = read_log_csv(tmp / "out" / "log.csv")
     return log, json.loads((tmp / "out" / "metrics.json").read_text())
 

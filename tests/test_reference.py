@@ -19,6 +19,7 @@ import pytest
 
 from lwhr_qp import controller, sim
 from lwhr_qp.reference import (
+    DEFAULT_LOOP_CONFIGS,
     EARLY_STEPS,
     REFERENCE_CONFIGS,
     compare_run,
@@ -42,6 +43,16 @@ def reference():
 @pytest.mark.parametrize("label, strategy, solver", REFERENCE_CONFIGS)
 def test_loop_reproduces_reference(reference, label, strategy, solver):
     diffs = compare_run_within_tolerance(reference["runs"][label], run_reference(strategy, solver))
+    assert not diffs, f"{len(diffs)} differences from the recorded {label} run, e.g. {diffs[:5]} ({HINT})"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("label, strategy, solver", DEFAULT_LOOP_CONFIGS)
+def test_default_loop_reproduces_reference(reference, label, strategy, solver):
+    """The default loop (flight handling) has its own entry; the entries above are the two-contact loop's."""
+    run = run_reference(strategy, solver, flight_handling=True)
+    assert run.metrics["flight_handling"] is True and reference["runs"][label]["metrics"]["flight_handling"] is True
+    diffs = compare_run_within_tolerance(reference["runs"][label], run)
     assert not diffs, f"{len(diffs)} differences from the recorded {label} run, e.g. {diffs[:5]} ({HINT})"
 
 
@@ -93,7 +104,7 @@ def test_early_steps_are_recorded(reference):
 
 
 def test_reference_file_shape(reference):
-    for label, _, _ in REFERENCE_CONFIGS:
+    for label, _, _ in REFERENCE_CONFIGS + DEFAULT_LOOP_CONFIGS:
         run = reference["runs"][label]
         assert run["steps"] == reference_steps(run["n_steps"])
         assert all(len(v) == len(run["steps"]) for v in run["columns"].values())

@@ -186,15 +186,16 @@ def test_contact_estimate_on_the_paper_course(paper_runs):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("strategy", ["closed-form", "qp"])
+@pytest.mark.parametrize("strategy", ["closed-form", "qp", "auto"])
 def test_paper_course_with_flight_handling(paper_runs, strategy):
-    """With the flight handling (opt-in) the course completes without the landing slip of the
-    two-contact loop (6.96 m/s), no slower than the paper's 2.1 m/s, and with a peak pitch error
-    within 10 % of the two-contact loop's, measured in the same session (paper_runs)."""
+    """With the flight handling (the default loop) the course completes without the landing slip
+    of the two-contact loop (6.96 m/s), no slower than the paper's 2.1 m/s, and with a peak pitch
+    error within 10 % of the two-contact loop's, measured in the same session (paper_runs; the
+    two-contact qp run stands for auto too: on this course auto's distribution is qp's)."""
     solver = None if strategy == "closed-form" else "proxqp"
-    cfg = RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=10.0, flight_handling=True)
-    r = simulate(cfg)
-    m, two = r.metrics, paper_runs[strategy].metrics
+    r = simulate(RunConfig(load_course("paper"), strategy=strategy, solver=solver, duration_s=10.0))
+    assert r.metrics["flight_handling"] is True  # RunConfig's default
+    m, two = r.metrics, paper_runs["closed-form" if strategy == "closed-form" else "qp"].metrics
     assert m["completed"] and not m["fell"], m["events"]
     assert m["max_slip_speed_mps"] <= 0.5 < two["max_slip_speed_mps"]
     assert m["avg_com_speed_mps"] >= 2.1
@@ -203,15 +204,19 @@ def test_paper_course_with_flight_handling(paper_runs, strategy):
     assert m["contact_estimate_accuracy"] >= 0.99
     # every panel ends in a drop: both wheels really flew, and the slip is measured over the landings
     assert m["airborne_time_s"]["1"] > 0.1 and m["airborne_time_s"]["2"] > 0.1
+    # with one wheel estimated airborne and the other down, the airborne wheel's commanded force is zero
+    log = r.log
+    for i, j in ((1, 2), (2, 1)):
+        one = (log[f"contact_weight_{i}"] == 0.0) & (log[f"contact_weight_{j}"] == 1.0)
+        assert one.sum() > 50
+        for ax in "xyz":
+            assert np.all(log[f"grf_cmd_{i}{ax}_n"][one] == 0.0)
+        assert np.all(log[f"grf_cmd_{j}z_n"][one] > 0.0)
 
-def _drop(flight: bool):
+def _drop(flight: bool | None):
+    kw = {} if flight is None else {"flight_handling": flight}  # None: RunConfig's default
     cfg = RunConfig(
-        load_course("flat"),
-        speed_mps=0.0,
-        duration_s=1.0,
-        spawn_height_m=0.05,
-        initial_wheel_speed_radps=20.0,
-        flight_handling=flight,
+        load_course("flat"), speed_mps=0.0, duration_s=1.0, spawn_height_m=0.05, initial_wheel_speed_radps=20.0, **kw
     )
     return simulate(cfg)
 
@@ -219,8 +224,8 @@ def _drop(flight: bool):
 @pytest.mark.slow
 def test_drop_on_flat_ground_lands_without_slip():
     """Spawned 5 cm up with both wheels at 20 rad/s (3 m/s of rim speed) and the body at rest:
-    with the flight handling the wheels are servoed to the ground speed before touchdown."""
-    r = _drop(True)
+    with the flight handling (the default) the wheels are servoed to the ground speed before touchdown."""
+    r = _drop(None)
     m, log = r.metrics, r.log
     assert not m["fell"], m["events"]
     assert log["contact_true_1"][0] == 0 and log["contact_est_1"][0] == 0  # it starts in the air

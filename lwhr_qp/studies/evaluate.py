@@ -129,7 +129,11 @@ def strategy_labels(text: str) -> list[tuple[str, str, str | None]]:
 def build_specs(courses: list[dict], strategies, gain_sets, speed_mps: float = 5.0,
                 duration_s: float = 10.0, flight_handling: bool = False,
                 task_layer: str = "paper") -> list[RunSpec]:  # fmt: skip
-    """One run per (course, strategy, gain set); the course carries its own friction and pushes."""
+    """One run per (course, strategy, gain set); the course carries its own friction and pushes.
+
+    ``flight_handling`` defaults to the paper's two-contact loop here, the loop the gain scan
+    (``lwhr_qp.studies.scan``, which builds its runs with this) trains; ``lwhr-qp evaluate``
+    passes its ``--flight-handling`` (on by default)."""
     return [
         RunSpec(
             course=c,

@@ -48,7 +48,7 @@ class RunSpec:
     push: tuple[float, float, float] | None
     speed_mps: float = 5.0
     duration_s: float = 10.0
-    flight_handling: bool = False  # RunConfig.flight_handling: the paper's maps see the contact estimate
+    flight_handling: bool = True  # RunConfig.flight_handling: the paper's maps see the contact estimate
     gains: str | dict = "tuned"
     task_layer: str = "paper"  # RunConfig.task_layer: "paper" or "friction-aware" (lwhr_qp.task_layer)
 

@@ -31,7 +31,10 @@ def record_problems(steps: int, course_name: str = "paper") -> list[tuple]:
     from ..sim import RunConfig, simulate
     from ..terrain import load_course
 
-    r = simulate(RunConfig(load_course(course_name), strategy="closed-form", duration_s=10.0, record_distribution=True))
+    # the paper's two-contact loop: every step one two-contact distribution problem
+    cfg = RunConfig(load_course(course_name), strategy="closed-form", duration_s=10.0, record_distribution=True,
+                    flight_handling=False)  # fmt: skip
+    r = simulate(cfg)
     recorded = r.distribution_inputs or []
     steps = min(steps, len(recorded))
     idx = np.linspace(0, len(recorded) - 1, steps).round().astype(int) if steps else []
