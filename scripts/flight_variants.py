@@ -4,8 +4,10 @@ A diagnostic study, not part of the library: each variant replaces the controlle
 wheel airborne or landing (``Controller._step_lost_contact``, the step ``RunConfig(flight_handling=True)``
 takes) by a composition of the pieces named below, inside the worker process that runs it.
 
-Pieces (joined with ``+``; ``two-contact`` is the paper's loop, ``shipped`` the shipped flight handling
-of ``lwhr_qp.flight``):
+Pieces (joined with ``+``; ``two-contact`` is the paper's loop, ``shipped`` the first flight handling
+(``lwhr_qp.flight.lost_contact_torques`` in every contact mode, 500 N s/m of touchdown damping, no
+drop preview), on which every other variant builds; ``default`` alone is the library's flight
+handling as it is now, ``RunConfig(flight_handling=True)``):
 
 * ``servo``: the paper's two-contact step (distribution (19)-(21) or the QP, eq. (22), the position
   task (23), (32)), except that an airborne wheel's motor torque becomes the spin servo to ``v / R``
@@ -115,6 +117,24 @@ def _install(variant: str) -> None:
     C.Controller._step_lost_contact = C.Controller._shipped_step_lost_contact
     for k, v in F._shipped_constants.items():
         setattr(F, k, v)
+    from lwhr_qp import sim as S
+
+    if not hasattr(S, "_library_drop_preview"):
+        S._library_drop_preview = S.DropPreview
+    S.DropPreview = S._library_drop_preview
+    if not hasattr(C.Controller, "_shipped_wrench_task"):
+        C.Controller._shipped_wrench_task = C.Controller._wrench_task
+    C.Controller._wrench_task = C.Controller._shipped_wrench_task
+    from lwhr_qp import indirect
+
+    C.eq23_solve = F.eq23_solve = indirect.eq23_solve
+    if variant == "default":  # the library's flight handling, as it is now
+        return
+    # every other variant builds on the first flight handling, which ``shipped`` names: its
+    # one-contact step on one-wheel flights, 500 N s/m of touchdown damping, no library preview
+    S.DropPreview = lambda *args, **kw: None
+    F.KD_LEG_NSPM = 500.0
+    C.Controller._step_lost_contact = _first_step_lost_contact
     parts = variant.split("+")
     place = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}
     extend = {"KP": 4000.0, "KD": 100.0, "FMAX": 400.0, "FF": 1.0}
@@ -151,7 +171,7 @@ def _install(variant: str) -> None:
             C.eq23_solve = F.eq23_solve = _preview_eq23
     if opts <= {"two-contact", "shipped"}:
         return
-    shipped = C.Controller._shipped_step_lost_contact
+    shipped = _first_step_lost_contact
 
     def step(self, st, contact, t0, phi, wrench_set, wrench, z_d):
         w = contact.weights
@@ -246,6 +266,31 @@ def _install(variant: str) -> None:
         return tau, self._diagnostics(task, tau, res.strategy, res.solver, res.status, res.solve_time_us, t0)
 
     C.Controller._step_lost_contact = step
+
+
+def _first_step_lost_contact(self, st, contact, t0, phi, wrench_set, wrench, z_d):
+    """The first flight handling's step: ``lwhr_qp.flight.lost_contact_torques`` in every contact mode."""
+    import time
+
+    from lwhr_qp import controller as C
+    from lwhr_qp import flight as F
+
+    f_star = self._forward_command(float(st.com_velocity_in_world[0]))
+    if contact.landing > 0.0:
+        wrench_set = wrench_set.copy()
+        com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
+        fade = contact.landing * min(contact.weights)
+        wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
+        wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+    out = F.lost_contact_torques(self, st, contact, wrench_set, wrench, f_star)
+    tau = np.minimum(np.maximum(out.tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
+    res = out.result
+    diag = C.StepDiagnostics(
+        phi=phi, wrench_set=wrench_set, wrench=wrench, fGx_desired=f_star, grf=out.grf, p_rel=out.p_rel_local,
+        p_x_desired=out.p_x_desired, tau=tau, strategy=res.strategy, solver=res.solver, status=res.status,
+        solve_time_us=res.solve_time_us, step_time_us=(time.perf_counter() - t0) * 1e6,
+    )  # fmt: skip
+    return tau, diag
 
 
 def _extend_one_step(self, st, contact, t0, wrench_set, wrench, z_d, phi, opts=()):
