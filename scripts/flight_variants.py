@@ -4,8 +4,10 @@ A diagnostic study, not part of the library: each variant replaces the controlle
 wheel airborne or landing (``Controller._step_lost_contact``, the step ``RunConfig(flight_handling=True)``
 takes) by a composition of the pieces named below, inside the worker process that runs it.
 
-Pieces (joined with ``+``; ``two-contact`` is the paper's loop, ``shipped`` the shipped flight handling
-of ``lwhr_qp.flight``):
+Pieces (joined with ``+``; ``two-contact`` is the paper's loop, ``shipped`` the first flight handling
+(``lwhr_qp.flight.lost_contact_torques`` in every contact mode, 500 N s/m of touchdown damping, no
+drop preview), on which every other variant builds; ``default`` alone is the library's flight
+handling as it is now, ``RunConfig(flight_handling=True)``):
 
 * ``servo``: the paper's two-contact step (distribution (19)-(21) or the QP, eq. (22), the position
   task (23), (32)), except that an airborne wheel's motor torque becomes the spin servo to ``v / R``
@@ -90,6 +92,7 @@ PREVIEW = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0, "ROLL": 0.0}
 PREVIEW_ACTIVE = [False]  # ``preview``: deg, m ahead, m behind
 PREVIEW_COURSE = []  # the course of the run in this worker (the controller does not hold it)
 PLACE = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}  # ``place``: target x (m), N/m, N s/m, N
+EXTEND = {"KP": 4000.0, "KD": 100.0, "FMAX": 400.0, "FF": 1.0}  # ``extend_one``: N/m, N s/m, N, share factor
 MIN_FLIGHT_STEPS = 20  # both wheels airborne for at least 20 control steps (20 ms at the 1 ms control step)
 
 
@@ -114,8 +117,27 @@ def _install(variant: str) -> None:
     C.Controller._step_lost_contact = C.Controller._shipped_step_lost_contact
     for k, v in F._shipped_constants.items():
         setattr(F, k, v)
+    from lwhr_qp import sim as S
+
+    if not hasattr(S, "_library_drop_preview"):
+        S._library_drop_preview = S.DropPreview
+    S.DropPreview = S._library_drop_preview
+    if not hasattr(C.Controller, "_shipped_wrench_task"):
+        C.Controller._shipped_wrench_task = C.Controller._wrench_task
+    C.Controller._wrench_task = C.Controller._shipped_wrench_task
+    from lwhr_qp import indirect
+
+    C.eq23_solve = F.eq23_solve = indirect.eq23_solve
+    if variant == "default":  # the library's flight handling, as it is now
+        return
+    # every other variant builds on the first flight handling, which ``shipped`` names: its
+    # one-contact step on one-wheel flights, 500 N s/m of touchdown damping, no library preview
+    S.DropPreview = lambda *args, **kw: None
+    F.KD_LEG_NSPM = 500.0
+    C.Controller._step_lost_contact = _first_step_lost_contact
     parts = variant.split("+")
     place = {"X": 0.0, "KP": 3000.0, "KD": 150.0, "FMAX": 400.0}
+    extend = {"KP": 4000.0, "KD": 100.0, "FMAX": 400.0, "FF": 1.0}
     preview = {"LEAN": 0.0, "D": 0.4, "B": 0.0, "BOTH": 0.0, "DX": 0.0, "ROLL": 0.0}
     for p in parts:
         if p.startswith("preview."):
@@ -124,14 +146,18 @@ def _install(variant: str) -> None:
         elif p.startswith("place."):
             k, v = p[len("place.") :].split("=")
             place[k] = float(v)
+        elif p.startswith("extend."):
+            k, v = p[len("extend.") :].split("=")
+            extend[k] = float(v)
         elif p.startswith("flight."):
             k, v = p[len("flight.") :].split("=")
             if k not in F._shipped_constants:
                 raise SystemExit(f"unknown constant {k!r} of lwhr_qp.flight")
             setattr(F, k, float(v))
     PLACE.update(place)
+    EXTEND.update(extend)
     PREVIEW.update(preview)
-    opts = {p for p in parts if not p.startswith(("flight.", "place.", "preview."))}
+    opts = {p for p in parts if not p.startswith(("flight.", "place.", "preview.", "extend."))}
     if not hasattr(C.Controller, "_shipped_wrench_task"):
         C.Controller._shipped_wrench_task = C.Controller._wrench_task
     C.Controller._wrench_task = C.Controller._shipped_wrench_task
@@ -145,10 +171,14 @@ def _install(variant: str) -> None:
             C.eq23_solve = F.eq23_solve = _preview_eq23
     if opts <= {"two-contact", "shipped"}:
         return
-    shipped = C.Controller._shipped_step_lost_contact
+    shipped = _first_step_lost_contact
 
     def step(self, st, contact, t0, phi, wrench_set, wrench, z_d):
         w = contact.weights
+        if "extend_one" in opts:
+            if (w[0] < 1.0) != (w[1] < 1.0):
+                return _extend_one_step(self, st, contact, t0, wrench_set, wrench, z_d, phi, opts)
+            return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
         if "shipped_one_wheel" in opts and (w[0] < 1.0) != (w[1] < 1.0):
             return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
         if "shipped_both_wheels" in opts and w[0] < 1.0 and w[1] < 1.0:
@@ -236,6 +266,99 @@ def _install(variant: str) -> None:
         return tau, self._diagnostics(task, tau, res.strategy, res.solver, res.status, res.solve_time_us, t0)
 
     C.Controller._step_lost_contact = step
+
+
+def _first_step_lost_contact(self, st, contact, t0, phi, wrench_set, wrench, z_d):
+    """The first flight handling's step: ``lwhr_qp.flight.lost_contact_torques`` in every contact mode."""
+    import time
+
+    from lwhr_qp import controller as C
+    from lwhr_qp import flight as F
+
+    f_star = self._forward_command(float(st.com_velocity_in_world[0]))
+    if contact.landing > 0.0:
+        wrench_set = wrench_set.copy()
+        com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
+        fade = contact.landing * min(contact.weights)
+        wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
+        wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+    out = F.lost_contact_torques(self, st, contact, wrench_set, wrench, f_star)
+    tau = np.minimum(np.maximum(out.tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
+    res = out.result
+    diag = C.StepDiagnostics(
+        phi=phi, wrench_set=wrench_set, wrench=wrench, fGx_desired=f_star, grf=out.grf, p_rel=out.p_rel_local,
+        p_x_desired=out.p_x_desired, tau=tau, strategy=res.strategy, solver=res.solver, status=res.status,
+        solve_time_us=res.solve_time_us, step_time_us=(time.perf_counter() - t0) * 1e6,
+    )  # fmt: skip
+    return tau, diag
+
+
+def _extend_one_step(self, st, contact, t0, wrench_set, wrench, z_d, phi, opts=()):
+    """``extend_one``: one wheel airborne (or landing), the other in contact.
+
+    The paper's two-contact step (distribution (19)-(21) or the QP, eqs. (22), (26)-(27)) for the
+    body and the supporting leg; the airborne wheel's commanded force is zero (its position task
+    (32) scaled by its contact weight), its leg's joints get, instead of their (22) share, a
+    leg-extension task along the hip-to-contact line towards the terrain map under the wheel
+    (``EXTEND``: a PD on the rim clearance plus ``FF`` times the wheel's two-contact vertical share
+    as feed-forward, bounded by ``FMAX``), and its wheel the spin servo to ``v / R``.  All blended
+    with the contact weight ``w`` of the airborne wheel: ``w paper + (1 - w) airborne``.
+    """
+    from lwhr_qp import controller as C
+    from lwhr_qp import flight as F
+
+    w = contact.weights
+    a = 0 if w[0] < 1.0 else 1
+    wa = w[a]
+    if contact.landing > 0.0:  # the shipped landing term on f_G,z (as in Controller._step_lost_contact)
+        wrench_set = wrench_set.copy()
+        fade = contact.landing * min(w)
+        com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
+        wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
+        wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+    task = self._contact_task(st, phi, wrench_set, wrench)
+    f_p = task.position_task_force.copy()
+    f_p[3 * a : 3 * a + 3] *= wa
+    share_z = max(0.0, float(task.grf[3 * a + 2]))
+    tau = self._actuate_paper_maps(st, replace(task, position_task_force=f_p))
+    vi = self.model.v_index
+
+    def act(col):
+        return int(np.flatnonzero(self._v_idx == col - 6)[0])
+
+    leg_cols = vi[4 * a : 4 * a + 3]
+    J = st.J_contact_geometric[a]
+    d = st.contact_in_world[a] - F.hip_in_world(st, a)
+    u = d / np.linalg.norm(d)
+    rate = float(u @ (J[:, 6:] @ st.v[6:]))
+    f_len = EXTEND["FF"] * share_z + EXTEND["KP"] * (contact.clearance_m[a] + F.TOUCHDOWN_PRESS_M) - EXTEND["KD"] * rate
+    f_len = min(max(f_len, -EXTEND["FMAX"]), EXTEND["FMAX"])
+    g = J[:, leg_cols].T @ (f_len * u)
+    if "ext_swing" in opts:  # the shipped fore-aft hold of the airborne leg (place at takeoff, base frame)
+        legs = self._airborne_legs
+        if legs.targets[a] is None:
+            rel = st.base_rotation.T @ (st.contact_in_world[a] - st.base_position_in_world)
+            legs.targets[a] = float(rel[0])
+        g = g + F.leg_swing_torque(st, a, leg_cols, legs.targets[a])[leg_cols]
+    for c, gc in zip(leg_cols, g):
+        k = act(int(c))
+        tau[k] = wa * tau[k] + (1.0 - wa) * gc
+    p1, p2 = st.contact_relative_to_com
+    col = int(self.model.wheel_v_index[a])
+    k = act(col)
+    servo = F.spin_servo_torque(st, a, col, F._rolling_direction(p1, p2, st.contact_normal_in_world[a]))
+    missing = (1.0 - wa) * (tau[k] - servo)  # the airborne wheel's (22) torque that the servo replaces
+    if "ext_hip" in opts:  # ... to the airborne leg's hip pitch (same axis): the body feels its reaction
+        tau[act(int(vi[4 * a + 1]))] += missing
+    if "ext_support" in opts:  # ... to the supporting wheel's motor
+        tau[act(int(self.model.wheel_v_index[1 - a]))] += missing
+    tau[k] = wa * tau[k] + (1.0 - wa) * servo
+    tau = np.minimum(np.maximum(tau, self._neg_limit), self.model.torque_limit)
+    grf = task.grf.copy()
+    grf[3 * a : 3 * a + 3] *= wa
+    res = self.distributor.last
+    return tau, self._diagnostics(replace(task, grf=grf), tau, res.strategy, res.solver, res.status,
+                                  res.solve_time_us, t0)  # fmt: skip
 
 
 def _drop_near(course, x: float, y: float) -> bool:
