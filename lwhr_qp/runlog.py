@@ -54,6 +54,14 @@ class ColumnLog:
         if k >= self._n:
             self._n = k + 1
 
+    def float_rows(self, capacity: int) -> np.ndarray:
+        """The (rows, width) matrix behind :meth:`floats`, grown to at least ``capacity`` rows first:
+        for a writer that fills the rows itself (lwhr_qp.fastpath) and then writes the row's other
+        columns with :meth:`row`, which counts the rows."""
+        if capacity > self.capacity:
+            self._grow(capacity - 1)
+        return self._floats
+
     def __len__(self) -> int:
         return self._n
 

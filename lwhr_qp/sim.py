@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from . import __version__
+from . import __version__, fastpath
 from . import params as P
 from .claim_metrics import SETTLE_CAP_S, SettleWatch, claim_metrics, settle_times
 from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
@@ -104,6 +104,8 @@ class RunConfig:
     task_layer: str = "paper"  # "paper" or "friction-aware" (lwhr_qp.task_layer, docs/TASK_LAYER.md)
     # True: a completed run goes on past the finish until the errors settle (module docstring)
     settle: bool = True
+    # True: the compiled step (lwhr_qp.fastpath) where it covers the run; False: the Python path (the reference)
+    fast_path: bool = True
 
     def __post_init__(self):
         check_run_options(self.speed_mps, self.duration_s)
@@ -378,6 +380,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     perf = time.perf_counter
     events: list[str] = []
     centres = st.wheel_centre_in_world.tolist()
+    fast = None  # the compiled step (lwhr_qp.fastpath) where it covers the run, else the Python path below
+    if fastpath.eligible(cfg, ctrl):
+        fast = fastpath.FastStep(robot, ctrl, course, d, estimator, weights, centres, log.float_rows(n_rows),
+                                 v_contact, p_rel_rows, axis_rows)  # fmt: skip
     fell = completed = unstable = interrupted = False
     fall_reason = ""
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
@@ -394,22 +400,26 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             events.append(f"interrupted by {stop.signal} at t = {t:.3f} s: the log holds the steps simulated so far")
             settle_end = "interrupted" if finish_step is not None else settle_end
             break
-        q, v = robot.mj_to_pin(qpos_v, qvel_v, out=(st.q, st.v))
-        # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
-        # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
-        slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
-        st = robot.state(q, v, slopes, with_nle=False, out=st)  # overwrites the previous step's state
-        centres = st.wheel_centre_in_world.tolist()
-        (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
-        h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
-        ground = 0.5 * (h1 + h2)
-        est = estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
-        contact = ContactState(weights.update(est), tuple(estimator.clearance_m), weights.landing)
-        t_state = perf()
-        # the whole-body QP always sees the contact estimate; the paper's maps only with flight handling
-        sees_contact = cfg.flight_handling or ctrl.wbc is not None
-        tau, diag = ctrl.step(st, ground, contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
-        ctrl_v[:] = tau
+        if fast is not None:  # state, task and actuation compiled: torques into d.ctrl, the row's floats into the log
+            fast.control(_step, t)
+            t_state = fast.t_state
+        else:
+            q, v = robot.mj_to_pin(qpos_v, qvel_v, out=(st.q, st.v))
+            # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
+            # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
+            slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
+            st = robot.state(q, v, slopes, with_nle=False, out=st)  # overwrites the previous step's state
+            centres = st.wheel_centre_in_world.tolist()
+            (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
+            h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
+            ground = 0.5 * (h1 + h2)
+            est = estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
+            contact = ContactState(weights.update(est), tuple(estimator.clearance_m), weights.landing)
+            t_state = perf()
+            # the whole-body QP always sees the contact estimate; the paper's maps only with flight handling
+            sees_contact = cfg.flight_handling or ctrl.wbc is not None
+            tau, diag = ctrl.step(st, ground, contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
+            ctrl_v[:] = tau
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         t_control = perf()
@@ -428,24 +438,16 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             break
         # measured GRFs, the contact truth and the fall check's non-wheel contact, in one pass
         truth, toucher = _scan_contacts(m, d, wheel_geoms, grf_meas, touchers)  # the state the step saw
-        # one row of the log: the floats in one slice assignment (LOG_FLOATS), then the strings
-        ph0, ph1, ph2 = diag.phi.tolist()
-        com0, com1, com2 = st.com_in_world.tolist()
-        cv0, cv1, cv2 = st.com_velocity_in_world.tolist()
-        (px1, _, _), (px2, _, _) = diag.p_rel.tolist()
-        pd1, pd2 = diag.p_x_desired.tolist()
-        w0 = float(diag.wrench[0])
-        log.floats(_step, [
-            t, com0, com1, com2, cv0, cv1, cv2, ph0, ph1, ph2, diag.fGx_desired, w0, pd1, pd2, px1, px2,
-            *diag.grf.tolist(), *grf_meas.reshape(-1).tolist(), *diag.tau.tolist(),
-            *slopes,  # also gives the contact normals, terrain_normal(theta_g)
-            diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights,
-        ])  # fmt: skip
-        log.row(_step, strategy=diag.strategy, solver=diag.solver, status=diag.status)
-        np.dot(J_mat6, st.v, out=v_contact[_step])
-        p_rel_rows[_step] = diag.p_rel.reshape(-1)
-        axis_rows[_step] = st.wheel_axis_in_world.reshape(-1)
-        times[_step] = (t_start, t_state, t_control, t_mj, perf(), *_solver_times(distributor, ctrl.wbc))
+        if fast is not None:  # the rest of the row (fastpath.FastStep wrote its floats)
+            fast.log_measured(_step, grf_meas, truth)
+            log.row(_step, **fast.strings)
+            times[_step] = (t_start, t_state, t_control, t_mj, perf(), *fast.times)
+        else:
+            _log_python_row(log, _step, t, st, diag, grf_meas, slopes, est, truth, contact)
+            np.dot(J_mat6, st.v, out=v_contact[_step])
+            p_rel_rows[_step] = diag.p_rel.reshape(-1)
+            axis_rows[_step] = st.wheel_axis_in_world.reshape(-1)
+            times[_step] = (t_start, t_state, t_control, t_mj, perf(), *_solver_times(distributor, ctrl.wbc))
         if renderer is not None and len(frames) < int(d.time * 30):
             renderer.update_scene(d, camera=_track_camera(m, d))
             frames.append(renderer.render())
@@ -457,8 +459,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         if bar is not None and _step % 100 == 99:
             bar.update(100)
         # termination
-        com_x = float(st.com_in_world[0])
-        settled = watch is not None and watch.update(t, com_x, diag.phi.tolist())
+        com_x, phi_now = (float(st.com_in_world[0]), diag.phi) if fast is None else fast.com_x_phi()
+        settled = watch is not None and watch.update(t, com_x, phi_now.tolist())
         if finish_step is None:
             if com_x > course.length:
                 completed = True
@@ -542,6 +544,23 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         timings=timings,
         wbc_problems=ctrl.wbc.record if ctrl.wbc is not None else None,
     )
+
+
+def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact) -> None:
+    """One row of the log on the Python path: the floats in one slice assignment (LOG_FLOATS), then the strings."""
+    ph0, ph1, ph2 = diag.phi.tolist()
+    com0, com1, com2 = st.com_in_world.tolist()
+    cv0, cv1, cv2 = st.com_velocity_in_world.tolist()
+    (px1, _, _), (px2, _, _) = diag.p_rel.tolist()
+    pd1, pd2 = diag.p_x_desired.tolist()
+    w0 = float(diag.wrench[0])
+    log.floats(k, [
+        t, com0, com1, com2, cv0, cv1, cv2, ph0, ph1, ph2, diag.fGx_desired, w0, pd1, pd2, px1, px2,
+        *diag.grf.tolist(), *grf_meas.reshape(-1).tolist(), *diag.tau.tolist(),
+        *slopes,  # also gives the contact normals, terrain_normal(theta_g)
+        diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights,
+    ])  # fmt: skip
+    log.row(k, strategy=diag.strategy, solver=diag.solver, status=diag.status)
 
 
 def _solver_times(distributor, wbc) -> tuple[float, float, float]:
