@@ -13,6 +13,29 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+# CHOICE: a line longer than this is drawn as its min/max envelope over MAX_LINE_POINTS / 2 buckets
+# of consecutive samples.  The figures are 960 to 1200 px wide, so a bucket is under a third of a
+# pixel: the drawing is the same, and matplotlib's paths of a 60 s run (60 000 steps) stay small.
+MAX_LINE_POINTS = 8000
+
+
+def envelope(t, y, max_points: int = MAX_LINE_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, y)`` itself if it has at most ``max_points`` samples, else, per bucket of consecutive
+    samples, its smallest and its largest sample (in time order): every extreme of the line stays."""
+    t, y = np.asarray(t), np.asarray(y)
+    n = y.size
+    if n <= max_points:
+        return t, y
+    buckets = max_points // 2
+    width = -(-n // buckets)
+    rows = -(-n // width)
+    padded = np.concatenate([y, np.full(rows * width - n, y[-1], dtype=y.dtype)]).reshape(rows, width)
+    base = np.arange(rows) * width
+    i_min = np.minimum(base + np.argmin(padded, axis=1), n - 1)
+    i_max = np.minimum(base + np.argmax(padded, axis=1), n - 1)
+    idx = np.stack([np.minimum(i_min, i_max), np.maximum(i_min, i_max)], axis=1).ravel()
+    return t[idx], y[idx]
+
 
 def _panel_times(log, course) -> list[tuple[float, str]]:
     """Times at which the CoM passes the start of each panel."""
@@ -84,7 +107,7 @@ def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str =
     names = ("roll", "pitch", "yaw")
     for label, log in logs.items():
         for ax, n in zip(axes, names):
-            ax.plot(log["t_s"], np.degrees(log[f"phi_{n}_rad"]), lw=1.2, label=label)
+            ax.plot(*envelope(log["t_s"], np.degrees(log[f"phi_{n}_rad"])), lw=1.2, label=label)
     for ax, n in zip(axes, names):
         ax.set_ylabel(f"{n} error φ (deg)")
         ax.grid(alpha=0.3)
@@ -112,12 +135,15 @@ def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = ""
         t = log["t_s"]
         pre = "" if single else f"{label}: "
         for ax, i in zip(axes[:2], (1, 2)):
-            ax.plot(t, log[f"p{i}x_desired_m"], "b-" if single else "-", lw=1.0, label=f"{pre}desired p*_{i}x")
-            ax.plot(t, log[f"p{i}x_m"], "r-" if single else "--", lw=1.0, label=f"{pre}actual p_{i}x")
-        axes[2].plot(t, log["fGx_desired_n"], "b-" if single else "-", lw=1.0, label=f"{pre}desired f*_G,x")
-        axes[2].plot(t, log["fGx_command_n"], "r-" if single else "--", lw=1.0, label=f"{pre}re-set f_G,x (18)")
+            ax.plot(*envelope(t, log[f"p{i}x_desired_m"]), "b-" if single else "-", lw=1.0,
+                    label=f"{pre}desired p*_{i}x")  # fmt: skip
+            ax.plot(*envelope(t, log[f"p{i}x_m"]), "r-" if single else "--", lw=1.0, label=f"{pre}actual p_{i}x")
+        axes[2].plot(*envelope(t, log["fGx_desired_n"]), "b-" if single else "-", lw=1.0, label=f"{pre}desired f*_G,x")
+        axes[2].plot(*envelope(t, log["fGx_command_n"]), "r-" if single else "--", lw=1.0,
+                     label=f"{pre}re-set f_G,x (18)")  # fmt: skip
         if single:
-            axes[2].plot(t, log["fGx_measured_n"], color="0.5", lw=0.6, alpha=0.7, label="MuJoCo-measured f_G,x")
+            axes[2].plot(*envelope(t, log["fGx_measured_n"]), color="0.5", lw=0.6, alpha=0.7,
+                         label="MuJoCo-measured f_G,x")  # fmt: skip
     axes[0].set_ylabel("p_1x, right (m)")
     axes[1].set_ylabel("p_2x, left (m)")
     axes[2].set_ylabel("f_G,x (N)")
@@ -144,8 +170,8 @@ def fig_grfs(logs: dict[str, dict], path: Path, course=None, title: str = "") ->
     for label, log in logs.items():
         t = log["t_s"]
         for w in (1, 2):
-            axes[0, w - 1].plot(t, log[f"grf_cmd_{w}z_n"], lw=1.0, label=label)
-            axes[1, w - 1].plot(t, log[f"grf_cmd_{w}x_n"], lw=1.0, label=label)
+            axes[0, w - 1].plot(*envelope(t, log[f"grf_cmd_{w}z_n"]), lw=1.0, label=label)
+            axes[1, w - 1].plot(*envelope(t, log[f"grf_cmd_{w}x_n"]), lw=1.0, label=label)
     for w, side in ((1, "right"), (2, "left")):
         axes[0, w - 1].set_title(f"wheel {w} ({side})")
         axes[0, w - 1].set_ylabel("f_z commanded (N)")

@@ -589,8 +589,11 @@ def _timings(times: np.ndarray, wall_end: float) -> dict[str, np.ndarray]:
 
     ``task`` is the controller step without the force distribution; ``distribution_build`` is
     the distribution without the solver call (the QP build and the result's bookkeeping; for
-    the closed form, its bookkeeping only); ``logging`` includes the measured GRFs; ``other``
-    is the rest of the loop (termination checks, progress); ``loop`` is the whole step.
+    the closed form, its bookkeeping only; 0 on the compiled step, whose kernel builds the QP and
+    computes the closed form inside ``task``, and whose ``state`` is the bridge and Pinocchio's
+    algorithms, the state assembly being in the kernel: lwhr_qp.fastpath); ``logging`` includes the
+    measured GRFs; ``other`` is the rest of the loop (termination checks, progress); ``loop`` is the
+    whole step.
     """
     start, state, control, mj, logged = (times[:, k] for k in range(5))
     solve, dist = times[:, 6], times[:, 7]  # times[:, 5], the QP build, is part of distribution_build

@@ -129,7 +129,11 @@ def test_bench_writes_bench_json(tmp_path, capsys):
         assert row["loop_per_mj_step"] > 1.0 and row["mj_step_us"] > 0
         assert row["parts_us"]["mj_step"] == row["mj_step_us"]
         assert set(row["parts_us"]) == {"state", "task", "distribution_build", "solve", "logging", "mj_step", "other"}
-    assert report["loop"]["closed-form"]["parts_us"]["solve"] > 0
+    # the compiled step (lwhr_qp.fastpath) fuses the closed form into its kernel: its solve part is 0 and
+    # the kernel is the task part; the native QP calls stay apart
+    assert report["loop"]["closed-form"]["parts_us"]["solve"] == 0 < report["loop"]["closed-form"]["parts_us"]["task"]
+    assert report["loop"]["qp daqp-native"]["parts_us"]["solve"] > 0
+    assert report["loop"]["qp proxqp-native"]["parts_us"]["solve"] > 0
     assert report["loop"]["wbc"]["strategy"] == "wbc" and report["loop"]["wbc"]["parts_us"]["solve"] > 0
     assert "packages" in report["machine"]
     layers = report["task_layer"]  # the controller step per task layer, against the closed form's

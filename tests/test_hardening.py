@@ -252,15 +252,15 @@ def test_sigint_during_the_final_write_leaves_no_temp_file(tmp_path, monkeypatch
 def test_sigint_mid_run_writes_what_was_simulated(tmp_path, monkeypatch, capsys):
     import lwhr_qp.sim
 
-    real_step, calls = lwhr_qp.sim.Controller.step, [0]
+    real_step, calls = lwhr_qp.sim.mujoco.mj_step, [0]
 
-    def step(self, *a, **k):
+    def step(m, d):  # the 40th control step's mj_step (one per control step; either path of the loop)
         calls[0] += 1
         if calls[0] == 40:
             signal.raise_signal(signal.SIGINT)
-        return real_step(self, *a, **k)
+        return real_step(m, d)
 
-    monkeypatch.setattr(lwhr_qp.sim.Controller, "step", step)
+    monkeypatch.setattr(lwhr_qp.sim.mujoco, "mj_step", step)
     out = tmp_path / "o"
     assert main(["run", "--quiet", "--course", "flat", "--duration", "5", "--out", str(out)]) == 2
     one_line_error(capsys.readouterr().err, "interrupted by SIGINT")

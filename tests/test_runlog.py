@@ -69,8 +69,8 @@ def test_loop_timings(strategy, solver):
     np.testing.assert_allclose(t["solve"], r.log["solve_time_us"], rtol=1e-6)
     # the controller times its own step inside the part the loop times around it
     assert np.all(r.log["step_time_us"] <= (t["task"] + t["distribution_build"] + t["solve"]) * (1 + 1e-5) + 1e-3)
-    if strategy == "qp":
-        assert np.all(t["distribution_build"] > 0)
+    if strategy == "qp":  # the compiled step (lwhr_qp.fastpath) builds the QP inside its task kernel
+        assert np.all(t["solve"] > 0) and np.all(t["distribution_build"] == 0)
 
 
 def test_float_rows_are_views_of_one_matrix_and_grow():

@@ -1,0 +1,280 @@
+"""The compiled step (lwhr_qp.fastpath) against the Python path, step by step at recorded states.
+
+The two paths run in lockstep on one MuJoCo simulation: at every control step both read the same
+``(qpos, qvel)``, each computes its step from its own controller, estimator and distributor, the
+outputs are compared, and the Python path's torques drive ``mj_step``.  So every step compares the
+two at a state of a real run (both wheels down, slopes, the one-wheel panels, the drops where a
+wheel leaves the ground), without the divergence of two separate runs.
+
+Stated tolerance: ``RTOL`` = 1e-10 of ``|python| + SCALE`` per quantity (``SCALE`` is each
+quantity's unit: 1 N, 1 N m, 1 rad, 1 m).  The kernels reorder a few sums and products (BLAS in the
+Python path, loops here) and solve ``M_bb`` by Cholesky instead of LU, so bit equality is not
+expected; the measured worst case is in docs/PERFORMANCE.md ("Fourth pass").
+"""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from lwhr_qp import fastpath as FP
+from lwhr_qp.contact_state import ContactEstimator, ContactState, ContactWeights
+from lwhr_qp.controller import Controller, gains_by_name
+from lwhr_qp.model import LwhrModel
+from lwhr_qp.runlog import ColumnLog
+from lwhr_qp.sim import LOG_FLOATS, RunConfig, _log_python_row, _scan_contacts, simulate
+from lwhr_qp.strategies import make_actuation
+from lwhr_qp.terrain import load_course
+
+RTOL = 1e-10
+# the log row's columns the two paths time themselves (solve_time_us, step_time_us)
+TIMED = (38, 39)
+
+pytestmark = pytest.mark.skipif(FP.njit is None, reason="numba is not installed")
+
+
+class Lockstep:
+    """The sim loop's set-up (sim._simulate), twice: a Python-path controller and a compiled one."""
+
+    def __init__(self, course, strategy, solver=None):
+        self.course = course
+        self.m = m = course.build_model()
+        self.d = d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+        d.qpos[2] += course.height(0.0, 0.0)
+        mujoco.mj_forward(m, d)
+        assert round(1e-3 / m.opt.timestep) == 1  # one MuJoCo step per control step, as sim runs it
+        self.wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
+        sides = []
+        for _ in range(2):
+            robot = LwhrModel()
+            distributor, _ = make_actuation(robot, strategy, solver=solver)
+            ctrl = Controller(robot, distributor=distributor, gains=gains_by_name("tuned"), v_desired_mps=5.0,
+                              mu=course.friction, dt=m.opt.timestep)  # fmt: skip
+            q, v = robot.mj_to_pin(d.qpos, d.qvel)
+            st = robot.state(q, v)
+            ctrl.com_height_desired_m = float(st.com_in_world[2] - course.height(0.0, 0.0))
+            est = ContactEstimator(course.heights, level_height=course.level_height)
+            w = ContactWeights(ctrl.dt)
+            w.reset(est.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
+            sides.append((robot, ctrl, st, est, w))
+        (self.robot, self.ctrl, self.st, self.est, self.w), (robot, ctrl, st, est, w) = sides
+        self.centres = self.st.wheel_centre_in_world.tolist()
+        n = 6000
+        self.log = ColumnLog(n)
+        self.log.float_layout(LOG_FLOATS)
+        self.rows = np.zeros((n, self.log._floats.shape[1]))
+        self.vcontact, self.prel, self.axes = np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 6))
+        self.ctrl_fast = np.zeros(8)
+        fast = FP.FastStep(robot, ctrl, course, d, est, w, st.wheel_centre_in_world.tolist(), self.rows,
+                           self.vcontact, self.prel, self.axes)  # fmt: skip
+        fast.ctrl_v = self.ctrl_fast  # its torques are compared, the Python path's drive the simulation
+        self.fast = fast
+        self.meas = np.zeros((2, 3))
+
+    def python_step(self, k):
+        """The Python path's step k, as sim._simulate runs it (flight_handling=False)."""
+        robot, ctrl, course, d = self.robot, self.ctrl, self.course, self.d
+        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(self.st.q, self.st.v))
+        c = self.centres
+        slopes = (course.slope(c[0][0], c[0][1]), course.slope(c[1][0], c[1][1]))
+        st = self.st = robot.state(q, v, slopes, with_nle=False, out=self.st)
+        self.centres = st.wheel_centre_in_world.tolist()
+        (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
+        h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
+        est = self.est.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
+        contact = ContactState(self.w.update(est), tuple(self.est.clearance_m), self.w.landing)
+        tau, diag = ctrl.step(st, 0.5 * (h1 + h2), None, wheel_ground_heights_m=(h1, h2))
+        return tau, diag, slopes, est, contact
+
+    def run(self, steps, check):
+        m, d = self.m, self.d
+        for k in range(steps):
+            t = d.time
+            tau, diag, slopes, est, contact = self.python_step(k)
+            self.fast.control(k, t)
+            check(self, k, tau, diag, slopes, est, contact)
+            d.ctrl[:] = tau
+            mujoco.mj_step(m, d)
+            truth, _ = _scan_contacts(m, d, self.wheel_geoms, self.meas, None)
+            _log_python_row(self.log, k, t, self.st, diag, self.meas, slopes, est, truth, contact)
+            self.fast.log_measured(k, self.meas, truth)
+            if self.st.com_in_world[0] > self.course.length:
+                return k + 1
+        return steps
+
+
+def _worst(errors: dict, name: str, fast, ref, scale: float = 1.0) -> None:
+    fast, ref = np.asarray(fast, dtype=float).ravel(), np.asarray(ref, dtype=float).ravel()
+    assert fast.shape == ref.shape, name
+    e = float(np.max(np.abs(fast - ref) / (np.abs(ref) + scale)))
+    errors[name] = max(errors.get(name, 0.0), e)
+
+
+def _compare(errors, counts):
+    def check(run, k, tau, diag, slopes, est, contact):
+        out, st, ctrl = run.fast.out, run.st, run.ctrl
+        o = FP
+        _worst(errors, "tau", out[o.OUT_TAU : o.OUT_TAU + 8], tau)
+        _worst(errors, "ctrl", run.ctrl_fast, tau)
+        _worst(errors, "grf", out[o.OUT_GRF : o.OUT_GRF + 6], diag.grf)
+        _worst(errors, "phi", out[o.OUT_PHI : o.OUT_PHI + 3], diag.phi)
+        _worst(errors, "wrench_set", out[o.OUT_WSET : o.OUT_WSET + 6], diag.wrench_set)
+        _worst(errors, "wrench", out[o.OUT_WRENCH : o.OUT_WRENCH + 6], diag.wrench)
+        _worst(errors, "fGx_desired", out[o.OUT_FSTAR], diag.fGx_desired)
+        _worst(errors, "p_x_desired", out[o.OUT_PXD : o.OUT_PXD + 2], diag.p_x_desired)
+        _worst(errors, "p_rel", out[o.OUT_PREL : o.OUT_PREL + 6], diag.p_rel)
+        _worst(errors, "contacts", out[o.OUT_CONTACT : o.OUT_CONTACT + 6], st.contact_in_world)
+        _worst(errors, "normals", out[o.OUT_NORMAL : o.OUT_NORMAL + 6], st.contact_normal_in_world)
+        _worst(errors, "slopes", out[o.OUT_SLOPE : o.OUT_SLOPE + 2], slopes)
+        _worst(errors, "clearance", out[o.OUT_CLEAR : o.OUT_CLEAR + 2], contact.clearance_m)
+        _worst(errors, "weights", out[o.OUT_WEIGHT : o.OUT_WEIGHT + 2], contact.weights)
+        _worst(errors, "estimate", out[o.OUT_EST : o.OUT_EST + 2], est)
+        _worst(errors, "jacobians", run.fast.jac, st.jacobians)
+        _worst(errors, "M", run.fast.M, st.M)
+        _worst(errors, "q", run.fast.q, st.q)
+        _worst(errors, "v", run.fast.v, st.v)
+        v_contact = st.J_contact_material.reshape(6, -1) @ st.v  # the slip columns' input
+        _worst(errors, "v_contact", run.vcontact[k], v_contact)
+        _worst(errors, "p_rel row", run.prel[k], diag.p_rel)  # singular_margins' inputs
+        _worst(errors, "axis row", run.axes[k], st.wheel_axis_in_world)
+        res = ctrl.distributor.last
+        strings = run.fast.strings
+        assert (strings["strategy"], strings["solver"], strings["status"]) == (res.strategy, res.solver, res.status), k
+        counts[res.strategy] = counts.get(res.strategy, 0) + 1
+        if res.strategy == "qp":  # the force QP built in the kernel: QPBuilder's problem at this state
+            pr = res.problem
+            _worst(errors, "qp P", run.fast.Pm, pr.P)
+            _worst(errors, "qp q", run.fast.qv, pr.q)
+            _worst(errors, "qp G", run.fast.G, pr.G)
+        counts["est_changes"] = counts.get("est_changes", 0) + (est != counts.get("last_est", est))
+        counts["last_est"] = est
+        counts["one_wheel_steps"] = counts.get("one_wheel_steps", 0) + (not all(est))
+        counts["slope_steps"] = counts.get("slope_steps", 0) + (slopes[0] != 0.0 or slopes[1] != 0.0)
+
+    return check
+
+
+CASES = [  # course, friction (None: the course's), strategy, solver, steps
+    ("paper", None, "closed-form", None, 4600),
+    ("paper", 0.4, "auto", "proxqp-native", 2600),  # at friction 0.4 the closed form leaves the cones
+    ("paper", None, "qp", "daqp-native", 2600),
+    ("paper", None, "qp", "proxqp-native", 2600),
+    ("slope", None, "closed-form", None, 3000),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("course, friction, strategy, solver, steps", CASES)
+def test_fast_step_equals_python_step(course, friction, strategy, solver, steps):
+    if solver == "daqp-native":
+        pytest.importorskip("daqp")
+    errors, counts = {}, {}
+    c = load_course(course)
+    run = Lockstep(c if friction is None else c.with_friction(friction), strategy, solver)
+    n = run.run(steps, _compare(errors, counts))
+    assert n > 1000
+    bad = {k: v for k, v in errors.items() if not v <= RTOL}
+    assert not bad, f"fast path differs from the Python path beyond {RTOL}: {bad}"
+    # the log rows, but for the two times each path measures itself
+    ref = run.log._floats[:n]
+    cols = [c for c in range(ref.shape[1]) if c not in TIMED]
+    e = np.abs(run.rows[:n, cols] - ref[:, cols]) / (np.abs(ref[:, cols]) + 1.0)
+    assert float(e.max()) <= RTOL, (float(e.max()), np.unravel_index(int(e.argmax()), e.shape))
+    # the states covered: slopes on the paper and slope courses, and on the paper course the
+    # one-wheel panels' drops, where the estimate loses and regains a wheel
+    assert counts["slope_steps"] > 100, counts
+    if course == "paper":
+        assert counts["est_changes"] >= 2 and counts["one_wheel_steps"] > 10, counts
+    if strategy != "closed-form":
+        assert counts.get("qp", 0) > 100, counts
+    if strategy == "auto":  # and the switch both ways
+        assert counts.get("closed-form", 0) > 100, counts
+
+
+def test_log_layout_matches_the_kernel():
+    """The kernel writes the log row by fixed offsets: they are sim.LOG_FLOATS' columns."""
+    cols, c = {}, 0
+    for name, shape in LOG_FLOATS:
+        cols[name] = c
+        c += int(np.prod(shape, dtype=int))
+    assert c == 48
+    expected = {"t_s": 0, "com": 1, "com_v": 4, "phi": 7, "fGx_desired_n": 10, "fGx_command_n": 11,
+                "p_x_desired": 12, "p_x": 14, "grf_cmd": 16, "grf_meas": 22, "tau": 28, "theta_g": 36,
+                "solve_time_us": 38, "step_time_us": 39, "contact_est": 40, "contact_true": 42,
+                "clearance": 44, "contact_weight": 46}  # fmt: skip
+    assert cols == expected
+
+
+def _step_count(monkeypatch):
+    calls = {"fast": 0}
+    control = FP.FastStep.control
+
+    def counted(self, k, t):
+        calls["fast"] += 1
+        return control(self, k, t)
+
+    monkeypatch.setattr(FP.FastStep, "control", counted)
+    return calls
+
+
+@pytest.mark.parametrize(
+    "options, fast",
+    [
+        ({"strategy": "closed-form"}, True),
+        ({"strategy": "qp", "solver": "daqp-native"}, True),
+        ({"strategy": "qp", "solver": "proxqp-native"}, True),
+        ({"strategy": "auto"}, True),
+        ({"strategy": "closed-form", "fast_path": False}, False),
+        ({"strategy": "closed-form", "flight_handling": True}, False),
+        ({"strategy": "closed-form", "task_layer": "friction-aware"}, False),
+        ({"strategy": "qp", "formulation": "torque_limited"}, False),
+        ({"strategy": "qp", "formulation": "free_fx"}, False),
+        ({"strategy": "wbc"}, False),
+    ],
+)
+def test_dispatch(monkeypatch, options, fast):
+    """The default loop for closed form, qp and auto takes the compiled step; the rest the Python path."""
+    if options.get("solver") == "daqp-native":
+        pytest.importorskip("daqp")
+    calls = _step_count(monkeypatch)
+    r = simulate(RunConfig(load_course("flat"), duration_s=0.02, **options))
+    n = len(r.log["t_s"])
+    assert n == 20
+    assert calls["fast"] == (n if fast else 0)
+
+
+def test_fast_and_python_runs_agree_on_a_short_run():
+    """Two whole runs (1 s, paper course, closed form): the same log to 1e-9 and the same strings."""
+    course = load_course("paper")
+    a = simulate(RunConfig(course, duration_s=1.0))
+    b = simulate(RunConfig(course, duration_s=1.0, fast_path=False))
+    for c, col in b.log.items():
+        if c in ("solve_time_us", "step_time_us"):
+            continue
+        if col.dtype.kind == "f":
+            e = np.abs(a.log[c] - col) / (np.abs(col) + 1.0)
+            assert float(e.max()) <= 1e-9, c
+        else:
+            assert np.array_equal(a.log[c], col), c
+    assert math.isclose(a.metrics["grf_tracking_rmse_n"], b.metrics["grf_tracking_rmse_n"], rel_tol=1e-9)
+
+
+def test_plot_envelope_keeps_every_buckets_extremes():
+    """plots.envelope: long lines become each bucket's min and max, in time order; short ones are untouched."""
+    from lwhr_qp.plots import envelope
+
+    rng = np.random.default_rng(3)
+    t = np.arange(60001) * 1e-3
+    y = np.cumsum(rng.normal(size=t.size))
+    te, ye = envelope(t, y, max_points=8000)
+    assert te.size <= 8000 and np.all(np.diff(te) >= 0)
+    width = -(-t.size // 4000)  # the buckets, from the definition
+    for b in range(0, t.size, width):
+        seg = y[b : b + width]
+        inside = (te >= t[b]) & (te <= t[min(b + width, t.size) - 1])
+        assert seg.min() in ye[inside] and seg.max() in ye[inside]
+    assert ye.max() == y.max() and ye.min() == y.min()
+    short_t, short_y = envelope(t[:5000], y[:5000], max_points=8000)
+    assert np.array_equal(short_y, y[:5000]) and short_t.size == 5000
