@@ -40,10 +40,7 @@ from .distribution import FEASIBILITY_TOL, solve_with
 from .distribution.qp import _facet_dirs, pyramid_apothem
 from .errors import DegenerateGeometryError, InvalidInputError
 
-try:
-    from numba import njit
-except ImportError:  # pragma: no cover - numba is a dependency; without it every run takes the Python path
-    njit = None
+import importlib.util
 
 _EPS = 1e-9  # contact_map._EPS and indirect._EPS
 _CONE_TOL = 1e-6  # DistributionResult.inside_cones
@@ -79,8 +76,36 @@ _ERRORS = {
 }  # fmt: skip
 
 
+_KERNELS: list = []  # the kernels' Python functions, leaves first: compiled by _load_kernels
+_loaded = False
+
+
 def _jit(f):
-    return f if njit is None else njit(cache=True)(f)
+    """Mark ``f`` as a kernel: it stays a Python function until :func:`_load_kernels` replaces it."""
+    _KERNELS.append(f)
+    return f
+
+
+def numba_available() -> bool:
+    """Whether numba can be imported (a dependency; without it every run takes the Python path)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+def _load_kernels() -> None:
+    """Replace each kernel by its ``numba.njit(cache=True)`` dispatcher, once per process.
+
+    numba is imported here, not at import: a process whose runs all take the Python path (wbc,
+    flight handling) never loads it.  The kernels are compiled on their first call, or loaded from
+    numba's on-disk cache (``__pycache__`` beside this file) when a previous process compiled them.
+    """
+    global _loaded
+    if _loaded:
+        return
+    from numba import njit
+
+    for f in _KERNELS:  # leaves first, so that each kernel's callees are dispatchers when it compiles
+        globals()[f.__name__] = njit(cache=True)(f)
+    _loaded = True
 
 
 # ------------------------------------------------------------------ terrain (Course.height/slope/...)
@@ -589,7 +614,7 @@ def eligible(cfg, ctrl) -> bool:
     dist = ctrl.distributor
     F = dist.formulation
     return (
-        njit is not None
+        numba_available()
         and ctrl.wbc is None
         and not cfg.flight_handling
         and ctrl.task_layer is None
@@ -612,6 +637,7 @@ class FastStep:
     step's outputs (the ``OUT_*`` offsets)."""
 
     def __init__(self, robot, ctrl, course, d, estimator, weights, initial_centres, rows, vcontact, prel, axes):
+        _load_kernels()
         self.robot, self.ctrl = robot, ctrl
         model, data = robot.model, robot.data
         self._model, self._data = model, data

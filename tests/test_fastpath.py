@@ -31,7 +31,7 @@ RTOL = 1e-10
 # the log row's columns the two paths time themselves (solve_time_us, step_time_us)
 TIMED = (38, 39)
 
-pytestmark = pytest.mark.skipif(FP.njit is None, reason="numba is not installed")
+pytestmark = pytest.mark.skipif(not FP.numba_available(), reason="numba is not installed")
 
 
 class Lockstep:
