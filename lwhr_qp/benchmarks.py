@@ -233,14 +233,17 @@ def task_layer_benchmarks(
 ) -> dict:
     """The controller step (``Controller.step``: task layer and actuation, median over the steps of a run)
     of each configuration as a ratio to the closed form's with the paper's task layer, in the same
-    repeat: the configurations run interleaved, after one warm-up run each."""
+    repeat: the configurations run interleaved, after one warm-up run each.  Every configuration
+    runs on the Python path (``fast_path=False``): the friction-aware layer has no compiled step
+    (lwhr_qp.fastpath), so the layers are compared on the same code path."""
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
     c = load_course(course)
 
     def step_us(strategy, solver, layer, duration) -> float:
-        r = simulate(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration))
+        r = simulate(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration,
+                               fast_path=False))  # fmt: skip
         return float(r.metrics["controller_step_us"]["median"])
 
     for _, strategy, solver, layer in configs:  # warm-up

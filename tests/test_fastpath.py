@@ -175,12 +175,15 @@ def test_fast_step_equals_python_step(course, friction, strategy, solver, steps)
     run = Lockstep(c if friction is None else c.with_friction(friction), strategy, solver)
     n = run.run(steps, _compare(errors, counts))
     assert n > 1000
+    worst = max(errors, key=errors.get)
+    print(f"\n{course} {strategy} {solver}: {n} steps, worst {worst} {errors[worst]:.1e}, {counts}")  # -s shows it
     bad = {k: v for k, v in errors.items() if not v <= RTOL}
     assert not bad, f"fast path differs from the Python path beyond {RTOL}: {bad}"
     # the log rows, but for the two times each path measures itself
     ref = run.log._floats[:n]
     cols = [c for c in range(ref.shape[1]) if c not in TIMED]
     e = np.abs(run.rows[:n, cols] - ref[:, cols]) / (np.abs(ref[:, cols]) + 1.0)
+    print(f"log rows: worst {float(e.max()):.1e} (row, column) {np.unravel_index(int(e.argmax()), e.shape)}")
     assert float(e.max()) <= RTOL, (float(e.max()), np.unravel_index(int(e.argmax()), e.shape))
     # the states covered: slopes on the paper and slope courses, and on the paper course the
     # one-wheel panels' drops, where the estimate loses and regains a wheel
@@ -278,3 +281,43 @@ def test_plot_envelope_keeps_every_buckets_extremes():
     assert ye.max() == y.max() and ye.min() == y.min()
     short_t, short_y = envelope(t[:5000], y[:5000], max_points=8000)
     assert np.array_equal(short_y, y[:5000]) and short_t.size == 5000
+
+
+def test_qp_answer_checks_the_residual_and_falls_back_to_the_projected_closed_form():
+    """_qp_answer: a feasible x is taken; a failed or infeasible one gives the closed form projected into
+    the cones, as distribution.project_into_cones computes it on qp._frames' terrain frames."""
+    from lwhr_qp.distribution import project_into_cones
+    from lwhr_qp.distribution.qp import _frames
+
+    course = load_course("paper").with_friction(0.3)
+    run = Lockstep(course, "auto", "proxqp-native")
+
+    class Found(Exception):
+        pass
+
+    def stop_at_qp(run, *_):  # the first state of the run where the closed form leaves a cone
+        if run.fast.strings["strategy"] == "qp":
+            raise Found
+
+    with pytest.raises(Found):
+        run.run(3000, stop_at_qp)
+    fast, o = run.fast, FP
+    out = fast.out.copy()
+    p1, p2 = out[o.OUT_PREL : o.OUT_PREL + 3], out[o.OUT_PREL + 3 : o.OUT_PREL + 6]
+    n1, n2 = out[o.OUT_NORMAL : o.OUT_NORMAL + 3], out[o.OUT_NORMAL + 3 : o.OUT_NORMAL + 6]
+    frames = _frames(p1, p2, n1, n2)
+    np.testing.assert_allclose(fast.A[13:19, :3].reshape(2, 3, 3), np.array(frames), rtol=0, atol=1e-15)
+    F = run.ctrl.distributor.formulation
+    closed = out[o.OUT_FCLOSED : o.OUT_FCLOSED + 6]
+    expected = project_into_cones(closed, frames, course.friction, F.facets, F.f_min, F.f_max)
+    assert np.abs(expected - closed).max() > 1.0  # at friction 0.3 the closed form is outside a cone here
+    for x, found in ((np.full(6, np.nan), False), (closed + 1e3, True), (closed, False)):
+        res = out.copy()
+        assert FP._qp_answer(fast.par, res, fast.A, fast.G, fast.h, x, found, fast.dirs) == 0
+        np.testing.assert_allclose(res[o.OUT_GRF : o.OUT_GRF + 6], expected, rtol=1e-13, atol=1e-12)
+    # a point inside every cone and bound is taken as it is, with its residual G x - h <= 0
+    inside = expected.copy()
+    res = out.copy()
+    assert FP._qp_answer(fast.par, res, fast.A, fast.G, fast.h, inside, True, fast.dirs) == 1
+    assert np.array_equal(res[o.OUT_GRF : o.OUT_GRF + 6], inside)
+    assert res[o.OUT_RESID] == pytest.approx(max(0.0, float((fast.G @ inside - fast.h).max())), abs=1e-12)
