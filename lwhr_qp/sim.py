@@ -522,12 +522,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         "cap_s": SETTLE_CAP_S,
     }
     metrics["real_time_factor"] = float(d.time) / max(wall, 1e-9)  # every simulated step
-    metrics["singular_margins"] = singular_margins(
-        upto["t_s"], extra["p_rel"][:n_fin], extra["wheel_axis"][:n_fin],
-        _normals(np.stack([upto["theta_g1_rad"], upto["theta_g2_rad"]], axis=1)),
-        np.stack([upto[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1),
-        (upto["contact_true_1"] == 1) & (upto["contact_true_2"] == 1),  # MuJoCo's truth: both wheels down
-    )  # fmt: skip
+    metrics["singular_margins"] = _singular_margins_chunked(upto, extra["p_rel"][:n_fin], extra["wheel_axis"][:n_fin])
     del extra, p_rel_rows, axis_rows  # not log columns: out of the peak of the figures that follow
     metrics["unstable"] = unstable
     metrics["interrupted"] = interrupted
@@ -544,6 +539,31 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         timings=timings,
         wbc_problems=ctrl.wbc.record if ctrl.wbc is not None else None,
     )
+
+
+def _singular_margins_chunked(log, p_rel, wheel_axis, chunk: int = METRICS_CHUNK) -> dict:
+    """:func:`singular_margins` of the run, computed over chunks of steps and merged, so that its
+    full-length temporaries (a few hundred bytes a step) stay one chunk long.  Each minimum is the
+    smallest of the chunks' (the earliest chunk on a tie, as one ``argmin`` over all steps gives)."""
+    t = log["t_s"]
+    out = None
+    for i in range(0, max(1, t.size), chunk):
+        rows = slice(i, i + chunk)
+        part = singular_margins(
+            t[rows], p_rel[rows], wheel_axis[rows],
+            _normals(np.stack([log["theta_g1_rad"][rows], log["theta_g2_rad"][rows]], axis=1)),
+            np.stack([log[f"grf_cmd_{w}{a}_n"][rows] for w in (1, 2) for a in "xyz"], axis=1),
+            (log["contact_true_1"][rows] == 1) & (log["contact_true_2"][rows] == 1),  # MuJoCo's truth: both down
+        )  # fmt: skip
+        if out is None:
+            out = part
+            continue
+        for name, e in part.items():
+            o = out[name]
+            for key, when in (("min", "t_s"), ("min_in_contact", "t_s_in_contact")):
+                if e[key] is not None and (o[key] is None or e[key] < o[key]):
+                    o[key], o[when] = e[key], e[when]
+    return out
 
 
 def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact) -> None:

@@ -116,3 +116,30 @@ def test_minimum_and_its_time_over_steps():
     assert singular_margins([], np.zeros((0, 2, 3)), np.zeros((0, 2, 3)), np.zeros((0, 2, 3)), np.zeros((0, 6)))[
         "p_GO_z_m"
     ]["min"] is None
+
+
+def test_chunked_margins_equal_one_pass():
+    """sim._singular_margins_chunked (the run's metric, chunk by chunk) gives singular_margins' values and times."""
+    import numpy as np
+
+    from lwhr_qp.sim import _normals, _singular_margins_chunked
+    from lwhr_qp.singular import singular_margins
+
+    rng = np.random.default_rng(5)
+    n = 10_000
+    t = np.arange(n) * 1e-3
+    p_rel = rng.normal(size=(n, 2, 3))
+    axes = rng.normal(size=(n, 2, 3))
+    axes /= np.linalg.norm(axes, axis=2, keepdims=True)
+    log = {"t_s": t, "theta_g1_rad": rng.uniform(-0.3, 0.3, n), "theta_g2_rad": rng.uniform(-0.3, 0.3, n),
+           "contact_true_1": rng.integers(0, 2, n), "contact_true_2": rng.integers(0, 2, n)}  # fmt: skip
+    for w in (1, 2):
+        for a in "xyz":
+            log[f"grf_cmd_{w}{a}_n"] = rng.normal(size=n) * 100.0
+    whole = singular_margins(
+        t, p_rel, axes, _normals(np.stack([log["theta_g1_rad"], log["theta_g2_rad"]], axis=1)),
+        np.stack([log[f"grf_cmd_{w}{a}_n"] for w in (1, 2) for a in "xyz"], axis=1),
+        (log["contact_true_1"] == 1) & (log["contact_true_2"] == 1),
+    )  # fmt: skip
+    assert _singular_margins_chunked(log, p_rel, axes, chunk=999) == whole
+    assert any(e["t_s"] > 1.0 for e in whole.values())  # minima beyond the first chunk
