@@ -27,6 +27,7 @@ without torque limits or a free ``f_G,x``; every other run takes the Python path
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import time
 
@@ -39,8 +40,6 @@ from .contact_map import MIN_CONTACT_SEPARATION_M
 from .distribution import FEASIBILITY_TOL, solve_with
 from .distribution.qp import _facet_dirs, pyramid_apothem
 from .errors import DegenerateGeometryError, InvalidInputError
-
-import importlib.util
 
 _EPS = 1e-9  # contact_map._EPS and indirect._EPS
 _CONE_TOL = 1e-6  # DistributionResult.inside_cones
