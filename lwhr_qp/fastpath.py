@@ -633,7 +633,8 @@ class FastStep:
     """One run's compiled step: the preallocated arrays, the views into Pinocchio's and MuJoCo's
     data, and the kernels' calls (module docstring).  ``control(k, t)`` computes step ``k`` and
     writes the torques into ``d.ctrl`` and the row's floats into ``rows``; ``out`` holds the
-    step's outputs (the ``OUT_*`` offsets)."""
+    step's outputs (the ``OUT_*`` offsets).  The distributor's ``last`` result is not updated on
+    this path; its QP fallbacks are counted in ``distributor.fallbacks`` as on the Python path."""
 
     def __init__(self, robot, ctrl, course, d, estimator, weights, initial_centres, rows, vcontact, prel, axes):
         _load_kernels()
