@@ -211,6 +211,29 @@ def test_scan_ranking_on_random_tables():
         assert sc.best_row(rows)["rank"] == 1
 
 
+def test_scan_completions_per_strategy_by_hand():
+    """``completed_by_strategy``: each strategy's completed runs of a grid point (a run that raised is not one)."""
+    cs = ev.random_courses(3, 5)
+    strategies = [("closed-form", "closed-form", None), ("qp", "qp", "proxqp-native"), ("wbc", "wbc", None)]
+    specs = sc.build_specs(cs, strategies, [(1.0, 1.0), (2.0, 2.0)], [(3.0, 3.0)])
+    done = {  # (kp_o, course index, strategy) -> completed; the specs' order is point, course, strategy
+        (1.0, 0, "closed-form"): True, (1.0, 0, "qp"): True, (1.0, 0, "wbc"): False,
+        (1.0, 1, "closed-form"): True, (1.0, 1, "qp"): False, (1.0, 1, "wbc"): False,
+        (1.0, 2, "closed-form"): True, (1.0, 2, "qp"): True, (1.0, 2, "wbc"): True,
+    }  # fmt: skip
+    recs = []
+    for spec in specs:
+        k = int(spec.course["course"]["name"].rsplit("-", 1)[1])
+        ok = done.get((spec.gains["kp_o"][0], k, spec.strategy), spec.strategy != "qp")
+        raised = spec.gains["kp_o"][0] == 2.0 and spec.strategy == "wbc" and k == 1
+        recs.append({"completed": ok, "error": "ValueError: boom" if raised else "", "rms_orientation_deg": 1.0,
+                     "rms_torque_nm": 10.0, "avg_com_speed_mps": 2.0})  # fmt: skip
+    a, b = sc.score_grid(specs, recs)
+    assert a["completed_by_strategy"] == {"closed-form": 3, "qp:proxqp-native": 2, "wbc": 1}
+    assert b["completed_by_strategy"] == {"closed-form": 3, "qp:proxqp-native": 0, "wbc": 2}  # one wbc run raised
+    assert (a["completed"], b["completed"]) == (6, 5) and (a["rank"], b["rank"]) == (1, 2)
+
+
 def test_scan_paired_counts_by_hand():
     """Discordant runs of two grid points and the exact two-sided sign test, computed by hand."""
     specs, recs = _table({

@@ -41,7 +41,7 @@ EFFORT_WEIGHT = 1.0 / 1000.0  # per N m of RMS joint torque
 TUNED = {"kp_o": 100.0, "kd_o": 30.0, "kp_i": 200.0, "kd_i": 60.0}  # the shipped set (lwhr_qp.controller)
 SCAN_FIELDS = (
     "kp_o", "kd_o", "kp_i", "kd_i", "rank", "score", "completion_rate", "completed", "runs", "rms_orientation_deg",
-    "rms_torque_nm", "median_avg_speed_mps", "failed_runs",
+    "rms_torque_nm", "median_avg_speed_mps", "failed_runs", "completed_by_strategy",
 )  # fmt: skip
 
 
@@ -87,14 +87,25 @@ def build_specs(courses, strategies, orientation, position, speed_mps=5.0, durat
     ]
 
 
+def _strategy_key(spec: RunSpec) -> str:
+    return spec.strategy if spec.solver is None else f"{spec.strategy}:{spec.solver}"
+
+
 def score_grid(specs: list[RunSpec], records: list[dict]) -> list[dict]:
-    """One row per grid point (the order of ``specs``), with its score."""
+    """One row per grid point (the order of ``specs``), with its score.
+
+    ``completed_by_strategy``: ``{strategy[:solver]: completed runs}`` of the point (shown, not ranked on)."""
     groups: dict[tuple, list[dict]] = {}
     for spec, rec in zip(specs, records):
         g = spec.gains
-        groups.setdefault((g["kp_o"][0], g["kd_o"][0], g["kp_i"][0], g["kd_i"][0]), []).append(rec)
+        groups.setdefault((g["kp_o"][0], g["kd_o"][0], g["kp_i"][0], g["kd_i"][0]), []).append((spec, rec))
     rows = []
-    for (kp_o, kd_o, kp_i, kd_i), recs in groups.items():
+    for (kp_o, kd_o, kp_i, kd_i), pairs in groups.items():
+        recs = [r for _, r in pairs]
+        by_strategy: dict[str, int] = {}
+        for spec, r in pairs:
+            key = _strategy_key(spec)
+            by_strategy[key] = by_strategy.get(key, 0) + bool(r["completed"] and not r["error"])
         done = [r for r in recs if r["completed"] and not r["error"]]
         ran = [r for r in recs if not r["error"] and r.get("rms_orientation_deg") is not None]
         rate = len(done) / len(recs)
@@ -106,7 +117,7 @@ def score_grid(specs: list[RunSpec], records: list[dict]) -> list[dict]:
             "completion_rate": rate,
             "completed": len(done), "runs": len(recs), "rms_orientation_deg": track, "rms_torque_nm": effort,
             "median_avg_speed_mps": float(np.median([r["avg_com_speed_mps"] for r in done])) if done else None,
-            "failed_runs": sum(1 for r in recs if r["error"]),
+            "failed_runs": sum(1 for r in recs if r["error"]), "completed_by_strategy": by_strategy,
         })  # fmt: skip
     for k, i in enumerate(sorted(range(len(rows)), key=lambda i: rank_key(rows[i], i))):
         rows[i]["rank"] = k + 1
@@ -158,7 +169,9 @@ def write_scan(out_dir: Path, rows: list[dict], orientation, position, report: d
         with open(st.path("scan.csv"), "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=SCAN_FIELDS)
             w.writeheader()
-            w.writerows(rows)
+            for r in rows:
+                by_strategy = " ".join(f"{k}={v}" for k, v in r["completed_by_strategy"].items())
+                w.writerow({**r, "completed_by_strategy": by_strategy})
         scan_heatmap(rows, orientation, position, st.path("scan.png"))
         _write_json(st.path("scan.json"), report)
         st.publish()
