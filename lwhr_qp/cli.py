@@ -261,6 +261,9 @@ def _cmd_scan(args) -> int:
                   "grid": {"orientation": orientation, "position": position}, "rows": rows, "best": best,
                   "tuned": tuned, "best_is_tuned": tuned is not None and best is tuned,
                   "tuned_against_best": None if tuned is None else sc.paired_against(specs, records, tuned, best),
+                  "tuned_against_each": None if tuned is None else [
+                      {**{k: r[k] for k in sc.TUNED}, **sc.paired_against(specs, records, tuned, r)}
+                      for r in rows if r is not tuned],
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
                   "ranges": RANGES, "duration_s": args.duration, "speed_mps": args.speed,

@@ -157,6 +157,12 @@ def test_scan_scores_from_its_records(tmp_path):
         assert float(r["completion_rate"]) == rate
         assert float(r["score"]) == pytest.approx(-(track / 100 + effort / 1000), rel=1e-9)
     assert rep["tuned"]["kp_o"] == 100.0 and rep["best"] in rep["rows"]
+    (other,) = rep["tuned_against_each"]  # tuned against the other point, counted from the journal by hand
+    done = {(j["spec"]["gains"]["kp_o"][0], j["spec"]["course"]["course"]["name"]): j["record"]["completed"]
+            for j in journal}  # fmt: skip
+    names = {n for _, n in done}
+    assert other["kp_o"] == 30.0 and other["row_only"] == sum(done[100.0, n] and not done[30.0, n] for n in names)
+    assert other["other_only"] == sum(done[30.0, n] and not done[100.0, n] for n in names)
     by_hand = max(rows, key=lambda r: (float(r["completion_rate"]), float(r["score"])))  # completion first
     assert rep["best"]["kp_o"] == float(by_hand["kp_o"]) and int(by_hand["rank"]) == 1
     assert sorted(int(r["rank"]) for r in rows) == [1, 2]
