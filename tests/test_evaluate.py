@@ -157,6 +157,12 @@ def test_scan_scores_from_its_records(tmp_path):
         assert float(r["completion_rate"]) == rate
         assert float(r["score"]) == pytest.approx(-(track / 100 + effort / 1000), rel=1e-9)
     assert rep["tuned"]["kp_o"] == 100.0 and rep["best"] in rep["rows"]
+    (other,) = rep["tuned_against_each"]  # tuned against the other point, counted from the journal by hand
+    done = {(j["spec"]["gains"]["kp_o"][0], j["spec"]["course"]["course"]["name"]): j["record"]["completed"]
+            for j in journal}  # fmt: skip
+    names = {n for _, n in done}
+    assert other["kp_o"] == 30.0 and other["row_only"] == sum(done[100.0, n] and not done[30.0, n] for n in names)
+    assert other["other_only"] == sum(done[30.0, n] and not done[100.0, n] for n in names)
     by_hand = max(rows, key=lambda r: (float(r["completion_rate"]), float(r["score"])))  # completion first
     assert rep["best"]["kp_o"] == float(by_hand["kp_o"]) and int(by_hand["rank"]) == 1
     assert sorted(int(r["rank"]) for r in rows) == [1, 2]
@@ -209,6 +215,29 @@ def test_scan_ranking_on_random_tables():
                 if a["completed"] > b["completed"] or (a["completed"] == b["completed"] and a["score"] > b["score"]):
                     assert a["rank"] < b["rank"]
         assert sc.best_row(rows)["rank"] == 1
+
+
+def test_scan_completions_per_strategy_by_hand():
+    """``completed_by_strategy``: each strategy's completed runs of a grid point (a run that raised is not one)."""
+    cs = ev.random_courses(3, 5)
+    strategies = [("closed-form", "closed-form", None), ("qp", "qp", "proxqp-native"), ("wbc", "wbc", None)]
+    specs = sc.build_specs(cs, strategies, [(1.0, 1.0), (2.0, 2.0)], [(3.0, 3.0)])
+    done = {  # (kp_o, course index, strategy) -> completed; the specs' order is point, course, strategy
+        (1.0, 0, "closed-form"): True, (1.0, 0, "qp"): True, (1.0, 0, "wbc"): False,
+        (1.0, 1, "closed-form"): True, (1.0, 1, "qp"): False, (1.0, 1, "wbc"): False,
+        (1.0, 2, "closed-form"): True, (1.0, 2, "qp"): True, (1.0, 2, "wbc"): True,
+    }  # fmt: skip
+    recs = []
+    for spec in specs:
+        k = int(spec.course["course"]["name"].rsplit("-", 1)[1])
+        ok = done.get((spec.gains["kp_o"][0], k, spec.strategy), spec.strategy != "qp")
+        raised = spec.gains["kp_o"][0] == 2.0 and spec.strategy == "wbc" and k == 1
+        recs.append({"completed": ok, "error": "ValueError: boom" if raised else "", "rms_orientation_deg": 1.0,
+                     "rms_torque_nm": 10.0, "avg_com_speed_mps": 2.0})  # fmt: skip
+    a, b = sc.score_grid(specs, recs)
+    assert a["completed_by_strategy"] == {"closed-form": 3, "qp:proxqp-native": 2, "wbc": 1}
+    assert b["completed_by_strategy"] == {"closed-form": 3, "qp:proxqp-native": 0, "wbc": 2}  # one wbc run raised
+    assert (a["completed"], b["completed"]) == (6, 5) and (a["rank"], b["rank"]) == (1, 2)
 
 
 def test_scan_paired_counts_by_hand():
