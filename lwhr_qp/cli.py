@@ -249,7 +249,8 @@ def _cmd_scan(args) -> int:
     paper = [c["course"]["name"] for c in courses if sc.is_paper_course(c)]
     if paper:
         raise SystemExit(_fail(f"--seed {args.seed}: course {paper[0]} is the paper course; choose another seed"))
-    specs = sc.build_specs(courses, strategies, orientation, position, speed_mps=args.speed, duration_s=args.duration)
+    specs = sc.build_specs(courses, strategies, orientation, position, speed_mps=args.speed, duration_s=args.duration,
+                          flight_handling=args.flight_handling)  # fmt: skip
     with _out_dir(args, "scan") as out:
         (out / "scan.json").unlink(missing_ok=True)
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -267,6 +268,7 @@ def _cmd_scan(args) -> int:
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
                   "ranges": RANGES, "duration_s": args.duration, "speed_mps": args.speed,
+                  "flight_handling": bool(args.flight_handling),
                   "machine": machine_info(), "course_definitions": courses}  # fmt: skip
         paths = sc.write_scan(out, rows, orientation, position, report)
     if not args.quiet:
@@ -522,9 +524,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:port)")
         sp.add_argument("--out", default=None)
         sp.add_argument("--resume", action="store_true", help="keep the finished runs in OUT/records.jsonl")
-        if name == "evaluate":
-            sp.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
+        sp.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
                         help="the paper's maps see the contact estimate (the default)")  # fmt: skip
+        if name == "evaluate":
             _task_layer_option(sp)
         sp.add_argument("--quiet", action="store_true")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)

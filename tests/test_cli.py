@@ -164,7 +164,7 @@ def test_flight_handling_flag_defaults_on_and_can_be_turned_off():
 
     p = build_parser()
     assert RunConfig(load_course("flat")).flight_handling is True
-    for cmd in (["run"], ["stress"], ["evaluate"]):
+    for cmd in (["run"], ["stress"], ["evaluate"], ["scan"]):
         assert p.parse_args(cmd).flight_handling is True, cmd
         assert p.parse_args([*cmd, "--flight-handling"]).flight_handling is True, cmd
         assert p.parse_args([*cmd, "--no-flight-handling"]).flight_handling is False, cmd

@@ -1,6 +1,7 @@
 """`lwhr-qp evaluate` and `lwhr-qp scan`: the random courses, the fixed keys, resume, bad flags."""
 
 import csv
+import dataclasses
 import json
 import math
 
@@ -318,3 +319,14 @@ def test_run_extra_torque_stops_at_the_finish():
          "rms_orientation_error_deg": axes, "singular_margins": {}}  # fmt: skip
     x = ev.run_extra(SimpleNamespace(metrics=m, log=log))
     assert x["rms_torque_nm"] == pytest.approx(math.sqrt(np.mean(np.arange(1, 9) ** 2)), rel=1e-12)
+
+
+def test_scan_specs_carry_the_flight_handling_flag():
+    """The scan's runs use the loop it is asked for (on by default in the CLI, as in every command)."""
+    cs = ev.random_courses(2, 5)
+    strategies = [("closed-form", "closed-form", None), ("wbc", "wbc", None)]
+    on = sc.build_specs(cs, strategies, [(1.0, 1.0)], [(3.0, 3.0)], flight_handling=True)
+    off = sc.build_specs(cs, strategies, [(1.0, 1.0)], [(3.0, 3.0)])
+    assert len(on) == len(off) == 4
+    assert all(s.flight_handling for s in on) and not any(s.flight_handling for s in off)
+    assert [dataclasses.replace(s, flight_handling=False) for s in on] == off

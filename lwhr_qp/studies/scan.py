@@ -77,13 +77,17 @@ def gains_of(o: tuple[float, float], p: tuple[float, float]) -> dict:
     return {"base": "tuned", "kp_o": [o[0]] * 3, "kd_o": [o[1]] * 3, "kp_i": [p[0], 0.0, 0.0], "kd_i": [p[1], 0.0, 0.0]}
 
 
-def build_specs(courses, strategies, orientation, position, speed_mps=5.0, duration_s=10.0) -> list[RunSpec]:
-    """One run per (grid point, course, strategy), grid point outermost (evaluate's runs per point)."""
+def build_specs(courses, strategies, orientation, position, speed_mps=5.0, duration_s=10.0,
+                flight_handling=False) -> list[RunSpec]:  # fmt: skip
+    """One run per (grid point, course, strategy), grid point outermost (evaluate's runs per point).
+    ``flight_handling``: the loop the paper's maps run (``lwhr-qp scan`` passes its
+    ``--flight-handling``, on by default like every command's)."""
     return [
         spec
         for o in orientation
         for p in position
-        for spec in evaluate_specs(courses, strategies, [gains_of(o, p)], speed_mps=speed_mps, duration_s=duration_s)
+        for spec in evaluate_specs(courses, strategies, [gains_of(o, p)], speed_mps=speed_mps, duration_s=duration_s,
+                                    flight_handling=flight_handling)
     ]
 
 
