@@ -19,10 +19,17 @@ row) is the readable reference.  This module computes the same step with the per
 
 After ``mj_step`` the measured GRFs are scanned in Python (``mj_contactForce``) and written into
 the row.  ``tests/test_fastpath.py`` checks every per-step output against the Python path at
-recorded states.  The path covers the paper's two-contact loop (``flight_handling=False``) with
-the paper's task layer, heading 0, and the closed form, ``auto`` or ``qp`` on a formulation
-without torque limits or a free ``f_G,x``; every other run takes the Python path
-(:func:`eligible`).  Why numba, and what it costs: docs/PERFORMANCE.md, "Fourth pass".
+recorded states.  The path covers the paper's task layer at heading 0 with the closed form,
+``auto`` or ``qp`` on a formulation without torque limits or a free ``f_G,x``; every other run
+takes the Python path (:func:`eligible`).  In the two-contact loop (``flight_handling=False``) the
+kernels compute every step.  In the default loop (flight handling) they compute every step where
+the contact estimate (computed in ``_front`` every step) has both wheels in full contact and no
+landing under way (:attr:`ContactState.full`), with the drop preview's lean (31) and shift (23)
+(:mod:`lwhr_qp.drop_preview`, its flag from the terrain spans in the kernel); on every other step
+``_front`` stops after the estimate and the loop runs ``Controller.step`` on it
+(:meth:`FastStep.hand_over`, :meth:`FastStep.take_back` keep the estimator's and the forward
+command's state the same on both paths).  Why numba, and what it costs: docs/PERFORMANCE.md,
+"Fourth pass".
 """
 
 from __future__ import annotations
@@ -35,8 +42,10 @@ import numpy as np
 import pinocchio as pin
 
 from . import contact_state as CS
+from . import drop_preview as DP
 from . import params as P
 from .contact_map import MIN_CONTACT_SEPARATION_M
+from .contact_state import ContactState
 from .distribution import FEASIBILITY_TOL, solve_with
 from .distribution.qp import _facet_dirs, pyramid_apothem
 from .errors import DegenerateGeometryError, InvalidInputError
@@ -49,7 +58,10 @@ _CONE_TOL = 1e-6  # DistributionResult.inside_cones
  PAR_ZD, PAR_MU, PAR_C, PAR_FMIN, PAR_FMAX, PAR_SQW, PAR_W, PAR_OTOL, PAR_HSCALE, PAR_SQEPS,
  PAR_ON, PAR_OFF, PAR_RAMP, PAR_LAND) = (
     0, 1, 2, 3, 6, 9, 12, 15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 32, 33, 34, 35, 36, 37, 38)  # fmt: skip
-N_PAR = 39
+# the flight handling: the Python step on every step but the full two-contact ones (PAR_FLIGHT), and
+# the drop preview (lwhr_qp.drop_preview: on/off, the pitch bias on (31), the shift of (23), DROP_M)
+PAR_FLIGHT, PAR_PREVIEW, PAR_BIAS, PAR_SHIFT, PAR_DROP, PAR_AHEAD = 39, 40, 41, 42, 43, 44
+N_PAR = 45
 # the controller's and the estimator's state between steps (mem)
 MEM_ACCEL, MEM_PREV_VX, MEM_HAS_PREV, MEM_CENTRES, MEM_IN_CONTACT, MEM_WAS, MEM_WEIGHTS, MEM_LANDING = (
     0, 1, 2, 3, 9, 11, 13, 15)  # fmt: skip
@@ -59,9 +71,11 @@ N_MEM = 16
  OUT_CONTACT, OUT_NORMAL, OUT_CENTRE, OUT_AXIS, OUT_SLOPE, OUT_HEIGHT, OUT_CLEAR, OUT_EST, OUT_WEIGHT,
  OUT_FCLOSED, OUT_RESID, OUT_VCONTACT, OUT_OMEGA) = (
     0, 3, 6, 9, 15, 21, 22, 28, 34, 36, 44, 50, 56, 62, 68, 74, 76, 78, 80, 82, 84, 90, 91, 97)  # fmt: skip
-N_OUT = 100
-# kernel return codes: >= 0 fine, < 0 an error (_ERRORS)
-DONE, NEED_QP = 0, 1
+OUT_SHIFT = 100  # the step's shift of the targets of (23) (0 without a drop ahead)
+N_OUT = 101
+# kernel return codes: >= 0 fine, < 0 an error (_ERRORS); PYTHON_STEP: not a full two-contact step
+# (a wheel airborne or landing, flight handling): the estimate is updated, the Python step computes it
+DONE, NEED_QP, PYTHON_STEP = 0, 1, 2
 _ERRORS = {
     -1: (DegenerateGeometryError, "wheel axis is parallel to the terrain normal: no rim contact point"),
     -2: (DegenerateGeometryError, f"contacts are < {MIN_CONTACT_SEPARATION_M} m apart: the axle line is undefined"),
@@ -94,7 +108,7 @@ def _load_kernels() -> None:
     """Replace each kernel by its ``numba.njit(cache=True)`` dispatcher, once per process.
 
     numba is imported here, not at import: a process whose runs all take the Python path (wbc,
-    flight handling) never loads it.  The kernels are compiled on their first call, or loaded from
+    a task layer) never loads it.  The kernels are compiled on their first call, or loaded from
     numba's on-disk cache (``__pycache__`` beside this file) when a previous process compiled them.
     """
     global _loaded
@@ -186,6 +200,22 @@ def _clearance(spans, cx, cy, cz, ax, ay, az, R, hw, coarse, fine):
     return min(best, fbest)
 
 
+@_jit
+def _drop_ahead(spans, x, y, ahead, samples, drop):
+    """:meth:`DropPreview._drop_ahead_of` at heading 0: a height decrease of more than ``drop``
+    between the map samples ``samples`` (m, from 0 to ``ahead``) ahead of ``(x, y)`` along +x."""
+    if _level(spans, x, x + 1.0 * ahead, y, y + 0.0 * ahead):  # level over the segment: no drop
+        return False
+    yy = y + 0.0
+    prev = _height(spans, x + samples[0], yy)
+    for j in range(1, samples.shape[0]):
+        h = _height(spans, x + samples[j], yy)
+        if h - prev < -drop:
+            return True
+        prev = h
+    return False
+
+
 # ------------------------------------------------------------------ the step's kernels
 @_jit
 def _bridge(qpos, qvel, q, v, q_src, v_src, cont):
@@ -214,11 +244,12 @@ def _bridge(qpos, qvel, q, v, q_src, v_src, cont):
 
 @_jit
 def _front(par, mem, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2, v, cols, wheel_v,
-           M, jac, out, A, G, Pm, qv, mode):  # fmt: skip
+           M, jac, out, A, G, Pm, qv, mode, samples):  # fmt: skip
     """State assembly, contact estimate, eqs. (29)-(31), (18), (19)-(21) and (``mode`` 1, 2) the QP build.
 
-    ``mode``: 0 closed form, 1 qp, 2 auto.  Returns DONE (the closed form answered), NEED_QP, or an
-    error code (< 0)."""
+    ``mode``: 0 closed form, 1 qp, 2 auto; ``samples``: the drop preview's map samples ahead.
+    Returns DONE (the closed form answered), NEED_QP, PYTHON_STEP (flight handling, and a wheel
+    airborne or landing: only the estimate is updated) or an error code (< 0)."""
     nv = v.shape[0]
     # -- LwhrModel.state: M (symmetrised when Pinocchio filled the upper triangle only), CoM, J_com
     upper = Mp[6, 0] == 0.0 and Mp[0, 6] != 0.0
@@ -290,6 +321,10 @@ def _front(par, mem, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1
         mem[MEM_WEIGHTS + i] = min(1.0, mem[MEM_WEIGHTS + i] + step) if ic else 0.0
         out[OUT_EST + i] = mem[MEM_IN_CONTACT + i]
         out[OUT_WEIGHT + i] = mem[MEM_WEIGHTS + i]
+    if par[PAR_FLIGHT] != 0.0:  # ContactState.full, or the Python step (Controller._step_lost_contact)
+        landing = mem[MEM_LANDING] / par[PAR_LAND] if par[PAR_LAND] > 0.0 else 0.0
+        if not (mem[MEM_WEIGHTS] >= 1.0 and mem[MEM_WEIGHTS + 1] >= 1.0 and landing <= 0.0):
+            return PYTHON_STEP
 
     # -- Controller._wrench_task: eq. (29), height PD with gravity compensation
     comx, comy, comz = out[OUT_COM], out[OUT_COM + 1], out[OUT_COM + 2]
@@ -304,6 +339,14 @@ def _front(par, mem, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1
     mx = par[PAR_KPO] * phi0 - par[PAR_KDO] * out[OUT_OMEGA]
     my = par[PAR_KPO + 1] * phi1 - par[PAR_KDO + 1] * out[OUT_OMEGA + 1]
     mz = par[PAR_KPO + 2] * phi2 - par[PAR_KDO + 2] * out[OUT_OMEGA + 2]
+    out[OUT_SHIFT] = 0.0
+    if par[PAR_PREVIEW] != 0.0:  # lwhr_qp.drop_preview: a drop ahead of either contact point
+        ahead, drop = par[PAR_AHEAD], par[PAR_DROP]
+        if _drop_ahead(spans, out[OUT_CONTACT], out[OUT_CONTACT + 1], ahead, samples, drop) or _drop_ahead(
+            spans, out[OUT_CONTACT + 3], out[OUT_CONTACT + 4], ahead, samples, drop
+        ):
+            my += par[PAR_BIAS]  # the pitch bias on (31), in the set wrench (18); heading 0: R_L = I
+            out[OUT_SHIFT] = par[PAR_SHIFT]
     ax, ay, az = out[OUT_CONTACT] - comx, out[OUT_CONTACT + 1] - comy, out[OUT_CONTACT + 2] - comz
     bx, by, bz = out[OUT_CONTACT + 3] - comx, out[OUT_CONTACT + 4] - comy, out[OUT_CONTACT + 5] - comz
     out[OUT_PREL], out[OUT_PREL + 1], out[OUT_PREL + 2] = ax, ay, az
@@ -515,6 +558,7 @@ def _back(par, mem, M, jac, v, v_idx, lim, out, ctrl, rows, k, t, vcontact, prel
             r2 = Mz + q2y * F - f2y * D
             px1 = (a11 * r2 - a21 * r1) / det
             px2 = px1 + D
+            px1, px2 = px1 + out[OUT_SHIFT], px2 + out[OUT_SHIFT]  # lwhr_qp.drop_preview: before a drop
     out[OUT_PXD], out[OUT_PXD + 1] = px1, px2
     # eq. (32) in the local (= world) frame on the geometric contacts, velocities relative to the CoM
     g = np.empty(6)
@@ -607,15 +651,14 @@ P_FEAS = FEASIBILITY_TOL
 
 # ------------------------------------------------------------------ eligibility and the loop's object
 def eligible(cfg, ctrl) -> bool:
-    """Whether a run takes the compiled path: the paper's two-contact loop with the paper's task
-    layer at heading 0, and the closed form, ``auto`` or ``qp`` on a formulation without torque
-    limits or a free ``f_G,x`` (module docstring).  Every other run takes the Python path."""
+    """Whether a run takes the compiled path: the paper's task layer at heading 0, and the closed
+    form, ``auto`` or ``qp`` on a formulation without torque limits or a free ``f_G,x``, with or
+    without flight handling (module docstring).  Every other run takes the Python path."""
     dist = ctrl.distributor
     F = dist.formulation
     return (
         numba_available()
         and ctrl.wbc is None
-        and not cfg.flight_handling
         and ctrl.task_layer is None
         and ctrl.heading_rad == 0.0
         and ctrl.position_task_offset_n is None
@@ -636,7 +679,8 @@ class FastStep:
     step's outputs (the ``OUT_*`` offsets).  The distributor's ``last`` result is not updated on
     this path; its QP fallbacks are counted in ``distributor.fallbacks`` as on the Python path."""
 
-    def __init__(self, robot, ctrl, course, d, estimator, weights, initial_centres, rows, vcontact, prel, axes):
+    def __init__(self, robot, ctrl, course, d, estimator, weights, initial_centres, rows, vcontact, prel, axes,
+                 flight_handling: bool = False):  # fmt: skip
         _load_kernels()
         self.robot, self.ctrl = robot, ctrl
         model, data = robot.model, robot.data
@@ -661,6 +705,13 @@ class FastStep:
         par[PAR_SQEPS] = math.sqrt(F.eps)
         par[PAR_ON], par[PAR_OFF] = estimator.clearance_on_m, estimator.clearance_off_m
         par[PAR_RAMP], par[PAR_LAND] = weights.ramp_s, weights.landing_s
+        par[PAR_FLIGHT] = 1.0 if flight_handling else 0.0
+        preview = ctrl.drop_preview
+        self.samples = np.zeros(1)
+        if preview is not None:  # DropPreview.active and its references (lwhr_qp.drop_preview)
+            par[PAR_PREVIEW], par[PAR_SHIFT], par[PAR_AHEAD] = 1.0, preview.shift_m, preview.ahead_m
+            par[PAR_BIAS], par[PAR_DROP] = preview.pitch_bias_nm(ctrl._kp_o[1]), DP.DROP_M
+            self.samples = np.arange(0.0, preview.ahead_m + 1e-9, DP.SAMPLE_M)  # drop_preview.drop_ahead's s
         self.par = par
         self.mode = {"closed-form": 0, "qp": 1, "auto": 2}[dist.strategy]
         self.mem = np.zeros(N_MEM)
@@ -717,8 +768,12 @@ class FastStep:
         mem[MEM_WEIGHTS : MEM_WEIGHTS + 2] = weights.weights
         mem[MEM_LANDING] = weights.landing_left_s
 
-    def control(self, k: int, t: float) -> None:
-        """Step ``k`` at time ``t``: the torques into ``d.ctrl``, the row's floats into ``rows[k]``."""
+    def control(self, k: int, t: float) -> bool:
+        """Step ``k`` at time ``t``: the torques into ``d.ctrl``, the row's floats into ``rows[k]``.
+
+        Returns False, having updated only the contact estimate, on a step that is not a full
+        two-contact one with flight handling: the loop then runs the Python step on it
+        (:meth:`hand_over`, ``Controller.step``, :meth:`take_back`)."""
         q, v = self.q, self.v
         _bridge(self.qpos, self.qvel, q, v, self.q_src, self.v_src, self.cont)
         model, data = self._model, self._data
@@ -732,7 +787,9 @@ class FastStep:
         out = self.out
         code = _front(self.par, self.mem, self.spans, self.coarse, self.fine, self.dirs, Mp, J, Jcom, com0, vcom0,
                       RB, t1, R1, t2, R2, v, self.cols, self.wheel_v, self.M, self.jac, out, self.A, self.G,
-                      self.Pm, self.qv, self.mode)  # fmt: skip
+                      self.Pm, self.qv, self.mode, self.samples)  # fmt: skip
+        if code == PYTHON_STEP:
+            return False
         if code == NEED_QP:
             self._solve_qp()
         elif code < 0:
@@ -746,6 +803,34 @@ class FastStep:
         row = self.rows[k]
         row[38] = self.times[1]
         row[39] = (time.perf_counter() - t0) * 1e6
+        return True
+
+    def hand_over(self, estimator, weights) -> tuple[tuple[bool, bool], ContactState]:
+        """A step ``control`` left to the Python path: the kernel's contact estimate of this step into
+        ``estimator`` and ``weights``, and the controller's state between steps into the controller.
+        Returns the estimate and the :class:`ContactState` the Python step takes."""
+        mem, out, ctrl = self.mem, self.out, self.ctrl
+        ctrl._accel = float(mem[MEM_ACCEL])
+        ctrl._prev_vx = float(mem[MEM_PREV_VX]) if mem[MEM_HAS_PREV] != 0.0 else None
+        est = (bool(mem[MEM_IN_CONTACT] != 0.0), bool(mem[MEM_IN_CONTACT + 1] != 0.0))
+        estimator.in_contact = list(est)
+        estimator.clearance_m = [float(out[OUT_CLEAR]), float(out[OUT_CLEAR + 1])]
+        weights.weights = [float(mem[MEM_WEIGHTS]), float(mem[MEM_WEIGHTS + 1])]
+        weights._was = [bool(mem[MEM_WAS] != 0.0), bool(mem[MEM_WAS + 1] != 0.0)]
+        weights.landing_left_s = float(mem[MEM_LANDING])
+        return est, ContactState(tuple(weights.weights), tuple(estimator.clearance_m), weights.landing)
+
+    def take_back(self) -> None:
+        """After the Python step: the controller's state between steps (the forward command's
+        acceleration filter and previous v_x) back into the kernel's."""
+        ctrl, mem = self.ctrl, self.mem
+        mem[MEM_ACCEL] = ctrl._accel
+        mem[MEM_HAS_PREV] = 0.0 if ctrl._prev_vx is None else 1.0
+        mem[MEM_PREV_VX] = 0.0 if ctrl._prev_vx is None else ctrl._prev_vx
+
+    def slopes(self) -> tuple[float, float]:
+        """The slope feed-forward this step looked up (at the previous step's wheel centres)."""
+        return float(self.out[OUT_SLOPE]), float(self.out[OUT_SLOPE + 1])
 
     def log_measured(self, k: int, grf_meas: np.ndarray, truth) -> None:
         """The row's columns known after ``mj_step``: the measured GRFs (2, 3) and the contact truth."""

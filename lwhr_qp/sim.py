@@ -386,7 +386,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     fast = None  # the compiled step (lwhr_qp.fastpath) where it covers the run, else the Python path below
     if fastpath.eligible(cfg, ctrl):
         fast = fastpath.FastStep(robot, ctrl, course, d, estimator, weights, centres, log.float_rows(n_rows),
-                                 v_contact, p_rel_rows, axis_rows)  # fmt: skip
+                                 v_contact, p_rel_rows, axis_rows, cfg.flight_handling)  # fmt: skip
+    compiled = False  # whether this step took the compiled step (with flight handling: the full two-contact steps)
     fell = completed = unstable = interrupted = False
     fall_reason = ""
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
@@ -403,26 +404,36 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             events.append(f"interrupted by {stop.signal} at t = {t:.3f} s: the log holds the steps simulated so far")
             settle_end = "interrupted" if finish_step is not None else settle_end
             break
-        if fast is not None:  # state, task and actuation compiled: torques into d.ctrl, the row's floats into the log
-            fast.control(_step, t)
+        # state, task and actuation compiled: torques into d.ctrl, the row's floats into the log; with
+        # flight handling, a step with a wheel airborne or landing goes on in Python (fastpath.FastStep.control)
+        compiled = fast is not None and fast.control(_step, t)
+        if compiled:
             t_state = fast.t_state
         else:
             q, v = robot.mj_to_pin(qpos_v, qvel_v, out=(st.q, st.v))
             # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
             # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
-            slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
+            if fast is None:
+                slopes = (course.slope(centres[0][0], centres[0][1]), course.slope(centres[1][0], centres[1][1]))
+            else:  # the compiled step's look-up and estimate of this step
+                slopes = fast.slopes()
             st = robot.state(q, v, slopes, with_nle=False, out=st)  # overwrites the previous step's state
             centres = st.wheel_centre_in_world.tolist()
             (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
             h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
             ground = 0.5 * (h1 + h2)
-            est = estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
-            contact = ContactState(weights.update(est), tuple(estimator.clearance_m), weights.landing)
+            if fast is None:
+                est = estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
+                contact = ContactState(weights.update(est), tuple(estimator.clearance_m), weights.landing)
+            else:
+                est, contact = fast.hand_over(estimator, weights)
             t_state = perf()
             # the whole-body QP always sees the contact estimate; the paper's maps only with flight handling
             sees_contact = cfg.flight_handling or ctrl.wbc is not None
             tau, diag = ctrl.step(st, ground, contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
             ctrl_v[:] = tau
+            if fast is not None:
+                fast.take_back()
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         t_control = perf()
@@ -441,7 +452,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             break
         # measured GRFs, the contact truth and the fall check's non-wheel contact, in one pass
         truth, toucher = _scan_contacts(m, d, wheel_geoms, grf_meas, touchers)  # the state the step saw
-        if fast is not None:  # the rest of the row (fastpath.FastStep wrote its floats)
+        if compiled:  # the rest of the row (fastpath.FastStep wrote its floats)
             fast.log_measured(_step, grf_meas, truth)
             log.row(_step, **fast.strings)
             times[_step] = (t_start, t_state, t_control, t_mj, perf(), *fast.times)
@@ -462,7 +473,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         if bar is not None and _step % 100 == 99:
             bar.update(100)
         # termination
-        com_x, phi_now = (float(st.com_in_world[0]), diag.phi) if fast is None else fast.com_x_phi()
+        com_x, phi_now = fast.com_x_phi() if compiled else (float(st.com_in_world[0]), diag.phi)
         settled = watch is not None and watch.update(t, com_x, phi_now.tolist())
         if finish_step is None:
             if com_x > course.length:

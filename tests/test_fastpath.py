@@ -21,6 +21,7 @@ import pytest
 from lwhr_qp import fastpath as FP
 from lwhr_qp.contact_state import ContactEstimator, ContactState, ContactWeights
 from lwhr_qp.controller import Controller, gains_by_name
+from lwhr_qp.drop_preview import DropPreview
 from lwhr_qp.model import LwhrModel
 from lwhr_qp.runlog import ColumnLog
 from lwhr_qp.sim import LOG_FLOATS, RunConfig, _log_python_row, _scan_contacts, simulate
@@ -37,13 +38,19 @@ pytestmark = pytest.mark.skipif(not FP.numba_available(), reason="numba is not i
 class Lockstep:
     """The sim loop's set-up (sim._simulate), twice: a Python-path controller and a compiled one."""
 
-    def __init__(self, course, strategy, solver=None):
-        self.course = course
+    def __init__(self, course, strategy, solver=None, flight=False, spawn_height_m=0.0, wheel_speed_radps=0.0):
+        self.course, self.flight = course, flight
         self.m = m = course.build_model()
         self.d = d = mujoco.MjData(m)
         mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
         d.qpos[2] += course.height(0.0, 0.0)
         mujoco.mj_forward(m, d)
+        home = d.qpos.copy()
+        if spawn_height_m or wheel_speed_radps:  # a drop: sim._simulate's spawn above the ground
+            d.qpos[2] += spawn_height_m
+            for side in ("right", "left"):
+                d.qvel[m.jnt_dofadr[m.joint(f"{side}_wheel").id]] = wheel_speed_radps
+            mujoco.mj_forward(m, d)
         assert round(1e-3 / m.opt.timestep) == 1  # one MuJoCo step per control step, as sim runs it
         self.wheel_geoms = (m.geom("right_wheel_collision").id, m.geom("left_wheel_collision").id)
         sides = []
@@ -52,23 +59,30 @@ class Lockstep:
             distributor, _ = make_actuation(robot, strategy, solver=solver)
             ctrl = Controller(robot, distributor=distributor, gains=gains_by_name("tuned"), v_desired_mps=5.0,
                               mu=course.friction, dt=m.opt.timestep)  # fmt: skip
+            q0, v0 = robot.mj_to_pin(home, np.zeros(m.nv))
+            ctrl.com_height_desired_m = float(robot.state(q0, v0).com_in_world[2] - course.height(0.0, 0.0))
             q, v = robot.mj_to_pin(d.qpos, d.qvel)
             st = robot.state(q, v)
-            ctrl.com_height_desired_m = float(st.com_in_world[2] - course.height(0.0, 0.0))
+            if flight:  # the default loop's drop preview (sim._simulate)
+                ctrl.drop_preview = DropPreview(course.heights, course.level_height, heading_rad=ctrl.heading_rad)
             est = ContactEstimator(course.heights, level_height=course.level_height)
             w = ContactWeights(ctrl.dt)
             w.reset(est.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
             sides.append((robot, ctrl, st, est, w))
         (self.robot, self.ctrl, self.st, self.est, self.w), (robot, ctrl, st, est, w) = sides
+        # the compiled side's own Python step (the steps its kernel leaves to it, as sim runs them)
+        self.f_robot, self.f_ctrl, self.f_st, self.f_est, self.f_w = robot, ctrl, st, est, w
         self.centres = self.st.wheel_centre_in_world.tolist()
         n = 6000
         self.log = ColumnLog(n)
         self.log.float_layout(LOG_FLOATS)
-        self.rows = np.zeros((n, self.log._floats.shape[1]))
+        self.f_log = ColumnLog(n)
+        self.f_log.float_layout(LOG_FLOATS)
+        self.rows = self.f_log.float_rows(n)
         self.vcontact, self.prel, self.axes = np.zeros((n, 6)), np.zeros((n, 6)), np.zeros((n, 6))
         self.ctrl_fast = np.zeros(8)
         fast = FP.FastStep(robot, ctrl, course, d, est, w, st.wheel_centre_in_world.tolist(), self.rows,
-                           self.vcontact, self.prel, self.axes)  # fmt: skip
+                           self.vcontact, self.prel, self.axes, flight)  # fmt: skip
         fast.ctrl_v = self.ctrl_fast  # its torques are compared, the Python path's drive the simulation
         self.fast = fast
         self.meas = np.zeros((2, 3))
@@ -85,21 +99,42 @@ class Lockstep:
         h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
         est = self.est.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
         contact = ContactState(self.w.update(est), tuple(self.est.clearance_m), self.w.landing)
-        tau, diag = ctrl.step(st, 0.5 * (h1 + h2), None, wheel_ground_heights_m=(h1, h2))
+        tau, diag = ctrl.step(st, 0.5 * (h1 + h2), contact if self.flight else None, wheel_ground_heights_m=(h1, h2))
         return tau, diag, slopes, est, contact
+
+    def handed_over_step(self):
+        """The compiled side's Python step on a step its kernel left (sim._simulate's branch)."""
+        robot, fast, course, d = self.f_robot, self.fast, self.course, self.d
+        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(self.f_st.q, self.f_st.v))
+        slopes = fast.slopes()
+        st = self.f_st = robot.state(q, v, slopes, with_nle=False, out=self.f_st)
+        (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
+        h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
+        est, contact = fast.hand_over(self.f_est, self.f_w)
+        tau, diag = self.f_ctrl.step(st, 0.5 * (h1 + h2), contact, wheel_ground_heights_m=(h1, h2))
+        self.ctrl_fast[:] = tau
+        fast.take_back()
+        return diag, slopes, est, contact
 
     def run(self, steps, check):
         m, d = self.m, self.d
         for k in range(steps):
             t = d.time
             tau, diag, slopes, est, contact = self.python_step(k)
-            self.fast.control(k, t)
-            check(self, k, tau, diag, slopes, est, contact)
+            handed = None if self.fast.control(k, t) else self.handed_over_step()
+            check(self, k, tau, diag, slopes, est, contact, handed)
             d.ctrl[:] = tau
             mujoco.mj_step(m, d)
             truth, _ = _scan_contacts(m, d, self.wheel_geoms, self.meas, None)
             _log_python_row(self.log, k, t, self.st, diag, self.meas, slopes, est, truth, contact)
-            self.fast.log_measured(k, self.meas, truth)
+            if handed is None:
+                self.fast.log_measured(k, self.meas, truth)
+            else:  # the rows sim._simulate writes on a Python step
+                f_diag, f_slopes, f_est, f_contact = handed
+                _log_python_row(self.f_log, k, t, self.f_st, f_diag, self.meas, f_slopes, f_est, truth, f_contact)
+                self.vcontact[k] = self.f_st.J_contact_material.reshape(6, -1) @ self.f_st.v
+                self.prel[k] = f_diag.p_rel.reshape(-1)
+                self.axes[k] = self.f_st.wheel_axis_in_world.reshape(-1)
             if self.st.com_in_world[0] > self.course.length:
                 return k + 1
         return steps
@@ -113,9 +148,42 @@ def _worst(errors: dict, name: str, fast, ref, scale: float = 1.0) -> None:
 
 
 def _compare(errors, counts):
-    def check(run, k, tau, diag, slopes, est, contact):
+    def check(run, k, tau, diag, slopes, est, contact, handed=None):
         out, st, ctrl = run.fast.out, run.st, run.ctrl
         o = FP
+        # every step, whichever side computed it: the estimate, and the state the next step reads
+        _worst(errors, "clearance", out[o.OUT_CLEAR : o.OUT_CLEAR + 2], contact.clearance_m)
+        _worst(errors, "weights", out[o.OUT_WEIGHT : o.OUT_WEIGHT + 2], contact.weights)
+        _worst(errors, "estimate", out[o.OUT_EST : o.OUT_EST + 2], est)
+        _worst(errors, "landing", run.fast.mem[o.MEM_LANDING], run.w.landing_left_s)
+        _worst(errors, "accel filter", run.fast.mem[o.MEM_ACCEL], ctrl._accel)
+        _worst(errors, "previous v_x", run.fast.mem[o.MEM_PREV_VX], ctrl._prev_vx)
+        _worst(errors, "centres", run.fast.mem[o.MEM_CENTRES : o.MEM_CENTRES + 6], st.wheel_centre_in_world)
+        f_legs, legs = run.f_ctrl._airborne_legs.targets, ctrl._airborne_legs.targets  # the take-off places
+        assert [x is None for x in f_legs] == [x is None for x in legs], k
+        for a, b in zip(f_legs, legs):
+            if b is not None:
+                _worst(errors, "takeoff targets", a, b)
+        counts["landing_steps"] = counts.get("landing_steps", 0) + (contact.landing > 0.0)
+        counts["est_changes"] = counts.get("est_changes", 0) + (est != counts.get("last_est", est))
+        counts["last_est"] = est
+        counts["one_wheel_steps"] = counts.get("one_wheel_steps", 0) + (not all(est))
+        counts["no_wheel_steps"] = counts.get("no_wheel_steps", 0) + (not any(est))
+        counts["slope_steps"] = counts.get("slope_steps", 0) + (slopes[0] != 0.0 or slopes[1] != 0.0)
+        if handed is not None:  # the compiled side's Python step, from the state the kernel handed over
+            counts["python_steps"] = counts.get("python_steps", 0) + 1
+            f_diag, f_slopes, f_est, f_contact = handed
+            assert f_est == est and f_contact.weights == contact.weights, k
+            _worst(errors, "landing factor", f_contact.landing, contact.landing)
+            _worst(errors, "tau", run.ctrl_fast, tau)
+            for name in ("grf", "phi", "wrench_set", "wrench", "fGx_desired", "p_x_desired", "p_rel"):
+                _worst(errors, name, getattr(f_diag, name), getattr(diag, name))
+            _worst(errors, "slopes", f_slopes, slopes)
+            _worst(errors, "M", run.f_st.M, st.M)
+            assert (f_diag.strategy, f_diag.solver, f_diag.status) == (diag.strategy, diag.solver, diag.status), k
+            return
+        counts["compiled_steps"] = counts.get("compiled_steps", 0) + 1
+        counts["preview_steps"] = counts.get("preview_steps", 0) + (out[o.OUT_SHIFT] != 0.0)
         _worst(errors, "tau", out[o.OUT_TAU : o.OUT_TAU + 8], tau)
         _worst(errors, "ctrl", run.ctrl_fast, tau)
         _worst(errors, "grf", out[o.OUT_GRF : o.OUT_GRF + 6], diag.grf)
@@ -128,9 +196,6 @@ def _compare(errors, counts):
         _worst(errors, "contacts", out[o.OUT_CONTACT : o.OUT_CONTACT + 6], st.contact_in_world)
         _worst(errors, "normals", out[o.OUT_NORMAL : o.OUT_NORMAL + 6], st.contact_normal_in_world)
         _worst(errors, "slopes", out[o.OUT_SLOPE : o.OUT_SLOPE + 2], slopes)
-        _worst(errors, "clearance", out[o.OUT_CLEAR : o.OUT_CLEAR + 2], contact.clearance_m)
-        _worst(errors, "weights", out[o.OUT_WEIGHT : o.OUT_WEIGHT + 2], contact.weights)
-        _worst(errors, "estimate", out[o.OUT_EST : o.OUT_EST + 2], est)
         _worst(errors, "jacobians", run.fast.jac, st.jacobians)
         _worst(errors, "M", run.fast.M, st.M)
         _worst(errors, "q", run.fast.q, st.q)
@@ -148,12 +213,23 @@ def _compare(errors, counts):
             _worst(errors, "qp P", run.fast.Pm, pr.P)
             _worst(errors, "qp q", run.fast.qv, pr.q)
             _worst(errors, "qp G", run.fast.G, pr.G)
-        counts["est_changes"] = counts.get("est_changes", 0) + (est != counts.get("last_est", est))
-        counts["last_est"] = est
-        counts["one_wheel_steps"] = counts.get("one_wheel_steps", 0) + (not all(est))
-        counts["slope_steps"] = counts.get("slope_steps", 0) + (slopes[0] != 0.0 or slopes[1] != 0.0)
 
     return check
+
+
+def _assert_agree(run, n, errors, counts, label) -> None:
+    """Every compared quantity within RTOL, and the log rows (but for the two times each path measures itself)."""
+    worst = max(errors, key=errors.get)
+    print(f"\n{label}: {n} steps, worst {worst} {errors[worst]:.1e}, {counts}")  # -s shows it
+    bad = {k: v for k, v in errors.items() if not v <= RTOL}
+    assert not bad, f"fast path differs from the Python path beyond {RTOL}: {bad}"
+    ref = run.log._floats[:n]
+    cols = [c for c in range(ref.shape[1]) if c not in TIMED]
+    e = np.abs(run.rows[:n, cols] - ref[:, cols]) / (np.abs(ref[:, cols]) + 1.0)
+    print(f"log rows: worst {float(e.max()):.1e} (row, column) {np.unravel_index(int(e.argmax()), e.shape)}")
+    assert float(e.max()) <= RTOL, (float(e.max()), np.unravel_index(int(e.argmax()), e.shape))
+    for name, rows in (("v_contact", run.vcontact), ("p_rel", run.prel), ("axes", run.axes)):
+        assert np.any(rows[:n] != 0.0), name
 
 
 CASES = [  # course, friction (None: the course's), strategy, solver, steps
@@ -175,16 +251,7 @@ def test_fast_step_equals_python_step(course, friction, strategy, solver, steps)
     run = Lockstep(c if friction is None else c.with_friction(friction), strategy, solver)
     n = run.run(steps, _compare(errors, counts))
     assert n > 1000
-    worst = max(errors, key=errors.get)
-    print(f"\n{course} {strategy} {solver}: {n} steps, worst {worst} {errors[worst]:.1e}, {counts}")  # -s shows it
-    bad = {k: v for k, v in errors.items() if not v <= RTOL}
-    assert not bad, f"fast path differs from the Python path beyond {RTOL}: {bad}"
-    # the log rows, but for the two times each path measures itself
-    ref = run.log._floats[:n]
-    cols = [c for c in range(ref.shape[1]) if c not in TIMED]
-    e = np.abs(run.rows[:n, cols] - ref[:, cols]) / (np.abs(ref[:, cols]) + 1.0)
-    print(f"log rows: worst {float(e.max()):.1e} (row, column) {np.unravel_index(int(e.argmax()), e.shape)}")
-    assert float(e.max()) <= RTOL, (float(e.max()), np.unravel_index(int(e.argmax()), e.shape))
+    _assert_agree(run, n, errors, counts, f"{course} {strategy} {solver}")
     # the states covered: slopes on the paper and slope courses, and on the paper course the
     # one-wheel panels' drops, where the estimate loses and regains a wheel
     assert counts["slope_steps"] > 100, counts
@@ -194,6 +261,41 @@ def test_fast_step_equals_python_step(course, friction, strategy, solver, steps)
         assert counts.get("qp", 0) > 100, counts
     if strategy == "auto":  # and the switch both ways
         assert counts.get("closed-form", 0) > 100, counts
+
+
+FLIGHT_CASES = [  # the default loop (flight handling) on the paper course: strategy, solver, steps
+    ("closed-form", None, 4600),
+    ("qp", "proxqp-native", 2600),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy, solver, steps", FLIGHT_CASES)
+def test_fast_step_equals_python_step_with_flight_handling(strategy, solver, steps):
+    """The default loop: the kernel's full two-contact steps (with the drop preview's lean and
+    shift) and the Python steps it hands over (a wheel airborne, landing), in the same run."""
+    errors, counts = {}, {}
+    run = Lockstep(load_course("paper"), strategy, solver, flight=True)
+    n = run.run(steps, _compare(errors, counts))
+    assert n > 2000
+    _assert_agree(run, n, errors, counts, f"paper {strategy} {solver} flight handling")
+    assert counts["compiled_steps"] > 1000 and counts["python_steps"] > 50, counts  # both paths ...
+    assert counts["est_changes"] >= 2 and counts["one_wheel_steps"] > 10, counts  # ... over the drops,
+    assert counts["landing_steps"] > 50 and counts["preview_steps"] > 50, counts  # landings and previews
+
+
+@pytest.mark.slow
+def test_fast_step_equals_python_step_on_a_drop():
+    """Spawned 5 cm above the flat course with spinning wheels: both wheels airborne, then the
+    landing ramp, then the two-contact steps, all against the Python path."""
+    errors, counts = {}, {}
+    run = Lockstep(load_course("flat"), "closed-form", None, flight=True, spawn_height_m=0.05,
+                   wheel_speed_radps=20.0)  # fmt: skip
+    n = run.run(800, _compare(errors, counts))
+    assert n == 800
+    _assert_agree(run, n, errors, counts, "flat drop")
+    assert counts["no_wheel_steps"] > 5 and counts["landing_steps"] > 50, counts
+    assert counts["compiled_steps"] > 100 and counts["python_steps"] > 50, counts
 
 
 def test_log_layout_matches_the_kernel():
@@ -230,7 +332,7 @@ def _step_count(monkeypatch):
         ({"strategy": "qp", "solver": "proxqp-native"}, True),
         ({"strategy": "auto"}, True),
         ({"strategy": "closed-form", "fast_path": False}, False),
-        ({"strategy": "closed-form", "flight_handling": True}, False),
+        ({"strategy": "closed-form", "flight_handling": False}, True),  # the two-contact loop too
         ({"strategy": "closed-form", "task_layer": "friction-aware"}, False),
         ({"strategy": "qp", "formulation": "torque_limited"}, False),
         ({"strategy": "qp", "formulation": "free_fx"}, False),
