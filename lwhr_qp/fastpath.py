@@ -23,9 +23,11 @@ recorded states.  The path covers the paper's task layer at heading 0 with the c
 ``auto`` or ``qp`` on a formulation without torque limits or a free ``f_G,x``; every other run
 takes the Python path (:func:`eligible`).  In the two-contact loop (``flight_handling=False``) the
 kernels compute every step.  In the default loop (flight handling) they compute every step where
-the contact estimate (computed in ``_front`` every step) has both wheels in full contact and no
-landing under way (:attr:`ContactState.full`), with the drop preview's lean (31) and shift (23)
-(:mod:`lwhr_qp.drop_preview`, its flag from the terrain spans in the kernel); on every other step
+the contact estimate (computed in ``_front`` every step) has both wheels at contact weight 1, with
+the drop preview's lean (31) and shift (23) (:mod:`lwhr_qp.drop_preview`, its flag from the
+terrain spans in the kernel) and, in the landing window, the landing support on ``f_G,z``
+(:func:`lwhr_qp.flight.landing_damping_force`; at weights 1 ``lost_contact_torques`` is the
+two-contact step with it, and it clears the take-off places); on every other step
 ``_front`` stops after the estimate and the loop runs ``Controller.step`` on it
 (:meth:`FastStep.hand_over`, :meth:`FastStep.take_back` keep the estimator's and the forward
 command's state the same on both paths).  Why numba, and what it costs: docs/PERFORMANCE.md,
@@ -43,6 +45,7 @@ import pinocchio as pin
 
 from . import contact_state as CS
 from . import drop_preview as DP
+from . import flight as FL
 from . import params as P
 from .contact_map import MIN_CONTACT_SEPARATION_M
 from .contact_state import ContactState
@@ -61,7 +64,8 @@ _CONE_TOL = 1e-6  # DistributionResult.inside_cones
 # the flight handling: the Python step on every step but the full two-contact ones (PAR_FLIGHT), and
 # the drop preview (lwhr_qp.drop_preview: on/off, the pitch bias on (31), the shift of (23), DROP_M)
 PAR_FLIGHT, PAR_PREVIEW, PAR_BIAS, PAR_SHIFT, PAR_DROP, PAR_AHEAD = 39, 40, 41, 42, 43, 44
-N_PAR = 45
+PAR_KPL, PAR_KDL = 45, 46  # the landing support's gains (flight.landing_damping_force)
+N_PAR = 47
 # the controller's and the estimator's state between steps (mem)
 MEM_ACCEL, MEM_PREV_VX, MEM_HAS_PREV, MEM_CENTRES, MEM_IN_CONTACT, MEM_WAS, MEM_WEIGHTS, MEM_LANDING = (
     0, 1, 2, 3, 9, 11, 13, 15)  # fmt: skip
@@ -321,16 +325,20 @@ def _front(par, mem, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1
         mem[MEM_WEIGHTS + i] = min(1.0, mem[MEM_WEIGHTS + i] + step) if ic else 0.0
         out[OUT_EST + i] = mem[MEM_IN_CONTACT + i]
         out[OUT_WEIGHT + i] = mem[MEM_WEIGHTS + i]
-    if par[PAR_FLIGHT] != 0.0:  # ContactState.full, or the Python step (Controller._step_lost_contact)
-        landing = mem[MEM_LANDING] / par[PAR_LAND] if par[PAR_LAND] > 0.0 else 0.0
-        if not (mem[MEM_WEIGHTS] >= 1.0 and mem[MEM_WEIGHTS + 1] >= 1.0 and landing <= 0.0):
+    landing = 0.0  # ContactWeights.landing, with flight handling
+    if par[PAR_FLIGHT] != 0.0:  # both wheels at weight 1, or the Python step (Controller._step_lost_contact)
+        if not (mem[MEM_WEIGHTS] >= 1.0 and mem[MEM_WEIGHTS + 1] >= 1.0):
             return PYTHON_STEP
+        landing = mem[MEM_LANDING] / par[PAR_LAND] if par[PAR_LAND] > 0.0 else 0.0
 
     # -- Controller._wrench_task: eq. (29), height PD with gravity compensation
     comx, comy, comz = out[OUT_COM], out[OUT_COM + 1], out[OUT_COM + 2]
     ground = 0.5 * (out[OUT_HEIGHT] + out[OUT_HEIGHT + 1])
     z_d = ground + par[PAR_ZD]
     f_Gz = par[PAR_KPZ] * (z_d - comz) + par[PAR_KDZ] * (0.0 - out[OUT_VCOM + 2]) + par[PAR_MASS] * P_G
+    if landing > 0.0:  # landing, both wheels down: flight.lost_contact_torques at weights 1 is the two-contact
+        # step with the landing support flight.landing_damping_force on f_G,z, faded by landing * min(weights)
+        f_Gz += landing * (par[PAR_KPL] * max(0.0, z_d - comz) + par[PAR_KDL] * max(0.0, -out[OUT_VCOM + 2]))
     # eqs. (30)-(31): phi = euler_zyx(R_B^T), mu_G = K_P,o phi - K_D,o omega (heading 0)
     phi0 = math.atan2(RB[1, 2], RB[2, 2])
     phi1 = math.asin(max(-1.0, min(1.0, -RB[0, 2])))
@@ -706,6 +714,7 @@ class FastStep:
         par[PAR_ON], par[PAR_OFF] = estimator.clearance_on_m, estimator.clearance_off_m
         par[PAR_RAMP], par[PAR_LAND] = weights.ramp_s, weights.landing_s
         par[PAR_FLIGHT] = 1.0 if flight_handling else 0.0
+        par[PAR_KPL], par[PAR_KDL] = FL.KP_LANDING_NPM, FL.KD_LANDING_NSPM
         preview = ctrl.drop_preview
         self.samples = np.zeros(1)
         if preview is not None:  # DropPreview.active and its references (lwhr_qp.drop_preview)
@@ -713,6 +722,7 @@ class FastStep:
             par[PAR_BIAS], par[PAR_DROP] = preview.pitch_bias_nm(ctrl._kp_o[1]), DP.DROP_M
             self.samples = np.arange(0.0, preview.ahead_m + 1e-9, DP.SAMPLE_M)  # drop_preview.drop_ahead's s
         self.par = par
+        self._legs = ctrl._airborne_legs
         self.mode = {"closed-form": 0, "qp": 1, "auto": 2}[dist.strategy]
         self.mem = np.zeros(N_MEM)
         self.load(ctrl, estimator, weights, initial_centres)
@@ -790,6 +800,8 @@ class FastStep:
                       self.Pm, self.qv, self.mode, self.samples)  # fmt: skip
         if code == PYTHON_STEP:
             return False
+        if self.mem[MEM_LANDING] > 0.0:  # a landing step at weights 1 clears the take-off places
+            self._legs.targets[0] = self._legs.targets[1] = None  # (flight.lost_contact_torques)
         if code == NEED_QP:
             self._solve_qp()
         elif code < 0:

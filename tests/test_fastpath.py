@@ -184,6 +184,7 @@ def _compare(errors, counts):
             return
         counts["compiled_steps"] = counts.get("compiled_steps", 0) + 1
         counts["preview_steps"] = counts.get("preview_steps", 0) + (out[o.OUT_SHIFT] != 0.0)
+        counts["compiled_landing_steps"] = counts.get("compiled_landing_steps", 0) + (contact.landing > 0.0)
         _worst(errors, "tau", out[o.OUT_TAU : o.OUT_TAU + 8], tau)
         _worst(errors, "ctrl", run.ctrl_fast, tau)
         _worst(errors, "grf", out[o.OUT_GRF : o.OUT_GRF + 6], diag.grf)
@@ -282,6 +283,7 @@ def test_fast_step_equals_python_step_with_flight_handling(strategy, solver, ste
     assert counts["compiled_steps"] > 1000 and counts["python_steps"] > 50, counts  # both paths ...
     assert counts["est_changes"] >= 2 and counts["one_wheel_steps"] > 10, counts  # ... over the drops,
     assert counts["landing_steps"] > 50 and counts["preview_steps"] > 50, counts  # landings and previews
+    assert counts["compiled_landing_steps"] > 50, counts  # the landing support at weights 1 in the kernel
 
 
 @pytest.mark.slow
@@ -296,6 +298,7 @@ def test_fast_step_equals_python_step_on_a_drop():
     _assert_agree(run, n, errors, counts, "flat drop")
     assert counts["no_wheel_steps"] > 5 and counts["landing_steps"] > 50, counts
     assert counts["compiled_steps"] > 100 and counts["python_steps"] > 50, counts
+    assert counts["compiled_landing_steps"] > 50, counts
 
 
 def test_log_layout_matches_the_kernel():
