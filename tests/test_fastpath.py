@@ -426,3 +426,19 @@ def test_qp_answer_checks_the_residual_and_falls_back_to_the_projected_closed_fo
     assert FP._qp_answer(fast.par, res, fast.A, fast.G, fast.h, inside, True, fast.dirs) == 1
     assert np.array_equal(res[o.OUT_GRF : o.OUT_GRF + 6], inside)
     assert res[o.OUT_RESID] == pytest.approx(max(0.0, float((fast.G @ inside - fast.h).max())), abs=1e-12)
+
+
+@pytest.mark.slow
+def test_default_loop_metrics_equal_the_python_paths_on_the_paper_course():
+    """The whole paper course in the default loop (flight handling, closed form): the compiled
+    run against the Python path's, at the reference tolerance (lwhr_qp.reference), and the same
+    flight events (airborne time per wheel, counted from MuJoCo's truth)."""
+    from lwhr_qp.reference import compare_run_within_tolerance, reference_record
+
+    course = load_course("paper")
+    fast = simulate(RunConfig(course, duration_s=12.0))
+    python = simulate(RunConfig(course, duration_s=12.0, fast_path=False))
+    assert fast.metrics["completed"] and fast.metrics["flight_handling"]
+    assert compare_run_within_tolerance(reference_record(python), fast) == []
+    for wheel, t in python.metrics["airborne_time_s"].items():
+        assert t > 0.05 and math.isclose(fast.metrics["airborne_time_s"][wheel], t, abs_tol=2e-3), wheel
