@@ -88,7 +88,7 @@ class Lockstep:
         self.meas = np.zeros((2, 3))
 
     def python_step(self, k):
-        """The Python path's step k, as sim._simulate runs it (flight_handling=False)."""
+        """The Python path's step k, as sim._simulate runs it (with or without flight handling)."""
         robot, ctrl, course, d = self.robot, self.ctrl, self.course, self.d
         q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(self.st.q, self.st.v))
         c = self.centres

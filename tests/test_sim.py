@@ -244,11 +244,16 @@ def test_drop_on_flat_ground_lands_without_slip():
 def test_flight_handling_is_bit_identical_with_two_contacts():
     """On flat ground both wheels stay in contact: the step with the contact estimate is the paper's."""
     cfg = dict(course=load_course("flat"), duration_s=1.0)
-    a = simulate(RunConfig(**cfg, flight_handling=True)).log
+    a = simulate(RunConfig(**cfg, flight_handling=True, fast_path=False)).log
     b = simulate(RunConfig(**cfg, flight_handling=False, fast_path=False)).log  # both on the Python path
     assert np.all(a["contact_weight_1"] == 1.0) and np.all(a["contact_weight_2"] == 1.0)
     for k in ("tau_right_knee_nm", "tau_left_wheel_nm", "grf_cmd_1x_n", "com_x_m", "phi_pitch_rad"):
         assert np.array_equal(a[k], b[k]), k
+    # and both on the compiled step (lwhr_qp.fastpath), where the loops differ only in the flight flag
+    c = simulate(RunConfig(**cfg, flight_handling=True)).log
+    d = simulate(RunConfig(**cfg, flight_handling=False)).log
+    for k in ("tau_right_knee_nm", "tau_left_wheel_nm", "grf_cmd_1x_n", "com_x_m", "phi_pitch_rad"):
+        assert np.array_equal(c[k], d[k]), k
 
 
 def test_bad_spawn_options():
