@@ -37,7 +37,7 @@ from .distribution import ForceDistributor, make_distributor, project_into_cones
 from .distribution.qp import _frames
 from .drop_preview import DropPreview
 from .errors import DegenerateGeometryError, InvalidInputError
-from .flight import AirborneLegs, landing_damping_force, lost_contact_torques, one_wheel_airborne_torques
+from .flight import AirborneLegs, lost_contact_torques, one_wheel_airborne_torques, with_landing_damping
 from .indirect import eq23_solve, solve_vector
 from .model import LwhrModel, RobotState
 from .params import Gains
@@ -199,13 +199,9 @@ class Controller:
             # a landing that has sunk the CoM more than LANDING_SINK_M below its height target: the
             # paper maps' landing support (lwhr_qp.flight) on the sink beyond it, then the re-set
             # (18) again; the soft height loop (29) alone lets the legs fold (docs/WBC.md)
-            com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
-            sink = z_d - com_z - LANDING_SINK_M
+            sink = z_d - float(st.com_in_world[2]) - LANDING_SINK_M
             if sink > 0.0:
-                wrench_set = wrench_set.copy()
-                fade = contact.landing * min(contact.weights)
-                wrench_set[2] += landing_damping_force(fade, sink, com_vz)
-                wrench = reset_wrench(wrench_set, *st.contact_relative_to_com)
+                wrench_set, wrench = with_landing_damping(st, contact, wrench_set, sink)
         task = self._contact_task(st, phi, wrench_set, wrench)
         if self.wbc is not None:
             heights = wheel_ground_heights_m or (ground_height_m, ground_height_m)
@@ -430,13 +426,7 @@ class Controller:
         if not one_wheel:
             f_star = self._forward_command(float(st.com_velocity_in_world[0]))
         if contact.landing > 0.0:  # landing: extra vertical damping on f_G,z, then the re-set again
-            wrench_set = wrench_set.copy()
-            com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
-            # faded in with the smaller contact weight (the landing wheel's ramp): no torque step
-            fade = contact.landing * min(contact.weights)
-            wrench_set[2] += landing_damping_force(fade, z_d - com_z, com_vz)
-            p1, p2 = st.contact_relative_to_com
-            wrench = reset_wrench(wrench_set, p1, p2)
+            wrench_set, wrench = with_landing_damping(st, contact, wrench_set, z_d - float(st.com_in_world[2]))
         if one_wheel:
             return self._step_one_wheel(st, contact, t0, phi, wrench_set, wrench)
         out = lost_contact_torques(self, st, contact, wrench_set, wrench, f_star)

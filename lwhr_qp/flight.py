@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import params as P
-from .contact_map import closed_form_forces
+from .contact_map import closed_form_forces, reset_wrench
 from .contact_state import ContactState
 from .distribution import DistributionResult
 from .errors import DegenerateGeometryError
@@ -108,6 +108,16 @@ def landing_damping_force(landing: float, height_error_m: float, com_vz: float) 
     ``LANDING_DAMPING_S`` so that it ends without a step.
     """
     return landing * (KP_LANDING_NPM * max(0.0, height_error_m) + KD_LANDING_NSPM * max(0.0, -com_vz))
+
+
+def with_landing_damping(st, contact: ContactState, wrench_set: np.ndarray, height_error_m: float):
+    """``(wrench_set, wrench)`` after a touchdown: :func:`landing_damping_force` added to ``f_G,z`` of a
+    copy of the set wrench, faded in with the smaller contact weight (the landing wheel's ramp: no
+    torque step), then the re-set (18) again."""
+    wrench_set = wrench_set.copy()
+    fade = contact.landing * min(contact.weights)
+    wrench_set[2] += landing_damping_force(fade, height_error_m, float(st.com_velocity_in_world[2]))
+    return wrench_set, reset_wrench(wrench_set, *st.contact_relative_to_com)
 
 
 @dataclass

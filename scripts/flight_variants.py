@@ -184,11 +184,7 @@ def _install(variant: str) -> None:
         if "shipped_both_wheels" in opts and w[0] < 1.0 and w[1] < 1.0:
             return shipped(self, st, contact, t0, phi, wrench_set, wrench, z_d)
         if "landing_term" in opts and contact.landing > 0.0:
-            wrench_set = wrench_set.copy()
-            fade = contact.landing * min(w)
-            com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
-            wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
-            wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+            wrench_set, wrench = F.with_landing_damping(st, contact, wrench_set, z_d - float(st.com_in_world[2]))
         task = self._contact_task(st, phi, wrench_set, wrench)
         f, f_p = task.grf.copy(), task.position_task_force.copy()
         for i in (0, 1):
@@ -277,11 +273,7 @@ def _first_step_lost_contact(self, st, contact, t0, phi, wrench_set, wrench, z_d
 
     f_star = self._forward_command(float(st.com_velocity_in_world[0]))
     if contact.landing > 0.0:
-        wrench_set = wrench_set.copy()
-        com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
-        fade = contact.landing * min(contact.weights)
-        wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
-        wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+        wrench_set, wrench = F.with_landing_damping(st, contact, wrench_set, z_d - float(st.com_in_world[2]))
     out = F.lost_contact_torques(self, st, contact, wrench_set, wrench, f_star)
     tau = np.minimum(np.maximum(out.tau_v[self._v_idx], self._neg_limit), self.model.torque_limit)
     res = out.result
@@ -304,18 +296,13 @@ def _extend_one_step(self, st, contact, t0, wrench_set, wrench, z_d, phi, opts=(
     as feed-forward, bounded by ``FMAX``), and its wheel the spin servo to ``v / R``.  All blended
     with the contact weight ``w`` of the airborne wheel: ``w paper + (1 - w) airborne``.
     """
-    from lwhr_qp import controller as C
     from lwhr_qp import flight as F
 
     w = contact.weights
     a = 0 if w[0] < 1.0 else 1
     wa = w[a]
     if contact.landing > 0.0:  # the shipped landing term on f_G,z (as in Controller._step_lost_contact)
-        wrench_set = wrench_set.copy()
-        fade = contact.landing * min(w)
-        com_z, com_vz = float(st.com_in_world[2]), float(st.com_velocity_in_world[2])
-        wrench_set[2] += F.landing_damping_force(fade, z_d - com_z, com_vz)
-        wrench = C.reset_wrench(wrench_set, *st.contact_relative_to_com)
+        wrench_set, wrench = F.with_landing_damping(st, contact, wrench_set, z_d - float(st.com_in_world[2]))
     task = self._contact_task(st, phi, wrench_set, wrench)
     f_p = task.position_task_force.copy()
     f_p[3 * a : 3 * a + 3] *= wa

@@ -22,28 +22,14 @@ from lwhr_qp.contact_state import ContactState
 from lwhr_qp.controller import GAIN_SETS, Controller
 from lwhr_qp.drop_preview import AHEAD_M, DROP_M, DropPreview, drop_ahead
 from lwhr_qp.model import LwhrModel
-from lwhr_qp.terrain import course_from_dict
+
+from .test_contact_state import _step_course
 
 EDGE_X, TOP_H = 1.0, 0.2
 
 
-def _panel_course():
-    """A 50 deg ramp at x = 0 up to a level top 0.2 m high that ends in a vertical drop at x = 1."""
-    th = math.radians(50.0)
-    run = TOP_H / math.tan(th)
-    doc = {
-        "course": {
-            "friction": 1.0,
-            "length": 5.0,
-            "panel": [{"x": 0.0, "slope_deg": 50.0, "length": TOP_H / math.sin(th), "wheels": "both",
-                       "top_length": EDGE_X - run}],
-        }
-    }  # fmt: skip
-    return course_from_dict(doc, "step.toml")
-
-
 def test_drop_ahead_sees_the_drop_within_the_preview_and_not_a_rise():
-    heights = _panel_course().heights
+    heights = _step_course(EDGE_X, TOP_H).heights  # the drop at x = 1 from a 0.2 m top
     assert heights(np.array([EDGE_X - 0.01, EDGE_X + 0.01]), np.zeros(2)).tolist() == pytest.approx([TOP_H, 0.0])
     for x in (EDGE_X - AHEAD_M + 0.03, EDGE_X - 0.2, EDGE_X - 0.01):  # on the top, the edge ahead
         assert drop_ahead(heights, x, 0.0)
