@@ -348,7 +348,9 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     q, v = robot.mj_to_pin(d.qpos, d.qvel)
     st = robot.state(q, v)
     ctrl.com_height_desired_m = com_height_home
-    if cfg.flight_handling:  # the terrain map ahead (lwhr_qp.drop_preview), for every actuation layer
+    # the terrain map ahead (lwhr_qp.drop_preview): the paper's maps, and wbc under the paper's task layer
+    # (with the friction-aware layer, the preview raised wbc's corner slip at mu = 0.35: docs/WBC.md)
+    if cfg.flight_handling and (wbc is None or ctrl.task_layer is None):
         ctrl.drop_preview = DropPreview(course.heights, course.level_height, heading_rad=ctrl.heading_rad)
     estimator = ContactEstimator(course.heights, level_height=course.level_height)
     weights = ContactWeights(ctrl.dt)

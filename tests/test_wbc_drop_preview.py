@@ -11,7 +11,8 @@ the same controller without the preview: the references handed to the whole-body
 * the step forward: both targets of (23) ``SHIFT_M`` ahead, so that the position task (32) pushes
   each contact ``K_P,i,x * SHIFT_M`` further forward (hand computation).
 
-And ``simulate`` hands the preview to the ``wbc`` controller when the flight handling is on.
+And ``simulate`` hands the preview to the ``wbc`` controller when the flight handling is on, with
+the paper's task layer (not with the friction-aware one: docs/WBC.md).
 """
 
 import math
@@ -103,8 +104,8 @@ def test_wbc_references_carry_the_lean_and_the_forward_step(lean_deg, shift_m):
     np.testing.assert_array_equal(none.contact_force_task_in_world, base.contact_force_task_in_world)
 
 
-@pytest.mark.parametrize("flight_handling", [True, False])
-def test_simulate_gives_wbc_the_drop_preview_with_the_flight_handling(monkeypatch, flight_handling):
+@pytest.mark.parametrize("flight_handling, task_layer", [(True, "paper"), (False, "paper"), (True, "friction-aware")])
+def test_simulate_gives_wbc_the_drop_preview_with_the_flight_handling(monkeypatch, flight_handling, task_layer):
     made = []
 
     class Recording(Controller):
@@ -114,11 +115,11 @@ def test_simulate_gives_wbc_the_drop_preview_with_the_flight_handling(monkeypatc
 
     monkeypatch.setattr(sim, "Controller", Recording)
     cfg = sim.RunConfig(load_course("paper"), strategy="wbc", duration_s=0.002, settle=False,
-                        flight_handling=flight_handling)  # fmt: skip
+                        flight_handling=flight_handling, task_layer=task_layer)  # fmt: skip
     sim.simulate(cfg)
     assert len(made) == 1 and made[0].wbc is not None
     preview = made[0].drop_preview
-    if not flight_handling:
+    if not flight_handling or task_layer != "paper":  # the friction-aware layer: without it (docs/WBC.md)
         assert preview is None
         return
     assert isinstance(preview, DropPreview)
