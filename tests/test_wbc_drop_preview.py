@@ -12,7 +12,9 @@ the same controller without the preview: the references handed to the whole-body
   each contact ``K_P,i,x * SHIFT_M`` further forward (hand computation).
 
 And ``simulate`` hands the preview to the ``wbc`` controller when the flight handling is on, with
-the paper's task layer (not with the friction-aware one: docs/WBC.md).
+the paper's task layer (not with the friction-aware one: docs/WBC.md); and on the held-out course
+whose two-wheel flight off a 25 deg panel made wbc fall, the shipped lean and shift keep it up,
+no preview or a lean of the wrong sign do not.
 """
 
 import math
@@ -128,3 +130,31 @@ def test_simulate_gives_wbc_the_drop_preview_with_the_flight_handling(monkeypatc
     y = 0.25
     assert preview.active(np.array([[top_end - 0.1, -y, 0.17], [top_end - 0.1, y, 0.17]]))
     assert not preview.active(np.array([[0.5, -y, 0.0], [0.5, y, 0.0]]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lean_deg, shift_m, falls", [(None, None, False), (0.0, 0.0, True), (16.0, 0.15, True)])
+def test_wbc_two_wheel_flight_off_a_steep_panel_needs_the_lean(monkeypatch, lean_deg, shift_m, falls):
+    """Held-out course ``random-11-044`` (lwhr_qp.studies.evaluate), its first 3.2 s: a 25 deg
+    two-wheel panel, 0.59 m along the slope, and the flight off its top.  With the shipped preview
+    the peak pitch error is 30.8 deg; without it (a preview that neither leans nor shifts) the
+    robot lands nose-down and falls at 2.45 s (pitch 45 deg), as before the preview reached wbc; the
+    lean with the wrong sign falls earlier (2.38 s).  docs/WBC.md, "The drop preview"."""
+    import functools
+
+    from lwhr_qp.studies.evaluate import random_course
+    from lwhr_qp.terrain import course_from_dict
+
+    if lean_deg is not None:
+        monkeypatch.setattr(sim, "DropPreview", functools.partial(DropPreview, lean_deg=lean_deg, shift_m=shift_m))
+    spec = random_course(11, 44)
+    panel = spec["course"]["panel"][0]
+    assert panel["wheels"] == "both" and panel["slope_deg"] > 24.0  # the course this test is about
+    course = course_from_dict(spec, "random-11-044")
+    r = sim.simulate(sim.RunConfig(course, strategy="wbc", duration_s=3.2, settle=False))
+    pitch = np.degrees(np.abs(r.log["phi_pitch_rad"]))
+    assert bool(r.metrics["fell"]) is falls
+    if falls:
+        assert pitch.max() >= 45.0 and r.log["t_s"][-1] < 2.5
+    else:
+        assert r.log["t_s"][-1] >= 3.19 and 20.0 < pitch.max() < 38.0
