@@ -142,8 +142,8 @@ class Controller:
     # lwhr_qp/studies/decoupling.py); None in every run
     position_task_offset_n: np.ndarray | None = None
     # set: the terrain map ahead biases the pitch moment (31) and shifts the targets (23) before a
-    # drop (lwhr_qp.drop_preview; the flight handling sets it, for the paper's maps and for wbc, whose
-    # references (the set/re-set wrench (18), eq. (32)'s f_p) then carry the lean and the shift)
+    # drop (lwhr_qp.drop_preview; the flight handling sets it for the paper's maps, and for wbc under the
+    # paper's task layer: its references, the set/re-set wrench (18) and eq. (32)'s f_p, carry both)
     drop_preview: DropPreview | None = None
 
     def __post_init__(self):
