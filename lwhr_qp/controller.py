@@ -142,7 +142,7 @@ class Controller:
     # lwhr_qp/studies/decoupling.py); None in every run
     position_task_offset_n: np.ndarray | None = None
     # set: the terrain map ahead biases the pitch moment (31) and shifts the targets (23) before a
-    # drop (lwhr_qp.drop_preview; the flight handling of the paper's maps sets it, never wbc)
+    # drop (lwhr_qp.drop_preview; the flight handling sets it, for the paper's maps and wbc alike)
     drop_preview: DropPreview | None = None
 
     def __post_init__(self):

@@ -493,3 +493,67 @@ def test_wbc_task_layer_closed_form_fast_path_equals_the_distributor(lwhr):
         # and both are the closed form of the re-set wrench at the CoM-relative contacts
         p1, p2 = st.contact_relative_to_com
         np.testing.assert_allclose(fast.grf, closed_form_forces(reset_wrench(wrench_set, p1, p2), p1, p2), atol=1e-9)
+
+
+@pytest.mark.parametrize("edge_m, ahead", [(0.2, True), (0.6, False)])
+def test_wbc_drop_preview_leans_and_steps_forward_before_a_drop(lwhr, edge_m, ahead):
+    """The drop preview with ``wbc``: a drop ``edge_m`` ahead of the front contact (a map written here)
+    adds ``K_P,o,y * radians(-16)`` to the set pitch moment (31), the QP gets its re-set (18) and
+    pitches the base back (nose up: negative about world y), and both targets of (23) move 0.15 m
+    forward (the position task (32) by ``K_P,i,x * 0.15``); a drop beyond the 0.4 m preview changes
+    nothing."""
+    import math
+
+    from lwhr_qp import make_controller
+    from lwhr_qp.controller import GAIN_SETS
+    from lwhr_qp.drop_preview import DropPreview
+
+    q, v = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    st = lwhr.state(q, v)
+    x_edge = float(st.contact_in_world[:, 0].max()) + edge_m
+
+    def heights(xs, ys):  # level, then 0.2 m down at x_edge
+        return np.where(np.asarray(xs, float) < x_edge, 0.0, -0.2)
+
+    out = {}
+    for name, preview in (("none", None), ("lean", DropPreview(heights, shift_m=0.0)), ("full", DropPreview(heights))):
+        ctrl = make_controller(strategy="wbc", model=lwhr, speed=3.0)
+        ctrl.drop_preview = preview
+        seen, solve = [], ctrl.wbc.solve
+        ctrl.wbc.solve = lambda s, refs, mu, _solve=solve, _seen=seen: (_seen.append(refs), _solve(s, refs, mu))[1]
+        _, diag = ctrl.step(st, 0.0)
+        res = ctrl.wbc.last
+        assert res.found, res.status
+        out[name] = (diag, seen[0], st.base_rotation @ res.v_dot[3:6])
+    none, lean, full = out["none"], out["lean"], out["full"]
+    bias = GAIN_SETS["tuned"].kp_o[1] * math.radians(-16.0) if ahead else 0.0
+    np.testing.assert_allclose(lean[0].wrench_set - none[0].wrench_set, [0, 0, 0, 0, bias, 0], atol=1e-9)
+    p1, p2 = st.contact_relative_to_com
+    for diag, refs, _ in out.values():  # the QP tracks the re-set of the (biased) set wrench
+        np.testing.assert_allclose(refs.wrench, reset_wrench(diag.wrench_set, p1, p2), atol=1e-9)
+    shift = 0.15 if ahead else 0.0
+    np.testing.assert_allclose(full[0].p_x_desired - lean[0].p_x_desired, [shift, shift], atol=1e-12)
+    df = full[1].contact_force_task_in_world - lean[1].contact_force_task_in_world
+    np.testing.assert_allclose(df[:, 0], GAIN_SETS["tuned"].kp_i[0] * shift, atol=1e-9)
+    if ahead:  # nose up (a negative angular acceleration about world y), by a real amount
+        assert lean[2][1] - none[2][1] < -1.0
+    else:
+        np.testing.assert_array_equal(lean[2], none[2])
+
+
+@pytest.mark.parametrize("flight_handling", [True, False])
+def test_wbc_runs_with_the_drop_preview_of_the_flight_handling(monkeypatch, flight_handling):
+    """The simulator gives a wbc controller the course's drop preview with the flight handling, not without."""
+    from lwhr_qp import sim
+    from lwhr_qp.drop_preview import DropPreview
+
+    made = []
+
+    class Spy(DropPreview):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(sim, "DropPreview", Spy)
+    sim.simulate(sim.RunConfig(load_course("paper"), strategy="wbc", duration_s=0.01, flight_handling=flight_handling))
+    assert len(made) == (1 if flight_handling else 0)
