@@ -348,9 +348,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     q, v = robot.mj_to_pin(d.qpos, d.qvel)
     st = robot.state(q, v)
     ctrl.com_height_desired_m = com_height_home
-    # the terrain map ahead (lwhr_qp.drop_preview), for wbc too: it lowers the take-off pitch momentum and
-    # the one-wheel landings' roll (docs/WBC.md, "Landings")
-    if cfg.flight_handling:
+    # the terrain map ahead (lwhr_qp.drop_preview), for wbc too under the paper's task layer: it lowers the
+    # take-off pitch momentum and the one-wheel landings' roll; the friction-aware layer previews the map
+    # itself, and with both wbc slipped 1.54 m/s at mu 0.35 instead of 0.47 (docs/WBC.md, "Landings")
+    if cfg.flight_handling and (wbc is None or cfg.task_layer == "paper"):
         ctrl.drop_preview = DropPreview(course.heights, course.level_height, heading_rad=ctrl.heading_rad)
     estimator = ContactEstimator(course.heights, level_height=course.level_height)
     weights = ContactWeights(ctrl.dt)

@@ -541,9 +541,13 @@ def test_wbc_drop_preview_leans_and_steps_forward_before_a_drop(lwhr, edge_m, ah
         np.testing.assert_array_equal(lean[2], none[2])
 
 
-@pytest.mark.parametrize("flight_handling", [True, False])
-def test_wbc_runs_with_the_drop_preview_of_the_flight_handling(monkeypatch, flight_handling):
-    """The simulator gives a wbc controller the course's drop preview with the flight handling, not without."""
+@pytest.mark.parametrize(
+    "flight_handling, task_layer, expect", [(True, "paper", 1), (False, "paper", 0), (True, "friction-aware", 0)]
+)
+def test_wbc_runs_with_the_drop_preview_of_the_flight_handling(monkeypatch, flight_handling, task_layer, expect):
+    """The simulator gives a wbc controller the course's drop preview with the flight handling and the
+    paper's task layer; not without the flight handling, nor with the friction-aware layer (which
+    previews the map itself; docs/WBC.md, "Landings")."""
     from lwhr_qp import sim
     from lwhr_qp.drop_preview import DropPreview
 
@@ -555,5 +559,7 @@ def test_wbc_runs_with_the_drop_preview_of_the_flight_handling(monkeypatch, flig
             made.append(self)
 
     monkeypatch.setattr(sim, "DropPreview", Spy)
-    sim.simulate(sim.RunConfig(load_course("paper"), strategy="wbc", duration_s=0.01, flight_handling=flight_handling))
-    assert len(made) == (1 if flight_handling else 0)
+    cfg = sim.RunConfig(load_course("paper"), strategy="wbc", duration_s=0.01, flight_handling=flight_handling,
+                        task_layer=task_layer)  # fmt: skip
+    sim.simulate(cfg)
+    assert len(made) == expect
