@@ -18,6 +18,7 @@ $(STAMP): pyproject.toml setup.py | $(BIN)/python
 	@# so that no later run pays the compile's time and memory (docs/PERFORMANCE.md, "What numba costs")
 	$(BIN)/python scripts/jit_cost.py closed-form
 	$(BIN)/python scripts/jit_cost.py qp
+	$(BIN)/python scripts/jit_cost.py wbc
 	touch $(STAMP)
 
 run: $(STAMP)

@@ -105,7 +105,8 @@ class RunConfig:
     task_layer: str = "paper"  # "paper" or "friction-aware" (lwhr_qp.task_layer, docs/TASK_LAYER.md)
     # True: a completed run goes on past the finish until the errors settle (module docstring)
     settle: bool = True
-    # True: the compiled step (lwhr_qp.fastpath) where it covers the run; False: the Python path (the reference)
+    # True: the compiled step (lwhr_qp.fastpath) where it covers the run, and for wbc the compiled constraint
+    # rows (lwhr_qp.wbc.kernels); False: the Python path (the reference)
     fast_path: bool = True
 
     def __post_init__(self):
@@ -331,6 +332,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     base_id = m.body("base").id
 
     distributor, wbc = make_actuation(robot, cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
+    if wbc is not None and cfg.fast_path and fastpath.numba_available():
+        wbc.builder.use_compiled(True)  # the constraint rows from one kernel (lwhr_qp.wbc.kernels)
     if cfg.record_distribution:
         distributor.record = []
         if wbc is not None:

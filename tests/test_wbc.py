@@ -149,16 +149,19 @@ def test_solution_satisfies_rnea_and_rolling(lwhr):
         np.testing.assert_allclose(c.J_material @ res.v_dot + c.drift_material, c.rolling_acceleration, atol=1e-6)
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled"])
 @pytest.mark.parametrize("active", [(True, True), (True, False), (False, True), (False, False)])
-def test_in_place_problem_is_the_slow_matrix_form(lwhr, active):
+def test_in_place_problem_is_the_slow_matrix_form(lwhr, active, compiled):
     """The control loop's in-place problem against build_wbc (fresh arrays from the per-task functions):
     P, q, A, b equal, G and h equal on every row build_wbc has (the in-place airborne blocks are zero
     rows with h = 1), and both solve to the same x.  Random states, references, contact patterns and
-    friction; the same builder is reused across them, so a row left over from the previous pattern fails."""
+    friction; the same builder is reused across them, so a row left over from the previous pattern fails.
+    ``compiled``: the constraint rows from the numba kernel (lwhr_qp.wbc.kernels), the loop's default."""
     import daqp
 
     rng = np.random.default_rng(11)
     wbc = WholeBodyQP(lwhr)
+    wbc.builder.use_compiled(compiled)
     q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
     patterns = [active, (True, True), active, (not active[0], active[1]), active]
     for k, act in enumerate(patterns):
@@ -493,3 +496,74 @@ def test_wbc_task_layer_closed_form_fast_path_equals_the_distributor(lwhr):
         # and both are the closed form of the re-set wrench at the CoM-relative contacts
         p1, p2 = st.contact_relative_to_com
         np.testing.assert_allclose(fast.grf, closed_form_forces(reset_wrench(wrench_set, p1, p2), p1, p2), atol=1e-9)
+
+
+def test_compiled_constraint_rows_in_lockstep_with_numpy(lwhr, monkeypatch):
+    """A paper-course run on the loop's path (the constraint rows from lwhr_qp.wbc.kernels): at every
+    step a second builder, on the numpy path, builds the problem again from the same terms and
+    references.  The equality rows, the torque and joint-limit rows, P and q are equal bit for bit
+    (the same operations); the cone rows to 1e-15 (numpy's matmul fuses multiply-adds, the kernel's
+    loop does not); DAQP's solutions of the two problems, hence the torques, to 1e-9.  The run
+    covers both wheels down, each wheel alone down and both airborne (the first panel and its drop)."""
+    import daqp
+
+    from lwhr_qp.sim import RunConfig, simulate
+    from lwhr_qp.wbc.inplace import InPlaceBuilder
+
+    twin = WholeBodyQP(lwhr).builder  # numpy path
+    orig = InPlaceBuilder.build
+    seen, worst = set(), {"cones": 0.0, "x": 0.0, "tau": 0.0}
+
+    def lockstep(self, t, refs, mu):
+        labels = orig(self, t, refs, mu)
+        if self is twin:
+            return labels
+        assert self.compiled
+        assert orig(twin, t, refs, mu) == labels
+        seen.add(tuple(bool(a) for a in refs.contact_active))
+        n_cone = 2 * self.n_cone
+        for name in ("P", "q", "u", "l", "D", "h_a"):
+            assert np.array_equal(getattr(self, name), getattr(twin, name)), name
+        assert np.array_equal(self.C[n_cone:], twin.C[n_cone:])
+        worst["cones"] = max(worst["cones"], float(np.abs(self.C[:n_cone] - twin.C[:n_cone]).max()))
+        xs = []
+        for B in (self, twin):
+            x, _, exitflag, _ = daqp.solve(B.P, B.q, B.C, B.u, B.l, B.sense)
+            assert exitflag >= 1
+            xs.append(np.asarray(x))
+        worst["x"] = max(worst["x"], float(np.abs(xs[0] - xs[1]).max()))
+        worst["tau"] = max(worst["tau"], float(np.abs(self.tau(xs[0]) - twin.tau(xs[1])).max()))
+        return labels
+
+    monkeypatch.setattr(InPlaceBuilder, "build", lockstep)
+    r = simulate(RunConfig(load_course("paper"), strategy="wbc", duration_s=3.0))
+    assert not r.metrics["fell"]
+    assert seen == {(True, True), (True, False), (False, True), (False, False)}
+    assert worst["cones"] <= 1e-15
+    assert worst["x"] <= 1e-9 and worst["tau"] <= 1e-9, worst
+
+
+@pytest.mark.parametrize("fault", ["axle", "normal_along_axle", "normal_nan"])
+def test_compiled_constraint_rows_raise_as_the_numpy_path(lwhr, fault):
+    """A degenerate terrain frame (contacts on one point, a normal along the axle, a NaN normal)
+    raises the same error class on the compiled path as on the numpy path, never NaN rows."""
+    from lwhr_qp.errors import DegenerateGeometryError, InvalidInputError
+
+    q, v = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    refs = TaskReferences(wrench=np.array([0.0, 0.0, 235.0, 0.0, 0.0, 0.0]),
+                          contact_force_task_in_world=np.zeros((2, 3)))  # fmt: skip
+    raised = []
+    for compiled in (False, True):
+        wbc = WholeBodyQP(lwhr)
+        wbc.builder.use_compiled(compiled)
+        st = lwhr.state(q, v)
+        if fault == "axle":
+            st.contact_in_world[1] = st.contact_in_world[0]
+        else:
+            axle = st.contact_in_world[1] - st.contact_in_world[0]
+            st.contact_normal_in_world[0] = axle / np.linalg.norm(axle) if fault == "normal_along_axle" else np.nan
+        with pytest.raises((DegenerateGeometryError, InvalidInputError)) as e:
+            wbc.builder.build(wbc._terms.update(st), refs, 1.0)
+        raised.append(type(e.value))
+    assert raised[0] is raised[1]
+    assert raised[0] is (InvalidInputError if fault == "normal_nan" else DegenerateGeometryError)

@@ -31,12 +31,19 @@ import qpsolvers
 from .. import params as P
 from ..contact_map import closed_form_forces
 from ..distribution.qp import _facet_dirs, _frames_of_floats, pyramid_apothem
-from ..errors import InvalidInputError
+from ..errors import DegenerateGeometryError, InvalidInputError
+from . import kernels as _K
 from .build import LATERAL_SERVO_CLEARANCE_M, NV, NX
 from .formulation import WbcFormulation
 from .terms import ContactRecord, DynamicsTerms
 
 _BIG = 1e20  # "no lower bound" on an inequality row (the native workspaces' convention)
+# the compiled constraint rows' error codes, as the numpy path's _frames_of_floats raises them
+_KERNEL_ERRORS = {
+    _K.AXLE_TOO_SHORT: DegenerateGeometryError("p2 - p1 is shorter than 1e-9 m: no axle direction"),
+    _K.NORMAL_INVALID: InvalidInputError("a contact normal is not a finite non-zero 3-vector"),
+    _K.NORMAL_ALONG_AXLE: DegenerateGeometryError("a terrain normal is parallel to the axle: no rolling direction"),
+}
 _SQRT_HALF = math.sqrt(0.5)
 N_TASK_ROWS = 24
 
@@ -223,6 +230,19 @@ class InPlaceBuilder:
         # each wheel's contact-x task row (16 and 20): a view of both, so that no fancy index is needed
         self._At_x, self._bt_x = self.At[16:21:4, :NV], self.bt[16:21:4]
         self._pattern = None
+        # the compiled constraint rows (lwhr_qp.wbc.kernels): off until use_compiled(True)
+        self.compiled = False
+        self._kernel = None
+        self._active = np.zeros(2, dtype=np.int64)
+        self._q_lim_buf = np.zeros(len(limited_joints))
+        self._v_lim_buf = np.zeros(len(limited_joints))
+
+    def use_compiled(self, on: bool = True) -> InPlaceBuilder:
+        """Write the constraint rows through the numba kernel (``on``) or with numpy (the reference)."""
+        if on and self._kernel is None:
+            self._kernel = _K.load()
+        self.compiled = bool(on)
+        return self
 
     # ------------------------------------------------------------------ labels
     def labels(self, active, capped: bool) -> list[str]:
@@ -283,60 +303,24 @@ class InPlaceBuilder:
         wrench = np.asarray(refs.wrench, float)
         Jm = st.J_contact_material
         Jm6 = Jm.reshape(6, NV)
-        A, b, G, hh = self.A, self.b, self.G, self.h
 
-        # ---- the dynamics' rows [M | -J_m^T]: floating base (equalities) and torques
-        #      tau = T x + h_a (build.floating_base_dynamics, torque_rows)
-        D = self.D
-        D[:, :NV] = st.M
-        D[:, NV:] = np.negative(Jm6, out=self._neg_Jm6).T  # negated contiguously, then one strided copy
-        A[0:6] = D[:6]
-        np.negative(t.h[:6], out=b[0:6])
-        self.h_a[:] = t.h[6:]
-        # ---- rolling rows of each wheel in contact (build.rolling; f_i = 0 is set by _set_pattern)
-        if active[0] and active[1]:
-            A[6:12, :NV] = Jm6
-            np.subtract(t.rolling_acceleration.reshape(6), t.drift_material.reshape(6), out=b[6:12])
-        else:
-            for i in range(2):
-                if active[i]:
-                    r = 6 + 3 * i
-                    A[r : r + 3, :NV] = Jm[i]
-                    np.subtract(t.rolling_acceleration[i], t.drift_material[i], out=b[r : r + 3])
-
-        # ---- inequalities (build.friction_and_normal_bounds, torque_limits, joint_position_limits)
-        nc = self.n_cone
+        # ---- the constraint rows: dynamics, rolling, cones, torque and joint position limits
         if self._K_mu != mu:
             c = pyramid_apothem(mu, F.facets)
             K = [(ck, sk, -c) for ck, sk in self._facets.tolist()] + [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
             self._K = np.array(K)  # row k: ck t + sk s - c n; then n and -n (the normal bounds)
             self._K_mu = mu
-        normals = st.contact_normal_in_world
-        _terrain_frames(pts, (normals[0], normals[1]), self._frames_flat)
-        rows = np.matmul(self._K, self._frames, out=self._rows)  # (2, N + 2, 3)
+        if self.compiled:  # the same rows from one numba kernel (lwhr_qp.wbc.kernels)
+            self._constraint_rows_compiled(t, st, active)
+        else:
+            self._constraint_rows(t, st, active, Jm, Jm6)
         cap = None
         if active[0] != active[1]:
             cap = self._one_wheel_cap(st, wrench, np.array((ax, ay, az)), np.array((bx, by, bz)), active)
-        N = F.facets
-        for i in range(2):
+        nc, N = self.n_cone, F.facets
+        for i in range(2):  # each wheel's upper normal bound: f_max, or the one-wheel cap
             if active[i]:
-                o = i * nc
-                G[o : o + nc, NV + 3 * i : NV + 3 * i + 3] = rows[i]
-                hh[o + N] = F.f_max if cap is None else max(F.f_min, min(F.f_max, cap[i]))
-        if self.n_tau:
-            o, n = 2 * nc, self.n_tau
-            G[o : o + n] = D[6:]
-            np.negative(D[6:], out=G[o + n : o + 2 * n])
-            np.subtract(self._tau_limit, self.h_a, out=hh[o : o + n])
-            np.add(self._tau_limit, self.h_a, out=hh[o + n : o + 2 * n])
-        if self.n_lim:  # lo <= q + v T + a T^2 / 2 <= hi, T the horizon
-            Th = F.joint_horizon_s
-            q_l = self._q_lim = st.q[self._lim_iq]
-            v_l = self._v_lim = st.v[self._lim_iv]
-            pred = q_l + v_l * Th
-            k = 2.0 / Th**2
-            np.multiply(self._lim_hi - pred, k, out=self._lim_h[0::2])
-            np.multiply(pred - self._lim_lo, k, out=self._lim_h[1::2])
+                self.h[i * nc + N] = F.f_max if cap is None else max(F.f_min, min(F.f_max, cap[i]))
 
         # ---- task rows (build.wrench_tracking, base_orientation, leg_posture, contact_x / airborne_wheel)
         At, bt = self.At, self.bt
@@ -374,6 +358,71 @@ class InPlaceBuilder:
         np.matmul(AwT, bt, out=self.q)
         np.negative(self.q, out=self.q)
         return self.labels(active, cap is not None)
+
+    def _constraint_rows(self, t: StackedTerms, st, active, Jm, Jm6) -> None:
+        """The constraint rows with numpy (the reference path; :func:`lwhr_qp.wbc.kernels.constraint_rows`
+        writes the same): dynamics, rolling, cones (the upper normal bound aside: ``build``), torque
+        and joint position limits."""
+        F = self.F
+        A, b, G, hh = self.A, self.b, self.G, self.h
+        pts = st.contact_in_world.tolist()
+        # ---- the dynamics' rows [M | -J_m^T]: floating base (equalities) and torques
+        #      tau = T x + h_a (build.floating_base_dynamics, torque_rows)
+        D = self.D
+        D[:, :NV] = st.M
+        D[:, NV:] = np.negative(Jm6, out=self._neg_Jm6).T  # negated contiguously, then one strided copy
+        A[0:6] = D[:6]
+        np.negative(t.h[:6], out=b[0:6])
+        self.h_a[:] = t.h[6:]
+        # ---- rolling rows of each wheel in contact (build.rolling; f_i = 0 is set by _set_pattern)
+        if active[0] and active[1]:
+            A[6:12, :NV] = Jm6
+            np.subtract(t.rolling_acceleration.reshape(6), t.drift_material.reshape(6), out=b[6:12])
+        else:
+            for i in range(2):
+                if active[i]:
+                    r = 6 + 3 * i
+                    A[r : r + 3, :NV] = Jm[i]
+                    np.subtract(t.rolling_acceleration[i], t.drift_material[i], out=b[r : r + 3])
+
+        # ---- inequalities (build.friction_and_normal_bounds, torque_limits, joint_position_limits)
+        nc = self.n_cone
+        normals = st.contact_normal_in_world
+        _terrain_frames(pts, (normals[0], normals[1]), self._frames_flat)
+        rows = np.matmul(self._K, self._frames, out=self._rows)  # (2, N + 2, 3)
+        for i in range(2):
+            if active[i]:
+                o = i * nc
+                G[o : o + nc, NV + 3 * i : NV + 3 * i + 3] = rows[i]
+        if self.n_tau:
+            o, n = 2 * nc, self.n_tau
+            G[o : o + n] = D[6:]
+            np.negative(D[6:], out=G[o + n : o + 2 * n])
+            np.subtract(self._tau_limit, self.h_a, out=hh[o : o + n])
+            np.add(self._tau_limit, self.h_a, out=hh[o + n : o + 2 * n])
+        if self.n_lim:  # lo <= q + v T + a T^2 / 2 <= hi, T the horizon
+            Th = F.joint_horizon_s
+            q_l = self._q_lim = st.q[self._lim_iq]
+            v_l = self._v_lim = st.v[self._lim_iv]
+            pred = q_l + v_l * Th
+            k = 2.0 / Th**2
+            np.multiply(self._lim_hi - pred, k, out=self._lim_h[0::2])
+            np.multiply(pred - self._lim_lo, k, out=self._lim_h[1::2])
+
+    def _constraint_rows_compiled(self, t: StackedTerms, st, active) -> None:
+        """:meth:`_constraint_rows` through :func:`lwhr_qp.wbc.kernels.constraint_rows`."""
+        act = self._active
+        act[0], act[1] = active
+        code = self._kernel(
+            st.M, st.J_contact_material.reshape(6, NV), t.h, t.rolling_acceleration.reshape(6),
+            t.drift_material.reshape(6), act, st.contact_in_world, st.contact_normal_in_world, self._K,
+            self.D, self.A, self.b, self.G, self.h, self.h_a, self._frames, self._tau_limit, self.n_tau,
+            st.q, st.v, self._lim_iq, self._lim_iv, self._lim_lo, self._lim_hi, self.F.joint_horizon_s,
+            2 * self.n_cone + 2 * self.n_tau, self._q_lim_buf, self._v_lim_buf,
+        )  # fmt: skip
+        if code != _K.OK:
+            raise _KERNEL_ERRORS[code]
+        self._q_lim, self._v_lim = self._q_lim_buf, self._v_lim_buf
 
     def _airborne_rows(self, t, refs, i, d, r, rel_J, rel_drift) -> None:
         """build.airborne_wheel, written into task rows ``r .. r + 3`` (row ``r``: the fore-aft hold)."""
