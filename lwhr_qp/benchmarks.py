@@ -160,6 +160,8 @@ def _run_summary(result) -> dict:
         "loop_per_mj_step_of_means": float(t["loop"].sum() / t["mj_step"].sum()),
         "parts_us": {k: med[k] for k in TIMING_PARTS_REPORTED},
         "real_time_factor": float(result.metrics["real_time_factor"]),
+        # the controller step (the log's step_time_us: Controller.step, or the compiled step's kernels)
+        "controller_step_us": float(result.metrics["controller_step_us"]["median"]),
         "completed": bool(result.metrics["completed"]),
     }
 
@@ -208,6 +210,8 @@ def loop_benchmarks(
             "loop_us": statistics.median(x["loop_us"] for x in rs),
             "mj_step_us": statistics.median(x["mj_step_us"] for x in rs),
             "real_time_factor": statistics.median(x["real_time_factor"] for x in rs),
+            "controller_step_us": statistics.median(x["controller_step_us"] for x in rs),
+            "controller_step_us_runs": [round(x["controller_step_us"], 1) for x in rs],
             "parts_us": {k: statistics.median(x["parts_us"][k] for x in rs) for k in TIMING_PARTS_REPORTED},
             "parts_per_mj_step": {
                 k: statistics.median(x["parts_us"][k] / x["mj_step_us"] for x in rs) for k in TIMING_PARTS_REPORTED
@@ -279,14 +283,17 @@ def task_layer_table(rows: dict) -> str:
 def loop_table(rows: dict) -> str:
     """The loop benchmark as a fixed-width table (one line per configuration)."""
     parts = TIMING_PARTS_REPORTED
-    head = f"{'configuration':<20} {'loop/mj_step':>12} {'loop us':>8} {'mj_step us':>10} {'x real time':>11}  "
+    head = f"{'configuration':<20} {'loop/mj_step':>12} {'loop us':>8} {'mj_step us':>10} {'x real time':>11} "
+    head += f"{'step us':>8}  "
     head += " ".join(f"{p[:10]:>10}" for p in parts)
     lines = [head, "-" * len(head)]
     for label, r in rows.items():
         line = f"{label:<20} {r['loop_per_mj_step']:>12.2f} {r['loop_us']:>8.1f} {r['mj_step_us']:>10.1f} "
-        line += f"{r['real_time_factor']:>11.2f}  " + " ".join(f"{r['parts_us'][p]:>10.1f}" for p in parts)
+        line += f"{r['real_time_factor']:>11.2f} {r['controller_step_us']:>8.1f}  "
+        line += " ".join(f"{r['parts_us'][p]:>10.1f}" for p in parts)
         lines.append(line)
-    lines.append("parts: median us per step (their sum need not equal the loop's median)")
+    lines.append("parts: median us per step (their sum need not equal the loop's median); step us: the controller "
+                 "step's median (the log's step_time_us)")
     return "\n".join(lines)
 
 
