@@ -49,9 +49,11 @@ from . import flight as FL
 from . import params as P
 from .contact_map import MIN_CONTACT_SEPARATION_M
 from .contact_state import ContactState
-from .distribution import FEASIBILITY_TOL, solve_with
-from .distribution.qp import _facet_dirs, pyramid_apothem
+from .distribution import FEASIBILITY_TOL, project_into_cones, solve_with
+from .distribution.qp import _facet_dirs, _frames, pyramid_apothem
 from .errors import DegenerateGeometryError, InvalidInputError
+from .model import RobotState
+from .wbc import TaskReferences as WbcReferences
 
 _EPS = 1e-9  # contact_map._EPS and indirect._EPS
 _CONE_TOL = 1e-6  # DistributionResult.inside_cones
@@ -661,12 +663,13 @@ P_FEAS = FEASIBILITY_TOL
 def eligible(cfg, ctrl) -> bool:
     """Whether a run takes the compiled path: the paper's task layer at heading 0, and the closed
     form, ``auto`` or ``qp`` on a formulation without torque limits or a free ``f_G,x``, with or
-    without flight handling (module docstring).  Every other run takes the Python path."""
+    without flight handling (module docstring), or ``wbc`` (its task layer and state assembly
+    compiled, :meth:`FastStep._wbc_step`).  Every other run takes the Python path."""
     dist = ctrl.distributor
     F = dist.formulation
     return (
         numba_available()
-        and ctrl.wbc is None
+        and (ctrl.wbc is None or ctrl.wbc.record is None)
         and ctrl.task_layer is None
         and ctrl.heading_rad == 0.0
         and ctrl.position_task_offset_n is None
@@ -714,6 +717,9 @@ class FastStep:
         par[PAR_ON], par[PAR_OFF] = estimator.clearance_on_m, estimator.clearance_off_m
         par[PAR_RAMP], par[PAR_LAND] = weights.ramp_s, weights.landing_s
         par[PAR_FLIGHT] = 1.0 if flight_handling else 0.0
+        self.wbc = ctrl.wbc
+        if self.wbc is not None:  # the whole-body QP always sees the contact estimate (as in sim._simulate)
+            par[PAR_FLIGHT] = 1.0
         par[PAR_KPL], par[PAR_KDL] = FL.KP_LANDING_NPM, FL.KD_LANDING_NSPM
         preview = ctrl.drop_preview
         self.samples = np.zeros(1)
@@ -765,6 +771,7 @@ class FastStep:
         self.strings = _CLOSED_FORM  # the last step's strategy, solver, status (log.row's keywords)
         self.times = (0.0, 0.0, 0.0)  # (build, solve, distribution) us, as sim._solver_times
         self.t_state = 0.0
+        self.st = self._state_views(robot) if self.wbc is not None else None
 
     def load(self, ctrl, estimator, weights, centres) -> None:
         """Take the controller's and the estimator's state between steps (the same start as the Python path)."""
@@ -800,6 +807,8 @@ class FastStep:
                       self.Pm, self.qv, self.mode, self.samples)  # fmt: skip
         if code == PYTHON_STEP:
             return False
+        if self.wbc is not None and code == DONE and self.mem[MEM_LANDING] > 0.0:
+            return False  # a landing: Controller.step's landing support for wbc (flight.with_landing_damping)
         if self.mem[MEM_LANDING] > 0.0:  # a landing step at weights 1 clears the take-off places
             self._legs.targets[0] = self._legs.targets[1] = None  # (flight.lost_contact_torques)
         if code == NEED_QP:
@@ -813,9 +822,56 @@ class FastStep:
         _back(self.par, self.mem, self.M, self.jac, v, self.v_idx, self.lim, out, self.ctrl_v, self.rows, k, t,
               self.vcontact, self.prel, self.axes)  # fmt: skip
         row = self.rows[k]
+        if self.wbc is not None:
+            self._wbc_step(row)
         row[38] = self.times[1]
         row[39] = (time.perf_counter() - t0) * 1e6
         return True
+
+    def _state_views(self, robot) -> RobotState:
+        """A :class:`RobotState` whose arrays are views of this step's (``q``, ``v``, ``M``, ``jac``,
+        ``out``, Pinocchio's base rotation): what the whole-body QP reads, current after ``_front``."""
+        out, jac, nv = self.out, self.jac, robot.nv
+        two = lambda o: out[o : o + 6].reshape(2, 3)  # noqa: E731
+        return RobotState(
+            q=self.q, v=self.v, mass_kg=robot.mass_kg, base_position_in_world=np.full(3, np.nan),
+            base_rotation=robot._oMb_R, base_angular_velocity_in_world=out[OUT_OMEGA : OUT_OMEGA + 3],
+            com_in_world=out[OUT_COM : OUT_COM + 3], com_velocity_in_world=out[OUT_VCOM : OUT_VCOM + 3],
+            J_com=jac[0:3], M=self.M, nle=None, wheel_centre_in_world=two(OUT_CENTRE),
+            wheel_axis_in_world=two(OUT_AXIS), contact_in_world=two(OUT_CONTACT),
+            contact_normal_in_world=two(OUT_NORMAL), J_contact_material=jac[3:9].reshape(2, 3, nv),
+            J_contact_geometric=jac[9:15].reshape(2, 3, nv), jacobians=jac,
+        )  # fmt: skip
+
+    def _wbc_step(self, row) -> None:
+        """The whole-body QP on the kernels' task layer (Controller._actuate_wbc, both wheels at
+        weight 1 and no landing): its clipped torques into ``d.ctrl`` and its forces, torques,
+        strings and times into the row, over the paper maps' that ``_back`` wrote."""
+        out, ctrl, st = self.out, self.ctrl, self.st
+        refs = WbcReferences(
+            wrench=out[OUT_WRENCH : OUT_WRENCH + 6].copy(),
+            contact_force_task_in_world=out[OUT_FP : OUT_FP + 6].reshape(2, 3).copy(),
+            contact_active=(True, True),
+            ground_height_m=(float(out[OUT_HEIGHT]), float(out[OUT_HEIGHT + 1])),
+            heading_in_world=ctrl._heading_in_world,
+            clearance_m=(float(out[OUT_CLEAR]), float(out[OUT_CLEAR + 1])),
+        )
+        res = self.wbc.solve(st, refs, ctrl.mu)
+        if res.found:
+            tau = np.minimum(np.maximum(res.tau, ctrl._neg_limit), ctrl.model.torque_limit)
+            grf = res.forces
+        else:  # the paper maps on the closed form's forces projected into the cones (Controller._actuate_wbc)
+            p1, p2 = st.contact_relative_to_com
+            F = self.wbc.formulation
+            frames = _frames(p1, p2, *st.contact_normal_in_world)
+            grf = project_into_cones(out[OUT_GRF : OUT_GRF + 6].copy(), frames, ctrl.mu, F.facets, F.f_min, F.f_max)
+            task = _MapsTask(grf, out[OUT_FP : OUT_FP + 6].copy())
+            tau = ctrl._actuate_paper_maps(st, task)
+        self.ctrl_v[:] = tau
+        row[16:22] = grf
+        row[28:36] = tau
+        self.strings = {"strategy": "wbc", "solver": res.solver, "status": res.status}
+        self.times = (res.build_time_us, res.solve_time_us, res.build_time_us + res.solve_time_us)
 
     def hand_over(self, estimator, weights) -> tuple[tuple[bool, bool], ContactState]:
         """A step ``control`` left to the Python path: the kernel's contact estimate of this step into
@@ -877,4 +933,11 @@ class FastStep:
 
 
 _NAN6 = np.full(6, np.nan)
+
+
+class _MapsTask:
+    """What Controller._actuate_paper_maps reads of the task references: the GRFs and eq. (32)'s force."""
+
+    def __init__(self, grf, position_task_force):
+        self.grf, self.position_task_force = grf, position_task_force
 _CLOSED_FORM = {"strategy": "closed-form", "solver": None, "status": "closed-form"}

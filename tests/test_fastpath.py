@@ -56,9 +56,9 @@ class Lockstep:
         sides = []
         for _ in range(2):
             robot = LwhrModel()
-            distributor, _ = make_actuation(robot, strategy, solver=solver)
+            distributor, wbc = make_actuation(robot, strategy, solver=solver)  # wbc: the whole-body QP or None
             ctrl = Controller(robot, distributor=distributor, gains=gains_by_name("tuned"), v_desired_mps=5.0,
-                              mu=course.friction, dt=m.opt.timestep)  # fmt: skip
+                              mu=course.friction, dt=m.opt.timestep, wbc=wbc)  # fmt: skip
             q0, v0 = robot.mj_to_pin(home, np.zeros(m.nv))
             ctrl.com_height_desired_m = float(robot.state(q0, v0).com_in_world[2] - course.height(0.0, 0.0))
             q, v = robot.mj_to_pin(d.qpos, d.qvel)
@@ -84,6 +84,8 @@ class Lockstep:
         fast = FP.FastStep(robot, ctrl, course, d, est, w, st.wheel_centre_in_world.tolist(), self.rows,
                            self.vcontact, self.prel, self.axes, flight)  # fmt: skip
         fast.ctrl_v = self.ctrl_fast  # its torques are compared, the Python path's drive the simulation
+        if ctrl.wbc is not None:  # the compiled side's whole-body QP builds its constraint rows compiled, as sim's
+            ctrl.wbc.builder.use_compiled(True)
         self.fast = fast
         self.meas = np.zeros((2, 3))
 
@@ -99,7 +101,8 @@ class Lockstep:
         h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
         est = self.est.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
         contact = ContactState(self.w.update(est), tuple(self.est.clearance_m), self.w.landing)
-        tau, diag = ctrl.step(st, 0.5 * (h1 + h2), contact if self.flight else None, wheel_ground_heights_m=(h1, h2))
+        sees_contact = self.flight or ctrl.wbc is not None  # as sim._simulate
+        tau, diag = ctrl.step(st, 0.5 * (h1 + h2), contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
         return tau, diag, slopes, est, contact
 
     def handed_over_step(self):
@@ -218,8 +221,9 @@ def _compare(errors, counts):
     return check
 
 
-def _assert_agree(run, n, errors, counts, label) -> None:
-    """Every compared quantity within RTOL, and the log rows (but for the two times each path measures itself)."""
+def _assert_agree(run, n, errors, counts, label, rtol=RTOL) -> None:
+    """Every compared quantity within ``rtol``, and the log rows (but for the two times each path measures itself)."""
+    RTOL = rtol  # noqa: N806
     worst = max(errors, key=errors.get)
     print(f"\n{label}: {n} steps, worst {worst} {errors[worst]:.1e}, {counts}")  # -s shows it
     bad = {k: v for k, v in errors.items() if not v <= RTOL}
@@ -231,6 +235,66 @@ def _assert_agree(run, n, errors, counts, label) -> None:
     assert float(e.max()) <= RTOL, (float(e.max()), np.unravel_index(int(e.argmax()), e.shape))
     for name, rows in (("v_contact", run.vcontact), ("p_rel", run.prel), ("axes", run.axes)):
         assert np.any(rows[:n] != 0.0), name
+
+
+# the whole-body QP's stated tolerance: the kernels' task layer differs from the Python one at
+# RTOL's level, and the QP's solution moves with its data by up to its condition (measured in
+# docs/WBC.md, "Speed")
+RTOL_WBC = 1e-9
+
+
+def _compare_wbc(errors, counts):
+    """Per step of a wbc lockstep: the compiled step's task layer (the kernels) and its whole-body
+    QP's solution, torques and log row against the Python path's ``Controller.step``."""
+
+    def check(run, k, tau, diag, slopes, est, contact, handed=None):
+        o, out = FP, run.fast.out
+        _worst(errors, "weights", out[o.OUT_WEIGHT : o.OUT_WEIGHT + 2], contact.weights)
+        _worst(errors, "accel filter", run.fast.mem[o.MEM_ACCEL], run.ctrl._accel)
+        counts["one_wheel_steps"] = counts.get("one_wheel_steps", 0) + (not all(est))
+        counts["landing_steps"] = counts.get("landing_steps", 0) + (contact.landing > 0.0)
+        mine, ref = run.f_ctrl.wbc.last, run.ctrl.wbc.last
+        _worst(errors, "tau", run.ctrl_fast, tau)
+        _worst(errors, "v_dot", mine.v_dot, ref.v_dot)
+        _worst(errors, "forces", mine.forces, ref.forces)
+        if handed is not None:
+            counts["python_steps"] = counts.get("python_steps", 0) + 1
+            f_diag = handed[0]
+            assert (f_diag.strategy, f_diag.solver, f_diag.status) == (diag.strategy, diag.solver, diag.status), k
+            return
+        counts["compiled_steps"] = counts.get("compiled_steps", 0) + 1
+        assert contact.full, k  # the compiled step covers both wheels at weight 1, no landing
+        for name, a, b in (
+            ("wrench", out[o.OUT_WRENCH : o.OUT_WRENCH + 6], diag.wrench),
+            ("wrench_set", out[o.OUT_WSET : o.OUT_WSET + 6], diag.wrench_set),
+            ("phi", out[o.OUT_PHI : o.OUT_PHI + 3], diag.phi),
+            ("fGx_desired", out[o.OUT_FSTAR], diag.fGx_desired),
+            ("p_x_desired", out[o.OUT_PXD : o.OUT_PXD + 2], diag.p_x_desired),
+            ("grf row", run.rows[k, 16:22], diag.grf),
+            ("M", run.fast.M, run.st.M),
+            ("jacobians", run.fast.jac, run.st.jacobians),
+        ):
+            _worst(errors, name, a, b)
+        strings = run.fast.strings
+        assert (strings["strategy"], strings["solver"], strings["status"]) == (diag.strategy, diag.solver, diag.status)
+
+    return check
+
+
+@pytest.mark.parametrize("solver", ["daqp-native", "proxqp-native"])
+def test_fast_wbc_step_equals_python_step(solver):
+    """strategy wbc: the compiled step (the state assembly and the paper's task layer in the kernels,
+    the whole-body QP on their outputs, its constraint rows compiled) against the Python path's
+    Controller.step, step by step over the first panel and its drop (one wheel down, both airborne,
+    the landings: those steps are handed to the Python step), within RTOL_WBC."""
+    pytest.importorskip("daqp" if solver == "daqp-native" else "proxsuite")
+    errors, counts = {}, {}
+    run = Lockstep(load_course("paper"), "wbc", solver, flight=True)
+    n = run.run(3000, _compare_wbc(errors, counts))
+    assert n == 3000
+    _assert_agree(run, n, errors, counts, f"paper wbc {solver}", rtol=RTOL_WBC)
+    assert counts["compiled_steps"] > 2000 and counts["python_steps"] > 100, counts
+    assert counts["one_wheel_steps"] > 10 and counts["landing_steps"] > 10, counts
 
 
 CASES = [  # course, friction (None: the course's), strategy, solver, steps
@@ -339,11 +403,15 @@ def _step_count(monkeypatch):
         ({"strategy": "closed-form", "task_layer": "friction-aware"}, False),
         ({"strategy": "qp", "formulation": "torque_limited"}, False),
         ({"strategy": "qp", "formulation": "free_fx"}, False),
-        ({"strategy": "wbc"}, False),
+        ({"strategy": "wbc"}, True),  # the kernels' state and task layer, the whole-body QP on them
+        ({"strategy": "wbc", "solver": "proxqp-native"}, True),
+        ({"strategy": "wbc", "fast_path": False}, False),
+        ({"strategy": "wbc", "record_distribution": True}, False),  # the compare study's recording
+        ({"strategy": "wbc", "task_layer": "friction-aware"}, False),
     ],
 )
 def test_dispatch(monkeypatch, options, fast):
-    """The default loop for closed form, qp and auto takes the compiled step; the rest the Python path."""
+    """The default loop for closed form, qp, auto and wbc takes the compiled step; the rest the Python path."""
     if options.get("solver") == "daqp-native":
         pytest.importorskip("daqp")
     calls = _step_count(monkeypatch)

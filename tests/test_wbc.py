@@ -536,7 +536,7 @@ def test_compiled_constraint_rows_in_lockstep_with_numpy(lwhr, monkeypatch):
         return labels
 
     monkeypatch.setattr(InPlaceBuilder, "build", lockstep)
-    r = simulate(RunConfig(load_course("paper"), strategy="wbc", duration_s=3.0))
+    r = simulate(RunConfig(load_course("paper"), strategy="wbc", duration_s=3.5))
     assert not r.metrics["fell"]
     assert seen == {(True, True), (True, False), (False, True), (False, False)}
     assert worst["cones"] <= 1e-15
