@@ -30,8 +30,12 @@ terrain spans in the kernel) and, in the landing window, the landing support on 
 two-contact step with it, and it clears the take-off places); on every other step
 ``_front`` stops after the estimate and the loop runs ``Controller.step`` on it
 (:meth:`FastStep.hand_over`, :meth:`FastStep.take_back` keep the estimator's and the forward
-command's state the same on both paths).  Why numba, and what it costs: docs/PERFORMANCE.md,
-"Fourth pass".
+command's state the same on both paths).  With strategy ``wbc`` the kernels compute the state
+assembly, the estimate and the paper's task layer as for the closed form, and on every step
+with both wheels at weight 1 and no landing the whole-body QP (:mod:`lwhr_qp.wbc`) takes the
+kernels' state (a :class:`RobotState` of views) and references and replaces the maps' torques
+(:meth:`FastStep._wbc_step`); every other step is ``Controller.step``'s.  Why numba, and what it
+costs: docs/PERFORMANCE.md, "Fourth pass" and "Fifth pass".
 """
 
 from __future__ import annotations

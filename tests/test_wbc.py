@@ -501,9 +501,8 @@ def test_wbc_task_layer_closed_form_fast_path_equals_the_distributor(lwhr):
 def test_compiled_constraint_rows_in_lockstep_with_numpy(lwhr, monkeypatch):
     """A paper-course run on the loop's path (the constraint rows from lwhr_qp.wbc.kernels): at every
     step a second builder, on the numpy path, builds the problem again from the same terms and
-    references.  The equality rows, the torque and joint-limit rows, P and q are equal bit for bit
-    (the same operations); the cone rows to 1e-15 (numpy's matmul fuses multiply-adds, the kernel's
-    loop does not); DAQP's solutions of the two problems, hence the torques, to 1e-9.  The run
+    references: every row, bound, P and q bit for bit (the same operations), so DAQP's solutions
+    of the two problems and the torques are equal too.  The run
     covers both wheels down, each wheel alone down and both airborne (the first panel and its drop)."""
     import daqp
 
@@ -512,7 +511,7 @@ def test_compiled_constraint_rows_in_lockstep_with_numpy(lwhr, monkeypatch):
 
     twin = WholeBodyQP(lwhr).builder  # numpy path
     orig = InPlaceBuilder.build
-    seen, worst = set(), {"cones": 0.0, "x": 0.0, "tau": 0.0}
+    seen, steps = set(), [0]
 
     def lockstep(self, t, refs, mu):
         labels = orig(self, t, refs, mu)
@@ -521,26 +520,22 @@ def test_compiled_constraint_rows_in_lockstep_with_numpy(lwhr, monkeypatch):
         assert self.compiled
         assert orig(twin, t, refs, mu) == labels
         seen.add(tuple(bool(a) for a in refs.contact_active))
-        n_cone = 2 * self.n_cone
-        for name in ("P", "q", "u", "l", "D", "h_a"):
+        for name in ("P", "q", "C", "u", "l", "D", "h_a"):
             assert np.array_equal(getattr(self, name), getattr(twin, name)), name
-        assert np.array_equal(self.C[n_cone:], twin.C[n_cone:])
-        worst["cones"] = max(worst["cones"], float(np.abs(self.C[:n_cone] - twin.C[:n_cone]).max()))
         xs = []
         for B in (self, twin):
             x, _, exitflag, _ = daqp.solve(B.P, B.q, B.C, B.u, B.l, B.sense)
             assert exitflag >= 1
             xs.append(np.asarray(x))
-        worst["x"] = max(worst["x"], float(np.abs(xs[0] - xs[1]).max()))
-        worst["tau"] = max(worst["tau"], float(np.abs(self.tau(xs[0]) - twin.tau(xs[1])).max()))
+        assert np.array_equal(xs[0], xs[1]) and np.array_equal(self.tau(xs[0]), twin.tau(xs[1]))
+        steps[0] += 1
         return labels
 
     monkeypatch.setattr(InPlaceBuilder, "build", lockstep)
     r = simulate(RunConfig(load_course("paper"), strategy="wbc", duration_s=3.5))
     assert not r.metrics["fell"]
     assert seen == {(True, True), (True, False), (False, True), (False, False)}
-    assert worst["cones"] <= 1e-15
-    assert worst["x"] <= 1e-9 and worst["tau"] <= 1e-9, worst
+    assert steps[0] > 3000  # every step built the whole-body QP (the compiled step's and Controller.step's)
 
 
 @pytest.mark.parametrize("fault", ["axle", "normal_along_axle", "normal_nan"])

@@ -31,19 +31,13 @@ import qpsolvers
 from .. import params as P
 from ..contact_map import closed_form_forces
 from ..distribution.qp import _facet_dirs, _frames_of_floats, pyramid_apothem
-from ..errors import DegenerateGeometryError, InvalidInputError
-from . import kernels as _K
+from ..errors import InvalidInputError
+from . import kernels
 from .build import LATERAL_SERVO_CLEARANCE_M, NV, NX
 from .formulation import WbcFormulation
 from .terms import ContactRecord, DynamicsTerms
 
 _BIG = 1e20  # "no lower bound" on an inequality row (the native workspaces' convention)
-# the compiled constraint rows' error codes, as the numpy path's _frames_of_floats raises them
-_KERNEL_ERRORS = {
-    _K.AXLE_TOO_SHORT: DegenerateGeometryError("p2 - p1 is shorter than 1e-9 m: no axle direction"),
-    _K.NORMAL_INVALID: InvalidInputError("a contact normal is not a finite non-zero 3-vector"),
-    _K.NORMAL_ALONG_AXLE: DegenerateGeometryError("a terrain normal is parallel to the axle: no rolling direction"),
-}
 _SQRT_HALF = math.sqrt(0.5)
 N_TASK_ROWS = 24
 
@@ -240,7 +234,7 @@ class InPlaceBuilder:
     def use_compiled(self, on: bool = True) -> InPlaceBuilder:
         """Write the constraint rows through the numba kernel (``on``) or with numpy (the reference)."""
         if on and self._kernel is None:
-            self._kernel = _K.load()
+            self._kernel = kernels.load()
         self.compiled = bool(on)
         return self
 
@@ -413,15 +407,15 @@ class InPlaceBuilder:
         """:meth:`_constraint_rows` through :func:`lwhr_qp.wbc.kernels.constraint_rows`."""
         act = self._active
         act[0], act[1] = active
-        code = self._kernel(
+        normals = st.contact_normal_in_world  # the cone rows as the numpy path computes them (bit for bit)
+        _terrain_frames(st.contact_in_world.tolist(), (normals[0], normals[1]), self._frames_flat)
+        rows = np.matmul(self._K, self._frames, out=self._rows)
+        self._kernel(
             st.M, st.J_contact_material.reshape(6, NV), t.h, t.rolling_acceleration.reshape(6),
-            t.drift_material.reshape(6), act, st.contact_in_world, st.contact_normal_in_world, self._K,
-            self.D, self.A, self.b, self.G, self.h, self.h_a, self._frames, self._tau_limit, self.n_tau,
-            st.q, st.v, self._lim_iq, self._lim_iv, self._lim_lo, self._lim_hi, self.F.joint_horizon_s,
-            2 * self.n_cone + 2 * self.n_tau, self._q_lim_buf, self._v_lim_buf,
+            t.drift_material.reshape(6), act, rows, self.D, self.A, self.b, self.G, self.h, self.h_a,
+            self._tau_limit, self.n_tau, st.q, st.v, self._lim_iq, self._lim_iv, self._lim_lo, self._lim_hi,
+            self.F.joint_horizon_s, 2 * self.n_cone + 2 * self.n_tau, self._q_lim_buf, self._v_lim_buf,
         )  # fmt: skip
-        if code != _K.OK:
-            raise _KERNEL_ERRORS[code]
         self._q_lim, self._v_lim = self._q_lim_buf, self._v_lim_buf
 
     def _airborne_rows(self, t, refs, i, d, r, rel_J, rel_drift) -> None:

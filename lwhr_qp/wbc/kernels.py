@@ -8,15 +8,18 @@ reference, ``RunConfig(fast_path=False)``) or, when its ``compiled`` flag is set
   equalities and the torque map ``tau = D[6:] x + h_a`` (``build.floating_base_dynamics``,
   ``torque_rows``);
 * the rolling rows of each wheel in contact (``build.rolling``);
-* the terrain frames (``distribution.qp._frames_of_floats``) and, per wheel in contact, its
-  friction-pyramid facets and normal bounds ``K [t; s; n]`` (``build.friction_and_normal_bounds``);
+* per wheel in contact, its friction-pyramid facets and normal bounds ``K [t; s; n]``
+  (``build.friction_and_normal_bounds``), placed from the rows the builder computes with numpy
+  (the terrain frames in floats and one ``matmul``: numpy's product fuses multiply-adds, a loop
+  here would not, and the rows would differ in the last bit);
 * the torque limits and the joint position limits as acceleration bounds over the horizon
   (``build.torque_limits``, ``joint_position_limits``).
 
 The task and cost rows (wrench tracking, orientation, posture, contact-x, the airborne wheel's
-rows) stay in Python.  The kernel does the same floating-point operations in the same order as
-the numpy path, so that the two agree to rounding: ``tests/test_wbc.py`` checks the compiled
-problem against the numpy one and against :func:`lwhr_qp.wbc.build.build_wbc`.
+rows) stay in Python.  The kernel does the same floating-point operations as the numpy path
+(copies, negations, one subtraction or product per entry), so that the two problems are equal
+bit for bit: ``tests/test_wbc.py`` checks the compiled problem against the numpy one in a
+closed-loop run and against :func:`lwhr_qp.wbc.build.build_wbc`.
 
 numba is imported on the first :func:`load` (a process that never builds a compiled whole-body
 QP never loads it); the kernel is cached on disk beside this file (``cache=True``).
@@ -24,10 +27,7 @@ QP never loads it); the kernel is cached on disk beside this file (``cache=True`
 
 from __future__ import annotations
 
-import math
-
-# kernel return codes: 0 fine, < 0 a degenerate terrain frame (messages: InPlaceBuilder.build)
-OK, AXLE_TOO_SHORT, NORMAL_INVALID, NORMAL_ALONG_AXLE = 0, -1, -2, -3
+OK = 0  # the kernel's return code
 
 _compiled = None
 
@@ -42,18 +42,18 @@ def load():
     return _compiled
 
 
-def constraint_rows(M, Jm6, h, rolling6, drift6, active, pts, normals, K, D, A, b, G, hh, h_a, frames,
+def constraint_rows(M, Jm6, h, rolling6, drift6, active, cone_rows, D, A, b, G, hh, h_a,
                     tau_limit, n_tau, q, v, lim_iq, lim_iv, lim_lo, lim_hi, horizon, lim_o, q_lim, v_lim):  # fmt: skip
-    """Write the constraint rows of one step into ``D, A, b, G, hh, h_a`` and the frames into ``frames``.
+    """Write the constraint rows of one step into ``D, A, b, G, hh, h_a``.
 
     ``M`` (14, 14), ``Jm6`` (6, 14) the material contact Jacobians, ``h`` (14,) the nonlinear
     effects, ``rolling6``, ``drift6`` (6,) the wheels' rolling targets and material-point drifts,
-    ``active`` (2,) 1 for a wheel in contact, ``pts``, ``normals`` (2, 3), ``K`` (N + 2, 3) the
-    cone's rows in the terrain frame.  The rows that only change with the contact pattern (an
-    airborne wheel's ``f_i = 0`` and inert cone block, the normal bounds' ``h``) are the
-    builder's ``_set_pattern``; the upper normal bound (``f_max`` or the one-wheel cap) is the
-    builder's.  ``q_lim``, ``v_lim`` receive the limited joints' ``q`` and ``v``.  Returns
-    :data:`OK` or a negative code."""
+    ``active`` (2,) 1 for a wheel in contact, ``cone_rows`` (2, N + 2, 3) each wheel's cone rows
+    in the world frame (the builder's ``K @ frames``, numpy's product).  The rows that only
+    change with the contact pattern (an airborne wheel's ``f_i = 0`` and inert cone block, the
+    normal bounds' ``h``) are the builder's ``_set_pattern``; the upper normal bound (``f_max``
+    or the one-wheel cap) is the builder's.  ``q_lim``, ``v_lim`` receive the limited joints' ``q`` and ``v``.  Returns
+    :data:`OK`."""
     nv = M.shape[0]
     # ---- [M | -J_m^T]: floating base (A[0:6], b = -h[:6]) and the torque map (D[6:], h_a = h[6:])
     for i in range(nv):
@@ -74,36 +74,13 @@ def constraint_rows(M, Jm6, h, rolling6, drift6, active, pts, normals, K, D, A, 
                 for j in range(nv):
                     A[6 + 3 * w + r, j] = Jm6[3 * w + r, j]
                 b[6 + 3 * w + r] = rolling6[3 * w + r] - drift6[3 * w + r]
-    # ---- terrain frames (t, s, n per wheel: t = u x n, s = n x t; distribution.qp._frames_of_floats)
-    ux, uy, uz = pts[1, 0] - pts[0, 0], pts[1, 1] - pts[0, 1], pts[1, 2] - pts[0, 2]
-    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
-    if not math.isfinite(nu) or nu < 1e-9:
-        return AXLE_TOO_SHORT
-    ux, uy, uz = ux / nu, uy / nu, uz / nu
-    for w in range(2):
-        nx, ny, nz = normals[w, 0], normals[w, 1], normals[w, 2]
-        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if not math.isfinite(nn) or nn < 1e-9:
-            return NORMAL_INVALID
-        nx, ny, nz = nx / nn, ny / nn, nz / nn
-        tx, ty, tz = uy * nz - uz * ny, uz * nx - ux * nz, ux * ny - uy * nx
-        nt = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if nt < 1e-6:
-            return NORMAL_ALONG_AXLE
-        tx, ty, tz = tx / nt, ty / nt, tz / nt
-        sx, sy, sz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
-        frames[w, 0, 0], frames[w, 0, 1], frames[w, 0, 2] = tx, ty, tz
-        frames[w, 1, 0], frames[w, 1, 1], frames[w, 1, 2] = sx, sy, sz
-        frames[w, 2, 0], frames[w, 2, 1], frames[w, 2, 2] = nx, ny, nz
-    # ---- each wheel's cone block: rows K [t; s; n] on its force's columns
-    nc = K.shape[0]
+    # ---- each wheel's cone block: its rows K [t; s; n] (``cone_rows``) on its force's columns
+    nc = cone_rows.shape[1]
     for w in range(2):
         if active[w]:
             for r in range(nc):
                 for c in range(3):
-                    G[w * nc + r, nv + 3 * w + c] = (
-                        K[r, 0] * frames[w, 0, c] + K[r, 1] * frames[w, 1, c] + K[r, 2] * frames[w, 2, c]
-                    )
+                    G[w * nc + r, nv + 3 * w + c] = cone_rows[w, r, c]
     # ---- torque limits: -lim <= D[6:] x + h_a <= lim
     o = 2 * nc
     nx_ = D.shape[1]
