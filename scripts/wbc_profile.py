@@ -1,7 +1,8 @@
 """Per-line timings of one ``wbc`` control step over a paper-course run (docs/WBC.md, "Speed").
 
 Profiles ``WholeBodyQP.solve``, ``StackedTerms.update``, ``InPlaceBuilder.build`` and the
-controller's ``wbc`` branch with ``line_profiler`` (a profiling tool, not a dependency of the
+``wbc`` branches of the compiled step (``FastStep._wbc_step``) and of the controller with
+``line_profiler`` (a profiling tool, not a dependency of the
 package: ``pip install line_profiler``), and prints the lines that take at least ``--min`` per cent
 of their function.  The profiler's own cost inflates every line by about 2x, so read the shares,
 not the microseconds; ``lwhr-qp bench`` gives the parts' real medians.
@@ -28,6 +29,7 @@ def main(argv=None) -> int:
         print("error: this script needs line_profiler (pip install line_profiler)", file=sys.stderr)
         return 2
     from lwhr_qp.controller import Controller
+    from lwhr_qp.fastpath import FastStep
     from lwhr_qp.sim import RunConfig, simulate
     from lwhr_qp.terrain import load_course
     from lwhr_qp.wbc.inplace import InPlaceBuilder, StackedTerms
@@ -36,7 +38,9 @@ def main(argv=None) -> int:
     course = load_course("paper")
     simulate(RunConfig(course, strategy="wbc", solver=a.solver, duration_s=0.3))  # warm-up
     lp = LineProfiler()
-    for f in (Controller._actuate_wbc, WholeBodyQP.solve, StackedTerms.update, InPlaceBuilder.build):
+    # the compiled step's wbc branch (lwhr_qp.fastpath) and the Python step's (the steps it hands over)
+    for f in (FastStep._wbc_step, Controller._actuate_wbc, WholeBodyQP.solve, StackedTerms.update,
+              InPlaceBuilder.build, InPlaceBuilder._constraint_rows_compiled):  # fmt: skip
         lp.add_function(f)
     lp.enable_by_count()
     simulate(RunConfig(course, strategy="wbc", solver=a.solver, duration_s=a.duration))
