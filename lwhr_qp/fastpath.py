@@ -117,8 +117,8 @@ def numba_available() -> bool:
 def _load_kernels() -> None:
     """Replace each kernel by its ``numba.njit(cache=True)`` dispatcher, once per process.
 
-    numba is imported here, not at import: a process whose runs all take the Python path (wbc,
-    a task layer) never loads it.  The kernels are compiled on their first call, or loaded from
+    numba is imported here, not at import: a process whose runs all take the Python path (a task
+    layer, ``fast_path=False``) never loads it.  The kernels are compiled on their first call, or loaded from
     numba's on-disk cache (``__pycache__`` beside this file) when a previous process compiled them.
     """
     global _loaded
