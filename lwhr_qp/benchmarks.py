@@ -292,8 +292,10 @@ def loop_table(rows: dict) -> str:
         line += f"{r['real_time_factor']:>11.2f} {r['controller_step_us']:>8.1f}  "
         line += " ".join(f"{r['parts_us'][p]:>10.1f}" for p in parts)
         lines.append(line)
-    lines.append("parts: median us per step (their sum need not equal the loop's median); step us: the controller "
-                 "step's median (the log's step_time_us)")
+    lines.append(
+        "parts: median us per step (their sum need not equal the loop's median); step us: the controller "
+        "step's median (the log's step_time_us)"
+    )
     return "\n".join(lines)
 
 
