@@ -944,4 +944,6 @@ class _MapsTask:
 
     def __init__(self, grf, position_task_force):
         self.grf, self.position_task_force = grf, position_task_force
+
+
 _CLOSED_FORM = {"strategy": "closed-form", "solver": None, "status": "closed-form"}
