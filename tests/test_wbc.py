@@ -602,7 +602,7 @@ def test_compiled_constraint_rows_in_lockstep_with_numpy(lwhr, monkeypatch):
         return labels
 
     monkeypatch.setattr(InPlaceBuilder, "build", lockstep)
-    r = simulate(RunConfig(load_course("paper"), strategy="wbc", duration_s=3.5))
+    r = simulate(RunConfig(load_course("paper"), strategy="wbc", duration_s=3.9))
     assert not r.metrics["fell"]
     assert seen == {(True, True), (True, False), (False, True), (False, False)}
     assert steps[0] > 3000  # every step built the whole-body QP (the compiled step's and Controller.step's)
