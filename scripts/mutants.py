@@ -3,12 +3,15 @@
     python scripts/mutants.py                      # every mutant against its catching tests
     python scripts/mutants.py --tests tests        # ... against the whole suite
     python scripts/mutants.py --only rms-no-sqrt --tests tests/test_sim.py
+    python scripts/mutants.py --tests tests --control  # ... not counting what fails unmutated
 
 A mutant is one exact text replacement in one file (it must occur exactly once).  For
 each, the repository's ``lwhr_qp``, ``models``, ``formulations``, ``tests`` and
 ``pyproject.toml`` are copied to a temporary folder, the replacement is made there,
 and pytest runs in that folder (so it imports the mutated copy).  A mutant is
-*killed* when at least one test fails.  ``docs/MUTANTS.md`` lists the results.
+*killed* when at least one test fails.  ``--control`` first runs the same tests on an unmutated
+copy: a test that fails there (one that reads files the copy lacks, such as ``README.md`` or
+``.venv``) is listed and then not counted against any mutant.  ``docs/MUTANTS.md`` lists the results.
 """
 
 from __future__ import annotations
@@ -82,30 +85,91 @@ MUTANTS = (
            'out["slip_1_mps"], out["slip_2_mps"] = slip[:, 0], slip[:, 1]',
            'out["slip_1_mps"], out["slip_2_mps"] = slip[:, 1], slip[:, 0]',
            ("tests/test_log.py",)),
+    # the same bugs where the logic is restated: the Python step's heading-0 floats (the default loop's
+    # Python steps) and the compiled step of the default loop (lwhr_qp/fastpath.py)
+    Mutant("orientation-D-uses-KPo-floats", "lwhr_qp/controller.py",
+           "(w0, w1, w2) = phi.tolist(), self._kp_o_f, self._kd_o_f",
+           "(w0, w1, w2) = phi.tolist(), self._kp_o_f, self._kp_o_f",
+           ("tests/test_controller.py",)),
+    Mutant("paper-maps-grf-sign", "lwhr_qp/controller.py",
+           "[a0 + b0, a1 + b1, a2 + b2, -a0, -a1, -a2, -b0, -b1, -b2, *fp,",
+           "[-a0 - b0, -a1 - b1, -a2 - b2, a0, a1, a2, b0, b1, b2, *fp,",
+           ("tests/test_controller.py",)),
+    Mutant("fast-orientation-D-uses-KPo", "lwhr_qp/fastpath.py",
+           "mx = par[PAR_KPO] * phi0 - par[PAR_KDO] * out[OUT_OMEGA]\n"
+           "    my = par[PAR_KPO + 1] * phi1 - par[PAR_KDO + 1] * out[OUT_OMEGA + 1]\n"
+           "    mz = par[PAR_KPO + 2] * phi2 - par[PAR_KDO + 2] * out[OUT_OMEGA + 2]",
+           "mx = par[PAR_KPO] * phi0 - par[PAR_KPO] * out[OUT_OMEGA]\n"
+           "    my = par[PAR_KPO + 1] * phi1 - par[PAR_KPO + 1] * out[OUT_OMEGA + 1]\n"
+           "    mz = par[PAR_KPO + 2] * phi2 - par[PAR_KPO + 2] * out[OUT_OMEGA + 2]",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-minus-a-sign", "lwhr_qp/fastpath.py",
+           "- par[PAR_AFB] * mem[MEM_ACCEL]", "+ par[PAR_AFB] * mem[MEM_ACCEL]",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-grf-to-torque-sign", "lwhr_qp/fastpath.py",
+           "y0[j] = s + s1", "y0[j] = -s + s1",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-fallback-no-fmax-clamp", "lwhr_qp/fastpath.py",
+           "fn = min(max(n0 * f0 + n1 * f1 + n2 * f2, par[PAR_FMIN]), par[PAR_FMAX])",
+           "fn = max(n0 * f0 + n1 * f1 + n2 * f2, par[PAR_FMIN])",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-auto-inside-ignores-fmax", "lwhr_qp/fastpath.py",
+           "min(cone * fn - worst, fn - f_min, f_max - fn)", "min(cone * fn - worst, fn - f_min)",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-ok-found-or-residual", "lwhr_qp/fastpath.py",
+           "if found and resid <= P_FEAS * par[PAR_HSCALE]:", "if found or resid <= P_FEAS * par[PAR_HSCALE]:",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-slope-on-level-top", "lwhr_qp/fastpath.py",
+           "and spans[i, 2] <= y <= spans[i, 3] and x < x0 + spans[i, 4]:", "and spans[i, 2] <= y <= spans[i, 3]:",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-slope-wheel-1-for-both", "lwhr_qp/fastpath.py",
+           "th = _slope(spans, mem[MEM_CENTRES + 3 * i], mem[MEM_CENTRES + 3 * i + 1])",
+           "th = _slope(spans, mem[MEM_CENTRES], mem[MEM_CENTRES + 1])",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-log-theta-g-wheel-1", "lwhr_qp/fastpath.py",
+           "row[36], row[37] = out[OUT_SLOPE], out[OUT_SLOPE + 1]", "row[36], row[37] = out[OUT_SLOPE], out[OUT_SLOPE]",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-log-p1x-p2x-swapped", "lwhr_qp/fastpath.py",
+           "row[12], row[13], row[14], row[15] = px1, px2, q1x, q2x",
+           "row[12], row[13], row[14], row[15] = px1, px2, q2x, q1x",
+           ("tests/test_fastpath.py",)),
+    Mutant("fast-log-slip-input-swapped", "lwhr_qp/fastpath.py",
+           "vcontact[k, r] = s", "vcontact[k, (r + 3) % 6] = s",
+           ("tests/test_fastpath.py",)),
 )  # fmt: skip
 
-COPIED = ("lwhr_qp", "models", "formulations", "tests", "pyproject.toml")
+# what the suite reads besides the package: the README's commands, the examples, the scripts some
+# tests run, the packaging files (tests needing ``.venv`` still fail in the copy: see --control)
+COPIED = ("lwhr_qp", "models", "formulations", "tests", "pyproject.toml", "README.md", "CHANGELOG.md",
+          "MANIFEST.in", "setup.py", "examples", "scripts", "docs")  # fmt: skip
 
 
-def run_mutant(mutant: Mutant, tests: list[str] | None, python: str) -> tuple[str, list[str]]:
-    """``("killed" | "survived" | "not applicable", failing test ids)``."""
-    source = (ROOT / mutant.path).read_text()
-    if source.count(mutant.old) != 1:
-        return "not applicable", [f"{mutant.path}: the text to replace occurs {source.count(mutant.old)} times"]
-    with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.name}-") as tmp:
+def run_mutant(
+    mutant: Mutant | None, tests: list[str] | None, python: str, ignored: frozenset[str] = frozenset()
+) -> tuple[str, list[str]]:
+    """``("killed" | "survived" | "not applicable", failing test ids)``; ``mutant`` None: the
+    unmutated copy (the control).  Failures in ``ignored`` (the control's) do not kill."""
+    if mutant is not None:
+        source = (ROOT / mutant.path).read_text()
+        if source.count(mutant.old) != 1:
+            return "not applicable", [f"{mutant.path}: the text to replace occurs {source.count(mutant.old)} times"]
+    with tempfile.TemporaryDirectory(prefix=f"mutant-{mutant.name if mutant else 'control'}-") as tmp:
         for name in COPIED:
             src, dst = ROOT / name, Path(tmp) / name
             if src.is_dir():
                 shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__"))
             else:
                 shutil.copy2(src, dst)
-        (Path(tmp) / mutant.path).write_text(source.replace(mutant.old, mutant.new))
+        if mutant is not None:
+            (Path(tmp) / mutant.path).write_text(source.replace(mutant.old, mutant.new))
         env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-        cmd = [python, "-m", "pytest", "-q", "-p", "no:cacheprovider", *(tests or mutant.tests)]
+        cmd = [python, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--continue-on-collection-errors",
+               *(tests or mutant.tests)]  # fmt: skip
         proc = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True)
         failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", proc.stdout, flags=re.M)
-        if proc.returncode == 0:
+        if proc.returncode == 0 or (failed and set(failed) <= ignored):
             return "survived", []
+        failed = [f for f in failed if f not in ignored]
         return "killed", failed or [proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else "pytest failed"]
 
 
@@ -114,6 +178,11 @@ def main(argv=None) -> int:
     ap.add_argument("--only", nargs="+", help="mutant names (default: all)")
     ap.add_argument("--tests", nargs="+", help="test paths to run (default: each mutant's catching tests)")
     ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument(
+        "--control",
+        action="store_true",
+        help="run the tests on an unmutated copy first; what fails there does not kill a mutant",
+    )
     args = ap.parse_args(argv)
     names = {m.name for m in MUTANTS}
     for n in args.only or ():
@@ -125,9 +194,17 @@ def main(argv=None) -> int:
         for m in chosen:
             print(f"{m.name:<32} {m.path}: {m.old!r} -> {m.new!r}")
         return 0
+    if args.control and not args.tests:
+        print("--control needs --tests (each mutant's own tests differ)", file=sys.stderr)
+        return 2
+    ignored: frozenset[str] = frozenset()
+    if args.control:
+        verdict, failed = run_mutant(None, args.tests, sys.executable)
+        ignored = frozenset(failed if verdict == "killed" else ())
+        print(f"{'(control: unmutated copy)':<32} {len(ignored)} failing {' '.join(sorted(ignored))}", flush=True)
     survivors = 0
     for m in chosen:
-        verdict, failed = run_mutant(m, args.tests, sys.executable)
+        verdict, failed = run_mutant(m, args.tests, sys.executable, ignored)
         survivors += verdict != "killed"
         print(f"{m.name:<32} {verdict:<15} {' '.join(failed)}", flush=True)
     return 1 if survivors else 0

@@ -442,3 +442,48 @@ def test_default_loop_metrics_equal_the_python_paths_on_the_paper_course():
     assert compare_run_within_tolerance(reference_record(python), fast) == []
     for wheel, t in python.metrics["airborne_time_s"].items():
         assert t > 0.05 and math.isclose(fast.metrics["airborne_time_s"][wheel], t, abs_tol=2e-3), wheel
+
+
+def test_qp_answer_fallback_clamps_the_normal_force_to_both_bounds():
+    """_qp_answer's fallback on a failed solve: each wheel's normal force clamped into [f_min, f_max]
+    of the formulation file, the tangential part scaled onto the 4-facet pyramid |f.t| + |f.s| <=
+    mu (1 - CONE_SHRINK) f.n, in terrain frames written here from the slopes and the axle line."""
+    from pathlib import Path
+
+    import tomllib
+
+    from lwhr_qp.distribution.qp import CONE_SHRINK
+
+    toml = (Path(__file__).parent.parent / "formulations" / "wrench_tracking.toml").read_text()
+    bounds = tomllib.loads(toml)["friction"]  # the default formulation's cone and bounds
+    course = load_course("paper")
+    run = Lockstep(course, "qp", "proxqp-native")  # the shipped par and facet directions, before any step
+    fast, o, mu = run.fast, FP, course.friction
+    f_min, f_max = float(bounds["f_min"]), float(bounds["f_max"])
+    assert bounds["facets"] == 4 and (fast.par[o.PAR_FMIN], fast.par[o.PAR_FMAX]) == (f_min, f_max)
+    p1, p2 = np.array([0.03, 0.26, -0.47]), np.array([-0.02, -0.24, -0.41])
+    u = (p2 - p1) / np.linalg.norm(p2 - p1)
+    frames = []
+    for th in (0.25, 0.10):  # wheel 1 on a 14 deg ramp, wheel 2 on a 6 deg one
+        n = np.array([-math.sin(th), 0.0, math.cos(th)])
+        t = np.cross(u, n) / np.linalg.norm(np.cross(u, n))
+        frames.append((t, np.cross(n, t), n))
+    A = fast.A.copy()
+    A[13:19, :3] = np.array(frames).reshape(6, 3)
+    # wheel 1: 3 f_max into the ground and far outside its cone; wheel 2: pulled off the ground (below f_min)
+    comps = ((3.0 * f_max, 0.9 * f_max, -0.7 * f_max), (f_min - 40.0, 5.0, -3.0))  # (n, t, s) components
+    closed = np.concatenate([cn * fr[2] + ct * fr[0] + cs * fr[1] for (cn, ct, cs), fr in zip(comps, frames)])
+    out = np.zeros(FP.N_OUT)
+    out[o.OUT_FCLOSED : o.OUT_FCLOSED + 6] = closed
+    G, h = np.zeros((1, 6)), np.zeros(1)
+    assert FP._qp_answer(fast.par, out, A, G, h, np.full(6, np.nan), False, fast.dirs) == 0
+    got = out[o.OUT_GRF : o.OUT_GRF + 6]
+    for i, ((cn, ct, cs), (t, s, n)) in enumerate(zip(comps, frames)):
+        fn = min(max(cn, f_min), f_max)
+        scale = min(1.0, mu * (1.0 - CONE_SHRINK) * fn / (abs(ct) + abs(cs))) if fn > 0 else 0.0
+        expected = fn * n + scale * (ct * t + cs * s)
+        np.testing.assert_allclose(got[3 * i : 3 * i + 3], expected, rtol=0, atol=1e-9 * f_max)
+    assert float(frames[0][2] @ got[:3]) == pytest.approx(f_max, abs=1e-9)  # the upper bound ...
+    assert float(frames[1][2] @ got[3:]) == pytest.approx(f_min, abs=1e-9)  # ... and the lower one
+    t1, s1, _ = frames[0]
+    assert abs(t1 @ got[:3]) + abs(s1 @ got[:3]) == pytest.approx(mu * (1 - CONE_SHRINK) * f_max, rel=1e-12)
