@@ -121,7 +121,7 @@ MUTANTS = (
            ("tests/test_fastpath.py",)),
     Mutant("fast-slope-on-level-top", "lwhr_qp/fastpath.py",
            "and spans[i, 2] <= y <= spans[i, 3] and x < x0 + spans[i, 4]:", "and spans[i, 2] <= y <= spans[i, 3]:",
-           ("tests/test_fastpath.py",)),
+           ("tests/test_course_geometry.py",)),
     Mutant("fast-slope-wheel-1-for-both", "lwhr_qp/fastpath.py",
            "th = _slope(spans, mem[MEM_CENTRES + 3 * i], mem[MEM_CENTRES + 3 * i + 1])",
            "th = _slope(spans, mem[MEM_CENTRES], mem[MEM_CENTRES + 1])",

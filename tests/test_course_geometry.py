@@ -70,3 +70,33 @@ def test_level_top_height_and_slope(scene):
         y = sum(panel.y_range) / 2.0
         assert ray_height(m, d, x_top, y) == pytest.approx(panel.length * math.sin(s), abs=1e-6)
         assert course.slope(x_top, y) == 0.0
+
+
+def test_compiled_terrain_lookups_match_the_collision_ground(scene):
+    """The compiled step's own height and slope look-ups (lwhr_qp.fastpath._height, _slope, on the
+    course's spans) against the same geometry and mj_ray heights: ramp, level top, ground, both wheels' sides."""
+    from lwhr_qp import fastpath as FP
+
+    if FP.numba_available():
+        FP._load_kernels()
+    course, m, d = scene
+    spans = np.array(course._spans, dtype=float).reshape(-1, 7)
+    checked = {"ramp": 0, "top": 0, "ground": 0}
+    for panel in course.panels:
+        s = math.radians(panel.slope_deg)
+        run = panel.length * math.cos(s)
+        y = sum(panel.y_range) / 2.0
+        for x in np.linspace(panel.x - 0.3, panel.x + run + panel.top_length + 0.3, 41):
+            if min(abs(x - panel.x), abs(x - panel.x - run), abs(x - panel.x - run - panel.top_length)) < 5e-3:
+                continue
+            if x < panel.x or x > panel.x + run + panel.top_length:
+                region, slope, height = "ground", 0.0, 0.0
+            elif x < panel.x + run:
+                region, slope, height = "ramp", s, (x - panel.x) * math.tan(s)
+            else:
+                region, slope, height = "top", 0.0, panel.length * math.sin(s)
+            assert FP._slope(spans, x, y) == pytest.approx(slope, abs=1e-12), (panel, x, region)
+            assert FP._height(spans, x, y) == pytest.approx(height, abs=1e-9), (panel, x, region)
+            assert FP._height(spans, x, y) == pytest.approx(ray_height(m, d, x, y), abs=1e-6), (panel, x, region)
+            checked[region] += 1
+    assert min(checked.values()) >= 10

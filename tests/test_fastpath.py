@@ -444,6 +444,51 @@ def test_default_loop_metrics_equal_the_python_paths_on_the_paper_course():
         assert t > 0.05 and math.isclose(fast.metrics["airborne_time_s"][wheel], t, abs_tol=2e-3), wheel
 
 
+def _frames_from_geometry(slopes=(0.25, 0.10)):
+    """Terrain frames (t, s, n) per wheel, written from the slopes and an axle line: n = (-sin th, 0,
+    cos th), t = u x n (u along the axle, from contact 1 to contact 2), s = n x t."""
+    p1, p2 = np.array([0.03, 0.26, -0.47]), np.array([-0.02, -0.24, -0.41])
+    u = (p2 - p1) / np.linalg.norm(p2 - p1)
+    frames = []
+    for th in slopes:  # by default wheel 1 on a 14 deg ramp, wheel 2 on a 6 deg one
+        n = np.array([-math.sin(th), 0.0, math.cos(th)])
+        t = np.cross(u, n) / np.linalg.norm(np.cross(u, n))
+        frames.append((t, np.cross(n, t), n))
+    return frames
+
+
+def test_auto_switch_checks_both_normal_force_bounds_and_the_pyramid():
+    """_inside (auto's switch to the QP): True only where each wheel's force lies in the 4-facet pyramid
+    |f.t| + |f.s| <= mu f.n and f_min <= f.n <= f_max, the bounds of the formulation file; frames from
+    the geometry."""
+    from pathlib import Path
+
+    import tomllib
+
+    toml = (Path(__file__).parent.parent / "formulations" / "wrench_tracking.toml").read_text()
+    bounds = tomllib.loads(toml)["friction"]
+    course = load_course("paper")
+    run = Lockstep(course, "auto", "proxqp-native")
+    fast, o, mu = run.fast, FP, course.friction
+    f_min, f_max = float(bounds["f_min"]), float(bounds["f_max"])
+    frames = _frames_from_geometry()
+    fr = np.array(frames)
+    # (n, t, s) components of wheel 1 (wheel 2 stays at a safe (200, 10, -10) N); the expected answer by hand
+    cases = [((250.0, 60.0, -40.0), True), ((1.2 * f_max, 0.0, 0.0), False), ((0.9 * f_max, 0.0, 0.0), True),
+             ((200.0, 0.8 * mu * 200.0, 0.3 * mu * 200.0), False), ((200.0, 0.5 * mu * 200.0, -0.4 * mu * 200.0), True),
+             ((f_min - 20.0, 0.0, 0.0), False)]  # fmt: skip
+    for (cn, ct, cs), inside in cases:
+        forces = [(cn, ct, cs), (200.0, 10.0, -10.0)]
+        by_hand = all(abs(b) + abs(c) <= mu * a and f_min <= a <= f_max for a, b, c in forces)
+        assert by_hand == inside
+        out = np.zeros(FP.N_OUT)
+        out[o.OUT_FCLOSED : o.OUT_FCLOSED + 6] = np.concatenate(
+            [a * f[2] + b * f[0] + c * f[1] for (a, b, c), f in zip(forces, frames)])  # fmt: skip
+        got = FP._inside(out, o.OUT_FCLOSED, fr, fast.dirs, fast.par[o.PAR_C], fast.par[o.PAR_FMIN],
+                         fast.par[o.PAR_FMAX])  # fmt: skip
+        assert bool(got) == inside, (cn, ct, cs)
+
+
 def test_qp_answer_fallback_clamps_the_normal_force_to_both_bounds():
     """_qp_answer's fallback on a failed solve: each wheel's normal force clamped into [f_min, f_max]
     of the formulation file, the tangential part scaled onto the 4-facet pyramid |f.t| + |f.s| <=
@@ -461,13 +506,7 @@ def test_qp_answer_fallback_clamps_the_normal_force_to_both_bounds():
     fast, o, mu = run.fast, FP, course.friction
     f_min, f_max = float(bounds["f_min"]), float(bounds["f_max"])
     assert bounds["facets"] == 4 and (fast.par[o.PAR_FMIN], fast.par[o.PAR_FMAX]) == (f_min, f_max)
-    p1, p2 = np.array([0.03, 0.26, -0.47]), np.array([-0.02, -0.24, -0.41])
-    u = (p2 - p1) / np.linalg.norm(p2 - p1)
-    frames = []
-    for th in (0.25, 0.10):  # wheel 1 on a 14 deg ramp, wheel 2 on a 6 deg one
-        n = np.array([-math.sin(th), 0.0, math.cos(th)])
-        t = np.cross(u, n) / np.linalg.norm(np.cross(u, n))
-        frames.append((t, np.cross(n, t), n))
+    frames = _frames_from_geometry()
     A = fast.A.copy()
     A[13:19, :3] = np.array(frames).reshape(6, 3)
     # wheel 1: 3 f_max into the ground and far outside its cone; wheel 2: pulled off the ground (below f_min)
