@@ -325,6 +325,8 @@ def test_one_step_against_mujoco(lwhr):
         ({"cost": {"regularisation": 0.0}}, "cost.regularisation"),
         ({"cost": {"wrench_force": 0.0, "wrench_moment": 0.0}}, "cost.wrench_force"),
         ({"cost": {"posture": 1e300}}, "cost.posture"),
+        ({"cost": {"posture_pitch_knee_two_wheels": -1.0}}, "cost.posture_pitch_knee_two_wheels"),
+        ({"cost": {"orientation_roll_two_wheels": float("inf")}}, "cost.orientation_roll_two_wheels"),
         ({"cost": {"nope": 1.0}}, "cost.nope"),
         ({"friction": {"facets": 20000}}, "friction.facets"),
         ({"friction": {"f_max": -1.0}}, "friction.f_max"),

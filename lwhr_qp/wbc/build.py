@@ -176,20 +176,39 @@ def contact_x_acceleration(t: DynamicsTerms, refs: TaskReferences, F: WbcFormula
     return A, np.array([b]), np.array([F.contact_x])
 
 
+def heading_frame(d) -> np.ndarray:
+    """Rows: the heading ``d`` (horizontal, unit), its left ``(-d_y, d_x, 0)`` and world z."""
+    return np.array([(d[0], d[1], d[2]), (-d[1], d[0], 0.0), (0.0, 0.0, 1.0)], dtype=float)
+
+
 def base_orientation(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, inertia_diag: np.ndarray):
-    """Base angular acceleration (world) ``R_B v_dot[3:6] = mu_G / diag(I_G)`` (eqs. 30-31)."""
+    """Base angular acceleration ``R_B v_dot[3:6] = mu_G / diag(I_G)`` (eqs. 30-31), as rows along
+    the heading frame ``E`` (:func:`heading_frame`; ``E = I`` when heading along world x).
+
+    The target is a free rigid body's response to the set moment.  With both wheels down the body
+    cannot roll as one rigid body about the heading (one wheel would leave the ground), and the roll
+    row's target contradicts the wrench rows, which carry the same PD as the moment (18) through the
+    whole dynamics: it weighs ``orientation_roll_two_wheels`` then.  That ships equal to
+    ``orientation``: at 0 the paper course's roll fell but held-out courses were lost (docs/WBC.md,
+    "Roll with both wheels down").
+    """
+    E = heading_frame(refs.heading_in_world)
     A = _rows(3)
-    A[:, 3:6] = t.base_rotation  # d/dt (R_B w_local) = R_B w_dot_local
-    b = np.asarray(refs.wrench, float)[3:] / inertia_diag
-    return A, b, np.full(3, F.orientation)
+    A[:, 3:6] = E @ t.base_rotation  # d/dt (R_B w_local) = R_B w_dot_local
+    b = E @ (np.asarray(refs.wrench, float)[3:] / inertia_diag)
+    w = np.full(3, F.orientation)
+    if all(refs.contact_active):
+        w[0] = F.orientation_roll_two_wheels
+    return A, b, w
 
 
 def leg_posture(t: DynamicsTerms, F: WbcFormulation, joints, active=(True, True)):
-    """Leg joints PD towards home (a regulariser in the legs' null space).
+    """Leg joints PD towards home, weighted per joint by :func:`_posture_weight`.
 
     ``joints`` = [(v_index, q_index, q_home, leg, kind)].  An airborne leg keeps only its hip roll
     here: its pitch and knee belong to the touchdown task, which the posture's damping would
-    otherwise hold back (docs/WBC.md).
+    otherwise hold back (docs/WBC.md).  A grounded leg has no null space for its wheel centre, so
+    with both wheels down only the hip roll rows weigh (docs/WBC.md, "Roll with both wheels down").
     """
     joints = [j for j in joints if active[j[3]] or j[4] == "hip_roll"]
     A = _rows(len(joints))
@@ -197,10 +216,25 @@ def leg_posture(t: DynamicsTerms, F: WbcFormulation, joints, active=(True, True)
     for r, (iv, iq, q_home, _, _) in enumerate(joints):
         A[r, iv] = 1.0
         b[r] = F.posture_kp * (q_home - float(t.q[iq])) - F.posture_kd * float(t.v[iv])
-    # an airborne leg's hip roll at its own weight: at the posture weight the QP swung the free leg
-    # out to its roll limit (0.5 rad) and it landed there, unable to take load (docs/WBC.md)
-    w = [F.posture if active[j[3]] else F.airborne_hip_roll for j in joints]
+    w = [_posture_weight(F, active, j[3], j[4]) for j in joints]
     return A, b, np.array(w)
+
+
+def _posture_weight(F: WbcFormulation, active, leg: int, kind: str) -> float:
+    """The posture row's weight for joint ``kind`` of ``leg`` (docs/WBC.md).
+
+    An airborne leg's hip roll weighs ``airborne_hip_roll``: at the posture weight the QP swung the
+    free leg out to its roll limit (0.5 rad) and it landed there, unable to take load; its pitch and
+    knee have none.  With both wheels down the pitch and knee rows weigh
+    ``posture_pitch_knee_two_wheels``: a grounded leg's three joints place its wheel centre
+    relative to the base one-to-one (no null space), and at the posture weight these rows
+    outweighed every task and held the body at a roll after a landing.
+    """
+    if not active[leg]:
+        return F.airborne_hip_roll if kind == "hip_roll" else 0.0
+    if active[0] and active[1] and kind != "hip_roll":
+        return F.posture_pitch_knee_two_wheels
+    return F.posture
 
 
 def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i: int):

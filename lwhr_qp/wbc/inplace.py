@@ -32,7 +32,7 @@ from .. import params as P
 from ..contact_map import closed_form_forces
 from ..distribution.qp import _facet_dirs, _frames_of_floats, pyramid_apothem
 from ..errors import InvalidInputError
-from .build import LATERAL_SERVO_CLEARANCE_M, NV, NX
+from .build import LATERAL_SERVO_CLEARANCE_M, NV, NX, _posture_weight, heading_frame
 from .formulation import WbcFormulation
 from .terms import ContactRecord, DynamicsTerms
 
@@ -192,7 +192,7 @@ class InPlaceBuilder:
         self._post_weight = {}
         for active in ((True, True), (True, False), (False, True), (False, False)):
             w = [
-                F.posture if active[j[3]] else (F.airborne_hip_roll if j[4] == "hip_roll" else 0.0)
+                _posture_weight(F, active, j[3], j[4])  # build.leg_posture's weights
                 for j in posture_joints
             ]
             self._post_weight[active] = np.array(w)
@@ -266,6 +266,8 @@ class InPlaceBuilder:
             self.wt[r : r + 4] = 0.0
             self.wt[r] = F.contact_x if active[i] else 0.0
         self.wt[10:16] = self._post_weight[active]
+        # build.base_orientation: both wheels down, the roll row (along the heading) has its own weight
+        self.wt[7] = F.orientation_roll_two_wheels if active[0] and active[1] else F.orientation
         self._pattern = active
 
     def build(self, t: StackedTerms, refs, mu: float) -> list[str]:
@@ -347,14 +349,15 @@ class InPlaceBuilder:
         At[3:7, 14:20] = ((0.0, -az, ay, 0.0, -bz, by), (az, 0.0, -ax, bz, 0.0, -bx), (-ay, ax, 0.0, -by, bx, 0.0),
                           (-ux, -uy, -uz, ux, uy, uz))  # fmt: skip
         bt[0:6] = wrench
-        At[7:10, 3:6] = st.base_rotation
-        np.divide(wrench[3:], self._inertia, out=bt[7:10])
+        d = np.asarray(refs.heading_in_world, float)
+        E = heading_frame(d)  # rows along the heading frame (build.base_orientation)
+        np.matmul(E, st.base_rotation, out=At[7:10, 3:6])
+        np.matmul(E, wrench[3:] / self._inertia, out=bt[7:10])
         if self.n_lim and self._posture_is_limited:
             q_p, v_p = self._q_lim, self._v_lim
         else:
             q_p, v_p = st.q[self._post_iq], st.v[self._post_iv]
         bt[10:16] = F.posture_kp * (self._post_home - q_p) - F.posture_kd * v_p
-        d = np.asarray(refs.heading_in_world, float)
         rel_J = np.subtract(t.J_centre, st.J_com, out=self._rel_J)  # (2, 3, 14): contact velocity relative to the CoM
         rel_drift = t.drift_centre - t.drift_com
         f_p = np.asarray(refs.contact_force_task_in_world, float)
