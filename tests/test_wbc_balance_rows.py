@@ -94,10 +94,11 @@ def _leg_centre_jacobian_fd(lwhr, q, leg, h=1e-6):
     return np.array(cols).T
 
 
-def test_grounded_legs_pitch_and_knee_have_no_posture_rows_with_both_wheels_down(lwhr):
-    """With both wheels down the shipped formulation has no posture rows on the legs' pitch and
-    knee: a grounded leg's three joints place its wheel centre relative to the base one-to-one, so
-    a posture there has no null space to act in and could only fight the balance rows.  Checked by
+def test_grounded_legs_pitch_and_knee_posture_rows_have_their_own_weight_with_both_wheels_down(lwhr):
+    """``posture_pitch_knee_two_wheels`` weighs the legs' pitch and knee posture rows with both
+    wheels down (0 here; the shipped 1 keeps them, docs/WBC.md): a grounded leg's three joints
+    place its wheel centre relative to the base one-to-one, so a posture there has no null space
+    to act in and can only fight the balance rows.  Checked by
     finite differences of Pinocchio's kinematics at home and at 20 random leg postures in the
     course's range (hip roll +-0.3, hip pitch 0-1.2, knee -2 to -0.3 rad): the 3x3 Jacobian's
     smallest singular value stays above 0.05 m/rad.  The hip roll keeps its row (``posture``;
@@ -112,9 +113,9 @@ def test_grounded_legs_pitch_and_knee_have_no_posture_rows_with_both_wheels_down
             smallest.append(np.linalg.svd(_leg_centre_jacobian_fd(lwhr, q, leg), compute_uv=False)[-1])
     assert min(smallest) > 0.05, min(smallest)
 
-    F = load_wbc_formulation()
-    assert F.posture_pitch_knee_two_wheels == 0.0 and F.posture > 0.0 and F.airborne_hip_roll > 0.0
-    wbc = WholeBodyQP(lwhr)
+    F = replace(load_wbc_formulation(), posture_pitch_knee_two_wheels=0.0)  # the shipped value is 1
+    assert F.posture > 0.0 and F.airborne_hip_roll > 0.0
+    wbc = WholeBodyQP(lwhr, formulation=F)
     kinds = [(j[3], j[4]) for j in wbc._posture]
     assert sorted(k for _, k in kinds) == ["hip_pitch", "hip_pitch", "hip_roll", "hip_roll", "knee", "knee"]
     expected = {
@@ -137,12 +138,13 @@ def test_grounded_legs_pitch_and_knee_have_no_posture_rows_with_both_wheels_down
         np.testing.assert_array_equal(wbc.builder.wt[10:16], w)
 
 
-def test_a_formulation_without_the_two_wheel_roll_weight_keeps_its_orientation_weight():
-    """A wbc TOML written before ``orientation_roll_two_wheels`` existed keeps its old cost: the row
-    about the heading weighs ``orientation`` with both wheels down too."""
+def test_a_formulation_without_the_two_wheel_weights_keeps_its_old_cost():
+    """A wbc TOML written before ``orientation_roll_two_wheels`` and ``posture_pitch_knee_two_wheels``
+    existed keeps its old cost: with both wheels down the row about the heading weighs
+    ``orientation`` and the pitch and knee rows ``posture``."""
     from lwhr_qp.wbc import wbc_formulation_from_dict
 
-    F = wbc_formulation_from_dict({"formulation": {"name": "old"}, "cost": {"orientation": 7.0}})
-    assert F.orientation_roll_two_wheels == 7.0
+    F = wbc_formulation_from_dict({"formulation": {"name": "old"}, "cost": {"orientation": 7.0, "posture": 3.0}})
+    assert F.orientation_roll_two_wheels == 7.0 and F.posture_pitch_knee_two_wheels == 3.0
     G = wbc_formulation_from_dict({"formulation": {"name": "new"}, "cost": {"orientation_roll_two_wheels": 2.0}})
     assert G.orientation_roll_two_wheels == 2.0

@@ -137,11 +137,9 @@ def test_simulate_gives_wbc_the_drop_preview_with_the_flight_handling(monkeypatc
 def test_wbc_two_wheel_flight_off_a_steep_panel_needs_the_lean(monkeypatch, lean_deg, shift_m, falls):
     """Held-out course ``random-11-044`` (lwhr_qp.studies.evaluate), its first 3.2 s: a 25 deg
     two-wheel panel, 0.59 m along the slope, and the flight off its top.  With the shipped preview
-    the peak pitch error is 38.2 deg (30.8 while the legs' pitch and knee posture rows weighed with
-    both wheels down: docs/WBC.md, "Roll with both wheels down"); without it (a preview that
-    neither leans nor shifts) the robot lands nose-down and falls at 2.45 s (pitch 45 deg), as
-    before the preview reached wbc; the lean with the wrong sign falls earlier (2.38 s).
-    docs/WBC.md, "The drop preview"."""
+    the peak pitch error is 30.8 deg; without it (a preview that neither leans nor shifts) the
+    robot lands nose-down and falls at 2.45 s (pitch 45 deg), as before the preview reached wbc; the
+    lean with the wrong sign falls earlier (2.38 s).  docs/WBC.md, "The drop preview"."""
     import functools
 
     from lwhr_qp.studies.evaluate import random_course
@@ -159,4 +157,4 @@ def test_wbc_two_wheel_flight_off_a_steep_panel_needs_the_lean(monkeypatch, lean
     if falls:
         assert pitch.max() >= 45.0 and r.log["t_s"][-1] < 2.5
     else:
-        assert r.log["t_s"][-1] >= 3.19 and 20.0 < pitch.max() < 40.0
+        assert r.log["t_s"][-1] >= 3.19 and 20.0 < pitch.max() < 38.0

@@ -207,8 +207,8 @@ def leg_posture(t: DynamicsTerms, F: WbcFormulation, joints, active=(True, True)
 
     ``joints`` = [(v_index, q_index, q_home, leg, kind)].  An airborne leg keeps only its hip roll
     here: its pitch and knee belong to the touchdown task, which the posture's damping would
-    otherwise hold back (docs/WBC.md).  A grounded leg has no null space for its wheel centre, so
-    with both wheels down only the hip roll rows weigh (docs/WBC.md, "Roll with both wheels down").
+    otherwise hold back (docs/WBC.md).  With both wheels down the pitch and knee rows have their
+    own weight (docs/WBC.md, "Roll with both wheels down").
     """
     joints = [j for j in joints if active[j[3]] or j[4] == "hip_roll"]
     A = _rows(len(joints))
@@ -228,7 +228,9 @@ def _posture_weight(F: WbcFormulation, active, leg: int, kind: str) -> float:
     knee have none.  With both wheels down the pitch and knee rows weigh
     ``posture_pitch_knee_two_wheels``: a grounded leg's three joints place its wheel centre
     relative to the base one-to-one (no null space), and at the posture weight these rows
-    outweighed every task and held the body at a roll after a landing.
+    outweighed every task and held the body at a roll after a landing.  It ships equal to
+    ``posture``: at 0 the paper course's roll fell, but the friction-aware layer's landing slip
+    at mu = 0.35 rose past its 0.5 m/s aim (docs/WBC.md, "Roll with both wheels down").
     """
     if not active[leg]:
         return F.airborne_hip_roll if kind == "hip_roll" else 0.0

@@ -63,7 +63,7 @@ class WbcFormulation:
     orientation: float = 10.0
     orientation_roll_two_wheels: float = 10.0  # both wheels down, about the heading; a file without it: orientation's
     posture: float = 1.0
-    posture_pitch_knee_two_wheels: float = 0.0  # both wheels down (docs/WBC.md)
+    posture_pitch_knee_two_wheels: float = 1.0  # both wheels down; a file without it: posture's
     posture_kp: float = 100.0
     posture_kd: float = 20.0
     airborne_hip_roll: float = 10.0
@@ -106,6 +106,7 @@ def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormula
         if k in c:
             kw[k] = _num(source, f"cost.{k}", c[k], positive=k in positive)
     kw.setdefault("orientation_roll_two_wheels", kw.get("orientation", WbcFormulation.orientation))
+    kw.setdefault("posture_pitch_knee_two_wheels", kw.get("posture", WbcFormulation.posture))
     if "wrench_force" in kw and "wrench_moment" in kw and kw["wrench_force"] == kw["wrench_moment"] == 0:
         raise ConfigError(
             source, "cost.wrench_force", 0, "wrench_force and wrench_moment are both 0: no support asked for"
