@@ -7,7 +7,8 @@ the wrench its forces make, and each task's weighted cost, every 20 ms of a wind
 Per sampled step: the roll (phi, deg), the set and achieved CoM wrench's roll moment (N m) and
 vertical force (N), G_C f computed from the QP's f and the contact map (eq. 13), both normal
 forces, the base's roll acceleration about the heading (rad/s^2, the orientation row's target
-and the QP's), and w |A x - b|^2 of each task of lwhr_qp.wbc.build on the QP's own x.  docs/WBC.md,
+and the QP's), w |A x - b|^2 of each task of lwhr_qp.wbc.build on the QP's own x, and the
+inequality rows active there (friction 1, the paper course's).  docs/WBC.md,
 "Roll with both wheels down".
 """
 
@@ -62,10 +63,18 @@ def main() -> None:
         Ao, bo, _ = tasks[2]  # the base orientation rows, the first along the heading
         alpha = f"alpha_roll set {bo[0]:+.2f} made {float(Ao[0] @ x):+.2f}"
         cost = " ".join(f"{n} {float(w @ (A @ x - b) ** 2):.0f}" for n, (A, b, w) in zip(names, tasks))
+        problem, labels = B.build_wbc(
+            t, refs, F, 1.0, inertia_diag=wbc.inertia_diag, posture_joints=wbc._posture,
+            limited_joints=wbc._limited, torque_limit_in_v_order=wbc._tau_limit_v,
+        )  # fmt: skip
+        slack = problem.h - problem.G @ x
+        tight = [j for j in range(len(slack)) if slack[j] <= 1e-6 * max(1.0, abs(problem.h[j]))]
+        active = ",".join(sorted({labels[12 + j] for j in tight})) or "-"
         down = "".join("D" if c else "-" for c in refs.contact_active)
         print(
             f"{tk:.3f} {down} roll {roll[k]:+.2f} | mu_x set {refs.wrench[3]:+.1f} made {ach[3]:+.1f} | "
-            f"f_z set {refs.wrench[2]:.0f} made {ach[2]:.0f} | f_n {x[16]:.0f} {x[19]:.0f} | {alpha} | cost {cost}"
+            f"f_z set {refs.wrench[2]:.0f} made {ach[2]:.0f} | f_n {x[16]:.0f} {x[19]:.0f} | {alpha} | "
+            f"cost {cost} | active {active}"
         )
     if not math.isfinite(float(roll.max())):
         raise SystemExit("no roll logged")
