@@ -7,7 +7,9 @@ Reads ``best`` of a ``scan.json`` (``lwhr-qp scan``), runs it on the evaluation 
 ``--seed`` (which must differ from the scan's training seed) with every strategy, and writes
 ``evaluate.json`` / ``.csv`` / ``.png`` in the format of ``lwhr-qp evaluate``; the gain set is
 named ``scan-best`` there.  ``--paper``: the paper course instead, with the scan's best and the
-shipped ``tuned`` set, every strategy (``paper_course.json``).
+shipped ``tuned`` set, every strategy (``paper_course.json``).  Both run on the loop the scan ran
+(``flight_handling`` of ``scan.json``; a scan.json without the key is from the two-contact loop), so
+that the held-out check judges the scan's best on the loop it was chosen on.
 """
 
 import argparse
@@ -34,6 +36,7 @@ def main() -> int:
     p.add_argument("--paper", action="store_true", help="run the paper course (tuned and the scan's best)")
     a = p.parse_args()
     scan = json.loads(Path(a.scan).read_text())
+    a.flight_handling = bool(scan.get("flight_handling", False))  # the scan's loop (lwhr-qp scan records it)
     if a.paper:
         return paper_course(scan["best"], a)
     if scan["seed"] == a.seed:
@@ -42,7 +45,7 @@ def main() -> int:
     gains = sc.gains_of((b["kp_o"], b["kd_o"]), (b["kp_i"], b["kd_i"]))
     strategies = ev.strategy_labels(a.strategies)
     courses = ev.random_courses(a.random, a.seed)
-    specs = ev.build_specs(courses, strategies, [gains], duration_s=a.duration)
+    specs = ev.build_specs(courses, strategies, [gains], duration_s=a.duration, flight_handling=a.flight_handling)
     with output_folder(Path(a.out)) as out:
         (out / "evaluate.json").unlink(missing_ok=True)
         records = run_sweep(specs, workers=a.workers, runner=ev.run_eval, journal=out / JOURNAL_NAME,
@@ -51,7 +54,8 @@ def main() -> int:
         summary = ev.summarise(records, strategies, ["scan-best"])
         report = {"seed": a.seed, "courses": len(courses), "strategies": summary["scan-best"], "gains": ["scan-best"],
                   "by_gains": summary, "scan_best": b, "scan": str(a.scan), "scan_seed": scan["seed"],
-                  "ranges": ev.RANGES, "duration_s": a.duration, "machine": machine_info(),
+                  "ranges": ev.RANGES, "duration_s": a.duration, "flight_handling": a.flight_handling,
+                  "machine": machine_info(),
                   "course_definitions": courses}  # fmt: skip
         ev.write_evaluate(out, records, report)
     for label, s in summary["scan-best"].items():
@@ -66,7 +70,8 @@ def paper_course(best: dict, a) -> int:
 
     strategies = ev.strategy_labels(a.strategies)
     sets = {"tuned": "tuned", "scan-best": sc.gains_of((best["kp_o"], best["kd_o"]), (best["kp_i"], best["kd_i"]))}
-    specs = [RunSpec(course="paper", friction=1.0, strategy=s, solver=sv, push=None, duration_s=a.duration, gains=g)
+    specs = [RunSpec(course="paper", friction=1.0, strategy=s, solver=sv, push=None, duration_s=a.duration, gains=g,
+                     flight_handling=a.flight_handling)
              for g in sets.values() for _, s, sv in strategies]  # fmt: skip
     with output_folder(Path(a.out)) as out:
         records = run_sweep(specs, workers=a.workers, runner=ev.run_eval, desc="paper course")
