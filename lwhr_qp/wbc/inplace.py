@@ -306,10 +306,13 @@ class InPlaceBuilder:
             K = [(ck, sk, -c) for ck, sk in self._facets.tolist()] + [(0.0, 0.0, 1.0), (0.0, 0.0, -1.0)]
             self._K = np.array(K)  # row k: ck t + sk s - c n; then n and -n (the normal bounds)
             self._K_mu = mu
+        normals = st.contact_normal_in_world  # each wheel's cone rows K R_i (numpy's matmul on both paths)
+        _terrain_frames(pts, (normals[0], normals[1]), self._frames_flat)
+        rows = np.matmul(self._K, self._frames, out=self._rows)  # (2, N + 2, 3)
         if self.compiled:  # the same rows from one numba kernel (lwhr_qp.wbc.kernels)
-            self._constraint_rows_compiled(t, st, active)
+            self._constraint_rows_compiled(t, st, active, rows)
         else:
-            self._constraint_rows(t, st, active, Jm, Jm6)
+            self._constraint_rows(t, st, active, Jm, Jm6, rows)
         cap = None
         if active[0] != active[1]:
             cap = self._one_wheel_cap(st, wrench, np.array((ax, ay, az)), np.array((bx, by, bz)), active)
@@ -356,13 +359,12 @@ class InPlaceBuilder:
         np.negative(self.q, out=self.q)
         return self.labels(active, cap is not None)
 
-    def _constraint_rows(self, t: StackedTerms, st, active, Jm, Jm6) -> None:
+    def _constraint_rows(self, t: StackedTerms, st, active, Jm, Jm6, rows) -> None:
         """The constraint rows with numpy (the reference path; :func:`lwhr_qp.wbc.kernels.constraint_rows`
-        writes the same): dynamics, rolling, cones (the upper normal bound aside: ``build``), torque
-        and joint position limits."""
+        writes the same): dynamics, rolling, cones (``rows``, each wheel's ``K R_i``; the upper normal
+        bound aside: ``build``), torque and joint position limits."""
         F = self.F
         A, b, G, hh = self.A, self.b, self.G, self.h
-        pts = st.contact_in_world.tolist()
         # ---- the dynamics' rows [M | -J_m^T]: floating base (equalities) and torques
         #      tau = T x + h_a (build.floating_base_dynamics, torque_rows)
         D = self.D
@@ -384,9 +386,6 @@ class InPlaceBuilder:
 
         # ---- inequalities (build.friction_and_normal_bounds, torque_limits, joint_position_limits)
         nc = self.n_cone
-        normals = st.contact_normal_in_world
-        _terrain_frames(pts, (normals[0], normals[1]), self._frames_flat)
-        rows = np.matmul(self._K, self._frames, out=self._rows)  # (2, N + 2, 3)
         for i in range(2):
             if active[i]:
                 o = i * nc
@@ -406,13 +405,10 @@ class InPlaceBuilder:
             np.multiply(self._lim_hi - pred, k, out=self._lim_h[0::2])
             np.multiply(pred - self._lim_lo, k, out=self._lim_h[1::2])
 
-    def _constraint_rows_compiled(self, t: StackedTerms, st, active) -> None:
+    def _constraint_rows_compiled(self, t: StackedTerms, st, active, rows) -> None:
         """:meth:`_constraint_rows` through :func:`lwhr_qp.wbc.kernels.constraint_rows`."""
         act = self._active
         act[0], act[1] = active
-        normals = st.contact_normal_in_world  # the cone rows as the numpy path computes them (bit for bit)
-        _terrain_frames(st.contact_in_world.tolist(), (normals[0], normals[1]), self._frames_flat)
-        rows = np.matmul(self._K, self._frames, out=self._rows)
         self._kernel(
             st.M, st.J_contact_material.reshape(6, NV), t.h, t.rolling_acceleration.reshape(6),
             t.drift_material.reshape(6), act, rows, self.D, self.A, self.b, self.G, self.h, self.h_a,
