@@ -330,7 +330,10 @@ class Controller:
     # ------------------------------------------------------------------ the actuation layer
     def _actuate_paper_maps(self, st: RobotState, task: TaskReferences) -> np.ndarray:
         """Eq. (22) for the GRFs plus eqs. (26)-(27) for the position task: torques, clipped."""
-        f, f_p = task.grf, task.position_task_force
+        return self._paper_map_torques(st, task.grf, task.position_task_force)
+
+    def _paper_map_torques(self, st: RobotState, f: np.ndarray, f_p: np.ndarray) -> np.ndarray:
+        """:meth:`_actuate_paper_maps` on the GRFs ``f`` (6) and eq. (32)'s force ``f_p`` (6)."""
         # eq. (22): tau_G = J^_GC^T f_C, f_C = -f, J^_GC = J^_BC - J^_BG,v (material points):
         # tau_G = -sum_i (J^_BCi - J^_BG)^T f_i = J^_BG^T (f_1 + f_2) - [J^_BC1; J^_BC2]^T f
         jac = st.jacobians  # [J_com; J^_BC (material); J^_BC (geometric)], (15, 14), or None
@@ -370,19 +373,24 @@ class Controller:
             heading_in_world=self._heading_in_world,
             clearance_m=clearance,
         )
-        res = self.wbc.solve(st, refs, self.mu)
-        if res.found:
-            tau = np.minimum(np.maximum(res.tau, self._neg_limit), self.model.torque_limit)
-            grf = res.forces
-        else:
-            p1, p2 = st.contact_relative_to_com
-            frames = _frames(p1, p2, *st.contact_normal_in_world)
-            F = self.wbc.formulation
-            grf = project_into_cones(task.grf, frames, self.mu, F.facets, F.f_min, F.f_max)
-            task = replace(task, grf=grf)
-            tau = self._actuate_paper_maps(st, task)
+        tau, grf, res = self._solve_wbc(st, refs, task.grf, task.position_task_force)
         diag = self._diagnostics(task, tau, "wbc", res.solver, res.status, res.solve_time_us, t0, grf=grf)
         return tau, diag
+
+    def _solve_wbc(self, st: RobotState, refs: WbcReferences, grf: np.ndarray, position_task_force: np.ndarray):
+        """The whole-body QP's clipped torques and forces, and its result: ``(tau, grf, res)``.
+
+        A failed solve falls back to the paper's maps on ``grf`` (the closed form's forces)
+        projected into the cones, with eq. (32)'s ``position_task_force`` (the force QP's policy);
+        the compiled step (lwhr_qp.fastpath) calls this too."""
+        res = self.wbc.solve(st, refs, self.mu)
+        if res.found:
+            return np.minimum(np.maximum(res.tau, self._neg_limit), self.model.torque_limit), res.forces, res
+        p1, p2 = st.contact_relative_to_com
+        frames = _frames(p1, p2, *st.contact_normal_in_world)
+        F = self.wbc.formulation
+        grf = project_into_cones(grf, frames, self.mu, F.facets, F.f_min, F.f_max)
+        return self._paper_map_torques(st, grf, position_task_force), grf, res
 
     def _diagnostics(
         self, task: TaskReferences, tau, strategy, solver, status, solve_time_us, t0, grf=None

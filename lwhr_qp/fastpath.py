@@ -53,8 +53,8 @@ from . import flight as FL
 from . import params as P
 from .contact_map import MIN_CONTACT_SEPARATION_M
 from .contact_state import ContactState
-from .distribution import FEASIBILITY_TOL, project_into_cones, solve_with
-from .distribution.qp import _facet_dirs, _frames, pyramid_apothem
+from .distribution import FEASIBILITY_TOL, solve_with
+from .distribution.qp import _facet_dirs, pyramid_apothem
 from .errors import DegenerateGeometryError, InvalidInputError
 from .model import RobotState
 from .wbc import TaskReferences as WbcReferences
@@ -860,17 +860,8 @@ class FastStep:
             heading_in_world=ctrl._heading_in_world,
             clearance_m=(float(out[OUT_CLEAR]), float(out[OUT_CLEAR + 1])),
         )
-        res = self.wbc.solve(st, refs, ctrl.mu)
-        if res.found:
-            tau = np.minimum(np.maximum(res.tau, ctrl._neg_limit), ctrl.model.torque_limit)
-            grf = res.forces
-        else:  # the paper maps on the closed form's forces projected into the cones (Controller._actuate_wbc)
-            p1, p2 = st.contact_relative_to_com
-            F = self.wbc.formulation
-            frames = _frames(p1, p2, *st.contact_normal_in_world)
-            grf = project_into_cones(out[OUT_GRF : OUT_GRF + 6].copy(), frames, ctrl.mu, F.facets, F.f_min, F.f_max)
-            task = _MapsTask(grf, out[OUT_FP : OUT_FP + 6].copy())
-            tau = ctrl._actuate_paper_maps(st, task)
+        # the QP, or on a failed solve the paper maps on the closed form's forces projected into the cones
+        tau, grf, res = ctrl._solve_wbc(st, refs, out[OUT_GRF : OUT_GRF + 6].copy(), out[OUT_FP : OUT_FP + 6].copy())
         self.ctrl_v[:] = tau
         row[16:22] = grf
         row[28:36] = tau
@@ -937,13 +928,6 @@ class FastStep:
 
 
 _NAN6 = np.full(6, np.nan)
-
-
-class _MapsTask:
-    """What Controller._actuate_paper_maps reads of the task references: the GRFs and eq. (32)'s force."""
-
-    def __init__(self, grf, position_task_force):
-        self.grf, self.position_task_force = grf, position_task_force
 
 
 _CLOSED_FORM = {"strategy": "closed-form", "solver": None, "status": "closed-form"}
