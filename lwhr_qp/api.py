@@ -75,7 +75,7 @@ class RunResult(_SimResult):
 
 
 def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
-    """A gain set: a name (``tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, or a dict.
+    """A gain set: a name (``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, or a dict.
 
     A dict overrides fields of the ``tuned`` set, e.g. ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``
     (fields of :class:`lwhr_qp.params.Gains`: ``kp_z`` N/m, ``kd_z`` N s/m, ``kp_o`` N m/rad,

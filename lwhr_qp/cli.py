@@ -449,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--gains",
         default="tuned",
-        choices=["tuned", "minimal", "paper", "stiff-height"],
+        choices=["tuned", "hand-tuned", "minimal", "paper", "stiff-height"],
         help="'paper' is eq. (33) as printed; see docs/REPRODUCTION.md",
     )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")

@@ -52,9 +52,12 @@ _HALF_PI = math.pi / 2  # theta_o of the minimum-norm closed form (20)
 # * "paper": eq. (33) and Sec. IV-B as printed.  Stands still; falls after the first panel.
 # * "minimal": the smallest change we found that completes the paper course: K_D,i 30 -> 60.
 #   It completes, but with 35 deg of pitch error and (QP) 42 deg of roll.
-# * "tuned" (default): more orientation damping and a softer position task,
-#   K_P,o 30 -> 100, K_D,o 10 -> 30, K_P,i 500 -> 200, K_D,i 30 -> 60; the "- a" term is kept.
-# * "stiff-height": "tuned" with K_P,z 100 -> 800.  The soft height loop lets the robot crouch
+# * "tuned" (default): the gain scan's best (`lwhr-qp scan`, 60 random training courses of seed
+#   2000, never the paper course; docs/REPRODUCTION.md, "The scan that sets the default gains"):
+#   K_P,o 30 -> 150, K_D,o 10 -> 45, K_P,i 500 -> 200, K_D,i 30 -> 60; the "- a" term is kept.
+# * "hand-tuned": the earlier default, chosen by hand on the paper course: K_P,o 100, K_D,o 30,
+#   the same position task.  Numbers in docs/ measured before the scan-derived default used it.
+# * "stiff-height": "hand-tuned" with K_P,z 100 -> 800.  The soft height loop lets the robot crouch
 #   by up to 16 cm while the position task accelerates it; on the long uphill (slope.toml) the
 #   crouch trips the 60 % base-height fall limit.  Stiffer height gains climb it, at the price
 #   of more roll on the one-wheel panels (19 deg with the QP on the paper course).
@@ -63,13 +66,20 @@ GAIN_SETS: dict[str, Gains] = {
     "minimal": replace(P.PAPER_GAINS, kd_i=(60.0, 0.0, 0.0)),
     "tuned": replace(
         P.PAPER_GAINS,
+        kp_o=(150.0, 150.0, 150.0),
+        kd_o=(45.0, 45.0, 45.0),
+        kp_i=(200.0, 0.0, 0.0),
+        kd_i=(60.0, 0.0, 0.0),
+    ),
+    "hand-tuned": replace(
+        P.PAPER_GAINS,
         kp_o=(100.0, 100.0, 100.0),
         kd_o=(30.0, 30.0, 30.0),
         kp_i=(200.0, 0.0, 0.0),
         kd_i=(60.0, 0.0, 0.0),
     ),
 }
-GAIN_SETS["stiff-height"] = replace(GAIN_SETS["tuned"], kp_z=800.0)
+GAIN_SETS["stiff-height"] = replace(GAIN_SETS["hand-tuned"], kp_z=800.0)
 
 
 def gains_by_name(name: str | Gains) -> Gains:

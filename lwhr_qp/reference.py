@@ -50,19 +50,24 @@ def reference_steps(n: int, every: int = REFERENCE_EVERY) -> list[int]:
     return steps
 
 
+REFERENCE_GAINS = "hand-tuned"  # the set the entries were recorded with (lwhr_qp.controller.GAIN_SETS)
+
+
 def run_reference(strategy: str, solver: str | None, duration_s: float = REFERENCE_DURATION_S,
                   flight_handling: bool = False):  # fmt: skip
-    """One reference configuration on the paper course (default gains, speed and formulation).
+    """One reference configuration on the paper course (default speed and formulation).
 
     Pinned to the paper's two-contact loop (``flight_handling=False``) whatever ``RunConfig``'s
     default is, so that the recorded runs keep their meaning; ``flight_handling=True`` for the
-    entries of :data:`DEFAULT_LOOP_CONFIGS`."""
+    entries of :data:`DEFAULT_LOOP_CONFIGS`.  Pinned for the same reason to the gain set the
+    entries were recorded with, ``hand-tuned`` (the default before the scan-derived ``tuned``)."""
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
     course = load_course("paper")
     return simulate(
-        RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s, flight_handling=flight_handling)
+        RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s, flight_handling=flight_handling,
+                  gains=REFERENCE_GAINS)
     )
 
 

@@ -20,6 +20,7 @@ import pytest
 from lwhr_qp import controller, sim
 from lwhr_qp.reference import (
     DEFAULT_LOOP_CONFIGS,
+    REFERENCE_GAINS,
     EARLY_STEPS,
     REFERENCE_CONFIGS,
     compare_run,
@@ -79,10 +80,10 @@ def _caught(recorded, run) -> tuple[list[str], list[str]]:
 
 @pytest.mark.slow
 def test_reference_catches_a_one_percent_gain_change(reference, monkeypatch):
-    """K_P,o (31) of the default gains 1 % higher: both the early columns and the metrics see it."""
-    tuned = controller.GAIN_SETS["tuned"]
+    """K_P,o (31) of the reference entries' gains 1 % higher: both the early columns and the metrics see it."""
+    tuned = controller.GAIN_SETS[REFERENCE_GAINS]
     faster = dataclasses.replace(tuned, kp_o=tuple(1.01 * k for k in tuned.kp_o))
-    monkeypatch.setitem(controller.GAIN_SETS, "tuned", faster)
+    monkeypatch.setitem(controller.GAIN_SETS, REFERENCE_GAINS, faster)
     columns, metrics = _caught(reference["runs"]["closed-form"], run_reference("closed-form", None))
     assert columns and metrics
 
@@ -90,9 +91,9 @@ def test_reference_catches_a_one_percent_gain_change(reference, monkeypatch):
 @pytest.mark.slow
 def test_reference_catches_a_flipped_small_term(reference, monkeypatch):
     """The "- a" of the forward command (Sec. IV-B, 1 N s^2/m times a filtered acceleration) as "+ a"."""
-    tuned = controller.GAIN_SETS["tuned"]
+    tuned = controller.GAIN_SETS[REFERENCE_GAINS]
     flipped = dataclasses.replace(tuned, accel_feedback=-tuned.accel_feedback)
-    monkeypatch.setitem(controller.GAIN_SETS, "tuned", flipped)
+    monkeypatch.setitem(controller.GAIN_SETS, REFERENCE_GAINS, flipped)
     columns, metrics = _caught(reference["runs"]["qp proxqp-native"], run_reference("qp", "proxqp-native"))
     assert columns and metrics
 

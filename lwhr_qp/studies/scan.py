@@ -38,7 +38,7 @@ DEFAULT_COURSES = 30
 DEFAULT_STRATEGIES = "closed-form,qp,wbc"  # auto left out: it answers with the closed form or the QP
 TRACKING_WEIGHT = 1.0 / 100.0  # per deg of RMS orientation error
 EFFORT_WEIGHT = 1.0 / 1000.0  # per N m of RMS joint torque
-TUNED = {"kp_o": 100.0, "kd_o": 30.0, "kp_i": 200.0, "kd_i": 60.0}  # the shipped set (lwhr_qp.controller)
+TUNED = {"kp_o": 150.0, "kd_o": 45.0, "kp_i": 200.0, "kd_i": 60.0}  # the shipped set (lwhr_qp.controller)
 SCAN_FIELDS = (
     "kp_o", "kd_o", "kp_i", "kd_i", "rank", "score", "completion_rate", "completed", "runs", "rms_orientation_deg",
     "rms_torque_nm", "median_avg_speed_mps", "failed_runs", "completed_by_strategy",
