@@ -29,7 +29,7 @@ from .params import Gains
 from .sim import RunConfig, simulate
 from .sim import RunResult as _SimResult
 from .strategies import check_strategy, make_actuation
-from .task_layer import check_task_layer, make_task_layer
+from .task_layer import check_task_layer, default_gains, make_task_layer
 from .terrain import Course, load_course
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -106,7 +106,7 @@ def run(
     strategy: str = "closed-form",
     solver: str | None = None,
     formulation: str | Path | None = None,
-    gains: str | Gains | dict[str, Any] = "tuned",
+    gains: str | Gains | dict[str, Any] | None = None,
     friction: float | None = None,
     speed: float = 5.0,
     duration: float = 10.0,
@@ -128,7 +128,8 @@ def run(
             for ``wbc`` a whole-body formulation (default ``formulations/wbc.toml``).
         gains: a gain-set name, a :class:`lwhr_qp.params.Gains`, or a dict of overrides of
             ``tuned`` (see :func:`resolve_gains`).  A custom set is recorded in
-            ``metrics["gains"]`` as a dict of its values.
+            ``metrics["gains"]`` as a dict of its values.  ``None``: the task layer's default
+            (``tuned`` for ``paper``, ``hand-tuned`` for ``friction-aware``; lwhr_qp.task_layer.DEFAULT_GAINS).
         friction: ground friction coefficient (dimensionless), replacing the course's; ``None`` keeps it.
         speed: desired forward speed ``v_d`` (m/s); the paper's is 5.
         duration: time limit of the run (s of simulated time).
@@ -150,6 +151,8 @@ def run(
     c = load_course(course)
     check_strategy(strategy)
     check_task_layer(task_layer)
+    if gains is None:
+        gains = default_gains(task_layer)
     g = resolve_gains(gains)
     custom = not isinstance(gains, str)
     cfg = RunConfig(
@@ -185,7 +188,7 @@ def make_controller(
     strategy: str = "closed-form",
     solver: str | None = None,
     formulation: str | Path | None = None,
-    gains: str | Gains | dict[str, Any] = "tuned",
+    gains: str | Gains | dict[str, Any] | None = None,
     speed: float = 5.0,
     friction: float = 1.0,
     control_rate: float = 1000.0,
@@ -226,7 +229,7 @@ def make_controller(
     ctrl = Controller(
         robot,
         distributor=distributor,
-        gains=resolve_gains(gains),
+        gains=resolve_gains(default_gains(task_layer) if gains is None else gains),
         v_desired_mps=float(speed),
         mu=float(friction),
         dt=1.0 / float(control_rate),

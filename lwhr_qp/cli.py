@@ -448,9 +448,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--formulation", default=None, help="wrench_tracking, torque_limited, free_fx, or a TOML path")
     run.add_argument(
         "--gains",
-        default="tuned",
+        default=None,
         choices=["tuned", "hand-tuned", "minimal", "paper", "stiff-height"],
-        help="'paper' is eq. (33) as printed; see docs/REPRODUCTION.md",
+        help="'paper' is eq. (33) as printed; see docs/REPRODUCTION.md; default: the task layer's "
+        "(tuned for paper, hand-tuned for friction-aware)",
     )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")
     run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s), at most 600")

@@ -41,7 +41,7 @@ from .model import LwhrModel
 from .runlog import ColumnLog
 from .singular import singular_margins
 from .strategies import make_actuation, solver_name
-from .task_layer import check_task_layer, make_task_layer
+from .task_layer import check_task_layer, default_gains, make_task_layer
 from .terrain import Course
 
 FALL_HEIGHT_FRACTION = 0.6
@@ -85,7 +85,7 @@ class RunConfig:
     strategy: str = "closed-form"
     solver: str | None = None
     formulation: str | None = None
-    gains: str = "tuned"
+    gains: str | None = None  # None: the task layer's default (lwhr_qp.task_layer.default_gains)
     speed_mps: float = 5.0
     duration_s: float = 10.0
     control_dt_s: float = 1e-3
@@ -122,6 +122,8 @@ class RunConfig:
         if self.friction is not None:
             self.course = self.course.with_friction(self.friction)
         check_task_layer(self.task_layer)
+        if self.gains is None:
+            self.gains = default_gains(self.task_layer)
 
 
 def check_run_options(speed_mps: float, duration_s: float) -> None:

@@ -37,6 +37,11 @@ from .errors import DegenerateGeometryError, InvalidInputError
 
 PAPER, FRICTION_AWARE = "paper", "friction-aware"
 TASK_LAYERS = (PAPER, FRICTION_AWARE)
+# The gain set (lwhr_qp.controller.GAIN_SETS) each layer runs with when none is named.  The
+# friction-aware layer's margins and preview were chosen with "hand-tuned"; with "tuned"'s stiffer
+# orientation loop wbc slips 0.525 m/s at mu = 0.35 on the paper course (aim 0.5) at every cone
+# margin from 0.65 to 0.85 (docs/GAINS_SWITCH.md).
+DEFAULT_GAINS = {PAPER: "tuned", FRICTION_AWARE: "hand-tuned"}
 CONE_MARGIN = 0.75  # CHOICE: the layer plans with 0.75 mu, inside the QP's pyramid (docs/TASK_LAYER.md)
 PREVIEW_S = 0.4  # CHOICE: look this far ahead in time (at the current speed) for the next panel
 PREVIEW_MIN_M = 0.3  # CHOICE: and at least this far (m), so a slow robot still leans before a ramp
@@ -221,6 +226,11 @@ class FrictionAwareTaskLayer:
         lo = min(lo, hi)
         self.last_bounds = (lo, hi)
         return min(max(f_star, lo), hi)
+
+
+def default_gains(name: str) -> str:
+    """The gain-set name a run with task layer ``name`` uses when it names none (:data:`DEFAULT_GAINS`)."""
+    return DEFAULT_GAINS[check_task_layer(name)]
 
 
 def make_task_layer(name: str, terrain=None) -> FrictionAwareTaskLayer | None:

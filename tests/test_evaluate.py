@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from lwhr_qp.cli import main
+from lwhr_qp.controller import GAIN_SETS
 from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.studies import evaluate as ev
 from lwhr_qp.studies import scan as sc
@@ -90,7 +91,10 @@ def test_spec_gains_replaces_only_the_named_fields():
     g = spec_gains(sc.gains_of((60.0, 20.0), (300.0, 50.0)))
     assert g.kp_o == (60.0,) * 3 and g.kd_o == (20.0,) * 3 and g.kp_i == (300.0, 0.0, 0.0) and g.kd_i == (50.0, 0, 0)
     assert (g.kp_z, g.kd_z, g.kd_x) == (100.0, 50.0, 10.0)  # eq. (33) / Sec. IV-B, kept from "tuned"
-    assert spec_gains(sc.gains_of((100.0, 30.0), (200.0, 60.0))) == spec_gains("tuned")
+    for name in ("tuned", "hand-tuned"):  # the scan's grid point of each shipped set, from the set's own fields
+        shipped = GAIN_SETS[name]
+        point = sc.gains_of((shipped.kp_o[0], shipped.kd_o[0]), (shipped.kp_i[0], shipped.kd_i[0]))
+        assert spec_gains(point) == shipped, name
     with pytest.raises(InvalidInputError, match="kp_q"):
         spec_gains({"base": "tuned", "kp_q": 1.0})
 
@@ -140,14 +144,16 @@ def test_evaluate_outputs_fixed_keys_and_resume(tmp_path, monkeypatch):
 
 def test_scan_scores_from_its_records(tmp_path):
     out = tmp_path / "s"
-    args = ["scan", "--random", "2", "--seed", "11", "--strategies", "closed-form", "--orientation", "30/10,100/30",
-            "--position", "200/60",
+    shipped = GAIN_SETS["tuned"]  # the grid holds the shipped set, so that the scan compares it with the other point
+    ko, kdo = shipped.kp_o[0], shipped.kd_o[0]
+    args = ["scan", "--random", "2", "--seed", "11", "--strategies", "closed-form",
+            "--orientation", f"30/10,{ko}/{kdo}", "--position", f"{shipped.kp_i[0]}/{shipped.kd_i[0]}",
             "--duration", "0.3", "--workers", "1", "--quiet", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     rep = json.loads((out / "scan.json").read_text())
     assert rep["seed"] == 11 and rep["courses"] == 2 and rep["ranges"]["pushes"] == [0, 2]
     rows = list(csv.DictReader((out / "scan.csv").open()))
-    assert [(float(r["kp_o"]), float(r["kd_o"])) for r in rows] == [(30.0, 10.0), (100.0, 30.0)]
+    assert [(float(r["kp_o"]), float(r["kd_o"])) for r in rows] == [(30.0, 10.0), (ko, kdo)]
     journal = [json.loads(x) for x in (out / JOURNAL_NAME).read_text().splitlines()]
     for r in rows:  # the score, recomputed from the journal's records
         recs = [j["record"] for j in journal if j["spec"]["gains"]["kp_o"][0] == float(r["kp_o"])]
@@ -157,13 +163,13 @@ def test_scan_scores_from_its_records(tmp_path):
         effort = np.mean([x["rms_torque_nm"] for x in recs])
         assert float(r["completion_rate"]) == rate
         assert float(r["score"]) == pytest.approx(-(track / 100 + effort / 1000), rel=1e-9)
-    assert rep["tuned"]["kp_o"] == 100.0 and rep["best"] in rep["rows"]
+    assert rep["tuned"]["kp_o"] == ko and rep["tuned"]["kd_o"] == kdo and rep["best"] in rep["rows"]
     (other,) = rep["tuned_against_each"]  # tuned against the other point, counted from the journal by hand
     done = {(j["spec"]["gains"]["kp_o"][0], j["spec"]["course"]["course"]["name"]): j["record"]["completed"]
             for j in journal}  # fmt: skip
     names = {n for _, n in done}
-    assert other["kp_o"] == 30.0 and other["row_only"] == sum(done[100.0, n] and not done[30.0, n] for n in names)
-    assert other["other_only"] == sum(done[30.0, n] and not done[100.0, n] for n in names)
+    assert other["kp_o"] == 30.0 and other["row_only"] == sum(done[ko, n] and not done[30.0, n] for n in names)
+    assert other["other_only"] == sum(done[30.0, n] and not done[ko, n] for n in names)
     by_hand = max(rows, key=lambda r: (float(r["completion_rate"]), float(r["score"])))  # completion first
     assert rep["best"]["kp_o"] == float(by_hand["kp_o"]) and int(by_hand["rank"]) == 1
     assert sorted(int(r["rank"]) for r in rows) == [1, 2]

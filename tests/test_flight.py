@@ -70,8 +70,10 @@ def _moving_state(lwhr):
 
 def _controller(lwhr):
     # no position task (32) (K_P,i = K_D,i = 0): the two-contact step is then (22) alone, and the
-    # one-wheel step's body and supporting leg must equal it
-    gains = dataclasses.replace(GAIN_SETS["tuned"], kp_i=(0.0, 0.0, 0.0), kd_i=(0.0, 0.0, 0.0))
+    # one-wheel step's body and supporting leg must equal it.  The orientation gains are pinned to
+    # "hand-tuned": with them the state below loads the airborne wheel by more than 50 N, which the
+    # test needs to see the weight's scaling (with "tuned"'s stiffer loop the load is 42 N)
+    gains = dataclasses.replace(GAIN_SETS["hand-tuned"], kp_i=(0.0, 0.0, 0.0), kd_i=(0.0, 0.0, 0.0))
     return Controller(lwhr, gains=gains, v_desired_mps=3.0, com_height_desired_m=0.8, dt=1e-3)
 
 

@@ -20,9 +20,9 @@ import pytest
 from lwhr_qp import controller, sim
 from lwhr_qp.reference import (
     DEFAULT_LOOP_CONFIGS,
-    REFERENCE_GAINS,
     EARLY_STEPS,
     REFERENCE_CONFIGS,
+    REFERENCE_GAINS,
     compare_run,
     compare_run_within_tolerance,
     differences,

@@ -196,11 +196,16 @@ def ramp_runs():
 
 
 def test_friction_aware_layer_stays_in_the_cones_on_the_ramp(ramp_runs):
-    """Logged f*_G,x and re-set f_G,x on the ramp within the equal-split cap from the logged loads."""
+    """Logged f*_G,x and re-set f_G,x on the ramp within the equal-split cap from the logged loads.
+
+    Only the steps with both wheels on the ramp (contact estimate): off the ramp's top the robot
+    takes off (the flight path, which the layer does not shape, docs/TASK_LAYER.md) while the log
+    still carries the ramp's slope, and an airborne wheel has no cone."""
     caps = {}
     for layer, r in ramp_runs.items():
         log = r.log
         on_ramp = (np.abs(log["theta_g1_rad"] - D20) < 1e-9) & (np.abs(log["theta_g2_rad"] - D20) < 1e-9)
+        on_ramp &= (np.asarray(log["contact_est_1"]) > 0) & (np.asarray(log["contact_est_2"]) > 0)
         assert on_ramp.sum() > 50, layer
         up = math.tan(-D20 + math.atan(CONE_MARGIN * 0.35))  # the ratio cap of the margin cone, by hand
         loads = np.minimum(log["grf_cmd_1z_n"], log["grf_cmd_2z_n"])[on_ramp]
@@ -339,3 +344,27 @@ def test_wbc_friction_aware_meets_the_aim_at_mu_035():
     assert m["max_friction_ratio"] <= 1.0 + 1e-6
     assert m["max_slip_speed_mps"] <= 0.5
     assert m["landing_slip_mps"] <= 0.5
+
+
+def test_each_task_layer_runs_its_own_default_gains(tmp_path, capsys):
+    """No gains named: the paper's layer runs ``tuned``, the friction-aware one ``hand-tuned``
+    (its margins were chosen with it, docs/GAINS_SWITCH.md); a named set is kept with either layer."""
+    from lwhr_qp.controller import GAIN_SETS
+
+    flat = load_course("flat")
+    assert RunConfig(flat).gains == "tuned" and RunConfig(flat, task_layer="friction-aware").gains == "hand-tuned"
+    assert RunConfig(flat, task_layer="friction-aware", gains="tuned").gains == "tuned"
+    assert GAIN_SETS["hand-tuned"].kp_o != GAIN_SETS["tuned"].kp_o  # the two defaults differ
+    assert lwhr_qp.make_controller(task_layer="friction-aware", course="paper").gains == GAIN_SETS["hand-tuned"]
+    assert lwhr_qp.make_controller(task_layer="paper").gains == GAIN_SETS["tuned"]
+    named = lwhr_qp.make_controller(task_layer="friction-aware", course="paper", gains="tuned")
+    assert named.gains == GAIN_SETS["tuned"]
+    for layer, want in (("friction-aware", "hand-tuned"), ("paper", "tuned")):
+        out = tmp_path / layer
+        assert main(["run", "--course", "flat", "--duration", "0.02", "--task-layer", layer, "--out", str(out),
+                     "--quiet"]) == 0  # fmt: skip
+        assert json.loads((out / "metrics.json").read_text())["gains"] == want
+    assert lwhr_qp.run(course="flat", duration=0.02, task_layer="friction-aware").metrics["gains"] == "hand-tuned"
+    spec = build_specs("flat", [1.0], [("closed-form", None)], [None], task_layers=["friction-aware"])[0]
+    assert spec.gains is None  # the sweep leaves the choice to the layer
+    capsys.readouterr()

@@ -139,7 +139,9 @@ def test_wbc_two_wheel_flight_off_a_steep_panel_needs_the_lean(monkeypatch, lean
     two-wheel panel, 0.59 m along the slope, and the flight off its top.  With the shipped preview
     the peak pitch error is 30.8 deg; without it (a preview that neither leans nor shifts) the
     robot lands nose-down and falls at 2.45 s (pitch 45 deg), as before the preview reached wbc; the
-    lean with the wrong sign falls earlier (2.38 s).  docs/WBC.md, "The drop preview"."""
+    lean with the wrong sign falls earlier (2.38 s).  docs/WBC.md, "The drop preview".  Measured with
+    the ``hand-tuned`` gains, to which the run is pinned: the stiffer orientation loop of ``tuned``
+    lands this course without the preview (docs/GAINS_SWITCH.md)."""
     import functools
 
     from lwhr_qp.studies.evaluate import random_course
@@ -151,7 +153,7 @@ def test_wbc_two_wheel_flight_off_a_steep_panel_needs_the_lean(monkeypatch, lean
     panel = spec["course"]["panel"][0]
     assert panel["wheels"] == "both" and panel["slope_deg"] > 24.0  # the course this test is about
     course = course_from_dict(spec, "random-11-044")
-    r = sim.simulate(sim.RunConfig(course, strategy="wbc", duration_s=3.2, settle=False))
+    r = sim.simulate(sim.RunConfig(course, strategy="wbc", duration_s=3.2, settle=False, gains="hand-tuned"))
     pitch = np.degrees(np.abs(r.log["phi_pitch_rad"]))
     assert bool(r.metrics["fell"]) is falls
     if falls:

@@ -27,18 +27,19 @@ from pathlib import Path
 
 import numpy as np
 
+from ..controller import GAIN_SETS
 from ..errors import InvalidInputError
 from .evaluate import build_specs as evaluate_specs
 from .stress import RunSpec
 
-DEFAULT_ORIENTATION = "60/20,100/30,150/45,400/120,2400/720"  # K_P,o / K_D,o pairs around tuned (100/30)
-DEFAULT_POSITION = "150/40,200/60,300/60"  # K_P,i / K_D,i pairs around tuned (200/60)
+DEFAULT_ORIENTATION = "60/20,100/30,150/45,400/120,2400/720"  # K_P,o / K_D,o pairs around hand-tuned (100/30)
+DEFAULT_POSITION = "150/40,200/60,300/60"  # K_P,i / K_D,i pairs around hand-tuned (200/60)
 DEFAULT_SEED = 2000  # the training seed; docs/REPRODUCTION.md evaluates on seeds 1 and 7
 DEFAULT_COURSES = 30
 DEFAULT_STRATEGIES = "closed-form,qp,wbc"  # auto left out: it answers with the closed form or the QP
 TRACKING_WEIGHT = 1.0 / 100.0  # per deg of RMS orientation error
 EFFORT_WEIGHT = 1.0 / 1000.0  # per N m of RMS joint torque
-TUNED = {"kp_o": 150.0, "kd_o": 45.0, "kp_i": 200.0, "kd_i": 60.0}  # the shipped set (lwhr_qp.controller)
+TUNED = {k: float(getattr(GAIN_SETS["tuned"], k)[0]) for k in ("kp_o", "kd_o", "kp_i", "kd_i")}  # the shipped set
 SCAN_FIELDS = (
     "kp_o", "kd_o", "kp_i", "kd_i", "rank", "score", "completion_rate", "completed", "runs", "rms_orientation_deg",
     "rms_torque_nm", "median_avg_speed_mps", "failed_runs", "completed_by_strategy",

@@ -49,7 +49,7 @@ class RunSpec:
     speed_mps: float = 5.0
     duration_s: float = 10.0
     flight_handling: bool = True  # RunConfig.flight_handling: the paper's maps see the contact estimate
-    gains: str | dict = "tuned"
+    gains: str | dict | None = None  # None: the task layer's default (lwhr_qp.task_layer.default_gains)
     task_layer: str = "paper"  # RunConfig.task_layer: "paper" or "friction-aware" (lwhr_qp.task_layer)
 
 
@@ -151,7 +151,7 @@ def run_one(spec: RunSpec, extra=None) -> dict:
                 course,
                 strategy=spec.strategy,
                 solver=spec.solver,
-                gains=spec.gains if isinstance(spec.gains, str) else spec_gains(spec.gains),
+                gains=spec.gains if spec.gains is None or isinstance(spec.gains, str) else spec_gains(spec.gains),
                 speed_mps=spec.speed_mps,
                 duration_s=spec.duration_s,
                 flight_handling=spec.flight_handling,
