@@ -22,6 +22,7 @@ import pytest
 
 import lwhr_qp
 from lwhr_qp.cli import main
+from lwhr_qp.controller import GAIN_SETS
 
 from .readme_commands import SHORT, code_blocks, sh_commands, shorten
 
@@ -65,8 +66,9 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
     argv = shorten(args[1:])
     if argv[0] in ("run", "stress", "compare", "evaluate", "scan") and "--duration" not in argv:
         argv += ["--duration", SHORT["--duration"]]
-    if argv[0] == "scan":  # one grid point
-        argv += ["--orientation", "100/30", "--position", "200/60"]
+    if argv[0] == "scan":  # one grid point: the shipped set, so that the scan reports it beside the best
+        t = GAIN_SETS["tuned"]
+        argv += ["--orientation", f"{t.kp_o[0]}/{t.kd_o[0]}", "--position", f"{t.kp_i[0]}/{t.kd_i[0]}"]
     if DASK_PLACEHOLDER in argv:
         argv[argv.index(DASK_PLACEHOLDER)] = request.getfixturevalue("dask_address")
     code = main(argv)
@@ -84,8 +86,9 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
         m = json.loads((out / "metrics.json").read_text())
         assert m["strategy"] == _flag(argv, "--strategy", "closed-form")
         assert m["course"] == _flag(argv, "--course", "paper")
-        assert m["gains"] == _flag(argv, "--gains", "tuned")
         assert m["task_layer"] == _flag(argv, "--task-layer", "paper")
+        # no --gains: the task layer's own default (lwhr_qp.task_layer.DEFAULT_GAINS)
+        assert m["gains"] == _flag(argv, "--gains", {"paper": "tuned", "friction-aware": "hand-tuned"}[m["task_layer"]])
         assert m["speed_desired_mps"] == float(_flag(argv, "--speed", 5.0))
         if "--friction" in argv:
             assert m["friction"] == float(_flag(argv, "--friction"))
