@@ -324,8 +324,9 @@ def test_height_rate_enters_the_height_pd(moving_state):
 
 @pytest.mark.slow
 def test_slope_course_completes_with_the_default_gains():
-    """slope.toml (10 deg over 4 m) with the tuned gains: the paper's layer crouches into the
-    base-height limit, the friction-aware layer's rising height target climbs it (closed form)."""
+    """slope.toml (10 deg over 4 m) with each layer's default gains (``tuned``, ``hand-tuned``): the
+    paper's layer crouches into the base-height limit, the friction-aware layer's rising height
+    target climbs it (closed form)."""
     layers = ("paper", "friction-aware")
     runs = {layer: lwhr_qp.run(course="slope", strategy="closed-form", task_layer=layer) for layer in layers}
     assert not runs["paper"].metrics["completed"]
