@@ -7,6 +7,7 @@
     python scripts/claims.py uphill            # slope.toml with the tuned and stiff-height gains; stiff-height's roll
     python scripts/claims.py singular          # singular_margins on the paper course, every strategy
     python scripts/claims.py actuation         # "fully actuated by 6 forces + 2 positions": rank of the torque maps
+    python scripts/claims.py realized-friction # default loop, mu = 1: commanded vs MuJoCo's friction ratio
     python scripts/claims.py                   # all of them (a few minutes on 2 cores)
 """
 
@@ -158,6 +159,56 @@ def uphill() -> None:
         print(_line(f"paper course, stiff-height, {strategy}", m), flush=True)
 
 
+def realized_friction() -> None:
+    """The paper course on the default loop (flight handling on), mu = 1: the friction ratio of the
+    commanded GRFs (``max_friction_ratio``) against that of MuJoCo's measured ones, the slip, and on the
+    steps whose command leaves the cone the measured normal and tangential force; ``tuned`` and
+    ``hand-tuned``, closed form and auto (which hands the closed form's cone-violating steps to the QP)."""
+    import numpy as np
+
+    course = load_course("paper")
+
+    def ratios(log, kind: str):
+        out = []
+        for w in (1, 2):
+            f = np.stack([log[f"grf_{kind}_{w}{a}_n"] for a in "xyz"], axis=1)
+            th = log[f"theta_g{w}_rad"]
+            n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)  # the terrain normal, from the slope
+            fn = np.einsum("ij,ij->i", f, n)
+            ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
+            out.append((fn, ft))
+        return out
+
+    for gains in ("tuned", "hand-tuned"):
+        for strategy, solver in (("closed-form", None), ("auto", "proxqp")):
+            r = simulate(RunConfig(course, strategy=strategy, solver=solver, gains=gains))
+            m, log = r.metrics, r.log
+            upto = m["settle_run"]["steps_to_finish"]
+            log = {k: np.asarray(v)[:upto] for k, v in log.items()}
+            cmd, meas = ratios(log, "cmd"), ratios(log, "meas")
+            line = (f"{gains:<10} {strategy:<11} commanded max ratio {m['max_friction_ratio']:.3f}; "
+                    f"max slip {m['max_slip_speed_mps']:.3f} m/s")  # fmt: skip
+            for w in (0, 1):
+                fn_c, ft_c = cmd[w]
+                fn_m, ft_m = meas[w]
+                loaded = fn_m > 1.0  # the slip's "carries load"
+                r_m = np.where(loaded, ft_m / np.maximum(fn_m, 1e-9), 0.0) / course.friction
+                out = (fn_c > 1e-6) & (ft_c > course.friction * fn_c)
+                k = int(np.argmax(r_m))
+                line += (f"; wheel {w + 1}: realized max ratio {r_m[k]:.3f} (f_n > 1 N; t = {log['t_s'][k]:.3f} s, "
+                         f"measured f_n {fn_m[k]:.1f} N), {int(out.sum())} steps out")  # fmt: skip
+                if out.any():
+                    slip = log[f"slip_{w + 1}_mps"][out]
+                    line += (f" (commanded f_n {fn_c[out].min():.2f}-{fn_c[out].max():.2f} N, f_t "
+                             f"{ft_c[out].min():.1f}-{ft_c[out].max():.1f} N; measured f_n {fn_m[out].min():.1f}-"
+                             f"{fn_m[out].max():.1f} N, f_t {ft_m[out].min():.1f}-{ft_m[out].max():.1f} N, realized "
+                             f"ratio <= {r_m[out].max():.3f}; slip <= {slip.max():.3f} m/s)")  # fmt: skip
+            if strategy == "auto":
+                qp = log["strategy"] == "qp"
+                line += f"; QP-answered steps {int(qp.sum())}"
+            print(line, flush=True)
+
+
 CLAIMS = {
     "long-course": long_course,
     "mass-scaled-a": mass_scaled_a,
@@ -166,6 +217,7 @@ CLAIMS = {
     "uphill": uphill,
     "singular": singular,
     "actuation": actuation,
+    "realized-friction": realized_friction,
 }
 
 if __name__ == "__main__":

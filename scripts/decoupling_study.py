@@ -3,7 +3,7 @@
     python scripts/decoupling_study.py [--workers 2]
 
 Every case of ``lwhr_qp.studies.decoupling.cases()`` (strategies closed-form and wbc, gain sets
-tuned, minimal and paper, hip pitches 0.3, 0.5, 0.7 rad): a 10 N position-task force on each
+tuned, hand-tuned, minimal and paper, hip pitches 0.3, 0.5, 0.7 rad): a 10 N position-task force on each
 contact, switched on at 1.0 s of standing for 0.3 s, against the same run without it.
 """
 

@@ -63,7 +63,10 @@ def check_material_point() -> str:
     for label, cls in (("geometric point", LwhrModel), ("material point", MaterialPointModel)):
         sim.LwhrModel = cls
         try:
-            r = sim.simulate(sim.RunConfig(load_course("flat"), speed_mps=0.0, duration_s=5.0))
+            # the Python path (the compiled step does not call LwhrModel.state, so the patch would not
+            # reach it) and the paper's two-contact loop, as the documented numbers
+            r = sim.simulate(sim.RunConfig(load_course("flat"), speed_mps=0.0, duration_s=5.0, fast_path=False,
+                                           flight_handling=False))  # fmt: skip
         finally:
             sim.LwhrModel = LwhrModel
         m = r.metrics

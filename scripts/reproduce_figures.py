@@ -1,4 +1,4 @@
-"""Regenerate docs/figures: the paper course with the printed, minimal and tuned gains (evidence for
+"""Regenerate docs/figures: the paper course with the printed, minimal, tuned and hand-tuned gains (evidence for
 docs/REPRODUCTION.md), and Fig. 7 / Fig. 8 of the default run."""
 
 import json
@@ -21,7 +21,7 @@ if __name__ == "__main__":
     figs.mkdir(parents=True, exist_ok=True)
     course = load_course("paper")
     runs, summary = {}, {}
-    for gains in ("paper", "minimal", "tuned"):
+    for gains in ("paper", "minimal", "tuned", "hand-tuned"):
         for strategy, solver in (("closed-form", None), ("qp", "proxqp")):
             r = simulate(_paper_loop(course, strategy=strategy, solver=solver, gains=gains, duration_s=10.0))
             key = f"{gains} gains, {strategy}"

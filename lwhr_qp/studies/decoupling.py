@@ -34,7 +34,7 @@ import numpy as np
 from .. import params as P
 
 HIP_PITCHES = (0.3, 0.5, 0.7)  # rad: tall, near home (0.5, -0.92), crouched
-GAIN_NAMES = ("tuned", "minimal", "paper")
+GAIN_NAMES = ("tuned", "hand-tuned", "minimal", "paper")
 STRATEGIES = ("closed-form", "wbc")
 FORCE_N = 10.0
 T_PERTURB_S = 1.0  # standing settles first (the spawn's contact transient)
