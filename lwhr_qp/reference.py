@@ -16,6 +16,7 @@ reference is bit-identical to what was recorded.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 REFERENCE_PATH = Path(__file__).resolve().parent.parent / "tests" / "data" / "paper_reference.json"
@@ -29,6 +30,10 @@ REFERENCE_CONFIGS = (
 # (label, strategy, solver): the default loop (RunConfig's flight handling, lwhr_qp.flight), its own
 # entries; the ones above stay pinned to the paper's two-contact loop
 DEFAULT_LOOP_CONFIGS = (("closed-form flight-handling", "closed-form", None),)
+# (label, strategy, solver): the default loop with the shipped default gains (DEFAULT_GAINS), what
+# ``lwhr-qp run --course paper`` runs; every entry above is pinned to REFERENCE_GAINS
+DEFAULT_GAINS_CONFIGS = (("closed-form default", "closed-form", None),)
+DEFAULT_GAINS = "tuned"  # lwhr_qp.task_layer.DEFAULT_GAINS of the paper's task layer
 # metrics that measure the machine, not the controller
 TIMING_KEYS = ("controller_step_us", "real_time_factor")
 REFERENCE_EVERY = 500
@@ -54,20 +59,21 @@ REFERENCE_GAINS = "hand-tuned"  # the set the entries were recorded with (lwhr_q
 
 
 def run_reference(strategy: str, solver: str | None, duration_s: float = REFERENCE_DURATION_S,
-                  flight_handling: bool = False):  # fmt: skip
+                  flight_handling: bool = False, gains: str = REFERENCE_GAINS):  # fmt: skip
     """One reference configuration on the paper course (default speed and formulation).
 
     Pinned to the paper's two-contact loop (``flight_handling=False``) whatever ``RunConfig``'s
     default is, so that the recorded runs keep their meaning; ``flight_handling=True`` for the
-    entries of :data:`DEFAULT_LOOP_CONFIGS`.  Pinned for the same reason to the gain set the
-    entries were recorded with, ``hand-tuned`` (the default before the scan-derived ``tuned``)."""
+    entries of :data:`DEFAULT_LOOP_CONFIGS` and :data:`DEFAULT_GAINS_CONFIGS`.  Pinned for the same
+    reason to the gain set the entries were recorded with, ``hand-tuned`` (the default before the
+    scan-derived ``tuned``), except ``gains=DEFAULT_GAINS`` for :data:`DEFAULT_GAINS_CONFIGS`."""
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
     course = load_course("paper")
     return simulate(
         RunConfig(course, strategy=strategy, solver=solver, duration_s=duration_s, flight_handling=flight_handling,
-                  gains=REFERENCE_GAINS)
+                  gains=gains)
     )
 
 
@@ -99,6 +105,10 @@ def record_all(path: Path = REFERENCE_PATH) -> dict:
     }
     doc["runs"].update(
         {label: reference_record(run_reference(s, sol, flight_handling=True)) for label, s, sol in DEFAULT_LOOP_CONFIGS}
+    )
+    doc["runs"].update(
+        {label: reference_record(run_reference(s, sol, flight_handling=True, gains=DEFAULT_GAINS))
+         for label, s, sol in DEFAULT_GAINS_CONFIGS}  # fmt: skip
     )
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(Path(path), doc)
@@ -180,7 +190,70 @@ def compare_run_within_tolerance(recorded_run: dict, result) -> list[str]:
         _without_noise_peaks(recorded_run["metrics"]),
         _without_noise_peaks(rec["metrics"], recorded_run["metrics"]),
     )
+    out += _friction_ratio_differences(recorded, now)
+    recorded, now = _without_tied_argmin_times(recorded, now)
     return out + differences(recorded, now, METRIC_RTOL, METRIC_ATOL, "metrics")
+
+
+def friction_ratio_condition(ratio: float, mu: float) -> float:
+    """How much a relative error of the forces is amplified in the friction ratio ``r = |f_t| / (mu f_n)``.
+
+    The commanded force's components carry errors up to ``eps |f|`` (``|f| = sqrt(f_t^2 + f_n^2)``, the
+    scale rounding works at); then ``|dr| / r <= eps |f| / f_t + eps |f| / f_n = eps (sqrt(1 + (mu r)^2)
+    + sqrt(1 + (mu r)^-2))``.  Near 2 for ``mu r`` near 1; about ``mu r`` when the normal load is small
+    against the tangential one, where a force-sized error is a large part of ``f_n``."""
+    k = mu * ratio
+    if k <= 0.0:
+        return float("inf")
+    return math.sqrt(1.0 + k * k) + math.sqrt(1.0 + 1.0 / (k * k))
+
+
+def _friction_ratio_differences(recorded: dict, now: dict) -> list[str]:
+    """``max_friction_ratio`` at the metric tolerance carried through the ratio
+    (:func:`friction_ratio_condition`: ``METRIC_RTOL`` times it, plus ``METRIC_ATOL``), and taken out
+    of the two dicts for the generic comparison.  A ratio at ``FRICTION_RATIO_CAP`` (a command with
+    no normal load) is compared at the plain tolerance: the cap is a flag, not a quotient."""
+    from .sim import FRICTION_RATIO_CAP
+
+    key = "max_friction_ratio"
+    if key not in recorded:
+        return []
+    r0 = recorded.pop(key)
+    if key not in now:
+        return [f"metrics.{key}: missing"]
+    r1 = now.pop(key)
+    if not isinstance(r0, float) or not isinstance(r1, (int, float)):
+        return [] if r0 == r1 else [f"metrics.{key}: recorded {r0!r}, now {r1!r}"]
+    rtol = METRIC_RTOL
+    if r0 < FRICTION_RATIO_CAP:
+        rtol *= min(friction_ratio_condition(r0, float(recorded.get("friction", 1.0))), 1.0 / METRIC_RTOL)
+    if abs(float(r1) - r0) <= METRIC_ATOL + rtol * abs(r0):
+        return []
+    return [f"metrics.{key}: recorded {r0!r}, now {float(r1)!r} (tolerance {rtol:.3g} relative)"]
+
+
+def _without_tied_argmin_times(recorded: dict, now: dict) -> tuple[dict, dict]:
+    """``singular_margins``' times of the minima (``t_s``, ``t_s_in_contact``) left out where the
+    minimum itself agrees within the metric tolerance.  The time of a minimum is not a continuous
+    function of the run: where two local minima lie within the tolerance of each other (on the paper
+    course with ``tuned``, the contact separation at 2.037 and 2.206 s), rounding picks either, and the
+    tolerance on the values cannot tell them apart.  A minimum that moved beyond the tolerance is
+    reported with its time."""
+    sm0, sm1 = recorded.get("singular_margins"), now.get("singular_margins")
+    if not isinstance(sm0, dict) or not isinstance(sm1, dict):
+        return recorded, now
+    out0, out1 = dict(sm0), dict(sm1)
+    for name, e0 in sm0.items():
+        e1 = sm1.get(name)
+        if not isinstance(e0, dict) or not isinstance(e1, dict):
+            continue
+        e0, e1 = dict(e0), dict(e1)
+        for value, when in (("min", "t_s"), ("min_in_contact", "t_s_in_contact")):
+            if not differences(e0.get(value), e1.get(value), METRIC_RTOL, METRIC_ATOL):
+                e0.pop(when, None)
+                e1.pop(when, None)
+        out0[name], out1[name] = e0, e1
+    return {**recorded, "singular_margins": out0}, {**now, "singular_margins": out1}
 
 
 def _without_noise_peaks(metrics: dict, recorded: dict | None = None) -> dict:

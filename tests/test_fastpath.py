@@ -500,16 +500,18 @@ def test_qp_answer_checks_the_residual_and_falls_back_to_the_projected_closed_fo
 def test_default_loop_metrics_equal_the_python_paths_on_the_paper_course():
     """The whole paper course in the default loop (flight handling, closed form): the compiled
     run against the Python path's, at the reference tolerance (lwhr_qp.reference), and the same
-    flight events (airborne time per wheel, counted from MuJoCo's truth).  With the reference's gains
-    (``REFERENCE_GAINS``, ``hand-tuned``): with ``tuned`` the closed form's friction ratio peaks at
-    22.6 on a step of almost no load, where the two paths differ by 0.26 %, beyond the tolerance
-    (docs/GAINS_SWITCH.md)."""
-    from lwhr_qp.reference import REFERENCE_GAINS, compare_run_within_tolerance, reference_record
+    flight events (airborne time per wheel, counted from MuJoCo's truth).  With the default gains,
+    ``tuned``: there the closed form's commanded friction ratio peaks at 22.6 on a step of almost no
+    normal load, where the two paths differ by 0.26 %, inside the ratio's own tolerance
+    (``lwhr_qp.reference.friction_ratio_condition``; docs/REPRODUCTION.md, "The scan's best ships as
+    `tuned`")."""
+    from lwhr_qp.reference import compare_run_within_tolerance, reference_record
 
     course = load_course("paper")
-    fast = simulate(RunConfig(course, duration_s=12.0, gains=REFERENCE_GAINS))
-    python = simulate(RunConfig(course, duration_s=12.0, fast_path=False, gains=REFERENCE_GAINS))
-    assert fast.metrics["completed"] and fast.metrics["flight_handling"]
+    fast = simulate(RunConfig(course, duration_s=12.0))
+    python = simulate(RunConfig(course, duration_s=12.0, fast_path=False))
+    assert fast.metrics["completed"] and fast.metrics["flight_handling"] and fast.metrics["gains"] == "tuned"
+    assert python.metrics["max_friction_ratio"] > 10.0  # the near-zero-load step this run is here for
     assert compare_run_within_tolerance(reference_record(python), fast) == []
     for wheel, t in python.metrics["airborne_time_s"].items():
         assert t > 0.05 and math.isclose(fast.metrics["airborne_time_s"][wheel], t, abs_tol=2e-3), wheel

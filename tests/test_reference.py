@@ -19,6 +19,8 @@ import pytest
 
 from lwhr_qp import controller, sim
 from lwhr_qp.reference import (
+    DEFAULT_GAINS,
+    DEFAULT_GAINS_CONFIGS,
     DEFAULT_LOOP_CONFIGS,
     EARLY_STEPS,
     REFERENCE_CONFIGS,
@@ -26,6 +28,7 @@ from lwhr_qp.reference import (
     compare_run,
     compare_run_within_tolerance,
     differences,
+    friction_ratio_condition,
     load_reference,
     reference_record,
     reference_steps,
@@ -53,6 +56,19 @@ def test_default_loop_reproduces_reference(reference, label, strategy, solver):
     """The default loop (flight handling) has its own entry; the entries above are the two-contact loop's."""
     run = run_reference(strategy, solver, flight_handling=True)
     assert run.metrics["flight_handling"] is True and reference["runs"][label]["metrics"]["flight_handling"] is True
+    diffs = compare_run_within_tolerance(reference["runs"][label], run)
+    assert not diffs, f"{len(diffs)} differences from the recorded {label} run, e.g. {diffs[:5]} ({HINT})"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("label, strategy, solver", DEFAULT_GAINS_CONFIGS)
+def test_default_gains_reproduce_reference(reference, label, strategy, solver):
+    """The default loop with the shipped default gains (``lwhr-qp run --course paper``), its own entry."""
+    from lwhr_qp.task_layer import DEFAULT_GAINS as LAYER_DEFAULTS
+
+    assert DEFAULT_GAINS == LAYER_DEFAULTS["paper"] == reference["runs"][label]["metrics"]["gains"]
+    run = run_reference(strategy, solver, flight_handling=True, gains=DEFAULT_GAINS)
+    assert run.metrics["flight_handling"] is True and run.metrics["gains"] == DEFAULT_GAINS
     diffs = compare_run_within_tolerance(reference["runs"][label], run)
     assert not diffs, f"{len(diffs)} differences from the recorded {label} run, e.g. {diffs[:5]} ({HINT})"
 
@@ -105,7 +121,7 @@ def test_early_steps_are_recorded(reference):
 
 
 def test_reference_file_shape(reference):
-    for label, _, _ in REFERENCE_CONFIGS + DEFAULT_LOOP_CONFIGS:
+    for label, _, _ in REFERENCE_CONFIGS + DEFAULT_LOOP_CONFIGS + DEFAULT_GAINS_CONFIGS:
         run = reference["runs"][label]
         assert run["steps"] == reference_steps(run["n_steps"])
         assert all(len(v) == len(run["steps"]) for v in run["columns"].values())
@@ -163,3 +179,77 @@ def test_noise_peaks_are_left_out_of_the_metric_comparison():
     # judged by the recorded peak: a rerun whose noise peak grew past the band is still left out
     grown = {"panel_recovery_s": [{**entry, "peak_yaw_deg": 2.5}], "fell": False}
     assert "peak_yaw_deg" not in _without_noise_peaks(grown, metrics)["panel_recovery_s"][0]
+
+
+def test_friction_ratio_condition_bounds_the_worst_perturbation():
+    """The bound against brute force: every sign pattern of errors eps |f| on f_t and f_n, and the
+    angles between, at ratios from 0.05 to 50 (written from the quotient, not from the formula)."""
+    import math
+
+    import numpy as np
+
+    eps = 1e-6
+    for mu in (0.5, 1.0):
+        for r in (0.05, 0.3, 0.743, 1.0, 3.0, 22.6, 50.0):
+            fn = 10.0
+            ft = r * mu * fn
+            norm = math.hypot(ft, fn)
+            worst = 0.0
+            for a in np.linspace(0.0, 2.0 * math.pi, 721):  # an error of size eps |f| in any direction
+                dt, dn = eps * norm * math.cos(a), eps * norm * math.sin(a)
+                worst = max(worst, abs((ft + dt) / (mu * (fn + dn)) - r) / r)
+            bound = eps * friction_ratio_condition(r, mu)
+            assert worst <= bound * (1 + 1e-6), (mu, r)
+            assert worst >= bound / math.sqrt(2) * (1 - 1e-3), (mu, r)  # the bound is tight to a factor sqrt 2
+    assert friction_ratio_condition(0.0, 1.0) == math.inf
+
+
+def test_friction_ratio_tolerance_follows_the_load():
+    """At the shipped default's 22.6 (a 1 N normal load) the 0.26 % between the compiled and the Python
+    path passes and a 6 % change does not; at hand-tuned's 0.743 a 1 % change is caught; the cap is
+    compared as a flag."""
+    from lwhr_qp.sim import FRICTION_RATIO_CAP
+
+    def diffs(r0, r1, mu=1.0):
+        return _metric_diffs({"max_friction_ratio": r0, "friction": mu}, {"max_friction_ratio": r1, "friction": mu})
+
+    assert diffs(22.5997712211317, 22.658845208938743) == []
+    assert diffs(22.6, 22.6 * 1.06) != [] and diffs(22.6, 22.6 / 1.06) != []
+    assert diffs(0.743, 0.743 * 1.004) == []
+    assert diffs(0.743, 0.743 * 1.01) != []
+    assert diffs(FRICTION_RATIO_CAP, FRICTION_RATIO_CAP) == []
+    assert diffs(FRICTION_RATIO_CAP, 0.99 * FRICTION_RATIO_CAP) != []
+
+
+def test_argmin_times_are_compared_only_where_the_minimum_moved():
+    """A time of a minimum may jump between near-equal minima; a minimum that changed is reported, and
+    every other key of the entry is still compared."""
+    entry = {"min": 0.3534, "t_s": 4.493, "threshold": 1e-6, "min_in_contact": 0.3534, "t_s_in_contact": 2.037}
+    rec = {"singular_margins": {"contact_separation_m": entry}, "fell": False}
+    jumped = {"singular_margins": {"contact_separation_m": {**entry, "t_s_in_contact": 2.206}}, "fell": False}
+    assert _metric_diffs(rec, jumped) == []
+    moved = {"singular_margins": {"contact_separation_m": {**entry, "min_in_contact": 0.30, "t_s_in_contact": 2.206}},
+             "fell": False}  # fmt: skip
+    got = _metric_diffs(rec, moved)
+    assert any("min_in_contact" in d for d in got) and any("t_s_in_contact" in d for d in got)
+    threshold = {"singular_margins": {"contact_separation_m": {**entry, "threshold": 0.1}}, "fell": False}
+    assert _metric_diffs(rec, threshold) != []
+    assert _metric_diffs(rec, {**rec, "fell": True}) != []
+
+
+def _metric_diffs(recorded_metrics: dict, now_metrics: dict) -> list[str]:
+    """compare_run_within_tolerance's metric part, on hand-made metrics (no columns, one step)."""
+
+    class Run:
+        metrics = now_metrics
+        log = {c: [0.0] for c in ("t_s",)}
+
+    import lwhr_qp.reference as R
+
+    cols = R.REFERENCE_COLUMNS
+    try:
+        R.REFERENCE_COLUMNS = ("t_s",)
+        recorded = {"metrics": recorded_metrics, "n_steps": 1, "steps": [0], "columns": {"t_s": [0.0]}}
+        return compare_run_within_tolerance(recorded, Run())
+    finally:
+        R.REFERENCE_COLUMNS = cols
