@@ -95,20 +95,24 @@ def _caught(recorded, run) -> tuple[list[str], list[str]]:
 
 
 @pytest.mark.slow
-def test_reference_catches_a_one_percent_gain_change(reference, monkeypatch):
-    """K_P,o (31) of the reference entries' gains 1 % higher: both the early columns and the metrics see it."""
-    tuned = controller.GAIN_SETS[REFERENCE_GAINS]
-    faster = dataclasses.replace(tuned, kp_o=tuple(1.01 * k for k in tuned.kp_o))
-    monkeypatch.setitem(controller.GAIN_SETS, REFERENCE_GAINS, faster)
-    columns, metrics = _caught(reference["runs"]["closed-form"], run_reference("closed-form", None))
+@pytest.mark.parametrize("label, gains, flight", [("closed-form", REFERENCE_GAINS, False),
+                                                  ("closed-form default", DEFAULT_GAINS, True)])  # fmt: skip
+def test_reference_catches_a_one_percent_gain_change(reference, monkeypatch, label, gains, flight):
+    """K_P,o (31) of an entry's gains 1 % higher: both the early columns and the metrics see it (the
+    default gains' entry too, with its wider tolerance on the friction ratio and the argmin times)."""
+    base = controller.GAIN_SETS[gains]
+    faster = dataclasses.replace(base, kp_o=tuple(1.01 * k for k in base.kp_o))
+    monkeypatch.setitem(controller.GAIN_SETS, gains, faster)
+    run = run_reference("closed-form", None, flight_handling=flight, gains=gains)
+    columns, metrics = _caught(reference["runs"][label], run)
     assert columns and metrics
 
 
 @pytest.mark.slow
 def test_reference_catches_a_flipped_small_term(reference, monkeypatch):
     """The "- a" of the forward command (Sec. IV-B, 1 N s^2/m times a filtered acceleration) as "+ a"."""
-    tuned = controller.GAIN_SETS[REFERENCE_GAINS]
-    flipped = dataclasses.replace(tuned, accel_feedback=-tuned.accel_feedback)
+    base = controller.GAIN_SETS[REFERENCE_GAINS]
+    flipped = dataclasses.replace(base, accel_feedback=-base.accel_feedback)
     monkeypatch.setitem(controller.GAIN_SETS, REFERENCE_GAINS, flipped)
     columns, metrics = _caught(reference["runs"]["qp proxqp-native"], run_reference("qp", "proxqp-native"))
     assert columns and metrics
