@@ -351,19 +351,28 @@ def test_layout_names_the_variables():
 
 
 def test_one_wheel_support_is_capped_at_the_closed_form_share(lwhr):
-    """Wheel 2 airborne at home: wheel 1 carries at most its closed-form normal force (not the whole weight)."""
+    """Wheel 2 airborne at home: wheel 1 carries at most ``one_wheel_support`` times its closed-form
+    normal force (19)-(21), not the whole weight: 0.5 as shipped (docs/WBC.md, "Roll on one wheel"),
+    the whole share at 1.0."""
+    import dataclasses
+
+    from lwhr_qp.wbc.formulation import WbcFormulation, load_wbc_formulation
+
     m, d = _home()
     q, v = lwhr.mj_to_pin(d.qpos, d.qvel)
     st = lwhr.state(q, v)
     wrench, _ = _standing_refs(st)
     refs = TaskReferences(wrench=wrench, contact_force_task_in_world=np.zeros((2, 3)), contact_active=(True, False))
-    res = WholeBodyQP(lwhr).solve(st, refs, 1.0)
     p1, p2 = st.contact_relative_to_com
     share = closed_form_forces(wrench, p1, p2)[2]  # flat ground: the normal is +z
-    assert 100.0 < share < 130.0
-    assert res.forces[2] == pytest.approx(share, abs=1e-3)  # the cap binds: the weight alone would ask 235 N
-    i = res.labels.index("support_cap_1") - 12  # inequality rows follow the 12 equality labels
-    assert res.problem.h[i] == pytest.approx(share, abs=1e-9)
+    assert 100.0 < share < 130.0  # about half of the 235 N weight
+    shipped = load_wbc_formulation()
+    assert shipped.one_wheel_support == WbcFormulation.one_wheel_support == 0.5  # the file's and the dataclass's
+    for F, k in ((shipped, 0.5), (dataclasses.replace(shipped, one_wheel_support=1.0), 1.0)):
+        res = WholeBodyQP(lwhr, formulation=F).solve(st, refs, 1.0)
+        assert res.forces[2] == pytest.approx(k * share, abs=1e-3)  # the cap binds: the weight alone would ask 235 N
+        i = res.labels.index("support_cap_1") - 12  # inequality rows follow the 12 equality labels
+        assert res.problem.h[i] == pytest.approx(k * share, abs=1e-9)
 
 
 def test_airborne_leg_extends_towards_the_ground(lwhr):

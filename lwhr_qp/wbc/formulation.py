@@ -73,7 +73,7 @@ class WbcFormulation:
     touchdown_kp: float = 200.0
     touchdown_kd: float = 30.0
     regularisation: float = 1e-4
-    one_wheel_support: float = 1.0
+    one_wheel_support: float = 0.5
     mu: float = 1.0
     facets: int = 4
     f_min: float = 0.0
