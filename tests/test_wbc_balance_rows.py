@@ -148,3 +148,61 @@ def test_a_formulation_without_the_two_wheel_weights_keeps_its_old_cost():
     assert F.orientation_roll_two_wheels == 7.0 and F.posture_pitch_knee_two_wheels == 3.0
     G = wbc_formulation_from_dict({"formulation": {"name": "new"}, "cost": {"orientation_roll_two_wheels": 2.0}})
     assert G.orientation_roll_two_wheels == 2.0
+
+
+def test_direct_construction_the_loader_and_the_shipped_file_agree_on_the_two_wheel_weights():
+    """``WbcFormulation`` built directly resolves the two-wheel weights as the loader does: left
+    out, they follow ``orientation`` and ``posture`` (the defaults, or the values given); given,
+    even as 0, they stand.  ``formulations/wbc.toml``, read here with tomllib and passed to the
+    constructor key by key, gives the loader's object, field for field."""
+    import math
+
+    import tomllib
+
+    from lwhr_qp.errors import ConfigError
+    from lwhr_qp.formulation import FORMULATION_DIR
+    from lwhr_qp.wbc import WbcFormulation, wbc_formulation_from_dict
+
+    D = WbcFormulation()
+    assert (D.orientation_roll_two_wheels, D.posture_pitch_knee_two_wheels) == (D.orientation, D.posture)
+    F = WbcFormulation(orientation=30.0, posture=3.0)
+    assert (F.orientation_roll_two_wheels, F.posture_pitch_knee_two_wheels) == (30.0, 3.0)
+    doc = {"formulation": {"name": "wbc"}, "cost": {"orientation": 30.0, "posture": 3.0}}
+    assert wbc_formulation_from_dict(doc) == replace(F, name="wbc")  # every field, the source included
+    # an explicit value overrides, 0 included (a "v or orientation" would lose it)
+    E = WbcFormulation(
+        orientation=30.0, orientation_roll_two_wheels=0.0, posture=3.0, posture_pitch_knee_two_wheels=7.0
+    )
+    assert (E.orientation_roll_two_wheels, E.posture_pitch_knee_two_wheels) == (0.0, 7.0)
+    doc["cost"].update(orientation_roll_two_wheels=0.0, posture_pitch_knee_two_wheels=7.0)
+    assert wbc_formulation_from_dict(doc) == replace(E, name="wbc")
+    # a resolved weight is an ordinary field: replace keeps it unless told to follow again
+    assert replace(F, orientation=5.0).orientation_roll_two_wheels == 30.0
+    assert replace(F, orientation=5.0, orientation_roll_two_wheels=None).orientation_roll_two_wheels == 5.0
+
+    path = FORMULATION_DIR / "wbc.toml"
+    toml = tomllib.loads(path.read_text())
+    kw = {**toml["formulation"], **toml["cost"], **toml["friction"], "source": str(path)}
+    kw.update(torque_limits=toml["limits"]["torque"], joint_horizon_s=toml["limits"]["joint_horizon_s"])
+    shipped = load_wbc_formulation()
+    assert WbcFormulation(**kw) == shipped
+    assert shipped.orientation_roll_two_wheels == toml["cost"]["orientation_roll_two_wheels"]
+    # the shipped file without the two keys: both routes follow its orientation and posture
+    for key in ("orientation_roll_two_wheels", "posture_pitch_knee_two_wheels"):
+        del kw[key], toml["cost"][key]
+    older = wbc_formulation_from_dict(toml, str(path))
+    assert older == WbcFormulation(**kw)
+    assert older.orientation_roll_two_wheels == toml["cost"]["orientation"]
+    assert older.posture_pitch_knee_two_wheels == toml["cost"]["posture"]
+
+    # checked like the file's weights, naming the key; a bad base weight is named as itself
+    for bad, key in (
+        ({"orientation_roll_two_wheels": -1.0}, "cost.orientation_roll_two_wheels"),
+        ({"posture_pitch_knee_two_wheels": math.inf}, "cost.posture_pitch_knee_two_wheels"),
+        ({"orientation_roll_two_wheels": "30"}, "cost.orientation_roll_two_wheels"),
+        ({"orientation": math.nan}, "cost.orientation"),
+        ({"posture": 1e300}, "cost.posture"),
+    ):
+        with pytest.raises(ConfigError) as e:
+            WbcFormulation(**bad)
+        assert e.value.key == key

@@ -61,9 +61,11 @@ class WbcFormulation:
     contact_x: float = 100.0
     task_mass_kg: float = 5.0
     orientation: float = 10.0
-    orientation_roll_two_wheels: float = 10.0  # both wheels down, about the heading; a file without it: orientation's
+    # both wheels down, the row about the heading; None (or a file without it): ``orientation``'s
+    orientation_roll_two_wheels: float | None = None
     posture: float = 1.0
-    posture_pitch_knee_two_wheels: float = 1.0  # both wheels down; a file without it: posture's
+    # both wheels down, the pitch and knee rows; None (or a file without it): ``posture``'s
+    posture_pitch_knee_two_wheels: float | None = None
     posture_kp: float = 100.0
     posture_kd: float = 20.0
     airborne_hip_roll: float = 10.0
@@ -81,6 +83,19 @@ class WbcFormulation:
     torque_limits: bool = True
     joint_horizon_s: float = 0.05
     source: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        """Resolve the two-wheel weights left ``None`` to the weight they refine, so that direct
+        construction and the file loader agree; an explicit value is checked like a file's.
+
+        The resolved value is a plain field afterwards: ``dataclasses.replace(F, orientation=x)``
+        keeps ``F``'s roll weight; pass ``orientation_roll_two_wheels=None`` too to have it follow.
+        """
+        for key, base in (("orientation_roll_two_wheels", "orientation"), ("posture_pitch_knee_two_wheels", "posture")):
+            v = getattr(self, key)
+            named = key if v is not None else base  # a None follows base: a bad base is named as itself
+            v = getattr(self, named)
+            object.__setattr__(self, key, _num(self.source, f"cost.{named}", v))
 
 
 def _num(src: str, key: str, v, *, positive: bool = False) -> float:
@@ -105,8 +120,8 @@ def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormula
     for k in _COST_KEYS:
         if k in c:
             kw[k] = _num(source, f"cost.{k}", c[k], positive=k in positive)
-    kw.setdefault("orientation_roll_two_wheels", kw.get("orientation", WbcFormulation.orientation))
-    kw.setdefault("posture_pitch_knee_two_wheels", kw.get("posture", WbcFormulation.posture))
+    # orientation_roll_two_wheels and posture_pitch_knee_two_wheels, when absent, follow
+    # orientation and posture: WbcFormulation.__post_init__ resolves them
     if "wrench_force" in kw and "wrench_moment" in kw and kw["wrench_force"] == kw["wrench_moment"] == 0:
         raise ConfigError(
             source, "cost.wrench_force", 0, "wrench_force and wrench_moment are both 0: no support asked for"
