@@ -23,6 +23,7 @@ import numpy as np
 
 from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
+from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .params import Gains
@@ -213,8 +214,11 @@ def make_controller(
             which is what the simulator uses.
         model: a :class:`LwhrModel` to share; ``None`` builds one.
         task_layer: ``paper`` or ``friction-aware`` (docs/TASK_LAYER.md).
-        course: the terrain map the friction-aware layer previews (as in :func:`run`); ``None``:
-            no preview, only the slopes under the wheels (from the state's contact normals).
+        course: the terrain map ahead (as in :func:`run`).  The friction-aware layer previews it,
+            and the controller leans and steps forward before a drop on it exactly as the
+            simulator's does (``lwhr_qp.drop_preview.drop_preview_for``: the paper's maps, and
+            ``wbc`` under the paper's task layer).  ``None``: no preview of either kind, only the
+            slopes under the wheels (from the state's contact normals).
     """
     robot = model if model is not None else LwhrModel()
     distributor, wbc = make_actuation(
@@ -236,6 +240,7 @@ def make_controller(
         wbc=wbc,
         task_layer=make_task_layer(task_layer, terrain=terrain),
     )
+    ctrl.drop_preview = drop_preview_for(ctrl, terrain)  # the simulator's rule, with its flight handling
     if com_height is None:
         q, v = robot.mj_to_pin(robot.neutral_home(), np.zeros(robot.nv))
         com_height = float(robot.state(q, v).com_in_world[2])

@@ -67,3 +67,18 @@ class DropPreview:
     def pitch_bias_nm(self, kp_pitch: float) -> float:
         """The bias on the pitch moment of (31): ``K_P,o,y * lean`` (N m)."""
         return float(kp_pitch) * math.radians(self.lean_deg)
+
+
+def drop_preview_for(ctrl, course, *, flight_handling: bool = True) -> DropPreview | None:
+    """The drop preview a controller gets on ``course``: the one rule the simulator and
+    :func:`lwhr_qp.make_controller` share.
+
+    ``ctrl`` is a :class:`lwhr_qp.controller.Controller` (its ``wbc``, ``task_layer`` and
+    ``heading_rad`` are read), ``course`` a :class:`lwhr_qp.terrain.Course` or ``None`` (no map,
+    no preview).  With flight handling, the paper's maps get the preview, and so does the
+    whole-body QP under the paper's task layer; the whole-body QP under the friction-aware layer
+    does not (the preview raised its corner slip at mu = 0.35: docs/WBC.md).
+    """
+    if course is None or not flight_handling or (ctrl.wbc is not None and ctrl.task_layer is not None):
+        return None
+    return DropPreview(course.heights, course.level_height, heading_rad=ctrl.heading_rad)

@@ -35,7 +35,7 @@ from . import params as P
 from .claim_metrics import SETTLE_CAP_S, SettleWatch, claim_metrics, settle_times
 from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
 from .controller import Controller, gains_by_name
-from .drop_preview import DropPreview
+from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .runlog import ColumnLog
@@ -355,8 +355,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     ctrl.com_height_desired_m = com_height_home
     # the terrain map ahead (lwhr_qp.drop_preview): the paper's maps, and wbc under the paper's task layer
     # (with the friction-aware layer, the preview raised wbc's corner slip at mu = 0.35: docs/WBC.md)
-    if cfg.flight_handling and (wbc is None or ctrl.task_layer is None):
-        ctrl.drop_preview = DropPreview(course.heights, course.level_height, heading_rad=ctrl.heading_rad)
+    ctrl.drop_preview = drop_preview_for(ctrl, course, flight_handling=cfg.flight_handling)
     estimator = ContactEstimator(course.heights, level_height=course.level_height)
     weights = ContactWeights(ctrl.dt)
     weights.reset(estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world))

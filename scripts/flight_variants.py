@@ -117,11 +117,11 @@ def _install(variant: str) -> None:
     C.Controller._step_lost_contact = C.Controller._shipped_step_lost_contact
     for k, v in F._shipped_constants.items():
         setattr(F, k, v)
-    from lwhr_qp import sim as S
+    from lwhr_qp import drop_preview as D  # the simulator's preview is built by D.drop_preview_for
 
-    if not hasattr(S, "_library_drop_preview"):
-        S._library_drop_preview = S.DropPreview
-    S.DropPreview = S._library_drop_preview
+    if not hasattr(D, "_library_drop_preview"):
+        D._library_drop_preview = D.DropPreview
+    D.DropPreview = D._library_drop_preview
     if not hasattr(C.Controller, "_shipped_wrench_task"):
         C.Controller._shipped_wrench_task = C.Controller._wrench_task
     C.Controller._wrench_task = C.Controller._shipped_wrench_task
@@ -132,7 +132,7 @@ def _install(variant: str) -> None:
         return
     # every other variant builds on the first flight handling, which ``shipped`` names: its
     # one-contact step on one-wheel flights, 500 N s/m of touchdown damping, no library preview
-    S.DropPreview = lambda *args, **kw: None
+    D.DropPreview = lambda *args, **kw: None
     F.KD_LEG_NSPM = 500.0
     C.Controller._step_lost_contact = _first_step_lost_contact
     parts = variant.split("+")

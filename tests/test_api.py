@@ -142,6 +142,65 @@ def test_make_controller_matches_the_simulators_first_step():
     assert ctrl.mu == 0.6 and ctrl.distributor.strategy == "qp"
 
 
+# a 20 deg ramp 0.02 m ahead of the start, 0.2 m long with a 0.05 m top: a 0.073 m drop 0.27 m
+# ahead of the wheels at spawn, inside the drop preview's 0.4 m (lwhr_qp.drop_preview)
+DROP_AHEAD = {
+    "course": {
+        "friction": 0.8,
+        "length": 2.0,
+        "panel": [{"x": 0.02, "slope_deg": 20.0, "length": 0.2, "top_length": 0.05}],
+    }
+}
+
+
+@pytest.mark.parametrize(
+    "strategy, layer, preview",
+    [("closed-form", "paper", True), ("wbc", "paper", True), ("wbc", "friction-aware", False)],
+)
+def test_make_controller_previews_a_drop_as_the_simulator_does(monkeypatch, strategy, layer, preview):
+    """Near a drop, make_controller's controller commands the torques the simulator's commanded
+    on its first step: the same drop preview (lean and step forward) or, for wbc under the
+    friction-aware layer, none in both.  The simulator's controller is caught as it steps."""
+    import copy
+
+    from lwhr_qp import sim
+    from lwhr_qp.controller import Controller
+
+    seen = []
+
+    class Recording(Controller):
+        def step(self, st, ground_height_m=0.0, contact=None, wheel_ground_heights_m=None):
+            args = copy.deepcopy((st, ground_height_m, contact, wheel_ground_heights_m))
+            tau, diag = super().step(st, ground_height_m, contact, wheel_ground_heights_m)
+            seen.append((self, args, tau.copy()))
+            return tau, diag
+
+    monkeypatch.setattr(sim, "Controller", Recording)
+    course = lwhr_qp.load_course(DROP_AHEAD)
+    cfg = sim.RunConfig(course=course, strategy=strategy, task_layer=layer, duration_s=0.002, fast_path=False)
+    sim.simulate(cfg)
+    sim_ctrl, args, tau_sim = seen[0]
+    assert (sim_ctrl.drop_preview is not None) is preview
+
+    def ours(**kw):
+        return lwhr_qp.make_controller(strategy=strategy, task_layer=layer, friction=0.8, course=DROP_AHEAD, **kw)
+
+    ctrl = ours()
+    assert (ctrl.drop_preview is not None) is preview
+    st = args[0]
+    if preview:
+        assert ctrl.drop_preview.active(st.contact_in_world)  # the drop is within reach: the state is near it
+    tau, _ = ctrl.step(*args)
+    np.testing.assert_allclose(tau, tau_sim, rtol=0, atol=1e-9)
+    bare = ours()
+    bare.drop_preview = None
+    tau_bare, _ = bare.step(*copy.deepcopy(args))
+    if preview:  # the preview changed this step's torques: a controller without it would not match
+        assert np.abs(tau_bare - tau_sim).max() > 1.0  # N m; 8.9 (closed form) and 7.0 (wbc) measured
+    else:
+        np.testing.assert_allclose(tau_bare, tau_sim, rtol=0, atol=1e-9)
+
+
 def test_run_result(tmp_path):
     r = lwhr_qp.run(course=COURSE_DICT, strategy="closed-form", friction=0.45, duration=0.25, out=tmp_path / "o")
     assert isinstance(r, lwhr_qp.RunResult)

@@ -553,7 +553,7 @@ def test_wbc_runs_with_the_drop_preview_of_the_flight_handling(monkeypatch, flig
     """The simulator gives a wbc controller the course's drop preview with the flight handling and the
     paper's task layer; not without the flight handling, nor with the friction-aware layer (which
     previews the map itself; docs/WBC.md, "Landings")."""
-    from lwhr_qp import sim
+    from lwhr_qp import drop_preview, sim
     from lwhr_qp.drop_preview import DropPreview
 
     made = []
@@ -563,7 +563,7 @@ def test_wbc_runs_with_the_drop_preview_of_the_flight_handling(monkeypatch, flig
             super().__init__(*args, **kwargs)
             made.append(self)
 
-    monkeypatch.setattr(sim, "DropPreview", Spy)
+    monkeypatch.setattr(drop_preview, "DropPreview", Spy)  # drop_preview_for builds it
     cfg = sim.RunConfig(load_course("paper"), strategy="wbc", duration_s=0.01, flight_handling=flight_handling,
                         task_layer=task_layer)  # fmt: skip
     sim.simulate(cfg)

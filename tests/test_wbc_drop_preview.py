@@ -22,7 +22,7 @@ import math
 import numpy as np
 import pytest
 
-from lwhr_qp import sim
+from lwhr_qp import drop_preview, sim
 from lwhr_qp.controller import GAIN_SETS, Controller
 from lwhr_qp.drop_preview import DropPreview
 from lwhr_qp.model import LwhrModel
@@ -148,7 +148,8 @@ def test_wbc_two_wheel_flight_off_a_steep_panel_needs_the_lean(monkeypatch, lean
     from lwhr_qp.terrain import course_from_dict
 
     if lean_deg is not None:
-        monkeypatch.setattr(sim, "DropPreview", functools.partial(DropPreview, lean_deg=lean_deg, shift_m=shift_m))
+        leaning = functools.partial(DropPreview, lean_deg=lean_deg, shift_m=shift_m)
+        monkeypatch.setattr(drop_preview, "DropPreview", leaning)  # drop_preview_for builds it
     spec = random_course(11, 44)
     panel = spec["course"]["panel"][0]
     assert panel["wheels"] == "both" and panel["slope_deg"] > 24.0  # the course this test is about
