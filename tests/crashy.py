@@ -21,3 +21,16 @@ def tagged_run(spec):
     rec = run_one(spec)
     rec["rerun"] = True
     return rec
+
+
+STARTED_DIR_ENV = "LWHR_QP_TEST_STARTED_DIR"
+
+
+def announce_and_wait(spec):
+    """A run that never ends by itself: writes ``<$LWHR_QP_TEST_STARTED_DIR>/<pid>`` as it starts, then sleeps."""
+    import time
+    from pathlib import Path
+
+    (Path(os.environ[STARTED_DIR_ENV]) / str(os.getpid())).write_text(str(spec.friction))
+    time.sleep(600)
+    raise AssertionError("a sweep interrupted in the test went on")

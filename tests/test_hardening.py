@@ -333,26 +333,95 @@ def _children(pid: int) -> list[int]:
     return [p.pid for p in psutil.Process(pid).children(recursive=True)]
 
 
+def _journal_lines(path: Path) -> list[dict]:
+    """The whole lines of a stress journal (a line being written is left out)."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return []
+    return [json.loads(x) for x in text.splitlines(keepends=True) if x.endswith("\n")]
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_stress_signal_leaves_no_worker_alive(sig, tmp_path):
+    """A signal to a sweep in progress: the parent exits 2 with one line, every worker is gone,
+    the records finished before it stay in the journal and no stress.json is written.
+
+    Per friction, a run that blows up at once (a 1e12 N push) and one that balances in place for
+    600 s of simulated time (minutes of wall time).  The signal goes as soon as the first record
+    is journaled, whatever the machine's load: both workers are then in the middle of runs with
+    at least a minute left, so a parent that waited for them, or a worker that outlived it, shows
+    up long after the 30 s and 5 s allowed below."""
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "s"
+    journal = out / JOURNAL_NAME
     p = subprocess.Popen([*CLI, "stress", "--quiet", "--friction", "0.9,1.0,1.1", "--strategies", "closed-form",
-                          "--course", "flat", "--duration", "60", "--workers", "2", "--out", str(out)],
+                          "--course", "flat", "--push", "1e12,0,0", "--push", "0,0,0", "--speed", "0",
+                          "--duration", "600", "--workers", "2", "--out", str(out)],
                          stderr=subprocess.PIPE, text=True, env={**os.environ, "MUJOCO_GL": "egl"})  # fmt: skip
-    deadline, kids = time.time() + 60, []
-    while len(kids) < 2 and time.time() < deadline:
-        time.sleep(0.1)
+    kids: list[int] = []
+    try:
+        deadline = time.time() + 300  # imports and the first run, on a loaded machine
+        while not _journal_lines(journal) and p.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
         kids = _children(p.pid)
-    assert len(kids) >= 2, "the workers never started"
-    time.sleep(0.5)
-    p.send_signal(sig)
-    assert p.wait(timeout=5) == 2  # the parent is gone within 5 s, and with it every worker (below)
-    one_line_error(p.stderr.read(), "interrupted")
-    time.sleep(0.2)
-    alive = [k for k in kids if psutil.pid_exists(k) and psutil.Process(k).status() != psutil.STATUS_ZOMBIE]
-    assert alive == []
-    assert not (out / "stress.json").exists()
+        assert p.poll() is None, f"the sweep ended before the signal: {p.stderr.read()}"
+        assert _journal_lines(journal), "no record finished within 300 s"
+        assert len(kids) >= 2, "the two workers are not running"
+        p.send_signal(sig)
+        assert p.wait(timeout=30) == 2  # killed, not waited for: the runs in progress had minutes left
+        one_line_error(p.stderr.read(), "interrupted")
+        deadline = time.time() + 5  # a worker SIGKILLed as the parent left may still be exiting
+        while True:
+            alive = [k for k in kids if psutil.pid_exists(k) and psutil.Process(k).status() != psutil.STATUS_ZOMBIE]
+            if not alive or time.time() > deadline:
+                break
+            time.sleep(0.05)
+        assert alive == []
+        assert not (out / "stress.json").exists()
+        kept = _journal_lines(journal)  # what finished before the signal: one or two of the blow-ups
+        assert 1 <= len(kept) <= 2
+        assert all(x["record"]["push"] == "1e+12,0,0" and x["record"]["unstable"] for x in kept)
+    finally:  # never leave this test's processes behind, even when it fails
+        for pid in [p.pid, *kids]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        p.wait(timeout=30)
+
+
+def test_interrupted_sweep_with_queued_runs_kills_workers_without_a_thread_traceback(tmp_path, monkeypatch):
+    """Ctrl-C while runs wait in the pool's queue (six runs, two workers): the sweep raises
+    KeyboardInterrupt, both workers are gone, and the pool's manager thread raises nothing.  A
+    future cancelled before the workers are killed made CPython 3.11's pool fail it again
+    (``InvalidStateError``), a traceback on stderr under the CLI's one-line error."""
+    import threading
+
+    psutil = pytest.importorskip("psutil")
+    from .crashy import STARTED_DIR_ENV, announce_and_wait
+
+    started = tmp_path / "started"
+    started.mkdir()
+    monkeypatch.setenv(STARTED_DIR_ENV, str(started))
+    thread_errors = []
+    monkeypatch.setattr(threading, "excepthook", thread_errors.append)
+
+    def interrupt_once_both_run():
+        deadline = time.time() + 120  # the workers' fork and first call, on a loaded machine
+        while len(list(started.iterdir())) < 2 and time.time() < deadline:
+            time.sleep(0.02)
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)  # a Ctrl-C, to the thread in run_sweep
+
+    specs = build_specs("flat", [0.5, 0.6, 0.7, 0.8, 0.9, 1.0], [("closed-form", None)], [None])
+    threading.Thread(target=interrupt_once_both_run, daemon=True).start()
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(specs, workers=2, progress=False, runner=announce_and_wait)
+    pids = [int(p.name) for p in started.iterdir()]
+    assert len(pids) == 2
+    alive = [k for k in pids if psutil.pid_exists(k) and psutil.Process(k).status() != psutil.STATUS_ZOMBIE]
+    assert alive == []  # killed, not left sleeping in announce_and_wait
+    assert [f"{e.exc_type.__name__}: {e.exc_value}" for e in thread_errors] == []
 
 
 TINY = dict(course="flat", frictions=[0.8, 1.0], strategies=[("closed-form", None)], pushes=[None])

@@ -283,10 +283,14 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
             if bar is not None:
                 bar.update(1)
     except BaseException:  # Ctrl-C / SIGTERM / an error here: no worker may outlive the sweep
-        for fut in futures:
-            fut.cancel()
         if own_client is None and client is None:
+            # the pool's manager thread fails every future left (BrokenProcessPool) once its workers
+            # are dead; one cancelled here first, CPython 3.11 fails again: InvalidStateError, a
+            # traceback from that thread on stderr
             _kill_workers(ex)
+        else:
+            for fut in futures:
+                fut.cancel()
         raise
     finally:
         if own_client is not None:
