@@ -351,7 +351,8 @@ def test_stress_signal_leaves_no_worker_alive(sig, tmp_path):
     600 s of simulated time (minutes of wall time).  The signal goes as soon as the first record
     is journaled, whatever the machine's load: both workers are then in the middle of runs with
     at least a minute left, so a parent that waited for them, or a worker that outlived it, shows
-    up long after the 30 s and 5 s allowed below."""
+    up long after the 10 s and 5 s allowed below (the parent exited 0.12-0.19 s after the signal
+    at a load average of 4 on 2 cores)."""
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "s"
     journal = out / JOURNAL_NAME
@@ -369,7 +370,7 @@ def test_stress_signal_leaves_no_worker_alive(sig, tmp_path):
         assert _journal_lines(journal), "no record finished within 300 s"
         assert len(kids) >= 2, "the two workers are not running"
         p.send_signal(sig)
-        assert p.wait(timeout=30) == 2  # killed, not waited for: the runs in progress had minutes left
+        assert p.wait(timeout=10) == 2  # killed, not waited for: the runs in progress had minutes left
         one_line_error(p.stderr.read(), "interrupted")
         deadline = time.time() + 5  # a worker SIGKILLed as the parent left may still be exiting
         while True:
