@@ -187,13 +187,15 @@ def _cmd_stress(args) -> int:
 def _sweep_setup(args):
     """Strategies, the checks shared by ``evaluate`` and ``scan``, and the random courses."""
     from .sim import check_run_options
-    from .studies.evaluate import random_courses, strategy_labels
+    from .studies.evaluate import parse_friction_range, random_courses, ranges_with_friction, strategy_labels
 
     strategies = strategy_labels(args.strategies)
     check_run_options(args.speed, args.duration)
     if not 1 <= args.workers <= MAX_WORKERS:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
-    return strategies, random_courses(args.random, args.seed)
+    friction = None if args.friction_range is None else parse_friction_range(args.friction_range)
+    args.ranges = ranges_with_friction(friction)
+    return strategies, random_courses(args.random, args.seed, args.ranges)
 
 
 def _executor_name(args) -> str:
@@ -217,7 +219,7 @@ def _cmd_evaluate(args) -> int:
         records = ev.label_records(specs, records, strategies)
         summary = ev.summarise(records, strategies, gain_sets)
         report = {"seed": args.seed, "courses": len(courses), "strategies": summary[gain_sets[0]],
-                  "gains": gain_sets, "by_gains": summary, "ranges": ev.RANGES, "duration_s": args.duration,
+                  "gains": gain_sets, "by_gains": summary, "ranges": args.ranges, "duration_s": args.duration,
                   "speed_mps": args.speed, "task_layer": args.task_layer, "executor": _executor_name(args),
                   "machine": machine_info(),
                   "course_definitions": courses}  # fmt: skip
@@ -240,8 +242,9 @@ def _cmd_evaluate(args) -> int:
 def _cmd_scan(args) -> int:
     from .outputs import machine_info
     from .studies import scan as sc
-    from .studies.evaluate import RANGES, run_eval
+    from .studies.evaluate import run_eval
     from .studies.stress import JOURNAL_NAME, run_sweep
+    from .task_layer import default_gains
 
     orientation = sc.parse_pairs(args.orientation, "--orientation")
     position = sc.parse_pairs(args.position, "--position")
@@ -250,14 +253,16 @@ def _cmd_scan(args) -> int:
     if paper:
         raise SystemExit(_fail(f"--seed {args.seed}: course {paper[0]} is the paper course; choose another seed"))
     specs = sc.build_specs(courses, strategies, orientation, position, speed_mps=args.speed, duration_s=args.duration,
-                          flight_handling=args.flight_handling)  # fmt: skip
+                          flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
     with _out_dir(args, "scan") as out:
         (out / "scan.json").unlink(missing_ok=True)
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
                             runner=run_eval, journal=out / JOURNAL_NAME, resume=args.resume, desc="scan")  # fmt: skip
         rows = sc.score_grid(specs, records)
         best = sc.best_row(rows)
-        tuned = next((r for r in rows if all(r[k] == v for k, v in sc.TUNED.items())), None)
+        tuned = sc.find_row(rows, sc.TUNED)
+        layer_default = default_gains(args.task_layer)  # the set the layer runs when none is named
+        default = sc.find_row(rows, sc.grid_point_of(layer_default))
         report = {"seed": args.seed, "courses": len(courses), "strategies": [lab for lab, _, _ in strategies],
                   "grid": {"orientation": orientation, "position": position}, "rows": rows, "best": best,
                   "tuned": tuned, "best_is_tuned": tuned is not None and best is tuned,
@@ -265,9 +270,13 @@ def _cmd_scan(args) -> int:
                   "tuned_against_each": None if tuned is None else [
                       {**{k: r[k] for k in sc.TUNED}, **sc.paired_against(specs, records, tuned, r)}
                       for r in rows if r is not tuned],
+                  "task_layer": args.task_layer, "layer_default_gains": layer_default, "layer_default": default,
+                  "best_is_layer_default": default is not None and best is default,
+                  "layer_default_against_best": None if default is None else sc.paired_against(specs, records,
+                                                                                                default, best),
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
-                  "ranges": RANGES, "duration_s": args.duration, "speed_mps": args.speed,
+                  "ranges": args.ranges, "duration_s": args.duration, "speed_mps": args.speed,
                   "flight_handling": bool(args.flight_handling),
                   "machine": machine_info(), "course_definitions": courses}  # fmt: skip
         paths = sc.write_scan(out, rows, orientation, position, report)
@@ -276,8 +285,14 @@ def _cmd_scan(args) -> int:
             score = "none" if r["score"] is None else f"{r['score']:.4f}"
             print(f"#{r['rank']:<3} K_P,o/K_D,o {r['kp_o']:g}/{r['kd_o']:g}  K_P,i/K_D,i {r['kp_i']:g}/{r['kd_i']:g}  "
                   f"completed {r['completed']}/{r['runs']}  score {score}")  # fmt: skip
+        is_default = f" (the {args.task_layer} layer's default, {layer_default})"
         print(f"best: {best['kp_o']:g}/{best['kd_o']:g}, {best['kp_i']:g}/{best['kd_i']:g}"
-              f"{' (the shipped tuned set)' if report['best_is_tuned'] else ''}")  # fmt: skip
+              f"{' (the shipped tuned set)' if report['best_is_tuned'] else ''}"
+              f"{is_default if report['best_is_layer_default'] else ''}")  # fmt: skip
+        if default is not None and default is not best:
+            d = report["layer_default_against_best"]
+            print(f"the {args.task_layer} layer default ({layer_default}) is #{default['rank']}: against the best it "
+                  f"alone completes {d['row_only']}, the best alone {d['other_only']} (sign test p {d['p_value']:.3g})")
         print(f"{len(records)} runs; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
     return 0
 
@@ -527,8 +542,10 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--resume", action="store_true", help="keep the finished runs in OUT/records.jsonl")
         sp.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
                         help="the paper's maps see the contact estimate (the default)")  # fmt: skip
-        if name == "evaluate":
-            _task_layer_option(sp)
+        sp.add_argument("--friction-range", default=None, metavar="LO,HI",
+                        help="friction of the generated courses, drawn uniformly (default: 0.6,1.0, "
+                        "lwhr_qp.studies.evaluate.RANGES)")  # fmt: skip
+        _task_layer_option(sp)
         sp.add_argument("--quiet", action="store_true")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 

@@ -50,6 +50,28 @@ CSV_FIELDS = (
 MAX_COURSES = 10_000
 
 
+def parse_friction_range(text: str) -> tuple[float, float]:
+    """``"0.35,0.6"`` -> ``(0.35, 0.6)``: the friction range of the generated courses (``--friction-range``),
+    ``0 < LO <= HI <= lwhr_qp.terrain.MAX_FRICTION``."""
+    from ..terrain import MAX_FRICTION
+
+    parts = [t.strip() for t in text.split(",")]
+    try:
+        lo, hi = (float(t) for t in parts) if len(parts) == 2 else (None, None)
+    except ValueError:
+        lo = hi = None
+    if lo is None:
+        raise InvalidInputError(f"--friction-range {text!r}: expected LO,HI, e.g. 0.6,1.0")
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi <= MAX_FRICTION):
+        raise InvalidInputError(f"--friction-range {text!r}: need 0 < LO <= HI <= {MAX_FRICTION:g}")
+    return lo, hi
+
+
+def ranges_with_friction(friction: tuple[float, float] | None = None) -> dict:
+    """:data:`RANGES` with the friction range replaced (``None``: :data:`RANGES` itself, 0.6-1.0)."""
+    return dict(RANGES) if friction is None else {**RANGES, "friction": [float(friction[0]), float(friction[1])]}
+
+
 def random_course(seed: int, index: int, ranges: dict = RANGES) -> dict:
     """Course ``index`` of ``seed``: a course dict (what a course TOML file holds)."""
     rng = np.random.default_rng([int(seed), int(index)])
@@ -278,5 +300,5 @@ def evaluate_figure(records: list[dict], report: dict, path: Path) -> Path:
     return path
 
 
-__all__ = ["RANGES", "SUMMARY_KEYS", "build_specs", "random_course", "random_courses", "run_eval", "summarise",
-           "write_evaluate"]  # fmt: skip
+__all__ = ["RANGES", "SUMMARY_KEYS", "build_specs", "parse_friction_range", "random_course", "random_courses",
+           "ranges_with_friction", "run_eval", "summarise", "write_evaluate"]  # fmt: skip

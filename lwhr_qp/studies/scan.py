@@ -79,17 +79,28 @@ def gains_of(o: tuple[float, float], p: tuple[float, float]) -> dict:
 
 
 def build_specs(courses, strategies, orientation, position, speed_mps=5.0, duration_s=10.0,
-                flight_handling=False) -> list[RunSpec]:  # fmt: skip
+                flight_handling=False, task_layer="paper") -> list[RunSpec]:  # fmt: skip
     """One run per (grid point, course, strategy), grid point outermost (evaluate's runs per point).
     ``flight_handling``: the loop the paper's maps run (``lwhr-qp scan`` passes its
-    ``--flight-handling``, on by default like every command's)."""
+    ``--flight-handling``, on by default like every command's); ``task_layer``: the task layer every
+    run uses (``lwhr-qp scan --task-layer``, docs/TASK_LAYER.md)."""
     return [
         spec
         for o in orientation
         for p in position
         for spec in evaluate_specs(courses, strategies, [gains_of(o, p)], speed_mps=speed_mps, duration_s=duration_s,
-                                    flight_handling=flight_handling)
+                                    flight_handling=flight_handling, task_layer=task_layer)
     ]
+
+
+def grid_point_of(name: str) -> dict[str, float]:
+    """``{kp_o, kd_o, kp_i, kd_i}`` of a shipped gain set (x axis), the grid point that reproduces it."""
+    return {k: float(getattr(GAIN_SETS[name], k)[0]) for k in ("kp_o", "kd_o", "kp_i", "kd_i")}
+
+
+def find_row(rows: list[dict], point: dict[str, float]) -> dict | None:
+    """The row of a grid point (``None`` when it is not on the grid)."""
+    return next((r for r in rows if all(r[k] == v for k, v in point.items())), None)
 
 
 def _strategy_key(spec: RunSpec) -> str:
@@ -213,5 +224,6 @@ def scan_heatmap(rows: list[dict], orientation, position, path: Path) -> Path:
 
 
 __all__ = [
-    "best_row", "build_specs", "gains_of", "paired_against", "parse_pairs", "rank_key", "score_grid", "write_scan",
+    "best_row", "build_specs", "find_row", "gains_of", "grid_point_of", "paired_against", "parse_pairs", "rank_key",
+    "score_grid", "write_scan",
 ]  # fmt: skip
