@@ -274,6 +274,9 @@ def _cmd_scan(args) -> int:
                   "best_is_layer_default": default is not None and best is default,
                   "layer_default_against_best": None if default is None else sc.paired_against(specs, records,
                                                                                                 default, best),
+                  "layer_default_against_each": None if default is None else [
+                      {**{k: r[k] for k in sc.TUNED}, **sc.paired_against(specs, records, default, r)}
+                      for r in rows if r is not default],
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
                   "ranges": args.ranges, "duration_s": args.duration, "speed_mps": args.speed,

@@ -82,6 +82,11 @@ def test_scan_runs_the_named_task_layer_and_records_it(tmp_path):
     assert rep["best_is_layer_default"] == (rep["best"] == d)
     assert set(rep["layer_default_against_best"]) == {"row_only", "other_only", "p_value"}
     journal = [json.loads(x) for x in (out / JOURNAL_NAME).read_text().splitlines()]
+    (other,) = rep["layer_default_against_each"]  # against 150/45, counted from the journal by hand
+    done = {j["spec"]["gains"]["kp_o"][0]: j["record"]["completed"] and not j["record"]["error"] for j in journal}
+    assert (other["kp_o"], other["kd_o"]) == (150.0, 45.0)
+    assert (other["row_only"], other["other_only"]) == (int(done[100.0] and not done[150.0]),
+                                                        int(done[150.0] and not done[100.0]))  # fmt: skip
     assert len(journal) == 2 and all(j["spec"]["task_layer"] == "friction-aware" for j in journal)
     course = load_course(rep["course_definitions"][0])
     (rec,) = [j["record"] for j in journal if j["spec"]["gains"]["kp_o"][0] == 100.0]
