@@ -101,6 +101,13 @@ def test_scan_runs_the_named_task_layer_and_records_it(tmp_path):
     rep2 = json.loads((out2 / "scan.json").read_text())
     assert rep2["task_layer"] == "paper" and rep2["layer_default_gains"] == "tuned"
     assert rep2["layer_default"] == rep2["tuned"] and rep2["tuned"]["kp_o"] == 150.0
+    # scripts/scan_union.py: one scan pooled alone is that scan; scans of two layers are not pooled
+    union = _script("scan_union")
+    assert union.main([str(out), "--out", str(tmp_path / "u.json")]) == 0
+    u = json.loads((tmp_path / "u.json").read_text())
+    assert u["rows"] == rep["rows"] and u["layer_default_against_each"] == rep["layer_default_against_each"]
+    with pytest.raises(SystemExit, match="task_layer differs"):
+        union.main([str(out), str(out2), "--out", str(tmp_path / "u2.json")])
 
 
 def test_evaluate_records_its_friction_range(tmp_path):
@@ -115,11 +122,15 @@ def test_evaluate_records_its_friction_range(tmp_path):
     assert got == [c["course"]["friction"] for c in ev.random_courses(2, 5, ev.ranges_with_friction((0.4, 0.5)))]
 
 
-def _holdout_module():
-    spec = importlib.util.spec_from_file_location("scan_holdout", ROOT / "scripts" / "scan_holdout.py")
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def _holdout_module():
+    return _script("scan_holdout")
 
 
 def test_scan_holdout_uses_the_scans_task_layer_and_friction(tmp_path):
