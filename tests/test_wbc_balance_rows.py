@@ -206,3 +206,26 @@ def test_direct_construction_the_loader_and_the_shipped_file_agree_on_the_two_wh
         with pytest.raises(ConfigError) as e:
             WbcFormulation(**bad)
         assert e.value.key == key
+
+
+def test_wbc_formulation_defaults_are_the_shipped_file():
+    """``WbcFormulation()`` built with no arguments, and a formulation file that leaves a weight
+    out, get the values of ``formulations/wbc.toml`` (read here with tomllib, not the loader):
+    a default that drifted from the file (``orientation`` 10 against 30, ``touchdown`` 1 against
+    100 once did) would give a user's partial file a different controller than the shipped one."""
+    import tomllib
+
+    from lwhr_qp.formulation import FORMULATION_DIR
+    from lwhr_qp.wbc import WbcFormulation, wbc_formulation_from_dict
+
+    toml = tomllib.loads((FORMULATION_DIR / "wbc.toml").read_text())
+    D = WbcFormulation()
+    for section in ("cost", "friction"):
+        for key, value in toml[section].items():
+            assert getattr(D, key) == value, (section, key)
+    assert D.torque_limits == toml["limits"]["torque"]
+    assert D.joint_horizon_s == toml["limits"]["joint_horizon_s"]
+    # a file naming only the formulation gets the same weights
+    bare = wbc_formulation_from_dict({"formulation": {"name": "wbc"}})
+    for key in toml["cost"]:
+        assert getattr(bare, key) == toml["cost"][key], key

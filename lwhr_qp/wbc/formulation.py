@@ -60,7 +60,7 @@ class WbcFormulation:
     w_int: float = 1.0
     contact_x: float = 100.0
     task_mass_kg: float = 5.0
-    orientation: float = 10.0
+    orientation: float = 30.0
     # both wheels down, the row about the heading; None (or a file without it): ``orientation``'s
     orientation_roll_two_wheels: float | None = None
     posture: float = 1.0
@@ -71,7 +71,7 @@ class WbcFormulation:
     airborne_hip_roll: float = 10.0
     wheel_spin: float = 10.0
     wheel_spin_k: float = 50.0
-    touchdown: float = 1.0
+    touchdown: float = 100.0
     touchdown_kp: float = 200.0
     touchdown_kd: float = 30.0
     regularisation: float = 1e-4
