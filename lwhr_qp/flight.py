@@ -45,7 +45,7 @@ the flight handling).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -233,6 +233,7 @@ def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_
     f = np.zeros(6)
     f_two = None
     res, best = None, 0.0
+    fallbacks_before = dist.fallbacks
     if both > 0.0:
         dist_wrench = wrench_set if dist.formulation.free_fx else wrench
         f_two = dist.solve(dist_wrench, p1, p2, n1, n2, ctrl.mu)
@@ -247,6 +248,9 @@ def lost_contact_torques(ctrl, st, contact: ContactState, wrench_set, wrench, f_
                 res, best = dist.last, only[j]
     if res is None:
         res = DistributionResult(forces=f, strategy="none", solver=None, status="airborne", found=True)
+    elif dist.fallbacks > fallbacks_before and not res.status.endswith("(fallback)"):
+        # the status is the largest weight's solve; a fallback of a lesser-weighted one still shows
+        res = replace(res, status=f"{res.status} (fallback)")
 
     # eq. (22) with the blended forces
     Jm6 = st.J_contact_material.reshape(6, -1)

@@ -20,7 +20,9 @@ from lwhr_qp import flight as F
 from lwhr_qp import params as P
 from lwhr_qp.contact_state import ContactState
 from lwhr_qp.controller import GAIN_SETS, Controller
+from lwhr_qp.distribution import ForceDistributor
 from lwhr_qp.drop_preview import AHEAD_M, DROP_M, DropPreview, drop_ahead
+from lwhr_qp.formulation import load_formulation
 from lwhr_qp.model import LwhrModel
 
 from .test_contact_state import _step_course
@@ -149,3 +151,31 @@ def test_drop_preview_level_fast_path_decides_as_the_sampled_map():
             seen.add(sampled.active(contacts))
             assert fast.active(contacts) == sampled.active(contacts), (x, dy)
     assert seen == {True, False}
+
+
+def test_blended_landing_step_reports_a_single_contact_fallback_in_its_status():
+    """Both wheels landing (weights 0.7): the step blends the two-contact QP (weight 0.49) with each
+    wheel's single-contact QP (0.21 each).  The single-contact QP's equality ``f_z = `` the wheel's
+    two-contact share is infeasible when that share exceeds ``f_max``; the two fallbacks must show
+    in the step's status (the log's ``status`` column), not only in the counter."""
+    lwhr = LwhrModel()
+    st, ground = _moving_state(lwhr)
+    form = dataclasses.replace(load_formulation(None), f_max=30.0)  # below each wheel's share (181 N, 42 N)
+    ctrl = Controller(lwhr, distributor=ForceDistributor("qp", formulation=form), gains=GAIN_SETS["tuned"],
+                      v_desired_mps=3.0, com_height_desired_m=0.8, dt=1e-3)  # fmt: skip
+    contact = ContactState(weights=(0.7, 0.7), clearance_m=(0.0, 0.0), landing=0.0)
+    _, diag = ctrl.step(st, ground, contact)
+    # the shares, independently: the closed form (19)-(21) of the step's re-set wrench, by pinv
+    p1, p2 = st.contact_relative_to_com
+    skew = lambda p: np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])  # noqa: E731
+    G = np.block([[np.eye(3), np.eye(3)], [skew(p1), skew(p2)]])
+    share_z = (np.linalg.pinv(G) @ diag.wrench)[[2, 5]]
+    assert min(share_z) > 30.0 + 10.0  # so f_z = min(f_G,z, share) > f_max: both single QPs infeasible
+    assert ctrl.distributor.fallbacks == 2  # the two single-contact solves; the two-contact QP solved
+    assert diag.status.endswith("(fallback)"), diag.status
+    # a blended step whose solves all succeed says so: the same step with f_max above the shares
+    ok = Controller(lwhr, distributor=ForceDistributor("qp"), gains=GAIN_SETS["tuned"], v_desired_mps=3.0,
+                    com_height_desired_m=0.8, dt=1e-3)  # fmt: skip
+    _, diag_ok = ok.step(st, ground, contact)
+    assert max(share_z) < 500.0 and ok.distributor.fallbacks == 0
+    assert "fallback" not in diag_ok.status

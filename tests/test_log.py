@@ -195,3 +195,46 @@ def test_slip_and_slope_columns(recorded):
         expected = np.array([_slope_under(c[0], c[1]) for c in centres])
         np.testing.assert_allclose(col, expected, atol=1e-6)
         assert np.any(expected > 0)
+
+
+def test_status_column_shows_every_step_with_a_qp_fallback(tmp_path):
+    """The paper course with the QP, up to the landing after its drop (t = 2.21 s), where both wheels
+    ramp in together: each blended step's single-contact QPs ask ``f_z`` = the wheel's two-contact
+    share (over 500 N with the landing damper) against ``f_max`` = 500 N and fall back.  The steps
+    whose ``status`` in log.csv says "(fallback)" must be exactly the steps in which a solve of the
+    distributor failed (seen here around its public methods), on both paths, and the counter must
+    count those failed solves (at most three a step: the two-contact QP and two single-contact ones)."""
+    from lwhr_qp.distribution import ForceDistributor
+
+    failed, step = set(), [-1]
+    orig_step, orig_solve, orig_single = Controller.step, ForceDistributor.solve, ForceDistributor.solve_single
+
+    def spy_step(self, *a, **k):
+        step[0] += 1
+        return orig_step(self, *a, **k)
+
+    def spy(original):
+        def wrapped(self, *a, **k):
+            out = original(self, *a, **k)
+            if not self.last.found:
+                failed.add(step[0])
+            return out
+
+        return wrapped
+
+    Controller.step, ForceDistributor.solve = spy_step, spy(orig_solve)
+    ForceDistributor.solve_single = spy(orig_single)
+    try:  # the Python path: Controller.step at every control step, row k = call k
+        py = simulate(RunConfig(load_course("paper"), strategy="qp", duration_s=2.3, fast_path=False))
+    finally:
+        Controller.step, ForceDistributor.solve, ForceDistributor.solve_single = orig_step, orig_solve, orig_single
+    fast = simulate(RunConfig(load_course("paper"), strategy="qp", duration_s=2.3))
+    for result in (py, fast):
+        write_log_csv(tmp_path / "log.csv", result.log)
+        with open(tmp_path / "log.csv", newline="") as fh:
+            status = _column(list(csv.reader(fh)), "status")
+        marked = {k for k, s in enumerate(status) if s.endswith("(fallback)")}
+        assert marked == failed and len(failed) >= 3  # the landing's blended steps
+        assert len(marked) <= result.metrics["fallbacks"] <= 3 * len(marked)
+    assert min(py.log["t_s"][sorted(failed)]) == pytest.approx(2.21, abs=0.02)
+    assert fast.metrics["fallbacks"] == py.metrics["fallbacks"]
