@@ -267,16 +267,12 @@ def _cmd_scan(args) -> int:
                   "grid": {"orientation": orientation, "position": position}, "rows": rows, "best": best,
                   "tuned": tuned, "best_is_tuned": tuned is not None and best is tuned,
                   "tuned_against_best": None if tuned is None else sc.paired_against(specs, records, tuned, best),
-                  "tuned_against_each": None if tuned is None else [
-                      {**{k: r[k] for k in sc.TUNED}, **sc.paired_against(specs, records, tuned, r)}
-                      for r in rows if r is not tuned],
+                  "tuned_against_each": sc.paired_against_each(specs, records, tuned, rows),
                   "task_layer": args.task_layer, "layer_default_gains": layer_default, "layer_default": default,
                   "best_is_layer_default": default is not None and best is default,
                   "layer_default_against_best": None if default is None else sc.paired_against(specs, records,
                                                                                                 default, best),
-                  "layer_default_against_each": None if default is None else [
-                      {**{k: r[k] for k in sc.TUNED}, **sc.paired_against(specs, records, default, r)}
-                      for r in rows if r is not default],
+                  "layer_default_against_each": sc.paired_against_each(specs, records, default, rows),
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
                   "ranges": args.ranges, "duration_s": args.duration, "speed_mps": args.speed,

@@ -19,6 +19,9 @@ import json
 import math
 from pathlib import Path
 
+from .task_layer import DEFAULT_GAINS as _LAYER_DEFAULT_GAINS
+from .task_layer import PAPER
+
 REFERENCE_PATH = Path(__file__).resolve().parent.parent / "tests" / "data" / "paper_reference.json"
 REFERENCE_DURATION_S = 10.0
 # (label, strategy, solver): the default closed form and both native QP workspaces
@@ -33,7 +36,7 @@ DEFAULT_LOOP_CONFIGS = (("closed-form flight-handling", "closed-form", None),)
 # (label, strategy, solver): the default loop with the shipped default gains (DEFAULT_GAINS), what
 # ``lwhr-qp run --course paper`` runs; every entry above is pinned to REFERENCE_GAINS
 DEFAULT_GAINS_CONFIGS = (("closed-form default", "closed-form", None),)
-DEFAULT_GAINS = "tuned"  # lwhr_qp.task_layer.DEFAULT_GAINS of the paper's task layer
+DEFAULT_GAINS = _LAYER_DEFAULT_GAINS[PAPER]  # the paper task layer's default set (``tuned``)
 # metrics that measure the machine, not the controller
 TIMING_KEYS = ("controller_step_us", "real_time_factor")
 REFERENCE_EVERY = 500

@@ -48,9 +48,7 @@ def main(argv=None) -> int:
                      for d, r in zip(a.scans, reports)],
            "task_layer": layer, "layer_default_gains": default_gains(layer), "rows": rows, "best": best,
            "layer_default": default, "best_is_layer_default": default is best,
-           "layer_default_against_each": None if default is None else [
-               {**{k: r[k] for k in sc.TUNED}, **sc.paired_against(specs, records, default, r)}
-               for r in rows if r is not default]}  # fmt: skip
+           "layer_default_against_each": sc.paired_against_each(specs, records, default, rows)}  # fmt: skip
     write_json_atomic(Path(a.out), out)
     for r in sorted(rows, key=lambda r: r["rank"]):
         print(f"#{r['rank']} {r['kp_o']:g}/{r['kd_o']:g}, {r['kp_i']:g}/{r['kd_i']:g}: completed "

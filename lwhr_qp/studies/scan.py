@@ -39,7 +39,15 @@ DEFAULT_COURSES = 30
 DEFAULT_STRATEGIES = "closed-form,qp,wbc"  # auto left out: it answers with the closed form or the QP
 TRACKING_WEIGHT = 1.0 / 100.0  # per deg of RMS orientation error
 EFFORT_WEIGHT = 1.0 / 1000.0  # per N m of RMS joint torque
-TUNED = {k: float(getattr(GAIN_SETS["tuned"], k)[0]) for k in ("kp_o", "kd_o", "kp_i", "kd_i")}  # the shipped set
+GRID_KEYS = ("kp_o", "kd_o", "kp_i", "kd_i")  # a grid point: the x-axis values of these Gains fields
+
+
+def grid_point_of(name: str) -> dict[str, float]:
+    """``{kp_o, kd_o, kp_i, kd_i}`` of a shipped gain set (x axis), the grid point that reproduces it."""
+    return {k: float(getattr(GAIN_SETS[name], k)[0]) for k in GRID_KEYS}
+
+
+TUNED = grid_point_of("tuned")  # the shipped set
 SCAN_FIELDS = (
     "kp_o", "kd_o", "kp_i", "kd_i", "rank", "score", "completion_rate", "completed", "runs", "rms_orientation_deg",
     "rms_torque_nm", "median_avg_speed_mps", "failed_runs", "completed_by_strategy",
@@ -91,11 +99,6 @@ def build_specs(courses, strategies, orientation, position, speed_mps=5.0, durat
         for spec in evaluate_specs(courses, strategies, [gains_of(o, p)], speed_mps=speed_mps, duration_s=duration_s,
                                     flight_handling=flight_handling, task_layer=task_layer)
     ]
-
-
-def grid_point_of(name: str) -> dict[str, float]:
-    """``{kp_o, kd_o, kp_i, kd_i}`` of a shipped gain set (x axis), the grid point that reproduces it."""
-    return {k: float(getattr(GAIN_SETS[name], k)[0]) for k in ("kp_o", "kd_o", "kp_i", "kd_i")}
 
 
 def find_row(rows: list[dict], point: dict[str, float]) -> dict | None:
@@ -159,7 +162,7 @@ def paired_against(specs: list[RunSpec], records: list[dict], row: dict, other: 
     two-sided exact sign-test p-value is ``p_value``."""
 
     def done(point):
-        key = tuple(point[k] for k in ("kp_o", "kd_o", "kp_i", "kd_i"))
+        key = tuple(point[k] for k in GRID_KEYS)
         out = {}
         for spec, rec in zip(specs, records):
             g = spec.gains
@@ -174,6 +177,14 @@ def paired_against(specs: list[RunSpec], records: list[dict], row: dict, other: 
     n, k = a_only + b_only, min(a_only, b_only)
     p = min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n) if n else 1.0
     return {"row_only": a_only, "other_only": b_only, "p_value": p}
+
+
+def paired_against_each(specs: list[RunSpec], records: list[dict], row: dict | None, rows: list[dict]) -> list | None:
+    """:func:`paired_against` of ``row`` against every other grid point, each entry keyed by that
+    point's gains (``None`` when ``row`` is not on the grid)."""
+    if row is None:
+        return None
+    return [{**{k: r[k] for k in GRID_KEYS}, **paired_against(specs, records, row, r)} for r in rows if r is not row]
 
 
 def write_scan(out_dir: Path, rows: list[dict], orientation, position, report: dict) -> dict[str, Path]:
@@ -224,6 +235,6 @@ def scan_heatmap(rows: list[dict], orientation, position, path: Path) -> Path:
 
 
 __all__ = [
-    "best_row", "build_specs", "find_row", "gains_of", "grid_point_of", "paired_against", "parse_pairs", "rank_key",
-    "score_grid", "write_scan",
+    "GRID_KEYS", "best_row", "build_specs", "find_row", "gains_of", "grid_point_of", "paired_against",
+    "paired_against_each", "parse_pairs", "rank_key", "score_grid", "write_scan",
 ]  # fmt: skip
