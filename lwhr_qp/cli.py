@@ -335,6 +335,31 @@ def _cmd_timing(args) -> int:
     return 0
 
 
+def _cmd_qpbenchmark(args) -> int:
+    from pathlib import Path
+
+    from .outputs import write_json_atomic
+    from .studies.qpbench import FAMILIES, family_files, run_benchmark, summary_markdown
+
+    names = [f.strip() for f in args.families.split(",") if f.strip()]
+    for name in names:
+        if name not in FAMILIES:
+            raise SystemExit(_fail(f"--families {args.families}: {name!r} is not one of {', '.join(FAMILIES)}"))
+        family_files(Path(args.problems), name)  # a missing or empty folder fails before any output
+    with _out_dir(args, "qpbenchmark") as out:
+        summary = {}
+        for name in names:
+            summary[name] = run_benchmark(args.problems, out, name, solver=args.solver, settings=args.settings,
+                                          author=args.author, quiet=args.quiet)  # fmt: skip
+        write_json_atomic(out / "qpbenchmark.json", summary)
+    if not args.quiet:
+        for name in names:
+            print(summary_markdown(name, summary[name]))
+        tests = [FAMILIES[n].test_set for n in names]
+        print(f"outputs in {out}/: " + ", ".join(f"{t}.csv, {t}.md" for t in tests) + ", qpbenchmark.json")
+    return 0
+
+
 def _cmd_compare(args) -> int:
     from .outputs import machine_info
     from .sim import check_run_options
@@ -554,6 +579,17 @@ def build_parser() -> argparse.ArgumentParser:
     timing.add_argument("--out", default=None)
     timing.add_argument("--quiet", action="store_true")
     timing.set_defaults(func=_cmd_timing)
+
+    qpb = sub.add_parser("qpbenchmark", help="qpbenchmark report on the problems timing recorded (extra: qpbenchmark)")
+    qpb.add_argument("--problems", required=True, metavar="DIR", help="the folder `timing --out DIR` wrote")
+    qpb.add_argument("--families", default="force,wbc", help="force (problems/), wbc (problems_wbc/) or both")
+    qpb.add_argument("--solver", default=None, help="only this solver (default: every installed one)")
+    qpb.add_argument("--settings", default=None, help="only these settings: default, low_accuracy, mid_accuracy, "
+                     "high_accuracy (default: all four)")  # fmt: skip
+    qpb.add_argument("--author", default="lwhr-qp", help="the report's 'Run by' field")
+    qpb.add_argument("--out", default=None, help="output folder; default runs/qpbenchmark-<timestamp>")
+    qpb.add_argument("--quiet", action="store_true")
+    qpb.set_defaults(func=_cmd_qpbenchmark)
 
     bench = sub.add_parser("bench", help="closed-loop cost per step as a multiple of mj_step (bench.json)")
     bench.add_argument("--course", default="paper")

@@ -26,13 +26,13 @@ from ..distribution.workspaces import NATIVE
 from ..formulation import load_formulation
 
 
-def record_problems(steps: int, course_name: str = "paper") -> list[tuple]:
+def record_problems(steps: int, course_name: str = "paper", duration_s: float = 10.0) -> list[tuple]:
     """Distribution inputs of ``steps`` control steps (evenly spread) of a closed-form course run."""
     from ..sim import RunConfig, simulate
     from ..terrain import load_course
 
     # the paper's two-contact loop: every step one two-contact distribution problem
-    cfg = RunConfig(load_course(course_name), strategy="closed-form", duration_s=10.0, record_distribution=True,
+    cfg = RunConfig(load_course(course_name), strategy="closed-form", duration_s=duration_s, record_distribution=True,
                     flight_handling=False)  # fmt: skip
     r = simulate(cfg)
     recorded = r.distribution_inputs or []
@@ -63,13 +63,20 @@ def save_problems(directory: Path, inputs: list[tuple], problems: list) -> None:
         )  # fmt: skip
 
 
+def problem_files(directory: Path) -> list[Path]:
+    """The saved problems' files of ``directory``, in recording order."""
+    return sorted(Path(directory).glob("problem_*.npz"))
+
+
+def load_problem(path: Path) -> qpsolvers.Problem:
+    """One saved problem as a ``qpsolvers.Problem``, every field as saved (a missing one is ``None``)."""
+    with np.load(path, allow_pickle=False) as z:
+        return qpsolvers.Problem(**{k: (z[k] if k in z.files else None) for k in PROBLEM_FIELDS})
+
+
 def load_problems(directory: Path) -> list[qpsolvers.Problem]:
     """The saved problems as ``qpsolvers.Problem`` objects, every field as saved (for other solvers)."""
-    out = []
-    for f in sorted(Path(directory).glob("problem_*.npz")):
-        with np.load(f, allow_pickle=False) as z:
-            out.append(qpsolvers.Problem(**{k: (z[k] if k in z.files else None) for k in PROBLEM_FIELDS}))
-    return out
+    return [load_problem(f) for f in problem_files(directory)]
 
 
 def _entry(name, times_s, ok, dev) -> dict:
@@ -213,7 +220,7 @@ def timing_boxplot(entries_times: list[dict], path: Path) -> Path:
 
 
 # ---------------------------------------------------------------- the whole-body QP family
-def record_wbc_problems(steps: int, course_name: str = "paper") -> list[tuple]:
+def record_wbc_problems(steps: int, course_name: str = "paper", duration_s: float = 10.0) -> list[tuple]:
     """``(problem, row labels, solution)`` of ``steps`` control steps (evenly spread) of a ``wbc`` run.
 
     These are the whole-body QPs of :mod:`lwhr_qp.wbc`: 20 variables, 9-12 equalities (dynamics,
@@ -222,7 +229,7 @@ def record_wbc_problems(steps: int, course_name: str = "paper") -> list[tuple]:
     from ..sim import RunConfig, simulate
     from ..terrain import load_course
 
-    r = simulate(RunConfig(load_course(course_name), strategy="wbc", duration_s=10.0, record_distribution=True))
+    r = simulate(RunConfig(load_course(course_name), strategy="wbc", duration_s=duration_s, record_distribution=True))
     recorded = [rec for rec in (r.wbc_problems or []) if rec[2] is not None]
     steps = min(steps, len(recorded))
     idx = np.linspace(0, len(recorded) - 1, steps).round().astype(int) if steps else []
