@@ -71,6 +71,9 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
         argv += ["--orientation", f"{t.kp_o[0]}/{t.kd_o[0]}", "--position", f"{t.kp_i[0]}/{t.kd_i[0]}"]
     if DASK_PLACEHOLDER in argv:
         argv[argv.index(DASK_PLACEHOLDER)] = request.getfixturevalue("dask_address")
+    if argv[0] == "qpbenchmark":  # the timing line's folder, three problems per family from 0.05 s runs
+        pytest.importorskip("qpbenchmark")
+        _record_three(Path(_flag(argv, "--problems")))
     code = main(argv)
     captured = capsys.readouterr()
     if code == 2 and "--video" in argv and "OpenGL" in captured.err:
@@ -121,10 +124,25 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
     elif argv[0] == "scan":
         rep = json.loads((out / "scan.json").read_text())
         assert rep["seed"] == int(_flag(argv, "--seed")) and len(rep["rows"]) == 1 and rep["tuned"] is not None
+    elif argv[0] == "qpbenchmark":
+        for name in ("lwhr_force_qp", "lwhr_wbc"):  # every solver and qpbenchmark's four settings, per problem
+            rows = (out / f"{name}.csv").read_text().splitlines()[1:]
+            assert len(rows) == 3 * len({r.split(",")[1] for r in rows}) * 4, name
+            assert (out / f"{name}.md").read_text().startswith("# Wheel-legged robot")
     elif argv[0] == "compare":
         assert any(p.suffix == ".png" for p in out.iterdir()) and any(p.suffix == ".md" for p in out.iterdir())
     else:
         pytest.fail(f"no check for README command {argv[0]!r}")
+
+
+def _record_three(root: Path) -> None:
+    from lwhr_qp.distribution.qp import build
+    from lwhr_qp.formulation import load_formulation
+    from lwhr_qp.studies.timing import record_problems, record_wbc_problems, save_problems, save_wbc_problems
+
+    inputs = record_problems(3, "paper", duration_s=0.05)
+    save_problems(root / "problems", inputs, [build(load_formulation("wrench_tracking"), *i) for i in inputs])
+    save_wbc_problems(root / "problems_wbc", record_wbc_problems(3, "paper", duration_s=0.05))
 
 
 @pytest.mark.parametrize("code", code_blocks("python"), ids=lambda c: c.splitlines()[0][:40])
