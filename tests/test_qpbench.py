@@ -153,7 +153,8 @@ def test_qpbenchmark_command_line_loads_the_shipped_files(recorded, tmp_path, mo
     ],
 )
 def test_qpbenchmark_cli_bad_options_name_the_option(recorded, tmp_path, capsys, extra, needle):
-    pytest.importorskip("qpbenchmark")
+    if extra[0] != "--families":  # checked against qpbenchmark's own lists
+        pytest.importorskip("qpbenchmark")
     src = _three(recorded[0], tmp_path / "timing")
     assert main(["qpbenchmark", "--problems", str(src), *extra, "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -2,8 +2,8 @@
 
 ``lwhr-qp timing`` saves two families of problems recorded along a paper-course run, one
 ``.npz`` per problem: ``problems/`` (the force distribution of a closed-form run, the
-``wrench_tracking`` QP of docs/PAPER_NOTES.md) and ``problems_wbc/`` (the whole-body QP of a
-``wbc`` run, docs/WBC.md).  Here each family becomes a ``qpbenchmark`` test set,
+``wrench_tracking`` QP of formulations/wrench_tracking.toml) and ``problems_wbc/`` (the
+whole-body QP of a ``wbc`` run, docs/WBC.md).  Here each family becomes a ``qpbenchmark`` test set,
 ``lwhr_force_qp`` and ``lwhr_wbc``, with qpbenchmark's own four settings and tolerances
 (``default``, ``low_accuracy``, ``mid_accuracy``, ``high_accuracy``, as in its published
 model-predictive-control test set), so that its report ranks every installed solver by
