@@ -582,13 +582,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     qpb = sub.add_parser("qpbenchmark", help="qpbenchmark report on the problems timing recorded (extra: qpbenchmark)")
     qpb.add_argument("--problems", required=True, metavar="DIR", help="the folder `timing --out DIR` wrote")
-    qpb.add_argument("--families", default="force,wbc", help="force (problems/), wbc (problems_wbc/) or both")
+    qpb.add_argument("--families", default="force,wbc",
+                     help="comma-separated: force (problems/), wbc (problems_wbc/); default force,wbc")  # fmt: skip
     qpb.add_argument("--solver", default=None, help="only this solver (default: every installed one)")
     qpb.add_argument("--settings", default=None, help="only these settings: default, low_accuracy, mid_accuracy, "
                      "high_accuracy (default: all four)")  # fmt: skip
-    qpb.add_argument("--author", default="lwhr-qp", help="the report's 'Run by' field")
+    qpb.add_argument("--author", default="lwhr-qp", help="the report's 'Run by' field; default lwhr-qp")
     qpb.add_argument("--out", default=None, help="output folder; default runs/qpbenchmark-<timestamp>")
-    qpb.add_argument("--quiet", action="store_true")
+    qpb.add_argument("--quiet", action="store_true", help="no progress bar, log lines or summary tables")
     qpb.set_defaults(func=_cmd_qpbenchmark)
 
     bench = sub.add_parser("bench", help="closed-loop cost per step as a multiple of mj_step (bench.json)")
