@@ -6,6 +6,8 @@ The public API (documented in README.md, "Python API"; defined in :mod:`lwhr_qp.
     load_course(name | path | dict) -> Course
     make_distributor(strategy, solver, formulation) -> ForceDistributor
     make_controller(strategy, solver, formulation, gains, speed, friction) -> Controller
+    state_from_mujoco(controller, qpos, qvel) -> RobotState     # the state controller.step takes
+    home_qpos() -> MuJoCo qpos of the home keyframe; SCENE_PATH: the robot on flat ground (MJCF)
 
 They load lazily, so ``import lwhr_qp`` (and ``lwhr-qp --version``) stays cheap.
 """
@@ -45,6 +47,10 @@ __all__ = [
     "Controller",
     "Gains",
     "LwhrError",
+    "state_from_mujoco",
+    "home_qpos",
+    "SCENE_PATH",
+    "RobotState",
 ]
 
 _LAZY = {
@@ -58,13 +64,18 @@ _LAZY = {
     "Controller": "controller",
     "Gains": "params",
     "LwhrError": "errors",
+    "state_from_mujoco": "api",
+    "home_qpos": "model",
+    "SCENE_PATH": "model",
+    "RobotState": "model",
 }
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .api import RunResult, make_controller, run
+    from .api import RunResult, make_controller, run, state_from_mujoco
     from .controller import Controller
     from .distribution import ForceDistributor, make_distributor
     from .errors import LwhrError
+    from .model import SCENE_PATH, RobotState, home_qpos
     from .params import Gains
     from .terrain import Course, load_course
 

@@ -25,7 +25,7 @@ from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
 from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
-from .model import LwhrModel
+from .model import SCENE_PATH, LwhrModel, RobotState, home_qpos
 from .params import Gains
 from .sim import RunConfig, simulate
 from .sim import RunResult as _SimResult
@@ -36,7 +36,18 @@ from .terrain import Course, load_course
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
-__all__ = ["RunResult", "run", "load_course", "make_distributor", "make_controller", "resolve_gains"]
+__all__ = [
+    "RunResult",
+    "run",
+    "load_course",
+    "make_distributor",
+    "make_controller",
+    "resolve_gains",
+    "state_from_mujoco",
+    "home_qpos",
+    "SCENE_PATH",
+    "RobotState",
+]
 
 
 class MissingDependencyError(LwhrError, ImportError):
@@ -73,6 +84,28 @@ class RunResult(_SimResult):
                 "RunResult.to_dataframe needs pandas: pip install 'lwhr_qp[dataframe]' (or use .log, a dict of arrays)"
             ) from None
         return pandas.DataFrame({k: np.asarray(v) for k, v in self.log.items()})
+
+    def __repr__(self) -> str:
+        """One line: course, strategy, whether it completed, distance (m) and simulated time (s)."""
+        m = self.metrics
+        course = self.course.name if self.course is not None else m.get("course", "?")
+        strategy = m.get("strategy", "?") + (f"/{m['solver']}" if m.get("solver") else "")
+
+        def num(key: str, fmt: str) -> str:
+            v = m.get(key)
+            return format(v, fmt) if isinstance(v, (int, float)) and not isinstance(v, bool) else "?"
+
+        return (f"RunResult(course={course!r}, strategy={strategy!r}, completed={m.get('completed')}, "
+                f"distance_m={num('distance_m', '.2f')}, duration_s={num('sim_time_s', '.3f')})")  # fmt: skip
+
+    def plot(self, *others: RunResult, labels: list[str] | None = None):
+        """Fig. 7 (orientation errors) of this run, with ``others`` overlaid: a matplotlib ``Figure``.
+
+        The other figures: :mod:`lwhr_qp.plots` (``plot_contacts``, ``plot_grf``), which take the same runs.
+        """
+        from .plots import plot_orientation
+
+        return plot_orientation(self, *others, labels=labels)
 
 
 def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
@@ -183,6 +216,30 @@ def run(
         result.out = Path(out)
         write_run(result.out, result, cfg.course)
     return result
+
+
+def state_from_mujoco(
+    controller: Controller | LwhrModel,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    slopes: tuple[float, float] = (0.0, 0.0),
+) -> RobotState:
+    """The :class:`RobotState` that ``controller.step`` takes, from MuJoCo's ``(d.qpos, d.qvel)``.
+
+    As the simulator assembles it each control step: MuJoCo's coordinates (15,) and (14,) (free
+    joint position m and quaternion w, x, y, z; linear velocity m/s in the world frame, angular
+    velocity rad/s in the base frame; joint angles rad and rates rad/s) mapped to Pinocchio's by
+    joint name (:meth:`lwhr_qp.model.LwhrModel.mj_to_pin`), then every quantity of the step.
+
+    Args:
+        controller: the controller (its model is used) or a :class:`lwhr_qp.model.LwhrModel`.
+        qpos, qvel: MuJoCo's state of the robot's scene (``lwhr_qp.SCENE_PATH`` or a course's
+            ``build_model()``).
+        slopes: the terrain slope theta_g under the right and the left wheel (rad); 0 on flat ground.
+    """
+    robot = controller.model if isinstance(controller, Controller) else controller
+    q, v = robot.mj_to_pin(qpos, qvel)
+    return robot.state(q, v, slopes, with_nle=False)
 
 
 def make_controller(

@@ -29,7 +29,16 @@ from .resources import models_dir
 MODEL_DIR = models_dir() / "lwhr"
 URDF_PATH = MODEL_DIR / "lwhr.urdf"
 MJCF_PATH = MODEL_DIR / "lwhr.xml"
-SCENE_PATH = MODEL_DIR / "scene.xml"
+SCENE_PATH = MODEL_DIR / "scene.xml"  # the robot on flat ground (friction 1), with the ``home`` keyframe
+
+
+def home_qpos(base_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """The ``home`` keyframe (the posture every run starts from) as a MuJoCo ``qpos`` (15,).
+
+    Base position (m; its height puts both wheels on flat ground at z = 0), base quaternion
+    (w, x, y, z), then the joint angles (rad) in ``JOINT_NAMES`` order.
+    """
+    return np.array([base_xy[0], base_xy[1], P.HOME_BASE_HEIGHT, 1, 0, 0, 0] + list(P.HOME_LEG_Q) * 2, float)
 
 
 def terrain_normal(theta_g: float) -> np.ndarray:
@@ -225,8 +234,8 @@ class LwhrModel:
         return T
 
     def neutral_home(self, base_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-        """The ``home`` keyframe as a MuJoCo qpos."""
-        return np.array([base_xy[0], base_xy[1], P.HOME_BASE_HEIGHT, 1, 0, 0, 0] + list(P.HOME_LEG_Q) * 2, float)
+        """The ``home`` keyframe as a MuJoCo qpos (:func:`home_qpos`)."""
+        return home_qpos(base_xy)
 
     # ---------------------------------------------------------------- geometry
     def contact_point(self, wheel_centre: np.ndarray, wheel_axis: np.ndarray, normal: np.ndarray) -> np.ndarray:

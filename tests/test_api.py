@@ -239,3 +239,23 @@ def test_run_rejects_bad_input():
         lwhr_qp.run(course="nowhere.toml", duration=0.01)
     with pytest.raises(InvalidInputError, match="duration"):
         lwhr_qp.run(course="flat", duration=-1)
+
+
+def test_loop_names_are_public_and_match_the_scene():
+    """home_qpos is the MJCF's home keyframe; state_from_mujoco is the simulator's state assembly."""
+    m = mujoco.MjModel.from_xml_path(str(lwhr_qp.SCENE_PATH))  # independent: the keyframe MuJoCo reads
+    np.testing.assert_allclose(lwhr_qp.home_qpos(), m.key("home").qpos, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(lwhr_qp.home_qpos((1.5, -2.0))[:2], (1.5, -2.0))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    d.qvel[0] = 0.7  # world-frame forward speed of the base
+    mujoco.mj_forward(m, d)
+    ctrl = lwhr_qp.make_controller()
+    st = lwhr_qp.state_from_mujoco(ctrl, d.qpos, d.qvel)
+    assert isinstance(st, lwhr_qp.RobotState)
+    np.testing.assert_allclose(st.com_in_world, d.subtree_com[0], rtol=0, atol=1e-9)
+    mujoco.mj_subtreeVel(m, d)
+    np.testing.assert_allclose(st.com_velocity_in_world, d.subtree_linvel[0], rtol=0, atol=1e-9)
+    assert st.com_velocity_in_world[0] == pytest.approx(0.7)
+    assert st.nle is None  # as the simulator's loop: the paper's controller does not use them
+    assert {"state_from_mujoco", "home_qpos", "SCENE_PATH", "RobotState"} <= set(lwhr_qp.__all__)

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from PIL import Image
 
@@ -99,3 +100,42 @@ def test_benchmark_solver(outputs):
     # early in the paper course no cone binds: there the QP must reproduce the closed form
     assert report["inactive_problems"] >= steps // 3
     assert report["max_dev_from_closed_form_n"] < 1e-4
+
+
+def test_own_loop_readme_line(outputs):
+    out = _ok(outputs, "own_loop.py")
+    report = json.loads((out / "own_loop.json").read_text())
+    args = shorten(_readme_example_lines()["own_loop.py"])
+    assert report["steps"] == round(float(args[args.index("--duration") + 1]) / 0.001)
+
+
+def test_own_loop_uses_only_public_names():
+    """The example reaches lwhr_qp through lwhr_qp.__all__ alone: no submodule, no private attribute."""
+    import ast
+
+    tree = ast.parse((EXAMPLES / "own_loop.py").read_text())
+    used = {n.attr for n in ast.walk(tree)
+            if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id == "lwhr_qp"}  # fmt: skip
+    assert used and used <= set(lwhr_qp.__all__), used - set(lwhr_qp.__all__)
+    imports = [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert not [n for n in imports if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("lwhr_qp")]
+    assert not {a.attr for a in ast.walk(tree) if isinstance(a, ast.Attribute)} & {"model", "mj_to_pin", "state"}
+
+
+def test_own_loop_drives_as_the_simulator_does(tmp_path):
+    """Two seconds of the example's loop at 1 m/s: the CoM follows the simulator's own run of the flat
+    course (the same controller, state and torques each 1 ms step) and the robot stays up."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("own_loop", EXAMPLES / "own_loop.py")
+    own_loop = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(own_loop)
+    report = own_loop.main(["--duration", "2", "--speed", "1", "--out", str(tmp_path)])
+    ref = lwhr_qp.run(course="flat", speed=1.0, duration=2.0)
+    assert report["steps"] == len(ref.log["t_s"]) == 2000
+    np.testing.assert_allclose(report["com_x_m"], ref.log["com_x_m"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(report["com_z_m"], ref.log["com_z_m"], rtol=0, atol=1e-9)
+    assert not ref.metrics["fell"]
+    # it drives: about v_d t less the start-up (0.51 m measured), and the CoM stays in its band
+    assert 0.3 < report["distance_m"] < 2.0
+    assert 0.85 < report["com_z_min_m"] <= report["com_z_max_m"] < 1.0
