@@ -354,7 +354,7 @@ def _cmd_compare(args) -> int:
                                                     "machine": machine_info()})  # fmt: skip
     if not args.quiet:
         print(paths["markdown"].read_text())
-        print(f"outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
+        print(f"outputs in {out}/: " + ", ".join(str(p.relative_to(out)) for p in paths.values()))
     unstable = [k for k, r in result["runs"].items() if r.metrics["unstable"]]
     if unstable:
         return _fail(f"the {', '.join(unstable)} run became unstable (reported as a fall); outputs in {out}/")

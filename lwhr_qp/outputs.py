@@ -102,10 +102,16 @@ class Staged:
     def __init__(self, folder: Path, marker: str):
         self.folder, self.marker = Path(folder), marker
         self._files: dict[str, Path] = {}
+        self._made: list[Path] = []  # sub-folders this command created, removed again on discard when empty
 
     def path(self, name: str) -> Path:
+        """The temporary path for ``name``, a file name or a relative path (``qp/log.csv``) under the folder."""
         if name not in self._files:
-            self._files[name] = _temp_in(self.folder, name)
+            target = self.folder / name
+            missing = [d for d in (target.parent, *target.parent.parents) if not d.exists()]
+            target.parent.mkdir(parents=True, exist_ok=True)
+            self._made += missing
+            self._files[name] = _temp_in(target.parent, target.name)
         return self._files[name]
 
     def adopt(self, name: str, tmp: Path) -> None:
@@ -118,13 +124,17 @@ class Staged:
             (self.folder / self.marker).unlink(missing_ok=True)
             for name in order:
                 os.replace(self._files[name], self.folder / name)
-        self._files = {}
+        self._files, self._made = {}, []
         return {n: self.folder / n for n in order}
 
     def discard(self) -> None:
         for tmp in self._files.values():
             tmp.unlink(missing_ok=True)
         self._files = {}
+        for d in self._made:  # innermost first
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        self._made = []
 
     def __enter__(self) -> Staged:
         return self

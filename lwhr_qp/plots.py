@@ -1,6 +1,21 @@
-"""Figures: the paper's Fig. 7 (orientation errors) and Fig. 8 (contact x-positions and f_G,x).
+"""Figures: the paper's Fig. 7 (orientation errors) and Fig. 8 (contact x-positions and f_G,x), and the GRFs.
 
-Where the log has the contact columns, each wheel's airborne intervals (MuJoCo's truth) are shaded.
+For a notebook or a script, :func:`plot_orientation`, :func:`plot_contacts` and :func:`plot_grf` take
+one or several runs (:class:`lwhr_qp.RunResult`, or a log: a dict of ``log.csv`` columns) and return a
+``matplotlib.figure.Figure``, overlaying the runs::
+
+    import lwhr_qp
+    from lwhr_qp.plots import plot_orientation
+
+    a, b = lwhr_qp.run(strategy="closed-form", duration=3), lwhr_qp.run(strategy="qp", duration=3)
+    fig = plot_orientation(a, b)          # or a.plot(b); fig.savefig("fig7.png")
+
+Runs overlaid take distinct line styles and widths (the first widest, solid; later ones narrower,
+dashed or dotted, on top), so identical lines all stay visible.  Where the log has the contact
+columns, the airborne intervals (MuJoCo's truth) are drawn: for one run each wheel's are shaded;
+for several, each run has its own labelled strip at the bottom of every axis (lower half wheel 1,
+upper half wheel 2).  ``fig_orientation``, ``fig_contacts`` and ``fig_grfs`` write the same
+figures to a PNG file (the CLI's outputs).
 """
 
 from __future__ import annotations
@@ -10,8 +25,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
 
 # CHOICE: a line longer than this is drawn as its min/max envelope over MAX_LINE_POINTS / 2 buckets
 # of consecutive samples.  The figures are 960 to 1200 px wide, so a bucket is under a third of a
@@ -77,6 +93,45 @@ def _mark_panels(ax, marks):
 
 
 AIRBORNE_COLOURS = {1: "tab:orange", 2: "tab:purple"}
+# overlaid runs: line style and width per run, cycled (the first widest, under the others)
+RUN_STYLES = (("-", 2.6), ("--", 1.7), (":", 1.6), ("-.", 1.1))
+AIRBORNE_STRIP = 0.05  # the height of one run's airborne strip, a fraction of the axis height
+
+
+def _run_log(run) -> dict:
+    return run.log if hasattr(run, "log") else run
+
+
+def _run_label(run) -> str:
+    m = getattr(run, "metrics", None) or {}
+    if "strategy" not in m:
+        return "run"
+    return m["strategy"] + (f" ({m['solver']})" if m.get("solver") else "")
+
+
+def _as_logs(runs, labels=None) -> dict[str, dict]:
+    """``{label: log}`` for runs given as RunResults or logs; a repeated label gets `` #k``."""
+    if labels is not None and len(labels) != len(runs):
+        raise ValueError(f"{len(labels)} labels for {len(runs)} runs")
+    out: dict[str, dict] = {}
+    for k, run in enumerate(runs):
+        label = str(labels[k]) if labels is not None else _run_label(run)
+        if label in out:
+            label = f"{label} #{k + 1}"
+        out[label] = _run_log(run)
+    return out
+
+
+def _course_of(runs, course):
+    return course if course is not None else next((r.course for r in runs if getattr(r, "course", None)), None)
+
+
+def _style(k: int, runs: int, lw: float) -> dict:
+    """Line style of run ``k`` of ``runs`` overlaid (one run: solid, width ``lw``)."""
+    if runs == 1:
+        return {"ls": "-", "lw": lw}
+    ls, width = RUN_STYLES[k % len(RUN_STYLES)]
+    return {"ls": ls, "lw": width, "zorder": 2 + k}
 
 
 def airborne_intervals(log, wheel: int) -> list[tuple[float, float]]:
@@ -101,13 +156,61 @@ def _shade_airborne(axes, log) -> None:
                 ax.axvspan(t0, t1, color=AIRBORNE_COLOURS[w], alpha=0.18, lw=0, label=label)
 
 
-def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
-    """Fig. 7: roll, pitch, yaw errors (ZYX Euler of eq. 30) against time; one line per run."""
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True, layout="constrained")
+def _airborne_strips(axes, logs: dict[str, dict], colours: dict[str, str]) -> None:
+    """Each run's airborne intervals as its own strip at the bottom of every axis, in the run's colour.
+
+    Run ``k``'s strip spans ``[k h, (k + 1) h]`` of the axis height (h = AIRBORNE_STRIP),
+    wheel 1 in its lower half, wheel 2 in its upper half; one ``PatchCollection`` per run and axis,
+    its gid ``airborne: <label>``, labelled in the first axis's legend.
+    """
+    from matplotlib.collections import PatchCollection
+
+    for k, (label, log) in enumerate(logs.items()):
+        y0 = k * AIRBORNE_STRIP
+        for j, ax in enumerate(axes):
+            rects = [Rectangle((t0, y0 + (w - 1) * AIRBORNE_STRIP / 2), t1 - t0, AIRBORNE_STRIP / 2)
+                     for w in (1, 2) for t0, t1 in airborne_intervals(log, w)]  # fmt: skip
+            pc = PatchCollection(rects, transform=ax.get_xaxis_transform(), facecolor=colours[label], alpha=0.55,
+                                 edgecolor="none", gid=f"airborne: {label}")  # fmt: skip
+            if j == 0:
+                pc.set_label(f"{label}: airborne")
+            ax.add_collection(pc, autolim=False)
+    axes[0].text(0.005, len(logs) * AIRBORNE_STRIP, "airborne strips: wheel 1 lower half, wheel 2 upper half",
+                 transform=axes[0].transAxes, fontsize=6, color="0.35", va="bottom")  # fmt: skip
+
+
+def _airborne(axes, logs: dict[str, dict], colours: dict[str, str]) -> None:
+    if len(logs) == 1:
+        _shade_airborne(axes, next(iter(logs.values())))
+    else:
+        _airborne_strips(axes, logs, colours)
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def plot_orientation(*runs, labels: list[str] | None = None, course=None, title: str = "") -> Figure:
+    """Fig. 7: roll, pitch, yaw errors (ZYX Euler of eq. 30, deg) against time (s); one line per run.
+
+    ``runs``: :class:`lwhr_qp.RunResult` s or logs (dicts of ``log.csv`` columns); ``labels``: one per
+    run (default: strategy and solver); ``course``: marks its panels and finish (default: the first
+    run's course).  Returns the ``Figure`` (three axes, top to bottom roll, pitch, yaw).
+    """
+    return _orientation_figure(_as_logs(runs, labels), _course_of(runs, course), title)
+
+
+def _orientation_figure(logs: dict[str, dict], course, title: str) -> Figure:
+    fig = Figure(figsize=(8, 7), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
     names = ("roll", "pitch", "yaw")
-    for label, log in logs.items():
+    colours = {}
+    for k, (label, log) in enumerate(logs.items()):
         for ax, n in zip(axes, names):
-            ax.plot(*envelope(log["t_s"], np.degrees(log[f"phi_{n}_rad"])), lw=1.2, label=label)
+            (line,) = ax.plot(*envelope(log["t_s"], np.degrees(log[f"phi_{n}_rad"])), label=label,
+                              **_style(k, len(logs), 1.2))  # fmt: skip
+        colours[label] = line.get_color()
     for ax, n in zip(axes, names):
         ax.set_ylabel(f"{n} error φ (deg)")
         ax.grid(alpha=0.3)
@@ -118,29 +221,46 @@ def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str =
     for ax in axes:
         _mark_panels(ax, marks)
         ax.axhspan(-0.5, 0.5, color="tab:green", alpha=0.12, lw=0)  # the settling band of settle_time_s
-    _shade_airborne(axes, _longest(logs))
+    _airborne(axes, logs, colours)
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(loc="upper right", fontsize=8)
     fig.suptitle(title or "Orientation errors (paper Fig. 7; green: the 0.5 deg settling band)")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
-    """Fig. 8: desired and actual contact x-positions relative to the CoM, and f_G,x."""
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True, layout="constrained")
+def fig_orientation(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
+    """:func:`plot_orientation` of ``{label: log}``, written to the PNG ``path``."""
+    return _save(_orientation_figure(logs, course, title), path)
+
+
+def plot_contacts(*runs, labels: list[str] | None = None, course=None, title: str = "") -> Figure:
+    """Fig. 8: desired and actual contact x-positions relative to the CoM (m), and f_G,x (N), against time.
+
+    Arguments as :func:`plot_orientation`.  Three axes: p_1x (right wheel), p_2x (left), f_G,x.
+    """
+    return _contacts_figure(_as_logs(runs, labels), _course_of(runs, course), title)
+
+
+def _contacts_figure(logs: dict[str, dict], course, title: str) -> Figure:
+    fig = Figure(figsize=(8, 7.5), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
     single = len(logs) == 1
-    for label, log in logs.items():
+    colours = {}
+    for k, (label, log) in enumerate(logs.items()):
         t = log["t_s"]
         pre = "" if single else f"{label}: "
+        if single:  # desired blue, actual red
+            desired, actual = {"color": "b", "lw": 1.0}, {"color": "r", "lw": 1.0}
+        else:  # the run's colour; desired solid, actual dashed; narrower for each later run
+            width = 0.6 * RUN_STYLES[k % len(RUN_STYLES)][1]
+            desired = {"color": f"C{k % 10}", "lw": width, "ls": "-", "zorder": 2 + k}
+            actual = {**desired, "ls": "--"}
+        colours[label] = desired["color"]
         for ax, i in zip(axes[:2], (1, 2)):
-            ax.plot(*envelope(t, log[f"p{i}x_desired_m"]), "b-" if single else "-", lw=1.0,
-                    label=f"{pre}desired p*_{i}x")  # fmt: skip
-            ax.plot(*envelope(t, log[f"p{i}x_m"]), "r-" if single else "--", lw=1.0, label=f"{pre}actual p_{i}x")
-        axes[2].plot(*envelope(t, log["fGx_desired_n"]), "b-" if single else "-", lw=1.0, label=f"{pre}desired f*_G,x")
-        axes[2].plot(*envelope(t, log["fGx_command_n"]), "r-" if single else "--", lw=1.0,
-                     label=f"{pre}re-set f_G,x (18)")  # fmt: skip
+            ax.plot(*envelope(t, log[f"p{i}x_desired_m"]), label=f"{pre}desired p*_{i}x", **desired)
+            ax.plot(*envelope(t, log[f"p{i}x_m"]), label=f"{pre}actual p_{i}x", **actual)
+        axes[2].plot(*envelope(t, log["fGx_desired_n"]), label=f"{pre}desired f*_G,x", **desired)
+        axes[2].plot(*envelope(t, log["fGx_command_n"]), label=f"{pre}re-set f_G,x (18)", **actual)
         if single:
             axes[2].plot(*envelope(t, log["fGx_measured_n"]), color="0.5", lw=0.6, alpha=0.7,
                          label="MuJoCo-measured f_G,x")  # fmt: skip
@@ -149,7 +269,7 @@ def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = ""
     axes[2].set_ylabel("f_G,x (N)")
     axes[2].set_xlabel("time (s)")
     marks = _panel_times(_longest(logs), course)
-    _shade_airborne(axes, _longest(logs))
+    _airborne(axes, logs, colours)
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7)
@@ -159,28 +279,47 @@ def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = ""
     pad = 0.2 * (hi - lo + 1.0)
     axes[2].set_ylim(lo - pad, hi + pad)
     fig.suptitle(title or "Contact x-positions relative to the CoM and f_G,x (paper Fig. 8)")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
 
 
-def fig_grfs(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
-    """Commanded normal and tangential GRFs per wheel, one line per run."""
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True, layout="constrained")
-    for label, log in logs.items():
+def fig_contacts(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
+    """:func:`plot_contacts` of ``{label: log}``, written to the PNG ``path``."""
+    return _save(_contacts_figure(logs, course, title), path)
+
+
+def plot_grf(*runs, labels: list[str] | None = None, course=None, title: str = "") -> Figure:
+    """Commanded normal and tangential GRFs (N, world frame) per wheel against time; one line per run.
+
+    Arguments as :func:`plot_orientation`.  Axes ``[0, w - 1]``: f_z of wheel w; ``[1, w - 1]``: f_x.
+    """
+    return _grf_figure(_as_logs(runs, labels), _course_of(runs, course), title)
+
+
+def _grf_figure(logs: dict[str, dict], course, title: str) -> Figure:
+    fig = Figure(figsize=(10, 6), layout="constrained")
+    axes = fig.subplots(2, 2, sharex=True)
+    colours = {}
+    for k, (label, log) in enumerate(logs.items()):
         t = log["t_s"]
         for w in (1, 2):
-            axes[0, w - 1].plot(*envelope(t, log[f"grf_cmd_{w}z_n"]), lw=1.0, label=label)
-            axes[1, w - 1].plot(*envelope(t, log[f"grf_cmd_{w}x_n"]), lw=1.0, label=label)
+            style = _style(k, len(logs), 1.0)
+            (line,) = axes[0, w - 1].plot(*envelope(t, log[f"grf_cmd_{w}z_n"]), label=label, **style)
+            axes[1, w - 1].plot(*envelope(t, log[f"grf_cmd_{w}x_n"]), label=label, **style)
+        colours[label] = line.get_color()
     for w, side in ((1, "right"), (2, "left")):
         axes[0, w - 1].set_title(f"wheel {w} ({side})")
         axes[0, w - 1].set_ylabel("f_z commanded (N)")
         axes[1, w - 1].set_ylabel("f_x commanded (N)")
         axes[1, w - 1].set_xlabel("time (s)")
+    if len(logs) > 1:
+        _airborne_strips(list(axes.ravel()), logs, colours)
     for ax in axes.ravel():
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(title or "Commanded GRFs")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return fig
+
+
+def fig_grfs(logs: dict[str, dict], path: Path, course=None, title: str = "") -> Path:
+    """:func:`plot_grf` of ``{label: log}``, written to the PNG ``path``."""
+    return _save(_grf_figure(logs, course, title), path)

@@ -685,6 +685,7 @@ def test_compare_outputs_are_all_or_nothing(tmp_path, monkeypatch, capsys):
     monkeypatch.undo()
     assert main([*args, "--out", str(out)]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["compare.json", "compare.md", "compare_differences.csv", "compare_grfs.png",
-                     "compare_orientation.png"]  # fmt: skip
+    assert names == ["closed-form", "compare.json", "compare.md", "compare_differences.csv", "compare_grfs.png",
+                     "compare_orientation.png", "qp-proxqp-native"]  # fmt: skip
+    assert len(log_rows(out / "qp-proxqp-native" / "log.csv")) == 50
     assert set(json.loads((out / "compare.json").read_text())["metrics"]) == {"closed-form", "qp (proxqp-native)"}

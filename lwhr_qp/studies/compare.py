@@ -10,6 +10,7 @@ through the closed form, and every step where the two answers differ by more tha
 from __future__ import annotations
 
 import csv
+import re
 from pathlib import Path
 
 import numpy as np
@@ -122,6 +123,11 @@ def _wbc_differences(run, threshold_n: float) -> list[dict]:
     return out
 
 
+def log_folder(label: str) -> str:
+    """The sub-folder of a run's ``log.csv``: its label (strategy, solver) as a file name, ``qp-proxqp-native``."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", label).strip("-.") or "run"
+
+
 def write_compare(out_dir: Path, result: dict, course, meta: dict) -> dict[str, Path]:
     """The comparison's files, published together (``compare.json`` last)."""
     from ..outputs import Staged
@@ -135,7 +141,7 @@ def write_compare(out_dir: Path, result: dict, course, meta: dict) -> dict[str, 
 
 
 def _write_compare(st, result: dict, course, meta: dict) -> dict[str, str]:
-    from ..outputs import _write_json
+    from ..outputs import _write_json, _write_log_csv
     from ..plots import fig_grfs, fig_orientation
 
     runs = result["runs"]
@@ -145,6 +151,10 @@ def _write_compare(st, result: dict, course, meta: dict) -> dict[str, str]:
     wbc_diffs = result.get("wbc_differences") or []
     if result.get("wbc_label"):
         names["wbc_differences"] = "compare_wbc_differences.csv"
+    logs_written = {}
+    for label, r in runs.items():  # each run's log.csv, in a folder named after it
+        logs_written[label] = names[f"log {label}"] = f"{log_folder(label)}/log.csv"
+        _write_log_csv(st.path(names[f"log {label}"]), r.log)
     fig_orientation(logs, st.path(names["orientation"]), course, "Orientation errors by strategy")
     fig_grfs(logs, st.path(names["grfs"]), course, "Commanded GRFs by strategy")
     keys = ("completed", "fell", "sim_time_s", "distance_m", "avg_com_speed_mps", "com_height_range_m",
@@ -202,5 +212,5 @@ def _write_compare(st, result: dict, course, meta: dict) -> dict[str, str]:
     st.path(names["markdown"]).write_text("\n".join(lines) + "\n")
     _write_json(st.path(names["json"]), {"metrics": table, "differing_steps": len(diffs),
                                          "active_constraints": reasons, "wbc_differing_steps": len(wbc_diffs),
-                                         "wbc_why": wbc_reasons, **meta})  # fmt: skip
+                                         "wbc_why": wbc_reasons, "logs": logs_written, **meta})  # fmt: skip
     return names
