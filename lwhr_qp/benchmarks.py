@@ -273,28 +273,33 @@ def task_layer_benchmarks(
 
 
 def task_layer_table(rows: dict) -> str:
-    head = f"{'configuration':<34} {'step us':>8} {'step / closed-form step':>24}"
+    """The task-layer benchmark as a fixed-width table: the Python path's controller step (us) per configuration."""
+    head = f"{'configuration':<34} {'Python step us':>14} {'step / closed-form step':>24}"
     lines = [head, "-" * len(head)]
     for label, r in rows.items():
-        lines.append(f"{label:<34} {r['step_us']:>8.1f} {r['step_per_closed_form']:>24.2f}")
+        lines.append(f"{label:<34} {r['step_us']:>14.1f} {r['step_per_closed_form']:>24.2f}")
+    lines.append("Python step us: Controller.step's median (the log's step_time_us) with fast_path=False; the "
+                 "loop table's 'ctrl step us' is the same step on the loop's own path, compiled where it applies")
     return "\n".join(lines)
 
 
 def loop_table(rows: dict) -> str:
     """The loop benchmark as a fixed-width table (one line per configuration)."""
     parts = TIMING_PARTS_REPORTED
+    widths = {p: max(10, len(p)) for p in parts}  # every part's whole name in its header
     head = f"{'configuration':<20} {'loop/mj_step':>12} {'loop us':>8} {'mj_step us':>10} {'x real time':>11} "
-    head += f"{'step us':>8}  "
-    head += " ".join(f"{p[:10]:>10}" for p in parts)
+    head += f"{'ctrl step us':>12}  "
+    head += " ".join(f"{p:>{widths[p]}}" for p in parts)
     lines = [head, "-" * len(head)]
     for label, r in rows.items():
         line = f"{label:<20} {r['loop_per_mj_step']:>12.2f} {r['loop_us']:>8.1f} {r['mj_step_us']:>10.1f} "
-        line += f"{r['real_time_factor']:>11.2f} {r['controller_step_us']:>8.1f}  "
-        line += " ".join(f"{r['parts_us'][p]:>10.1f}" for p in parts)
+        line += f"{r['real_time_factor']:>11.2f} {r['controller_step_us']:>12.1f}  "
+        line += " ".join(f"{r['parts_us'][p]:>{widths[p]}.1f}" for p in parts)
         lines.append(line)
     lines.append(
-        "parts: median us per step (their sum need not equal the loop's median); step us: the controller "
-        "step's median (the log's step_time_us)"
+        "parts: median us per step (their sum need not equal the loop's median); ctrl step us: the controller "
+        "step's median (the log's step_time_us) on the loop's own path: the compiled step's kernels where the "
+        "run takes it (lwhr_qp.fastpath: closed form, qp, auto, wbc), else Controller.step"
     )
     return "\n".join(lines)
 

@@ -18,9 +18,25 @@ FALLBACK_WARNING_FRACTION = 0.10  # more QP fallbacks than this (of the control 
 MAX_SAMPLES = 1_000_000  # rank --samples
 MAX_STEPS = 600_000  # timing --steps: 600 s at 1 kHz, the --duration bound
 MAX_WORKERS = 256  # stress --workers
+COURSE_HELP = "paper, flat, slope, or a path to a course TOML file"
+FLIGHT_HELP = "the paper's maps see the contact estimate (--no-flight-handling: two contacts always)"
+FRICTION_HELP = "friction coefficient in (0, 10], replacing the course's; default: the course's"
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's help ends with its default, except where there is none (``None``)."""
+
+    def _get_help_string(self, action):
+        if action.default is None:
+            return action.help
+        return super()._get_help_string(action)
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)  # the subcommands' parsers too
+        super().__init__(*args, **kwargs)
+
     def error(self, message):  # one line, exit code 2, no usage dump
         raise SystemExit(_fail(f"{self.prog}: {message}"))
 
@@ -49,6 +65,9 @@ def _cmd_run(args) -> int:
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
+    if args.strategy == "closed-form" and args.solver is not None:
+        raise SystemExit(_fail(f"--solver {args.solver}: --strategy closed-form solves no QP; "
+                               "a solver goes with qp, auto or wbc"))  # fmt: skip
     course = load_course(args.course)
     from .strategies import make_actuation
 
@@ -172,8 +191,7 @@ def _cmd_stress(args) -> int:
         paths = write_stress(out, records, summary, meta)
     if not args.quiet:
         for label, s in summary.items():
-            print(f"{label:<40} lowest friction completed: {s['lowest_friction_completed']}  "
-                  f"(max friction ratio where completed: {s['max_friction_ratio_where_completed']})")  # fmt: skip
+            print(stress_line(label, s))
         failed = sum(1 for r in records if r["error"])
         print(f"{len(records)} runs, {failed} failed; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
     unstable = [r for r in records if r.get("unstable")]
@@ -182,6 +200,28 @@ def _cmd_stress(args) -> int:
         return _fail(f"{len(unstable)} of {len(records)} runs became unstable (reported as falls, unstable = True "
                      f"in {out / 'stress.csv'}), e.g. friction {u['friction']}, push {u['push']}")  # fmt: skip
     return 0
+
+
+def _num(value, fmt: str, unit: str = "") -> str:
+    """``value`` rounded (``fmt``) with its unit, or ``none`` where there is no value (no run completed)."""
+    if value is None:
+        return "none"
+    return format(value, fmt) + (f" {unit}" if unit else "")
+
+
+def stress_line(label: str, s: dict) -> str:
+    """One combination of a stress sweep, as printed (the friction coefficient and the ratio are unitless)."""
+    ratio = _num(s["max_friction_ratio_where_completed"], ".2f")
+    return f"{label:<40} lowest friction completed: {_num(s['lowest_friction_completed'], 'g')}  " + (
+        f"(max friction ratio where completed: {ratio})"
+    )
+
+
+def evaluate_line(gains: str, label: str, s: dict) -> str:
+    """One strategy and gain set of ``evaluate``, as printed: the rate, the median speed and the worst pitch."""
+    return (f"gains {gains:<8} {label:<22} completed {s['completed']}/{s['total']} "
+            f"({100 * s['completion_rate']:.0f}%)  median speed {_num(s['median_avg_speed_mps'], '.2f', 'm/s')}  "
+            f"worst pitch {_num(s['worst_pitch_deg'], '.1f', 'deg')}")  # fmt: skip
 
 
 def _sweep_setup(args):
@@ -227,9 +267,7 @@ def _cmd_evaluate(args) -> int:
     if not args.quiet:
         for g, rows in summary.items():
             for label, s in rows.items():
-                print(f"gains {g:<8} {label:<22} completed {s['completed']}/{s['total']} "
-                      f"({100 * s['completion_rate']:.0f}%)  median speed {s['median_avg_speed_mps']}  "
-                      f"worst pitch {s['worst_pitch_deg']}")  # fmt: skip
+                print(evaluate_line(g, label, s))
         print(f"{len(records)} runs; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
     unstable = [r for r in records if r.get("unstable")]
     if unstable:
@@ -375,7 +413,8 @@ def _cmd_bench(args) -> int:
         write_json_atomic(out / "bench.json", report)
     if not args.quiet:
         print(loop_table(report["loop"]))
-        print("\ncontroller step per task layer, as a multiple of the closed form's (paper layer), same repeats")
+        print("\ncontroller step per task layer on the Python path (Controller.step, every run fast_path=False, "
+              "so the layers are compared on one code path), as a multiple of the closed form's (paper layer)")
         print(task_layer_table(report["task_layer"]))
         print(f"outputs in {out}/: bench.json")
     return 0
@@ -437,6 +476,16 @@ def _finite_float(text: str) -> float:
     return v
 
 
+def _friction(text: str) -> float:
+    """A friction coefficient typed on the command line, in (0, MAX_FRICTION]."""
+    from .terrain import MAX_FRICTION
+
+    v = _positive_float(text)
+    if v > MAX_FRICTION:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in (0, {MAX_FRICTION:g}] (a friction coefficient)")
+    return v
+
+
 def _task_layer_option(parser) -> None:
     from .task_layer import TASK_LAYERS
 
@@ -449,17 +498,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     demo = sub.add_parser("demo", help="model demo: the paper course under gravity-compensating torques")
-    demo.add_argument("--course", default="paper")
-    demo.add_argument("--duration", type=float, default=3.0)
+    demo.add_argument("--course", default="paper", help=COURSE_HELP)
+    demo.add_argument("--duration", type=float, default=3.0, help="simulated time (s)")
     demo.set_defaults(func=_cmd_demo)
 
     run = sub.add_parser("run", help="the balance controller on a course in MuJoCo (the main job)")
-    run.add_argument("--course", default="paper", help="paper, flat, slope, or a path to a course TOML file")
-    run.add_argument("--strategy", default="closed-form", choices=["closed-form", "qp", "auto", "wbc"])
+    run.add_argument("--course", default="paper", help=COURSE_HELP)
+    run.add_argument("--strategy", default="closed-form", choices=["closed-form", "qp", "auto", "wbc"],
+                     help="force distribution: the closed form (19)-(21), a QP, auto (closed form, QP where a "
+                     "cone binds), or the whole-body QP (docs/WBC.md)")  # fmt: skip
     run.add_argument(
-        "--solver", default=None, help="QP solver (qpsolvers name or proxqp-native, osqp-native, daqp-native)"
+        "--solver", default=None, help="QP solver for qp, auto and wbc (qpsolvers name or proxqp-native, "
+        "osqp-native, daqp-native); default: the formulation's; refused with closed-form, which uses none"
     )
-    run.add_argument("--formulation", default=None, help="wrench_tracking, torque_limited, free_fx, or a TOML path")
+    run.add_argument("--formulation", default=None, help="QP formulation: wrench_tracking, torque_limited, free_fx, "
+                     "or a TOML path; default: wrench_tracking (wbc: formulations/wbc.toml)")  # fmt: skip
     run.add_argument(
         "--gains",
         default=None,
@@ -469,14 +522,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")
     run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s), at most 600")
-    run.add_argument("--control-rate", type=_positive_float, default=1000.0, help="control rate (Hz); default 1 kHz")
-    run.add_argument("--friction", type=_positive_float, default=None, help="override the course's friction")
+    run.add_argument("--control-rate", type=_positive_float, default=1000.0, help="control rate (Hz)")
+    run.add_argument("--friction", type=_friction, default=None,
+                     help=FRICTION_HELP)
     run.add_argument(
         "--flight-handling",
         action=argparse.BooleanOptionalAction,
         default=True,
         help="let the controller see the per-wheel contact estimate and handle flight and landing "
-        "(the default; --no-flight-handling: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
+        "(--no-flight-handling: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
     )
     _task_layer_option(run)
     run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
@@ -484,35 +538,38 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output folder; default runs/<timestamp>")
     run.add_argument("--video", action="store_true", help="write video.mp4 (offscreen, MUJOCO_GL=egl)")
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
-    run.add_argument("--quiet", action="store_true")
+    run.add_argument("--quiet", action="store_true", help="no summary and no progress bar; errors and warnings only")
     run.set_defaults(func=_cmd_run)
 
     rank = sub.add_parser("rank", help="rank of G_C on sampled reachable configurations (rank.json, rank.png)")
-    rank.add_argument("--samples", type=int, default=2000)
+    rank.add_argument("--samples", type=int, default=2000, help="configurations sampled, at most 1000000")
     rank.add_argument("--seed", type=int, default=0, help="random seed, >= 0")
-    rank.add_argument("--out", default=None)
-    rank.add_argument("--quiet", action="store_true")
+    rank.add_argument("--out", default=None, help="output folder; default runs/rank-<timestamp>")
+    rank.add_argument("--quiet", action="store_true", help="print nothing but errors")
     rank.set_defaults(func=_cmd_rank)
 
     stress = sub.add_parser("stress", help="friction-limit sweep over strategies (stress.csv, stress.json, stress.png)")
-    stress.add_argument("--friction", default="0.2,0.3,0.4,0.5,0.6,0.8,1.0", help="comma-separated list")
-    stress.add_argument(
-        "--strategies", default="closed-form,qp,auto", help="e.g. closed-form,qp:proxqp-native,auto,wbc"
-    )
-    stress.add_argument("--course", default="paper")
-    stress.add_argument("--push", action="append", default=None, help="fx,fy,fz (N) at t = 1 s for 0.1 s; repeatable")
-    stress.add_argument("--speed", type=_finite_float, default=5.0)
-    stress.add_argument("--duration", type=_positive_float, default=10.0)
-    stress.add_argument("--workers", type=int, default=2)
+    stress.add_argument("--friction", default="0.2,0.3,0.4,0.5,0.6,0.8,1.0",
+                        help="friction coefficients to sweep, comma-separated, each in (0, 10]")  # fmt: skip
+    stress.add_argument("--strategies", default="closed-form,qp,auto",
+                        help="strategies, comma-separated, each with an optional :solver "
+                        "(e.g. closed-form,qp:proxqp-native,auto,wbc; qp and auto alone: proxqp-native)")  # fmt: skip
+    stress.add_argument("--course", default="paper", help=COURSE_HELP)
+    stress.add_argument("--push", action="append", default=None,
+                        help="a lateral push fx,fy,fz (N) at t = 1 s for 0.1 s, swept as one more axis; "
+                        "repeatable; default: no push")  # fmt: skip
+    stress.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s)")
+    stress.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
+    stress.add_argument("--workers", type=int, default=2, help="runs in parallel (processes), 1 to 256")
     stress.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:port)")
-    stress.add_argument("--out", default=None)
+    stress.add_argument("--out", default=None, help="output folder; default runs/stress-<timestamp>")
     stress.add_argument("--resume", action="store_true",
                         help="keep the finished runs in OUT/records.jsonl and run only the others")  # fmt: skip
     stress.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
-                        help="the paper's maps see the contact estimate (the default)")  # fmt: skip
+                        help=FLIGHT_HELP)
     stress.add_argument("--task-layer", "--task-layers", dest="task_layer", default="paper",
                         help="task layers, comma-separated: paper, friction-aware (docs/TASK_LAYER.md)")  # fmt: skip
-    stress.add_argument("--quiet", action="store_true")
+    stress.add_argument("--quiet", action="store_true", help="print nothing but errors")
     stress.set_defaults(func=_cmd_stress)
 
     for name, helptext in (("evaluate", "every strategy on random held-out courses (evaluate.json, .csv, .png)"),
@@ -525,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--seed", type=int, default=1 if name == "evaluate" else _sc.DEFAULT_SEED,
                         help="course seed, >= 0")  # fmt: skip
         strategies = "closed-form,qp,auto,wbc" if name == "evaluate" else _sc.DEFAULT_STRATEGIES
-        sp.add_argument("--strategies", default=strategies)
+        sp.add_argument("--strategies", default=strategies,
+                        help="strategies, comma-separated, each with an optional :solver (as stress)")  # fmt: skip
         if name == "evaluate":
             sp.add_argument("--gains", default="tuned", help="comma-separated gain sets, e.g. tuned,paper")
         else:
@@ -533,44 +591,47 @@ def build_parser() -> argparse.ArgumentParser:
 
             sp.add_argument("--orientation", default=DEFAULT_ORIENTATION, help="K_P,o/K_D,o pairs, comma-separated")
             sp.add_argument("--position", default=DEFAULT_POSITION, help="K_P,i/K_D,i pairs, comma-separated")
-        sp.add_argument("--speed", type=_finite_float, default=5.0)
+        sp.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s)")
         sp.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
-        sp.add_argument("--workers", type=int, default=2)
+        sp.add_argument("--workers", type=int, default=2, help="runs in parallel (processes), 1 to 256")
         sp.add_argument("--dask", default=None, metavar="ADDRESS", help="run on a Dask scheduler (tcp://host:port)")
-        sp.add_argument("--out", default=None)
+        sp.add_argument("--out", default=None, help=f"output folder; default runs/{name}-<timestamp>")
         sp.add_argument("--resume", action="store_true", help="keep the finished runs in OUT/records.jsonl")
         sp.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
-                        help="the paper's maps see the contact estimate (the default)")  # fmt: skip
+                        help=FLIGHT_HELP)
         sp.add_argument("--friction-range", default=None, metavar="LO,HI",
-                        help="friction of the generated courses, drawn uniformly (default: 0.6,1.0, "
-                        "lwhr_qp.studies.evaluate.RANGES)")  # fmt: skip
+                        help="friction of the generated courses, drawn uniformly; default: 0.6,1.0 "
+                        "(lwhr_qp.studies.evaluate.RANGES)")  # fmt: skip
         _task_layer_option(sp)
-        sp.add_argument("--quiet", action="store_true")
+        sp.add_argument("--quiet", action="store_true", help="print nothing but errors")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 
     timing = sub.add_parser("timing", help="replay recorded paper-course problems through every solver")
-    timing.add_argument("--steps", type=int, default=1000)
-    timing.add_argument("--course", default="paper")
-    timing.add_argument("--out", default=None)
-    timing.add_argument("--quiet", action="store_true")
+    timing.add_argument("--steps", type=int, default=1000, help="control steps recorded (problems), at most 600000")
+    timing.add_argument("--course", default="paper", help=COURSE_HELP)
+    timing.add_argument("--out", default=None, help="output folder; default runs/timing-<timestamp>")
+    timing.add_argument("--quiet", action="store_true", help="print nothing but errors")
     timing.set_defaults(func=_cmd_timing)
 
     bench = sub.add_parser("bench", help="closed-loop cost per step as a multiple of mj_step (bench.json)")
-    bench.add_argument("--course", default="paper")
+    bench.add_argument("--course", default="paper", help=COURSE_HELP)
     bench.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
     bench.add_argument("--repeats", type=int, default=3, help="runs per strategy, interleaved")
     bench.add_argument("--out", default=None, help="output folder; default runs/bench-<timestamp>")
-    bench.add_argument("--quiet", action="store_true")
+    bench.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress lines)")
     bench.set_defaults(func=_cmd_bench)
 
-    compare = sub.add_parser("compare", help="closed form vs QP vs auto on one course")
-    compare.add_argument("--course", default="paper")
-    compare.add_argument("--friction", type=_positive_float, default=None)
-    compare.add_argument("--strategies", default="closed-form,qp,auto,wbc")
-    compare.add_argument("--duration", type=_positive_float, default=10.0)
+    compare = sub.add_parser("compare", help="closed form vs QP vs auto vs wbc on one course, and why their forces "
+                             "differ (compare.md, compare.json, per-run log.csv)")  # fmt: skip
+    compare.add_argument("--course", default="paper", help=COURSE_HELP)
+    compare.add_argument("--friction", type=_friction, default=None,
+                         help=FRICTION_HELP)
+    compare.add_argument("--strategies", default="closed-form,qp,auto,wbc",
+                         help="strategies, comma-separated, each with an optional :solver (as stress)")  # fmt: skip
+    compare.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
     _task_layer_option(compare)
-    compare.add_argument("--out", default=None)
-    compare.add_argument("--quiet", action="store_true")
+    compare.add_argument("--out", default=None, help="output folder; default runs/compare-<timestamp>")
+    compare.add_argument("--quiet", action="store_true", help="print nothing but errors")
     compare.set_defaults(func=_cmd_compare)
     return p
 

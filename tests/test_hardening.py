@@ -533,7 +533,7 @@ HOSTILE = {
         ],
         "course.panel[0]",
     ),  # fmt: skip
-    "friction 1e300": lambda t: (["run", "--friction", "1e300", "--out", str(t / "o")], "must be <= 10"),
+    "friction 1e300": lambda t: (["run", "--friction", "1e300", "--out", str(t / "o")], "--friction: '1e300' must be"),
     "stress friction 1e300": lambda t: (["stress", "--friction", "1e300", "--out", str(t / "o")], "(0, 10]"),
     "unstable before the first step": lambda t: (
         [

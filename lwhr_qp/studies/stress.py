@@ -82,6 +82,8 @@ def parse_strategies(text: str) -> list[tuple[str, str | None]]:
         if name not in STRATEGIES:
             raise InvalidInputError(f"unknown strategy {name!r} in --strategies; choose from {', '.join(STRATEGIES)}")
         if name == "closed-form":
+            if solver:
+                raise InvalidInputError(f"--strategies: {item!r}: the closed form solves no QP; drop ':{solver}'")
             out.append((name, None))
         elif name == "wbc" and not solver:
             out.append((name, None))  # the whole-body formulation's solver (formulations/wbc.toml)
