@@ -111,7 +111,9 @@ class RunResult(_SimResult):
 def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
     """A gain set: a name (``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, or a dict.
 
-    A dict overrides fields of the ``tuned`` set, e.g. ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``
+    A dict overrides fields of the ``tuned`` set (:meth:`Gains.tuned`, whatever the task layer), e.g.
+    ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``; ``Gains()`` itself is eq. (33) as printed
+    (the ``paper`` set; see :class:`lwhr_qp.params.Gains`).
     (fields of :class:`lwhr_qp.params.Gains`: ``kp_z`` N/m, ``kd_z`` N s/m, ``kp_o`` N m/rad,
     ``kd_o`` N m s/rad, ``kp_i`` N/m, ``kd_i`` N s/m, ``kd_x`` N s/m, ``accel_feedback`` N s^2/m,
     ``accel_filter_hz`` Hz).
@@ -160,8 +162,9 @@ def run(
             ``osqp-native``, ``daqp-native``); ``None`` takes the formulation's default.
         formulation: ``wrench_tracking`` (default), ``torque_limited``, ``free_fx``, or a TOML path;
             for ``wbc`` a whole-body formulation (default ``formulations/wbc.toml``).
-        gains: a gain-set name, a :class:`lwhr_qp.params.Gains`, or a dict of overrides of
-            ``tuned`` (see :func:`resolve_gains`).  A custom set is recorded in
+        gains: a gain-set name, a :class:`lwhr_qp.params.Gains` (``Gains()`` is the paper's printed
+            set, ``Gains.tuned()`` the default), or a dict of overrides of ``Gains.tuned()``
+            whatever the task layer (see :func:`resolve_gains`).  A custom set is recorded in
             ``metrics["gains"]`` as a dict of its values.  ``None``: the task layer's default
             (``tuned`` for ``paper``, ``hand-tuned`` for ``friction-aware``; lwhr_qp.task_layer.DEFAULT_GAINS).
         friction: ground friction coefficient (dimensionless), replacing the course's; ``None`` keeps it.
@@ -258,8 +261,9 @@ def make_controller(
     """The Sec. III controller, assembled as the simulator assembles it, for your own loop.
 
     ``controller.step(state, ground_height_m)`` takes a :class:`lwhr_qp.model.RobotState`
-    (``model.state(q, v)``, Pinocchio coordinates) and returns ``(tau, diagnostics)``: torques
-    (N m) in actuator order (``lwhr_qp.params.JOINT_NAMES``) and a ``StepDiagnostics``.
+    (:func:`state_from_mujoco` from MuJoCo's ``qpos, qvel``) and returns ``(tau, diagnostics)``:
+    torques (N m) in actuator order (``lwhr_qp.params.JOINT_NAMES``, MuJoCo's ``d.ctrl``) and a
+    ``StepDiagnostics``; ``examples/own_loop.py`` is such a loop.
 
     Args:
         strategy, solver, formulation: the actuation, as in :func:`run`.

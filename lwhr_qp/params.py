@@ -77,17 +77,44 @@ HOME_BASE_HEIGHT = home_wheel_centre_depth() + R  # base z on flat ground (1.245
 # --- eq. (33) gains and Sec. IV-B forward command ------------------------------
 @dataclass(frozen=True)
 class Gains:
-    """Controller gains.  Defaults are eq. (33) and Sec. IV-B as printed."""
+    """Controller gains of eqs. (29)-(32) and Sec. IV-B; the field defaults are eq. (33) as printed.
 
-    kp_z: float = 100.0  # eq. (33) K_P,z
-    kd_z: float = 50.0  # eq. (33) K_D,z
-    kp_o: tuple[float, float, float] = (30.0, 30.0, 30.0)  # eq. (33) K_P,o
-    kd_o: tuple[float, float, float] = (10.0, 10.0, 10.0)  # eq. (33) K_D,o
-    kp_i: tuple[float, float, float] = (500.0, 0.0, 0.0)  # eq. (33) K_P,i
-    kd_i: tuple[float, float, float] = (30.0, 0.0, 0.0)  # eq. (33) K_D,i
-    kd_x: float = 10.0  # Sec. IV-B k_D,x
-    accel_feedback: float = 1.0  # Sec. IV-B: the "- a" term, literally (N per m/s^2)
-    accel_filter_hz: float = 10.0  # CHOICE: low-pass on the CoM x-acceleration estimate
+    Which set is which:
+
+    * ``Gains()`` is the paper's printed set (eq. (33), Sec. IV-B), the same as
+      ``Gains.named("paper")``: kept as the dataclass defaults so that each number stands beside its
+      source.  It falls on the paper course (docs/REPRODUCTION.md), so it is not the default.
+    * ``Gains.tuned()`` is the shipped default (the gain scan's best; ``lwhr_qp.controller.GAIN_SETS``),
+      what ``lwhr_qp.run`` uses when no gains are given under the paper's task layer.
+    * A ``gains`` dict given to ``lwhr_qp.run`` or ``make_controller`` overrides fields of
+      ``Gains.tuned()`` whatever the task layer: ``{"kp_z": 800.0}`` is
+      ``dataclasses.replace(Gains.tuned(), kp_z=800.0)``.
+
+    Three-vectors are per axis of the local (yaw) frame: (roll, pitch, yaw) for the orientation
+    task (30)-(31), (x, y, z) for the position task (32), of which only x has a target (23).
+    """
+
+    kp_z: float = 100.0  # N/m; eq. (33) K_P,z, the height PD (29)
+    kd_z: float = 50.0  # N s/m; eq. (33) K_D,z
+    kp_o: tuple[float, float, float] = (30.0, 30.0, 30.0)  # N m/rad; eq. (33) K_P,o, the orientation PD (31)
+    kd_o: tuple[float, float, float] = (10.0, 10.0, 10.0)  # N m s/rad; eq. (33) K_D,o
+    kp_i: tuple[float, float, float] = (500.0, 0.0, 0.0)  # N/m; eq. (33) K_P,i, the position task (32)
+    kd_i: tuple[float, float, float] = (30.0, 0.0, 0.0)  # N s/m; eq. (33) K_D,i
+    kd_x: float = 10.0  # N s/m; Sec. IV-B k_D,x, f*_G,x = k_D,x (v_d - v) - a
+    accel_feedback: float = 1.0  # N s^2/m; Sec. IV-B: the "- a" term, literally (N per m/s^2)
+    accel_filter_hz: float = 10.0  # Hz; CHOICE: low-pass on the CoM x-acceleration estimate
+
+    @classmethod
+    def named(cls, name: str) -> Gains:
+        """A shipped set by name: ``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``."""
+        from .controller import gains_by_name
+
+        return gains_by_name(name)
+
+    @classmethod
+    def tuned(cls) -> Gains:
+        """The shipped default set (the gain scan's best; docs/REPRODUCTION.md, "The scan's best ships as `tuned`")."""
+        return cls.named("tuned")
 
 
 PAPER_GAINS = Gains()

@@ -3,8 +3,10 @@
 import dataclasses
 import importlib.metadata
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -259,3 +261,44 @@ def test_loop_names_are_public_and_match_the_scene():
     assert st.com_velocity_in_world[0] == pytest.approx(0.7)
     assert st.nle is None  # as the simulator's loop: the paper's controller does not use them
     assert {"state_from_mujoco", "home_qpos", "SCENE_PATH", "RobotState"} <= set(lwhr_qp.__all__)
+
+
+def _readme_api_rows() -> list[str]:
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    section = text[text.index("## Python API") : text.index("## Examples")]
+    return [line for line in section.splitlines() if line.startswith("| `")]
+
+
+@pytest.mark.parametrize("func", ["run", "make_controller", "state_from_mujoco"])
+def test_readme_api_table_names_every_parameter(func):
+    """The README's row for each function lists its parameters, in order, as inspect.signature gives them."""
+    import inspect
+
+    params = list(inspect.signature(getattr(lwhr_qp, func)).parameters)
+    rows = [r for r in _readme_api_rows() if f"`{func}(" in r]
+    assert len(rows) == 1, rows
+    listed = re.search(rf"`{func}\(([^)]*)\)", rows[0]).group(1)
+    assert [p.strip() for p in listed.split(",")] == params
+
+
+def test_gain_sets_are_named_coherently():
+    """Gains() is eq. (33) as printed (the paper set); Gains.tuned() the default; a dict overrides tuned."""
+    assert lwhr_qp.Gains() == lwhr_qp.Gains.named("paper") == P.PAPER_GAINS
+    assert lwhr_qp.Gains().kp_o == (30.0, 30.0, 30.0) and lwhr_qp.Gains().kp_z == 100.0  # eq. (33)
+    tuned = lwhr_qp.Gains.tuned()
+    assert tuned == GAIN_SETS["tuned"] and tuned.kp_o == (150.0, 150.0, 150.0) and tuned != lwhr_qp.Gains()
+    assert resolve_gains({"kp_z": 800.0}) == dataclasses.replace(tuned, kp_z=800.0)
+    # the run's default under the paper layer is that same set
+    from lwhr_qp.task_layer import default_gains
+
+    assert resolve_gains(default_gains("paper")) == tuned
+
+
+def test_gain_fields_carry_their_units():
+    import inspect
+
+    units = {"kp_z": "N/m", "kd_z": "N s/m", "kp_o": "N m/rad", "kd_o": "N m s/rad", "kp_i": "N/m", "kd_i": "N s/m",
+             "kd_x": "N s/m", "accel_feedback": "N s^2/m", "accel_filter_hz": "Hz"}  # fmt: skip
+    source = inspect.getsource(lwhr_qp.Gains)
+    found = dict(re.findall(r"^    (\w+): [^=]+= [^#]+# ([^;]+);", source, flags=re.M))
+    assert found == units
