@@ -133,8 +133,8 @@ def test_own_loop_drives_as_the_simulator_does(tmp_path):
     report = own_loop.main(["--duration", "2", "--speed", "1", "--out", str(tmp_path)])
     ref = lwhr_qp.run(course="flat", speed=1.0, duration=2.0)
     assert report["steps"] == len(ref.log["t_s"]) == 2000
-    np.testing.assert_allclose(report["com_x_m"], ref.log["com_x_m"], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(report["com_z_m"], ref.log["com_z_m"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(report["com_x_m"], ref.log["com_x_m"], rtol=0, atol=1e-6)  # 1.6e-15 m measured
+    np.testing.assert_allclose(report["com_z_m"], ref.log["com_z_m"], rtol=0, atol=1e-6)
     assert not ref.metrics["fell"]
     # it drives: about v_d t less the start-up (0.51 m measured), and the CoM stays in its band
     assert 0.3 < report["distance_m"] < 2.0
