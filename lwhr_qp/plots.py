@@ -22,12 +22,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import numpy as np  # noqa: E402
-from matplotlib.figure import Figure  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure  # not pyplot: no backend chosen here, none needed, none kept open
+from matplotlib.patches import Rectangle
 
 # CHOICE: a line longer than this is drawn as its min/max envelope over MAX_LINE_POINTS / 2 buckets
 # of consecutive samples.  The figures are 960 to 1200 px wide, so a bucket is under a third of a
