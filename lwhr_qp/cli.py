@@ -633,6 +633,8 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--out", default=None, help="output folder; default runs/compare-<timestamp>")
     compare.add_argument("--quiet", action="store_true", help="print nothing but errors")
     compare.set_defaults(func=_cmd_compare)
+    for choice in sub._choices_actions:  # each subcommand's --help opens with its one-line summary
+        sub.choices[choice.dest].description = sub.choices[choice.dest].description or choice.help
     return p
 
 

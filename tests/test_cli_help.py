@@ -25,6 +25,7 @@ def _squash(text: str) -> str:
 def test_every_option_has_help_and_shows_its_default(command):
     sp = _subparsers()[command]
     text = _squash(sp.format_help())
+    assert sp.description and _squash(sp.description) in text  # what the command does, first
     for action in sp._actions:
         name = "/".join(action.option_strings) or action.dest
         assert action.help and action.help.strip(), f"{command} {name}: no help text"
