@@ -170,7 +170,7 @@ def _airborne_strips(axes, logs: dict[str, dict], colours: dict[str, str]) -> No
             pc = PatchCollection(rects, transform=ax.get_xaxis_transform(), facecolor=colours[label], alpha=0.55,
                                  edgecolor="none", gid=f"airborne: {label}")  # fmt: skip
             if j == 0:
-                pc.set_label(f"{label}: airborne")
+                pc.set_label(f"{label}: airborne" + ("" if rects else " (never)"))
             ax.add_collection(pc, autolim=False)
     axes[0].text(0.005, len(logs) * AIRBORNE_STRIP, "airborne strips: wheel 1 lower half, wheel 2 upper half",
                  transform=axes[0].transAxes, fontsize=6, color="0.35", va="bottom")  # fmt: skip
