@@ -9,10 +9,11 @@ reported as a fall).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 from . import __version__
-from .errors import LwhrError
+from .errors import ConfigError, LwhrError, UnknownSolverError
 
 FALLBACK_WARNING_FRACTION = 0.10  # more QP fallbacks than this (of the control steps) -> a warning line
 MAX_SAMPLES = 1_000_000  # rank --samples
@@ -46,11 +47,31 @@ def _fail(message: str) -> int:
     return 2
 
 
+@contextlib.contextmanager
+def _typed(file_option: str | None = None, solver_option: str | None = None):
+    """Errors about a value the user typed, worded after the option: a name that is no file
+    (``--course nosuch``, ``--formulation``) and an unknown solver (``--solver``, ``--strategies
+    qp:nosuch``).  The errors inside a file that exists name the file and the key, as they are."""
+    try:
+        yield
+    except ConfigError as exc:
+        if file_option is None or exc.key != "<file>":
+            raise
+        raise SystemExit(_fail(f"{file_option} {exc.value}: {exc.why}")) from None
+    except UnknownSolverError as exc:
+        if solver_option is None:
+            raise
+        raise SystemExit(_fail(f"{solver_option}: {exc}")) from None
+
+
 def _cmd_demo(args) -> int:
     from .demo import gravity_compensation_demo
     from .sim import check_run_options
+    from .terrain import load_course
 
     check_run_options(0.0, args.duration)
+    with _typed("--course"):
+        load_course(args.course)
     summary = gravity_compensation_demo(args.course, args.duration)
     for k, v in summary.items():
         print(f"{k:>18}: {v}")
@@ -68,10 +89,12 @@ def _cmd_run(args) -> int:
     if args.strategy == "closed-form" and args.solver is not None:
         raise SystemExit(_fail(f"--solver {args.solver}: --strategy closed-form solves no QP; "
                                "a solver goes with qp, auto or wbc"))  # fmt: skip
-    course = load_course(args.course)
+    with _typed("--course"):
+        course = load_course(args.course)
     from .strategies import make_actuation
 
-    make_actuation(None, args.strategy, solver=args.solver, formulation=args.formulation)  # validates names, files
+    with _typed("--formulation", "--solver"):  # validates names, files
+        make_actuation(None, args.strategy, solver=args.solver, formulation=args.formulation)
     cfg = RunConfig(
         course=course,
         strategy=args.strategy,
@@ -171,10 +194,12 @@ def _cmd_stress(args) -> int:
     from .terrain import load_course
 
     frictions = parse_frictions(args.friction)
-    strategies = parse_strategies(args.strategies)
+    with _typed(solver_option="--strategies"):
+        strategies = parse_strategies(args.strategies)
     pushes = parse_pushes(args.push)
     task_layers = parse_task_layers(args.task_layer)
-    load_course(args.course).build_model()  # validate (file and MuJoCo scene) before any worker starts
+    with _typed("--course"):
+        load_course(args.course).build_model()  # validate (file and MuJoCo scene) before any worker starts
     check_run_options(args.speed, args.duration)
     if not 1 <= args.workers <= MAX_WORKERS:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
@@ -229,7 +254,8 @@ def _sweep_setup(args):
     from .sim import check_run_options
     from .studies.evaluate import parse_friction_range, random_courses, ranges_with_friction, strategy_labels
 
-    strategies = strategy_labels(args.strategies)
+    with _typed(solver_option="--strategies"):
+        strategies = strategy_labels(args.strategies)
     check_run_options(args.speed, args.duration)
     if not 1 <= args.workers <= MAX_WORKERS:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
@@ -348,6 +374,10 @@ def _cmd_timing(args) -> int:
 
     if not 1 <= args.steps <= MAX_STEPS:
         raise SystemExit(_fail(f"--steps {args.steps}: must be in [1, {MAX_STEPS}]"))
+    from .terrain import load_course
+
+    with _typed("--course"):
+        load_course(args.course)  # before the folder
     with _out_dir(args, "timing") as out:
         entries, inputs, problems, inactive = timing_study(args.steps, args.course)
         meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
@@ -380,10 +410,12 @@ def _cmd_compare(args) -> int:
     from .studies.stress import parse_strategies
     from .terrain import load_course
 
-    course = load_course(args.course)
+    with _typed("--course"):
+        course = load_course(args.course)
     if args.friction is not None:
         course = course.with_friction(args.friction)
-    strategies = parse_strategies(args.strategies)
+    with _typed(solver_option="--strategies"):
+        strategies = parse_strategies(args.strategies)
     check_run_options(5.0, args.duration)
     with _out_dir(args, "compare") as out:
         result = compare_study(course, strategies, duration_s=args.duration, task_layer=args.task_layer)
@@ -406,7 +438,8 @@ def _cmd_bench(args) -> int:
 
     if args.repeats < 1:
         raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
-    load_course(args.course)  # validate before any run or folder
+    with _typed("--course"):
+        load_course(args.course)  # validate before any run or folder
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     with _out_dir(args, "bench") as out:
         report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress)

@@ -109,3 +109,35 @@ def test_bench_tables_name_every_column_whole():
     lt = task_layer_table(layers)
     assert "Python step us" in lt.splitlines()[0] and "78.1" in lt.splitlines()[2].split()
     assert "fast_path=False" in lt.splitlines()[-1]
+
+
+@pytest.mark.parametrize(
+    "argv, line",
+    [
+        (["run", "--course", "nosuch"], "error: --course nosuch: no such course file"),
+        (["run", "--strategy", "qp", "--formulation", "nosuch"], "error: --formulation nosuch: no such formulation"),
+        (["run", "--strategy", "qp", "--solver", "nosuch"], "error: --solver: 'nosuch': unknown solver; installed: "),
+        (["stress", "--strategies", "qp:nosuch"], "error: --strategies: 'nosuch': unknown solver"),
+        (["stress", "--course", "nosuch"], "error: --course nosuch: no such course file"),
+        (["evaluate", "--strategies", "closed-form,qp:nosuch"], "error: --strategies: 'nosuch': unknown solver"),
+        (["compare", "--course", "nosuch"], "error: --course nosuch: no such course file"),
+        (["timing", "--course", "nosuch"], "error: --course nosuch: no such course file"),
+        (["bench", "--course", "nosuch"], "error: --course nosuch: no such course file"),
+    ],
+    ids=lambda v: " ".join(v) if isinstance(v, list) else None,
+)
+def test_a_value_that_names_nothing_names_its_option(argv, line, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main([*argv, "--out", str(out)]) == 2
+    assert _one_line(capsys).startswith(line)
+    assert not out.exists()
+
+
+def test_an_error_inside_a_course_file_still_names_the_file(tmp_path, capsys):
+    bad = tmp_path / "mine.toml"
+    bad.write_text('[course]\nfriction = -1.0\nlength = 5.0\n')
+    assert main(["run", "--course", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = _one_line(capsys)
+    assert str(bad) in err and "course.friction" in err
+    assert main(["demo", "--course", "nosuch"]) == 2
+    assert _one_line(capsys).startswith("error: --course nosuch: no such course file")
