@@ -158,7 +158,8 @@ def _airborne_strips(axes, logs: dict[str, dict], colours: dict[str, str]) -> No
 
     Run ``k``'s strip spans ``[k h, (k + 1) h]`` of the axis height (h = AIRBORNE_STRIP),
     wheel 1 in its lower half, wheel 2 in its upper half; one ``PatchCollection`` per run and axis,
-    its gid ``airborne: <label>``, labelled in the first axis's legend.
+    its gid ``airborne: <label>``, labelled in the first axis's legend (the first run's label says
+    which half is which).
     """
     from matplotlib.collections import PatchCollection
 
@@ -170,10 +171,9 @@ def _airborne_strips(axes, logs: dict[str, dict], colours: dict[str, str]) -> No
             pc = PatchCollection(rects, transform=ax.get_xaxis_transform(), facecolor=colours[label], alpha=0.55,
                                  edgecolor="none", gid=f"airborne: {label}")  # fmt: skip
             if j == 0:
-                pc.set_label(f"{label}: airborne" + ("" if rects else " (never)"))
+                key = " (strips: wheel 1 lower half, 2 upper)" if k == 0 else ""
+                pc.set_label(f"{label}: airborne" + (key if rects else " (never)"))
             ax.add_collection(pc, autolim=False)
-    axes[0].text(0.005, len(logs) * AIRBORNE_STRIP, "airborne strips: wheel 1 lower half, wheel 2 upper half",
-                 transform=axes[0].transAxes, fontsize=6, color="0.35", va="bottom")  # fmt: skip
 
 
 def _airborne(axes, logs: dict[str, dict], colours: dict[str, str]) -> None:

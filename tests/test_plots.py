@@ -75,12 +75,13 @@ def test_each_run_has_its_own_airborne_artist(short_run):
             assert (auto_box.x0, auto_box.x1) == pytest.approx(airborne_intervals(other, 2)[0])
             assert qp_box.y1 <= auto_box.y0 + 1e-12  # strips apart: the first run's below the second's
         labels = fig.axes[0].get_legend_handles_labels()[1]
-        assert "qp: airborne" in labels and "auto: airborne" in labels
+        assert "qp: airborne (strips: wheel 1 lower half, 2 upper)" in labels and "auto: airborne" in labels
     # a run that never leaves the ground still has its (empty) strip, and its legend entry says so
     fig = plot_orientation(one, short_run.log, labels=["qp", "wbc"])
     strips = [c for c in fig.axes[0].collections if (c.get_gid() or "").startswith("airborne")]
     assert [len(c.get_paths()) for c in strips] == [1, 0]
-    assert [c.get_label() for c in strips] == ["qp: airborne", "wbc: airborne (never)"]
+    key = " (strips: wheel 1 lower half, 2 upper)"
+    assert [c.get_label() for c in strips] == [f"qp: airborne{key}", "wbc: airborne (never)"]
 
 
 def test_repr_is_one_short_line(short_run):
