@@ -25,7 +25,7 @@ from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
 from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
-from .model import LwhrModel
+from .model import SCENE_PATH, LwhrModel, RobotState, home_qpos
 from .params import Gains
 from .sim import RunConfig, simulate
 from .sim import RunResult as _SimResult
@@ -36,7 +36,18 @@ from .terrain import Course, load_course
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
 
-__all__ = ["RunResult", "run", "load_course", "make_distributor", "make_controller", "resolve_gains"]
+__all__ = [
+    "RunResult",
+    "run",
+    "load_course",
+    "make_distributor",
+    "make_controller",
+    "resolve_gains",
+    "state_from_mujoco",
+    "home_qpos",
+    "SCENE_PATH",
+    "RobotState",
+]
 
 
 class MissingDependencyError(LwhrError, ImportError):
@@ -74,11 +85,35 @@ class RunResult(_SimResult):
             ) from None
         return pandas.DataFrame({k: np.asarray(v) for k, v in self.log.items()})
 
+    def __repr__(self) -> str:
+        """One line: course, strategy, whether it completed, distance (m) and simulated time (s)."""
+        m = self.metrics
+        course = self.course.name if self.course is not None else m.get("course", "?")
+        strategy = m.get("strategy", "?") + (f"/{m['solver']}" if m.get("solver") else "")
+
+        def num(key: str, fmt: str) -> str:
+            v = m.get(key)
+            return format(v, fmt) if isinstance(v, (int, float)) and not isinstance(v, bool) else "?"
+
+        return (f"RunResult(course={course!r}, strategy={strategy!r}, completed={m.get('completed')}, "
+                f"distance_m={num('distance_m', '.2f')}, duration_s={num('sim_time_s', '.3f')})")  # fmt: skip
+
+    def plot(self, *others: RunResult, labels: list[str] | None = None):
+        """Fig. 7 (orientation errors) of this run, with ``others`` overlaid: a matplotlib ``Figure``.
+
+        The other figures: :mod:`lwhr_qp.plots` (``plot_contacts``, ``plot_grf``), which take the same runs.
+        """
+        from .plots import plot_orientation
+
+        return plot_orientation(self, *others, labels=labels)
+
 
 def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
     """A gain set: a name (``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, or a dict.
 
-    A dict overrides fields of the ``tuned`` set, e.g. ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``
+    A dict overrides fields of the ``tuned`` set (:meth:`Gains.tuned`, whatever the task layer), e.g.
+    ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``; ``Gains()`` itself is eq. (33) as printed
+    (the ``paper`` set; see :class:`lwhr_qp.params.Gains`).
     (fields of :class:`lwhr_qp.params.Gains`: ``kp_z`` N/m, ``kd_z`` N s/m, ``kp_o`` N m/rad,
     ``kd_o`` N m s/rad, ``kp_i`` N/m, ``kd_i`` N s/m, ``kd_x`` N s/m, ``accel_feedback`` N s^2/m,
     ``accel_filter_hz`` Hz).
@@ -127,8 +162,9 @@ def run(
             ``osqp-native``, ``daqp-native``); ``None`` takes the formulation's default.
         formulation: ``wrench_tracking`` (default), ``torque_limited``, ``free_fx``, or a TOML path;
             for ``wbc`` a whole-body formulation (default ``formulations/wbc.toml``).
-        gains: a gain-set name, a :class:`lwhr_qp.params.Gains`, or a dict of overrides of
-            ``tuned`` (see :func:`resolve_gains`).  A custom set is recorded in
+        gains: a gain-set name, a :class:`lwhr_qp.params.Gains` (``Gains()`` is the paper's printed
+            set, ``Gains.tuned()`` the default), or a dict of overrides of ``Gains.tuned()``
+            whatever the task layer (see :func:`resolve_gains`).  A custom set is recorded in
             ``metrics["gains"]`` as a dict of its values.  ``None``: the task layer's default
             (``tuned`` for ``paper``, ``hand-tuned`` for ``friction-aware``; lwhr_qp.task_layer.DEFAULT_GAINS).
         friction: ground friction coefficient (dimensionless), replacing the course's; ``None`` keeps it.
@@ -185,6 +221,30 @@ def run(
     return result
 
 
+def state_from_mujoco(
+    controller: Controller | LwhrModel,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    slopes: tuple[float, float] = (0.0, 0.0),
+) -> RobotState:
+    """The :class:`RobotState` that ``controller.step`` takes, from MuJoCo's ``(d.qpos, d.qvel)``.
+
+    As the simulator assembles it each control step: MuJoCo's coordinates (15,) and (14,) (free
+    joint position m and quaternion w, x, y, z; linear velocity m/s in the world frame, angular
+    velocity rad/s in the base frame; joint angles rad and rates rad/s) mapped to Pinocchio's by
+    joint name (:meth:`lwhr_qp.model.LwhrModel.mj_to_pin`), then every quantity of the step.
+
+    Args:
+        controller: the controller (its model is used) or a :class:`lwhr_qp.model.LwhrModel`.
+        qpos, qvel: MuJoCo's state of the robot's scene (``lwhr_qp.SCENE_PATH`` or a course's
+            ``build_model()``).
+        slopes: the terrain slope theta_g under the right and the left wheel (rad); 0 on flat ground.
+    """
+    robot = controller.model if isinstance(controller, Controller) else controller
+    q, v = robot.mj_to_pin(qpos, qvel)
+    return robot.state(q, v, slopes, with_nle=False)
+
+
 def make_controller(
     strategy: str = "closed-form",
     solver: str | None = None,
@@ -201,8 +261,9 @@ def make_controller(
     """The Sec. III controller, assembled as the simulator assembles it, for your own loop.
 
     ``controller.step(state, ground_height_m)`` takes a :class:`lwhr_qp.model.RobotState`
-    (``model.state(q, v)``, Pinocchio coordinates) and returns ``(tau, diagnostics)``: torques
-    (N m) in actuator order (``lwhr_qp.params.JOINT_NAMES``) and a ``StepDiagnostics``.
+    (:func:`state_from_mujoco` from MuJoCo's ``qpos, qvel``) and returns ``(tau, diagnostics)``:
+    torques (N m) in actuator order (``lwhr_qp.params.JOINT_NAMES``, MuJoCo's ``d.ctrl``) and a
+    ``StepDiagnostics``; ``examples/own_loop.py`` is such a loop.
 
     Args:
         strategy, solver, formulation: the actuation, as in :func:`run`.
