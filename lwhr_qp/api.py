@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .config import is_gain_file
 from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
 from .drop_preview import drop_preview_for
@@ -75,10 +76,12 @@ class RunResult(_SimResult):
         return pandas.DataFrame({k: np.asarray(v) for k, v in self.log.items()})
 
 
-def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
-    """A gain set: a name (``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, or a dict.
+def resolve_gains(gains: str | Path | Gains | dict[str, Any] = "tuned") -> Gains:
+    """A gain set: a name (``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, a
+    dict, or a gain file (a ``Path``, or a str ending in ``.toml``: :mod:`lwhr_qp.config`).
 
-    A dict overrides fields of the ``tuned`` set, e.g. ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``
+    A dict, like a gain file, overrides fields of the ``tuned`` set (a file may name another ``base``),
+    e.g. ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``
     (fields of :class:`lwhr_qp.params.Gains`: ``kp_z`` N/m, ``kd_z`` N s/m, ``kp_o`` N m/rad,
     ``kd_o`` N m s/rad, ``kp_i`` N/m, ``kd_i`` N s/m, ``kd_x`` N s/m, ``accel_feedback`` N s^2/m,
     ``accel_filter_hz`` Hz).
@@ -107,7 +110,7 @@ def run(
     strategy: str = "closed-form",
     solver: str | None = None,
     formulation: str | Path | None = None,
-    gains: str | Gains | dict[str, Any] | None = None,
+    gains: str | Path | Gains | dict[str, Any] | None = None,
     friction: float | None = None,
     speed: float = 5.0,
     duration: float = 10.0,
@@ -127,9 +130,9 @@ def run(
             ``osqp-native``, ``daqp-native``); ``None`` takes the formulation's default.
         formulation: ``wrench_tracking`` (default), ``torque_limited``, ``free_fx``, or a TOML path;
             for ``wbc`` a whole-body formulation (default ``formulations/wbc.toml``).
-        gains: a gain-set name, a :class:`lwhr_qp.params.Gains`, or a dict of overrides of
-            ``tuned`` (see :func:`resolve_gains`).  A custom set is recorded in
-            ``metrics["gains"]`` as a dict of its values.  ``None``: the task layer's default
+        gains: a gain-set name, a :class:`lwhr_qp.params.Gains`, a dict of overrides of
+            ``tuned``, or a gain file (``Path`` or ``"....toml"``; see :func:`resolve_gains`).  A custom
+            set is recorded in ``metrics["gains"]`` as a dict of its values.  ``None``: the task layer's default
             (``tuned`` for ``paper``, ``hand-tuned`` for ``friction-aware``; lwhr_qp.task_layer.DEFAULT_GAINS).
         friction: ground friction coefficient (dimensionless), replacing the course's; ``None`` keeps it.
         speed: desired forward speed ``v_d`` (m/s); the paper's is 5.
@@ -155,7 +158,7 @@ def run(
     if gains is None:
         gains = default_gains(task_layer)
     g = resolve_gains(gains)
-    custom = not isinstance(gains, str)
+    custom = not isinstance(gains, str) or is_gain_file(gains)
     cfg = RunConfig(
         course=c,
         strategy=strategy,
@@ -172,8 +175,6 @@ def run(
     )
     r = simulate(cfg)
     metrics = dict(r.metrics)
-    if custom:
-        metrics["gains"] = dataclasses.asdict(g)
     fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
     fields["metrics"] = metrics
     result = RunResult(**fields, course=cfg.course)
@@ -189,7 +190,7 @@ def make_controller(
     strategy: str = "closed-form",
     solver: str | None = None,
     formulation: str | Path | None = None,
-    gains: str | Gains | dict[str, Any] | None = None,
+    gains: str | Path | Gains | dict[str, Any] | None = None,
     speed: float = 5.0,
     friction: float = 1.0,
     control_rate: float = 1000.0,

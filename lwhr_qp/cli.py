@@ -437,6 +437,16 @@ def _finite_float(text: str) -> float:
     return v
 
 
+def _gains_option(text: str) -> str:
+    """``--gains``: a gain-set name, or a gain file (checked when the run is assembled, naming the key)."""
+    from .config import is_gain_file
+    from .controller import GAIN_SETS
+
+    if text in GAIN_SETS or is_gain_file(text):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: not a gain set ({', '.join(GAIN_SETS)}) nor a gain file (PATH.toml)")
+
+
 def _task_layer_option(parser) -> None:
     from .task_layer import TASK_LAYERS
 
@@ -463,9 +473,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--gains",
         default=None,
-        choices=["tuned", "hand-tuned", "minimal", "paper", "stiff-height"],
-        help="'paper' is eq. (33) as printed; see docs/REPRODUCTION.md; default: the task layer's "
-        "(tuned for paper, hand-tuned for friction-aware)",
+        type=_gains_option,
+        metavar="NAME|PATH.toml",
+        help="tuned, hand-tuned, minimal, paper, stiff-height, or a gain file (keys of lwhr_qp.params.Gains, "
+        "unnamed ones from tuned; docs/OUTPUTS.md); 'paper' is eq. (33) as printed (docs/REPRODUCTION.md); "
+        "default: the task layer's (tuned for paper, hand-tuned for friction-aware)",
     )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")
     run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s), at most 600")
@@ -527,7 +539,8 @@ def build_parser() -> argparse.ArgumentParser:
         strategies = "closed-form,qp,auto,wbc" if name == "evaluate" else _sc.DEFAULT_STRATEGIES
         sp.add_argument("--strategies", default=strategies)
         if name == "evaluate":
-            sp.add_argument("--gains", default="tuned", help="comma-separated gain sets, e.g. tuned,paper")
+            sp.add_argument("--gains", default="tuned",
+                            help="comma-separated gain sets or gain files, e.g. tuned,paper,mine.toml")
         else:
             from .studies.scan import DEFAULT_ORIENTATION, DEFAULT_POSITION
 

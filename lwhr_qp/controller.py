@@ -83,8 +83,14 @@ GAIN_SETS["stiff-height"] = replace(GAIN_SETS["hand-tuned"], kp_z=800.0)
 
 
 def gains_by_name(name: str | Gains) -> Gains:
+    """A named set (:data:`GAIN_SETS`), a :class:`Gains` as is, or a gain file's (a path ending in ``.toml``:
+    :func:`lwhr_qp.config.load_gains_file`)."""
     if isinstance(name, Gains):
         return name
+    from .config import is_gain_file, load_gains_file
+
+    if is_gain_file(name):
+        return load_gains_file(name)
     if name not in GAIN_SETS:
         raise InvalidInputError(f"unknown gain set {name!r}; choose one of: {', '.join(GAIN_SETS)}")
     return GAIN_SETS[name]

@@ -33,11 +33,13 @@ import numpy as np
 from . import __version__, fastpath
 from . import params as P
 from .claim_metrics import SETTLE_CAP_S, SettleWatch, claim_metrics, settle_times
+from .config import gains_record, is_gain_file, load_gains_file
 from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
 from .controller import Controller, gains_by_name
 from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
+from .params import Gains
 from .runlog import ColumnLog
 from .singular import singular_margins
 from .strategies import make_actuation, solver_name
@@ -85,7 +87,9 @@ class RunConfig:
     strategy: str = "closed-form"
     solver: str | None = None
     formulation: str | None = None
-    gains: str | None = None  # None: the task layer's default (lwhr_qp.task_layer.default_gains)
+    # a set name, a Gains, or a gain file (a path ending in .toml, loaded here); None: the task layer's
+    # default (lwhr_qp.task_layer.default_gains)
+    gains: str | Gains | None = None
     speed_mps: float = 5.0
     duration_s: float = 10.0
     control_dt_s: float = 1e-3
@@ -124,6 +128,8 @@ class RunConfig:
         check_task_layer(self.task_layer)
         if self.gains is None:
             self.gains = default_gains(self.task_layer)
+        elif is_gain_file(self.gains):
+            self.gains = load_gains_file(self.gains)
 
 
 def check_run_options(speed_mps: float, duration_s: float) -> None:
@@ -786,7 +792,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "course": course.name,
         "friction": course.friction,
         "speed_desired_mps": cfg.speed_mps,
-        "gains": cfg.gains,
+        "gains": gains_record(cfg.gains),
         "task_layer": cfg.task_layer,
         "flight_handling": bool(cfg.flight_handling),
         "real_time_factor": float(sim_time) / max(wall, 1e-9),

@@ -123,15 +123,19 @@ def random_courses(n: int, seed: int, ranges: dict = RANGES) -> list[dict]:
 
 
 def parse_gain_sets(text: str) -> list[str]:
-    """``"tuned,paper"`` -> the gain-set names, each checked."""
+    """``"tuned,paper,mine.toml"`` -> the gain-set names and gain files, each checked (a file is loaded)."""
+    from ..config import is_gain_file, load_gains_file
     from ..controller import GAIN_SETS
 
     names = [t.strip() for t in text.split(",") if t.strip()]
     if not names:
         raise InvalidInputError("--gains is empty")
     for g in names:
-        if g not in GAIN_SETS:
-            raise InvalidInputError(f"unknown gain set {g!r} in --gains; choose from {', '.join(GAIN_SETS)}")
+        if is_gain_file(g):
+            load_gains_file(g)  # a bad file is refused before any run, naming the key
+        elif g not in GAIN_SETS:
+            raise InvalidInputError(f"unknown gain set {g!r} in --gains; choose from {', '.join(GAIN_SETS)} "
+                                    "or a gain file (PATH.toml)")  # fmt: skip
     if len(set(names)) != len(names):
         raise InvalidInputError(f"--gains {text!r}: a gain set is listed twice")
     return names
