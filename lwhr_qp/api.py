@@ -16,12 +16,14 @@ Units are SI throughout: metres, seconds, newtons, radians (degrees only where a
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .config import is_gain_file
+from .config import CLI_ONLY_KEYS, config_record, is_gain_file, load_run_config, run_options_from_dict
 from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
 from .drop_preview import drop_preview_for
@@ -105,6 +107,25 @@ def resolve_gains(gains: str | Path | Gains | dict[str, Any] = "tuned") -> Gains
     return gains_by_name(gains)
 
 
+def _with_config(fn):
+    """``run(config=FILE, ...)``: the run file's options (:func:`lwhr_qp.config.load_run_config`), with the
+    arguments passed explicitly overriding them, as the CLI's options override ``--config``."""
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        bound = sig.bind(*args, **kwargs)
+        config = bound.arguments.pop("config", None)
+        if config is None:
+            return fn(*args, **kwargs)
+        doc = run_options_from_dict(config, "config") if isinstance(config, dict) else load_run_config(config)
+        options = {k: v for k, v in doc.items() if k not in CLI_ONLY_KEYS}
+        return fn(**{**options, **bound.arguments})
+
+    return wrapper
+
+
+@_with_config
 def run(
     course: str | Path | dict | Course = "paper",
     strategy: str = "closed-form",
@@ -118,6 +139,10 @@ def run(
     out: str | Path | None = None,
     progress: bool = False,
     task_layer: str = "paper",
+    flight_handling: bool = True,
+    spawn_height: float = 0.0,
+    wheel_speed: float = 0.0,
+    config: str | Path | dict | None = None,
 ) -> RunResult:
     """Run the balance controller on a course in MuJoCo, as ``lwhr-qp run`` does.
 
@@ -143,6 +168,15 @@ def run(
         task_layer: ``paper`` (eqs. (18), (23) and Sec. IV-B as printed) or ``friction-aware``
             (the desired wrench and contact targets shaped into the wheels' cones, with a preview
             of the course ahead; docs/TASK_LAYER.md).
+        flight_handling: the controller sees the per-wheel contact estimate and handles flight and
+            landing (``False``: the paper's two contacts at every step; ``lwhr-qp run --no-flight-handling``).
+        spawn_height: spawn the home posture this far above the ground (m).
+        wheel_speed: initial rate of both wheels (rad/s).
+        config: a run file (``lwhr-qp run --config``; docs/OUTPUTS.md, "Run file"), or a dict of its
+            content such as a run's ``metrics["config"]``: its options, with
+            the arguments passed here overriding them (its ``out``, ``video``, ``viewer``, ``quiet`` are
+            the CLI's and ignored).  ``metrics["config"]`` records every run's resolved configuration
+            in that schema.
 
     Returns:
         A :class:`RunResult` with ``metrics`` (dict), ``log`` (dict of numpy arrays) and
@@ -172,9 +206,18 @@ def run(
         quiet=True,
         progress=progress,
         task_layer=task_layer,
+        flight_handling=bool(flight_handling),
+        spawn_height_m=float(spawn_height),
+        initial_wheel_speed_radps=float(wheel_speed),
     )
     r = simulate(cfg)
     metrics = dict(r.metrics)
+    metrics["config"] = config_record({
+        "course": course, "strategy": strategy, "solver": solver, "formulation": formulation, "gains": cfg.gains,
+        "speed": cfg.speed_mps, "duration": cfg.duration_s, "control_rate": float(control_rate), "friction": friction,
+        "flight_handling": cfg.flight_handling, "task_layer": task_layer, "spawn_height": cfg.spawn_height_m,
+        "wheel_speed": cfg.initial_wheel_speed_radps,
+    })  # fmt: skip
     fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
     fields["metrics"] = metrics
     result = RunResult(**fields, course=cfg.course)

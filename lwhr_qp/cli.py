@@ -45,10 +45,13 @@ def _cmd_run(args) -> int:
     import datetime
     from pathlib import Path
 
+    from .config import config_record
     from .outputs import _temp_in, output_folder, write_run
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
+    if args.config:
+        _apply_config(args)
     course = load_course(args.course)
     from .strategies import make_actuation
 
@@ -84,6 +87,7 @@ def _cmd_run(args) -> int:
             if video is not None:
                 cfg.video_path = str(video)
             result = simulate(cfg)
+            result.metrics["config"] = config_record({**vars(args), "gains": cfg.gains})
             paths = write_run(out, result, cfg.course, video=video)
         finally:
             if video is not None:
@@ -100,6 +104,21 @@ def _cmd_run(args) -> int:
     if m["unstable"] or m["interrupted"]:
         return _fail(f"{last} (outputs in {out}/, completed: false)")
     return 0
+
+
+def _apply_config(args) -> None:
+    """``run --config FILE``: the file's options, except those given on the command line (they override it)."""
+    from .config import load_run_config
+
+    options = load_run_config(args.config)
+    parser = build_parser()
+    run = parser._subparsers._group_actions[0].choices["run"]
+    for action in run._actions:
+        action.default = argparse.SUPPRESS
+    explicit = vars(parser.parse_args(args.argv))  # only the options typed (and the subcommand's defaults)
+    for key, value in options.items():
+        if key not in explicit:
+            setattr(args, key, value)
 
 
 def _out_dir(args, name: str):
@@ -497,6 +516,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--video", action="store_true", help="write video.mp4 (offscreen, MUJOCO_GL=egl)")
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
     run.add_argument("--quiet", action="store_true")
+    run.add_argument("--config", default=None, metavar="PATH.toml",
+                     help="a run file holding any of these options (docs/OUTPUTS.md, 'Run file'); options given "
+                     "on the command line override it; metrics.json's config is such a file")  # fmt: skip
     run.set_defaults(func=_cmd_run)
 
     rank = sub.add_parser("rank", help="rank of G_C on sampled reachable configurations (rank.json, rank.png)")
@@ -620,6 +642,7 @@ def main(argv: list[str] | None = None) -> int:
         old_term = signal.signal(signal.SIGTERM, _sigterm)
     try:
         args = build_parser().parse_args(argv)
+        args.argv = list(sys.argv[1:] if argv is None else argv)  # run --config: which options were typed
         return int(args.func(args) or 0)
     except SystemExit as exc:
         return int(exc.code) if isinstance(exc.code, int) else 2

@@ -97,3 +97,128 @@ def gains_record(gains: str | Gains) -> str | dict:
     if isinstance(gains, str):
         return gains
     return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(gains).items()}
+
+
+# --- run files ---------------------------------------------------------------------------------
+# key: (kind, what) -- kinds: "str", "path" (a name, or a .toml path relative to the run file's folder),
+# "number" (finite), "positive" (finite, > 0), "bool"; "gains" and "course" also take a table
+RUN_KEYS: dict[str, str] = {
+    "course": "path", "strategy": "str", "solver": "str", "formulation": "path", "gains": "path",
+    "speed": "number", "duration": "positive", "control_rate": "positive", "friction": "positive",
+    "flight_handling": "bool", "task_layer": "str", "spawn_height": "number", "wheel_speed": "number",
+    "robot": "path", "out": "str", "video": "bool", "viewer": "bool", "quiet": "bool",
+}  # fmt: skip
+CLI_ONLY_KEYS = ("out", "video", "viewer", "quiet")  # what a run shows or where it writes: never recorded
+TABLE_KEYS = ("course", "gains")  # keys whose value may be an inline table (a course file's, a gain file's)
+
+
+def _run_value(source: str, key: str, v, folder: Path):
+    kind = RUN_KEYS[key]
+    if key in TABLE_KEYS and isinstance(v, dict):
+        if key == "gains":
+            return gains_from_dict(v, f"{source}: gains")
+        from .terrain import course_from_dict
+
+        course_from_dict({"course": v}, f"{source}: course")  # validated here, loaded by the run
+        return {"course": v}
+    if kind in ("str", "path"):
+        if not isinstance(v, str) or not v:
+            raise ConfigError(source, key, v, "must be a non-empty string" + (" or a table" if key in TABLE_KEYS
+                                                                               else ""))  # fmt: skip
+        _check_choice(source, key, v)
+        if kind == "path" and v.lower().endswith(".toml") and not Path(v).is_absolute():
+            return str(folder / v)
+        return v
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise ConfigError(source, key, v, "must be true or false")
+        return v
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not _finite(v):
+        raise ConfigError(source, key, v, "must be a finite number")
+    if kind == "positive" and v <= 0:
+        raise ConfigError(source, key, v, "must be > 0")
+    return float(v)
+
+
+def _check_choice(source: str, key: str, v: str) -> None:
+    """``strategy``, ``task_layer`` and a ``gains`` name are one of their choices (as the CLI's options)."""
+    from .controller import GAIN_SETS
+    from .strategies import STRATEGIES
+    from .task_layer import TASK_LAYERS
+
+    choices = {"strategy": STRATEGIES, "task_layer": TASK_LAYERS, "gains": tuple(GAIN_SETS)}.get(key)
+    if choices is not None and v not in choices and not (key == "gains" and is_gain_file(v)):
+        raise ConfigError(source, key, v, f"must be one of: {', '.join(choices)}" + (" or a gain file (PATH.toml)"
+                                                                                    if key == "gains" else ""))
+
+
+def run_options_from_dict(doc: Any, source: str = "<dict>", folder: Path | None = None) -> dict:
+    """A run file's options (module docstring), validated: ``{key: value}`` for the keys it holds."""
+    if not isinstance(doc, dict):
+        raise ConfigError(source, "<top level>", doc, "must be a table of run options")
+    folder = Path(".") if folder is None else folder
+    out = {}
+    for k, v in doc.items():
+        if k not in RUN_KEYS:
+            raise ConfigError(source, k, v, f"unknown key (allowed: {', '.join(RUN_KEYS)})")
+        out[k] = _run_value(source, k, v, folder)
+    return out
+
+
+def load_run_config(path: str | Path) -> dict:
+    """The options of a run file (``lwhr-qp run --config``), validated; paths resolved against its folder.
+
+    A ``.json`` file is a run's ``metrics.json``: its ``config`` (the run's resolved configuration)."""
+    from .formulation import read_toml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(str(p), "<file>", str(path), "no such run configuration file")
+    if p.suffix.lower() != ".json":
+        return run_options_from_dict(read_toml(p), str(p), p.resolve().parent)
+    import json
+
+    try:
+        doc = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ConfigError(str(p), "<json>", None, f"not a readable metrics.json: {exc}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("config"), dict):
+        raise ConfigError(str(p), "config", None, "a .json run configuration is a metrics.json with a 'config' table")
+    return run_options_from_dict(doc["config"], f"{p}: config", p.resolve().parent)
+
+
+def _source_record(value, shipped: tuple[str, ...]):
+    """A course, formulation or robot as a run file names it: a shipped name, or an absolute path."""
+    s = str(value)
+    if s in shipped or not Path(s).is_file():
+        return s
+    return str(Path(s).resolve())
+
+
+def config_record(options: dict) -> dict:
+    """The resolved configuration of a run, in the run-file schema (``metrics.json``'s ``config``).
+
+    ``options``: the run's values by run-file key (``None`` for an option left to its default that
+    has none, e.g. ``solver``: left out).  Running ``lwhr-qp run --config`` on the result repeats the run.
+    """
+    from .formulation import SHIPPED_FORMULATIONS
+    from .terrain import SHIPPED_COURSES, Course
+
+    rec: dict = {}
+    for k in RUN_KEYS:
+        v = options.get(k)
+        if v is None or k in CLI_ONLY_KEYS:
+            continue
+        if k == "course":
+            if isinstance(v, Course):
+                v = v.source if Path(v.source).is_file() else None
+            v = v["course"] if isinstance(v, dict) else None if v is None else _source_record(v, SHIPPED_COURSES)
+        elif k == "formulation":
+            v = _source_record(v, SHIPPED_FORMULATIONS)
+        elif k == "robot":
+            v = _source_record(v, ())
+        elif k == "gains":
+            v = gains_record(v)
+        if v is not None:
+            rec[k] = v
+    return rec

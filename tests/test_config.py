@@ -81,3 +81,68 @@ def test_evaluate_takes_a_gain_file(tmp_path):
     (tmp_path / "bad.toml").write_text("kp_z = -1\n")
     with pytest.raises(ConfigError, match="kp_z"):
         parse_gain_sets(f"tuned,{tmp_path / 'bad.toml'}")
+
+
+TIMING_KEYS = ("real_time_factor", "controller_step_us")  # wall-clock measurements: differ between two runs
+
+
+def _same_but_timing(a: dict, b: dict) -> list:
+    return [k for k in set(a) | set(b) if k not in TIMING_KEYS and a.get(k) != b.get(k)]
+
+
+def test_run_file_and_rerun_from_its_recorded_config(tmp_path, capsys):
+    (tmp_path / "g.toml").write_text(GAIN_FILE)
+    f = tmp_path / "run.toml"
+    f.write_text('course = "flat"\nstrategy = "qp"\nsolver = "proxqp-native"\nduration = 0.3\nspeed = 2.0\n'
+                 'gains = "g.toml"\nfriction = 0.8\ncontrol_rate = 500.0\ntask_layer = "paper"\n')  # fmt: skip
+    o1, o2, o3 = (tmp_path / n for n in ("o1", "o2", "o3"))
+    assert main(["run", "--quiet", "--config", str(f), "--out", str(o1)]) == 0
+    m1 = json.loads((o1 / "metrics.json").read_text())
+    c = m1["config"]
+    assert (c["course"], c["strategy"], c["solver"], c["speed"], c["duration"], c["friction"]) == (
+        "flat", "qp", "proxqp-native", 2.0, 0.3, 0.8)  # fmt: skip
+    assert c["control_rate"] == 500.0 and m1["speed_desired_mps"] == 2.0 and m1["friction"] == 0.8
+    assert c["gains"] == m1["gains"] and c["gains"]["kp_o"] == [120.0, 110.0, 100.0]  # the file's values, inline
+    assert abs(m1["sim_time_s"] - 0.3) < 1e-9
+    # the run's own metrics.json as the configuration repeats it
+    assert main(["run", "--quiet", "--config", str(o1 / "metrics.json"), "--out", str(o2)]) == 0
+    m2 = json.loads((o2 / "metrics.json").read_text())
+    assert _same_but_timing(m1, m2) == []
+    # an option typed on the command line overrides the file
+    assert main(["run", "--quiet", "--config", str(f), "--out", str(o3), "--speed", "1.0", "--friction", "0.9"]) == 0
+    m3 = json.loads((o3 / "metrics.json").read_text())
+    assert (m3["speed_desired_mps"], m3["friction"], m3["strategy"]) == (1.0, 0.9, "qp")
+    assert (m3["config"]["speed"], m3["config"]["friction"], m3["config"]["duration"]) == (1.0, 0.9, 0.3)
+    # the API: the same file, and a run's recorded config as a dict, give the same metrics
+    m1.pop("machine")  # written with the files (docs/OUTPUTS.md), not a result of the run
+    r = lwhr_qp.run(config=f)
+    assert _same_but_timing(dict(r.metrics), m1) == []
+    again = lwhr_qp.run(config=r.metrics["config"])
+    assert _same_but_timing(dict(again.metrics), m1) == []
+    assert lwhr_qp.run(config=f, speed=1.0, duration=0.1).metrics["config"]["speed"] == 1.0
+
+
+@pytest.mark.parametrize(
+    "text, key",
+    [
+        ("speeed = 2.0\n", "speeed"),  # unknown key
+        ('duration = "long"\n', "duration"),
+        ("duration = -1.0\n", "duration"),
+        ('strategy = "magic"\n', "strategy"),
+        ('gains = "soft"\n', "gains"),
+        ("flight_handling = 1\n", "flight_handling"),
+        ("friction = inf\n", "friction"),
+        ("[gains]\nkp_z = -3\n", "gains: kp_z"),
+    ],
+)
+def test_bad_run_file_names_file_and_key(tmp_path, capsys, text, key):
+    f = tmp_path / "run.toml"
+    f.write_text(text)
+    out = tmp_path / "o"
+    assert main(["run", "--quiet", "--config", str(f), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(f) in err, err
+    assert f"'{key.split(': ')[-1]}'" in err and key.split(": ")[0] in err
+    assert not (out / "metrics.json").exists()
+    with pytest.raises(ConfigError):
+        lwhr_qp.run(config=f)
