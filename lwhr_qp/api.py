@@ -30,6 +30,7 @@ from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .params import Gains
+from .robot import load_robot, scale_gains
 from .sim import RunConfig, simulate
 from .sim import RunResult as _SimResult
 from .strategies import check_strategy, make_actuation
@@ -142,6 +143,7 @@ def run(
     flight_handling: bool = True,
     spawn_height: float = 0.0,
     wheel_speed: float = 0.0,
+    robot: str | Path | None = None,
     config: str | Path | dict | None = None,
 ) -> RunResult:
     """Run the balance controller on a course in MuJoCo, as ``lwhr-qp run`` does.
@@ -172,6 +174,9 @@ def run(
             landing (``False``: the paper's two contacts at every step; ``lwhr-qp run --no-flight-handling``).
         spawn_height: spawn the home posture this far above the ground (m).
         wheel_speed: initial rate of both wheels (rad/s).
+        robot: a shipped robot (``lwhr``, the paper's, the default; ``lwhr_large``) or a robot file
+            (docs/ROBOTS.md); the gains, stated for the paper's robot, follow it
+            (:func:`lwhr_qp.robot.scale_gains`).
         config: a run file (``lwhr-qp run --config``; docs/OUTPUTS.md, "Run file"), or a dict of its
             content such as a run's ``metrics["config"]``: its options, with
             the arguments passed here overriding them (its ``out``, ``video``, ``viewer``, ``quiet`` are
@@ -209,6 +214,7 @@ def run(
         flight_handling=bool(flight_handling),
         spawn_height_m=float(spawn_height),
         initial_wheel_speed_radps=float(wheel_speed),
+        robot=None if robot is None else str(robot),
     )
     r = simulate(cfg)
     metrics = dict(r.metrics)
@@ -216,7 +222,7 @@ def run(
         "course": course, "strategy": strategy, "solver": solver, "formulation": formulation, "gains": cfg.gains,
         "speed": cfg.speed_mps, "duration": cfg.duration_s, "control_rate": float(control_rate), "friction": friction,
         "flight_handling": cfg.flight_handling, "task_layer": task_layer, "spawn_height": cfg.spawn_height_m,
-        "wheel_speed": cfg.initial_wheel_speed_radps,
+        "wheel_speed": cfg.initial_wheel_speed_radps, "robot": cfg.robot,
     })  # fmt: skip
     fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
     fields["metrics"] = metrics
@@ -241,6 +247,7 @@ def make_controller(
     model: LwhrModel | None = None,
     task_layer: str = "paper",
     course: str | Path | dict | Course | None = None,
+    robot: str | Path | None = None,
 ) -> Controller:
     """The Sec. III controller, assembled as the simulator assembles it, for your own loop.
 
@@ -263,8 +270,12 @@ def make_controller(
             simulator's does (``lwhr_qp.drop_preview.drop_preview_for``: the paper's maps, and
             ``wbc`` under the paper's task layer).  ``None``: no preview of either kind, only the
             slopes under the wheels (from the state's contact normals).
+        robot: a shipped robot's name or a robot file (as in :func:`run`), when ``model`` is ``None``;
+            the gains follow it (:func:`lwhr_qp.robot.scale_gains`).
     """
-    robot = model if model is not None else LwhrModel()
+    if model is not None and robot is not None and load_robot(robot) != model.robot:
+        raise InvalidInputError(f"robot {robot!r}: the model given is of another robot ({model.robot.name})")
+    robot = model if model is not None else LwhrModel(robot=robot)
     distributor, wbc = make_actuation(
         robot, strategy, solver=solver, formulation=None if formulation is None else str(formulation)
     )
@@ -273,11 +284,11 @@ def make_controller(
     if not (float(friction) > 0 and np.isfinite(friction)):
         raise InvalidInputError(f"friction {friction}: must be > 0")
     check_task_layer(task_layer)
-    terrain = None if course is None else load_course(course)
+    terrain = None if course is None else load_course(course).for_robot(robot.robot)
     ctrl = Controller(
         robot,
         distributor=distributor,
-        gains=resolve_gains(default_gains(task_layer) if gains is None else gains),
+        gains=scale_gains(resolve_gains(default_gains(task_layer) if gains is None else gains), robot),
         v_desired_mps=float(speed),
         mu=float(friction),
         dt=1.0 / float(control_rate),

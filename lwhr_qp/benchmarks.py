@@ -170,7 +170,8 @@ TIMING_PARTS_REPORTED = ("state", "task", "distribution_build", "solve", "loggin
 
 
 def loop_benchmarks(
-    configs=LOOP_CONFIGS, course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None
+    configs=LOOP_CONFIGS, course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None,
+    robot=None,
 ) -> dict:
     """The closed loop's cost per simulated step as a multiple of ``mj_step``, measured in the same run.
 
@@ -186,7 +187,7 @@ def loop_benchmarks(
     c = load_course(course)
 
     def one(strategy, solver, duration):
-        return simulate(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration))
+        return simulate(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration, robot=robot))
 
     for _, strategy, solver in configs:  # warm-up: imports, caches, solver set-up
         one(strategy, solver, 0.5)
@@ -233,7 +234,8 @@ TASK_LAYER_CONFIGS = (
 
 
 def task_layer_benchmarks(
-    configs=TASK_LAYER_CONFIGS, course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None
+    configs=TASK_LAYER_CONFIGS, course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None,
+    robot=None,
 ) -> dict:
     """The controller step (``Controller.step``: task layer and actuation, median over the steps of a run)
     of each configuration as a ratio to the closed form's with the paper's task layer, in the same
@@ -247,7 +249,7 @@ def task_layer_benchmarks(
 
     def step_us(strategy, solver, layer, duration) -> float:
         r = simulate(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration,
-                               fast_path=False))  # fmt: skip
+                               fast_path=False, robot=robot))  # fmt: skip
         return float(r.metrics["controller_step_us"]["median"])
 
     for _, strategy, solver, layer in configs:  # warm-up
@@ -299,8 +301,9 @@ def loop_table(rows: dict) -> str:
     return "\n".join(lines)
 
 
-def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None) -> dict:
-    """What ``lwhr-qp bench`` writes to ``bench.json``: the loop benchmark with its settings and machine."""
+def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None, robot=None) -> dict:
+    """What ``lwhr-qp bench`` writes to ``bench.json``: the loop benchmark with its settings and machine
+    (``robot``: a shipped robot or a robot file, None: the paper's)."""
     import os
     import sys
 
@@ -308,8 +311,9 @@ def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int =
     from .terrain import load_course
 
     load_course(course)  # a bad name fails here, before any run
-    loop = loop_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress)
-    layers = task_layer_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress)
+    loop = loop_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress, robot=robot)
+    layers = task_layer_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress,
+                                   robot=robot)  # fmt: skip
     try:
         load = os.getloadavg()
     except OSError:  # pragma: no cover - not on every platform
@@ -318,6 +322,7 @@ def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int =
         "what": "closed-loop cost per simulated step, as a multiple of the time inside mujoco.mj_step on the "
         "same steps; medians over steps, then over runs",
         "course": course,
+        "robot": robot or "lwhr",
         "duration_s": duration_s,
         "repeats": repeats,
         "parts": {

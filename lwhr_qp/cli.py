@@ -35,7 +35,7 @@ def _cmd_demo(args) -> int:
     from .sim import check_run_options
 
     check_run_options(0.0, args.duration)
-    summary = gravity_compensation_demo(args.course, args.duration)
+    summary = gravity_compensation_demo(args.course, args.duration, args.robot)
     for k, v in summary.items():
         print(f"{k:>18}: {v}")
     return 0
@@ -73,6 +73,7 @@ def _cmd_run(args) -> int:
         spawn_height_m=args.spawn_height,
         initial_wheel_speed_radps=args.wheel_speed,
         task_layer=args.task_layer,
+        robot=args.robot,
     )
     out = Path(args.out) if args.out else Path("runs") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     if args.video:
@@ -180,12 +181,13 @@ def _cmd_stress(args) -> int:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
     specs = build_specs(args.course, frictions, strategies, pushes, task_layers=task_layers, speed_mps=args.speed,
                         duration_s=args.duration, flight_handling=args.flight_handling)  # fmt: skip
+    specs = _with_robot(specs, args.robot)
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
         (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
                             journal=out / JOURNAL_NAME, resume=args.resume)  # fmt: skip
         summary = summarise(records)
-        meta = {"course": args.course, "task_layers": task_layers,
+        meta = {"course": args.course, "task_layers": task_layers, "robot": args.robot or "lwhr",
                 "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
                 "machine": machine_info()}  # fmt: skip
         paths = write_stress(out, records, summary, meta)
@@ -201,6 +203,18 @@ def _cmd_stress(args) -> int:
         return _fail(f"{len(unstable)} of {len(records)} runs became unstable (reported as falls, unstable = True "
                      f"in {out / 'stress.csv'}), e.g. friction {u['friction']}, push {u['push']}")  # fmt: skip
     return 0
+
+
+def _with_robot(specs, robot):
+    """The sweep's runs on ``--robot`` (validated before any worker starts)."""
+    import dataclasses
+
+    if robot is None:
+        return specs
+    from .robot import load_robot
+
+    load_robot(robot)
+    return [dataclasses.replace(s, robot=robot) for s in specs]
 
 
 def _sweep_setup(args):
@@ -230,6 +244,7 @@ def _cmd_evaluate(args) -> int:
     strategies, courses = _sweep_setup(args)
     specs = ev.build_specs(courses, strategies, gain_sets, speed_mps=args.speed, duration_s=args.duration,
                            flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
+    specs = _with_robot(specs, args.robot)
     with _out_dir(args, "evaluate") as out:
         (out / "evaluate.json").unlink(missing_ok=True)  # a stale study's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -240,6 +255,7 @@ def _cmd_evaluate(args) -> int:
         report = {"seed": args.seed, "courses": len(courses), "strategies": summary[gain_sets[0]],
                   "gains": gain_sets, "by_gains": summary, "ranges": args.ranges, "duration_s": args.duration,
                   "speed_mps": args.speed, "task_layer": args.task_layer, "executor": _executor_name(args),
+                  "robot": args.robot or "lwhr",
                   "machine": machine_info(),
                   "course_definitions": courses}  # fmt: skip
         paths = ev.write_evaluate(out, records, report)
@@ -273,6 +289,7 @@ def _cmd_scan(args) -> int:
         raise SystemExit(_fail(f"--seed {args.seed}: course {paper[0]} is the paper course; choose another seed"))
     specs = sc.build_specs(courses, strategies, orientation, position, speed_mps=args.speed, duration_s=args.duration,
                           flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
+    specs = _with_robot(specs, args.robot)
     with _out_dir(args, "scan") as out:
         (out / "scan.json").unlink(missing_ok=True)
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -295,7 +312,7 @@ def _cmd_scan(args) -> int:
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
                   "ranges": args.ranges, "duration_s": args.duration, "speed_mps": args.speed,
-                  "flight_handling": bool(args.flight_handling),
+                  "flight_handling": bool(args.flight_handling), "robot": args.robot or "lwhr",
                   "machine": machine_info(), "course_definitions": courses}  # fmt: skip
         paths = sc.write_scan(out, rows, orientation, position, report)
     if not args.quiet:
@@ -330,14 +347,14 @@ def _cmd_timing(args) -> int:
     if not 1 <= args.steps <= MAX_STEPS:
         raise SystemExit(_fail(f"--steps {args.steps}: must be in [1, {MAX_STEPS}]"))
     with _out_dir(args, "timing") as out:
-        entries, inputs, problems, inactive = timing_study(args.steps, args.course)
+        entries, inputs, problems, inactive = timing_study(args.steps, args.course, args.robot)
         meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
                 "inactive": sum(inactive), "machine": machine_info()}  # fmt: skip
         clean = [{k: v for k, v in e.items() if k != "times_us"} for e in entries]
         (out / "timing.json").unlink(missing_ok=True)  # timing.json last: its presence means a complete study
         timing_boxplot(entries, out / "timing.png")
         save_problems(out / "problems", inputs, problems)
-        wbc_entries, wbc_recs = wbc_timing_study(args.steps, args.course)
+        wbc_entries, wbc_recs = wbc_timing_study(args.steps, args.course, args.robot)
         wbc_clean = [{k: v for k, v in e.items() if k != "times_us"} for e in wbc_entries]
         save_wbc_problems(out / "problems_wbc", wbc_recs)
         with atomic_path(out / "timing_wbc.md") as tmp:
@@ -367,8 +384,10 @@ def _cmd_compare(args) -> int:
     strategies = parse_strategies(args.strategies)
     check_run_options(5.0, args.duration)
     with _out_dir(args, "compare") as out:
-        result = compare_study(course, strategies, duration_s=args.duration, task_layer=args.task_layer)
+        result = compare_study(course, strategies, duration_s=args.duration, task_layer=args.task_layer,
+                               robot=args.robot)  # fmt: skip
         paths = write_compare(out, result, course, {"course": course.name, "friction": course.friction,
+                                                    "robot": args.robot or "lwhr",
                                                     "task_layer": args.task_layer,
                                                     "machine": machine_info()})  # fmt: skip
     if not args.quiet:
@@ -390,7 +409,8 @@ def _cmd_bench(args) -> int:
     load_course(args.course)  # validate before any run or folder
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     with _out_dir(args, "bench") as out:
-        report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress)
+        report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress,
+                              robot=args.robot)  # fmt: skip
         write_json_atomic(out / "bench.json", report)
     if not args.quiet:
         print(loop_table(report["loop"]))
@@ -466,6 +486,12 @@ def _gains_option(text: str) -> str:
     raise argparse.ArgumentTypeError(f"{text!r}: not a gain set ({', '.join(GAIN_SETS)}) nor a gain file (PATH.toml)")
 
 
+def _robot_option(parser) -> None:
+    parser.add_argument("--robot", default=None, metavar="NAME|PATH",
+                        help="the robot: lwhr (the paper's, the default), lwhr_large, or a robot file "
+                        "(docs/ROBOTS.md); the gains follow it by the same closed-loop frequencies")  # fmt: skip
+
+
 def _task_layer_option(parser) -> None:
     from .task_layer import TASK_LAYERS
 
@@ -480,6 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="model demo: the paper course under gravity-compensating torques")
     demo.add_argument("--course", default="paper")
     demo.add_argument("--duration", type=float, default=3.0)
+    _robot_option(demo)
     demo.set_defaults(func=_cmd_demo)
 
     run = sub.add_parser("run", help="the balance controller on a course in MuJoCo (the main job)")
@@ -516,6 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--video", action="store_true", help="write video.mp4 (offscreen, MUJOCO_GL=egl)")
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
     run.add_argument("--quiet", action="store_true")
+    _robot_option(run)
     run.add_argument("--config", default=None, metavar="PATH.toml",
                      help="a run file holding any of these options (docs/OUTPUTS.md, 'Run file'); options given "
                      "on the command line override it; metrics.json's config is such a file")  # fmt: skip
@@ -546,6 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the paper's maps see the contact estimate (the default)")  # fmt: skip
     stress.add_argument("--task-layer", "--task-layers", dest="task_layer", default="paper",
                         help="task layers, comma-separated: paper, friction-aware (docs/TASK_LAYER.md)")  # fmt: skip
+    _robot_option(stress)
     stress.add_argument("--quiet", action="store_true")
     stress.set_defaults(func=_cmd_stress)
 
@@ -580,6 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="friction of the generated courses, drawn uniformly (default: 0.6,1.0, "
                         "lwhr_qp.studies.evaluate.RANGES)")  # fmt: skip
         _task_layer_option(sp)
+        _robot_option(sp)
         sp.add_argument("--quiet", action="store_true")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 
@@ -587,6 +617,7 @@ def build_parser() -> argparse.ArgumentParser:
     timing.add_argument("--steps", type=int, default=1000)
     timing.add_argument("--course", default="paper")
     timing.add_argument("--out", default=None)
+    _robot_option(timing)
     timing.add_argument("--quiet", action="store_true")
     timing.set_defaults(func=_cmd_timing)
 
@@ -595,6 +626,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
     bench.add_argument("--repeats", type=int, default=3, help="runs per strategy, interleaved")
     bench.add_argument("--out", default=None, help="output folder; default runs/bench-<timestamp>")
+    _robot_option(bench)
     bench.add_argument("--quiet", action="store_true")
     bench.set_defaults(func=_cmd_bench)
 
@@ -604,6 +636,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--strategies", default="closed-form,qp,auto,wbc")
     compare.add_argument("--duration", type=_positive_float, default=10.0)
     _task_layer_option(compare)
+    _robot_option(compare)
     compare.add_argument("--out", default=None)
     compare.add_argument("--quiet", action="store_true")
     compare.set_defaults(func=_cmd_compare)

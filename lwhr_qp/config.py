@@ -216,7 +216,9 @@ def config_record(options: dict) -> dict:
         elif k == "formulation":
             v = _source_record(v, SHIPPED_FORMULATIONS)
         elif k == "robot":
-            v = _source_record(v, ())
+            from .robot import SHIPPED_ROBOTS
+
+            v = _source_record(v, SHIPPED_ROBOTS)
         elif k == "gains":
             v = gains_record(v)
         if v is not None:

@@ -148,6 +148,8 @@ class ContactEstimator:
     clearance_on_m: float = CLEARANCE_ON_M
     clearance_off_m: float = CLEARANCE_OFF_M
     in_contact: list[bool] | None = None  # None until the first update
+    radius_m: float = P.R  # the robot's wheel: radius R and half its width W_w / 2 (lwhr_qp.robot.Robot)
+    half_width_m: float = P.WHEEL_WIDTH / 2.0
     clearance_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
 
     def __post_init__(self):
@@ -157,11 +159,11 @@ class ContactEstimator:
     def _level_clearance(self, centre, axis) -> float | None:  # centre, axis: lists of floats
         """The exact clearance where the map is level under the wheel, else ``None``."""
         if self.level_height is not None:
-            r = P.R + P.WHEEL_WIDTH / 2.0
+            r = self.radius_m + self.half_width_m
             x, y = centre[0], centre[1]
             h = self.level_height(x - r, x + r, y - r, y + r)
             if h is not None:
-                return level_clearance(centre, axis, h)
+                return level_clearance(centre, axis, h, self.radius_m, self.half_width_m)
         return None
 
     def update(self, wheel_centres, wheel_axes) -> tuple[bool, bool]:
@@ -171,7 +173,8 @@ class ContactEstimator:
         c = [self._level_clearance(centres[0], axes[0]), self._level_clearance(centres[1], axes[1])]
         rim = [i for i in range(2) if c[i] is None]
         if rim:  # the wheels off level ground, sampled together (each row's arithmetic is its own)
-            sampled = rim_clearances([centres[i] for i in rim], [axes[i] for i in rim], self.heights).tolist()
+            sampled = rim_clearances([centres[i] for i in rim], [axes[i] for i in rim], self.heights, self.radius_m,
+                                     self.half_width_m).tolist()  # fmt: skip
             for i, ci in zip(rim, sampled):
                 c[i] = ci
         self.clearance_m = c

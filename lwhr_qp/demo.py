@@ -16,10 +16,11 @@ from .model import LwhrModel
 from .terrain import load_course
 
 
-def gravity_compensation_demo(course_name: str = "paper", duration_s: float = 3.0) -> dict:
-    robot = LwhrModel()
-    course = load_course(course_name)
-    m = course.build_model()
+def gravity_compensation_demo(course_name: str = "paper", duration_s: float = 3.0, robot_name=None) -> dict:
+    """``robot_name``: a shipped robot or a robot file (None: the paper's; lwhr_qp.robot)."""
+    robot = LwhrModel(robot=robot_name)
+    course = load_course(course_name).for_robot(robot.robot)
+    m = course.build_model(robot.mjcf_path)
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
     f_wheel = np.array([0.0, 0.0, robot.mass_kg * 9.81 / 2.0])
@@ -41,6 +42,7 @@ def gravity_compensation_demo(course_name: str = "paper", duration_s: float = 3.
             tipped_at = round(d.time, 3)
     return {
         "course": course.name,
+        "robot": robot.robot.name,
         "pinocchio_nq_nv": (robot.nq, robot.nv),
         "mujoco_nq_nv": (m.nq, m.nv),
         "mass_kg": robot.mass_kg,

@@ -71,7 +71,8 @@ _CONE_TOL = 1e-6  # DistributionResult.inside_cones
 # the drop preview (lwhr_qp.drop_preview: on/off, the pitch bias on (31), the shift of (23), DROP_M)
 PAR_FLIGHT, PAR_PREVIEW, PAR_BIAS, PAR_SHIFT, PAR_DROP, PAR_AHEAD = 39, 40, 41, 42, 43, 44
 PAR_KPL, PAR_KDL = 45, 46  # the landing support's gains (flight.landing_damping_force)
-N_PAR = 47
+PAR_RADIUS, PAR_HALF_WIDTH = 47, 48  # the robot's wheel: R and W_w / 2 (lwhr_qp.robot.Robot), runtime inputs
+N_PAR = 49
 # the controller's and the estimator's state between steps (mem)
 MEM_ACCEL, MEM_PREV_VX, MEM_HAS_PREV, MEM_CENTRES, MEM_IN_CONTACT, MEM_WAS, MEM_WEIGHTS, MEM_LANDING = (
     0, 1, 2, 3, 9, 11, 13, 15)  # fmt: skip
@@ -273,7 +274,7 @@ def _front(par, mem, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1
             jac[k, j] = Jcom[k, j]
     for k in range(3):  # base angular velocity in the world: R_B v[3:6]
         out[OUT_OMEGA + k] = RB[k, 0] * v[3] + RB[k, 1] * v[4] + RB[k, 2] * v[5]
-    R = P_R
+    R = par[PAR_RADIUS]
     for i in range(2):
         t, Rw = (t1, R1) if i == 0 else (t2, R2)
         cx, cy, cz = t[0], t[1], t[2]
@@ -306,7 +307,7 @@ def _front(par, mem, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1
             for k in range(3):  # the geometric point's: the same without the wheel's spin column
                 jac[r + 6 + k, j] = 0.0 if j == wheel_v[i] else jac[r + k, j]
         # the contact estimate on this wheel (ContactEstimator.update)
-        cl = _clearance(spans, cx, cy, cz, ax, ay, az, R, P_HALF_WIDTH, coarse, fine)
+        cl = _clearance(spans, cx, cy, cz, ax, ay, az, R, par[PAR_HALF_WIDTH], coarse, fine)
         if cl != cl:
             return -7
         out[OUT_CLEAR + i] = cl
@@ -653,9 +654,7 @@ def _back(par, mem, M, jac, v, v_idx, lim, out, ctrl, rows, k, t, vcontact, prel
         axes[k, r] = out[OUT_AXIS + r]
 
 
-# constants the kernels read as globals (frozen at compile time)
-P_R = P.R
-P_HALF_WIDTH = P.WHEEL_WIDTH / 2.0
+# constants the kernels read as globals (frozen at compile time: never a robot's number, those are in par)
 P_G = P.GRAVITY_MPS2
 P_EPS = _EPS
 P_MIN_SEP = MIN_CONTACT_SEPARATION_M
@@ -706,6 +705,7 @@ class FastStep:
         g = ctrl.gains
         par = np.zeros(N_PAR)
         par[PAR_MASS] = robot.mass_kg
+        par[PAR_RADIUS], par[PAR_HALF_WIDTH] = estimator.radius_m, estimator.half_width_m
         par[PAR_KPZ], par[PAR_KDZ] = g.kp_z, g.kd_z
         par[PAR_KPO : PAR_KPO + 3], par[PAR_KDO : PAR_KDO + 3] = g.kp_o, g.kd_o
         par[PAR_KPI : PAR_KPI + 3], par[PAR_KDI : PAR_KDI + 3] = g.kp_i, g.kd_i

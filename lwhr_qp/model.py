@@ -25,6 +25,7 @@ import pinocchio as pin
 from . import params as P
 from .errors import DegenerateGeometryError, InvalidInputError
 from .resources import models_dir
+from .robot import Robot, load_robot, robot_model_dir
 
 MODEL_DIR = models_dir() / "lwhr"
 URDF_PATH = MODEL_DIR / "lwhr.urdf"
@@ -86,7 +87,15 @@ class RobotState:
 class LwhrModel:
     """The Pinocchio model plus the name-based maps to MuJoCo and to the fixed joint order."""
 
-    def __init__(self, urdf_path: Path | str = URDF_PATH):
+    def __init__(self, urdf_path: Path | str = URDF_PATH, robot: str | Path | Robot | None = None):
+        """``robot``: a shipped robot's name, a robot file or a :class:`~lwhr_qp.robot.Robot` (default: the
+        paper's, ``models/robots/lwhr.toml``); its URDF and MJCF are generated (:func:`robot_model_dir`)
+        unless ``urdf_path`` names one."""
+        self.robot = P.ROBOT if robot is None else load_robot(robot)
+        model_dir = MODEL_DIR if robot is None else robot_model_dir(self.robot)
+        if Path(urdf_path) == URDF_PATH:
+            urdf_path = model_dir / "lwhr.urdf"
+        self.mjcf_path = model_dir / "lwhr.xml"  # the robot's MJCF (Course.build_spec places it on a course)
         self.model = pin.buildModelFromUrdf(str(urdf_path), pin.JointModelFreeFlyer())
         self.model.gravity.linear = np.array([0.0, 0.0, -P.GRAVITY_MPS2])
         self.data = self.model.createData()
@@ -120,7 +129,8 @@ class LwhrModel:
             v_src[self.v_index[k]] = 6 + k
         self._v_src = v_src
         self.mass_kg = float(sum(inertia.mass for inertia in self.model.inertias))
-        self.torque_limit = np.array([P.TORQUE_LIMIT_NM[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
+        self.torque_limit = np.array([self.robot.torque_limit_nm[n.split("_", 1)[1]] for n in P.JOINT_NAMES])
+        self._radius = self.robot.R
         # views into self.data that every Pinocchio call below updates in place (fetched once:
         # each element access through the bindings costs about a microsecond)
         self._oMb = self.data.oMi[1]
@@ -226,7 +236,15 @@ class LwhrModel:
 
     def neutral_home(self, base_xy: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
         """The ``home`` keyframe as a MuJoCo qpos."""
-        return np.array([base_xy[0], base_xy[1], P.HOME_BASE_HEIGHT, 1, 0, 0, 0] + list(P.HOME_LEG_Q) * 2, float)
+        rb = self.robot
+        return np.array([base_xy[0], base_xy[1], rb.home_base_height, 1, 0, 0, 0] + list(rb.home_leg_q) * 2, float)
+
+    def home_centroidal_inertia(self) -> np.ndarray:
+        """The diagonal (3,) of the robot's centroidal inertia at the home posture (kg m^2, world axes):
+        the orientation loop's (30) plant (docs/ROBOTS.md, "Gains follow the robot")."""
+        q_home, v0 = self.mj_to_pin(self.neutral_home(), np.zeros(self.nv))
+        pin.ccrba(self.model, self.data, q_home, v0)
+        return np.diag(self.data.Ig.inertia).copy()
 
     # ---------------------------------------------------------------- geometry
     def contact_point(self, wheel_centre: np.ndarray, wheel_axis: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -237,11 +255,11 @@ class LwhrModel:
         the direction of -n projected into the wheel plane (normal to the axis).
         """
         c, a, n = (np.asarray(x, dtype=float).tolist() for x in (wheel_centre, wheel_axis, normal))
-        return np.array(self._contact_point_floats(c, a, n))
+        return np.array(self._contact_point_floats(c, a, n, self._radius))
 
     @staticmethod
-    def _contact_point_floats(wheel_centre, wheel_axis, normal) -> tuple[float, float, float]:
-        """:meth:`contact_point` on float triples (the per-step path)."""
+    def _contact_point_floats(wheel_centre, wheel_axis, normal, radius: float = P.R) -> tuple[float, float, float]:
+        """:meth:`contact_point` on float triples (the per-step path); ``radius``: the wheel's R."""
         nx, ny, nz = normal
         ax, ay, az = wheel_axis
         k = nx * ax + ny * ay + nz * az
@@ -249,7 +267,7 @@ class LwhrModel:
         nd = math.sqrt(dx * dx + dy * dy + dz * dz)
         if nd < 1e-9:
             raise DegenerateGeometryError("wheel axis is parallel to the terrain normal: no rim contact point")
-        s = P.R / nd
+        s = radius / nd
         cx, cy, cz = wheel_centre
         return (cx + s * dx, cy + s * dy, cz + s * dz)
 
@@ -304,8 +322,8 @@ class LwhrModel:
         n1 = (-math.sin(th1), 0.0, math.cos(th1))  # terrain_normal(theta_g)
         n2 = (-math.sin(th2), 0.0, math.cos(th2))
         c1, c2, a1, a2 = (c1x, c1y, c1z), (c2x, c2y, c2z), (a1x, a1y, a1z), (a2x, a2y, a2z)
-        p1 = self._contact_point_floats(c1, a1, n1)
-        p2 = self._contact_point_floats(c2, a2, n2)
+        p1 = self._contact_point_floats(c1, a1, n1, self._radius)
+        p2 = self._contact_point_floats(c2, a2, n2, self._radius)
         wheels = getattr(st, "_wheels", None)  # one block behind the four (2, 3) fields (_new_state)
         if wheels is not None:
             wheels.reshape(-1)[:] = [*c1, *c2, *a1, *a2, *n1, *n2, *p1, *p2]

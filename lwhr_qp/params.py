@@ -1,44 +1,48 @@
-"""Paper constants, each with its source.
+"""Paper constants, each with its source: the loader of the paper's robot file and the gains.
 
 Paper: Yoo & Oh, "Control for balance of Legged-Wheel Hybrid Robot (LWHR) by
-regulating ground reaction force with kinematic coupling".  Numbers come from
-Fig. 4 (geometry, masses, inertias), Table I (kinematics) and eq. (33) (gains).
-Every value the paper does not give is marked ``CHOICE`` and is documented in
-``models/lwhr/README.md``.
+regulating ground reaction force with kinematic coupling".  The robot's numbers (Fig. 4:
+geometry, masses, inertias; Table I: kinematics) live in ``models/robots/lwhr.toml``, each with
+its source; this module loads it (:data:`ROBOT`) and keeps its numbers as module constants.
+The gains are eq. (33).  Every value the paper does not give is marked ``CHOICE`` and is
+documented in ``models/lwhr/README.md``.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from .robot import DEFAULT_ROBOT_NAME, load_robot
 
 GRAVITY_MPS2 = 9.81  # CHOICE: MuJoCo's default |g| is 9.81; Pinocchio is set to match.
 
-# --- Fig. 4: geometry (m) ---------------------------------------------------
-H_B = 0.4  # body height
-W_B = 0.6  # body width (hip spacing)
-L = 0.5  # thigh and shank length
-R = 0.15  # wheel radius
-BODY_DEPTH = 0.3  # CHOICE: body box depth along x (paper silent; visual/collision only)
-WHEEL_WIDTH = 0.04  # CHOICE: wheel (ring) width along its axis
+# --- the paper's robot: models/robots/lwhr.toml (each value's source is there) ------------------
+ROBOT = load_robot(DEFAULT_ROBOT_NAME)
+"""The paper's robot (:class:`lwhr_qp.robot.Robot`); the constants below are its numbers, for compatibility."""
 
-# --- Fig. 4: masses (kg) and inertias (kg m^2) --------------------------------
-M_B = 15.0
-M_L = 1.5  # each thigh and each shank
-M_W = 1.5  # each wheel
-M_HIP = 1e-6  # CHOICE: paper gives no hip-roll body mass; see models/lwhr/README.md
-I_HIP = 1e-9  # CHOICE: its (isotropic) inertia
-I_B = (0.65, 0.5, 0.25)  # diag, body frame
+# Fig. 4: geometry (m)
+H_B = ROBOT.H_B  # body height
+W_B = ROBOT.W_B  # body width (hip spacing)
+L = ROBOT.L  # thigh and shank length
+R = ROBOT.R  # wheel radius
+BODY_DEPTH = ROBOT.D_B  # CHOICE: body box depth along x (paper silent; visual/collision only)
+WHEEL_WIDTH = ROBOT.W_w  # CHOICE: wheel (ring) width along its axis
+
+# Fig. 4: masses (kg) and inertias (kg m^2)
+M_B = ROBOT.m_B
+M_L = ROBOT.m_l  # each thigh and each shank
+M_W = ROBOT.m_w  # each wheel
+M_HIP = ROBOT.m_hip  # CHOICE: paper gives no hip-roll body mass; see models/lwhr/README.md
+I_HIP = ROBOT.I_hip  # CHOICE: its (isotropic) inertia
+I_B = ROBOT.I_B  # diag, body frame
 # Fig. 4 gives I_l = diag(0.000938, 0.0121, 0.0121) with x along the link (DH x).
 # Our link frames have z along the link, so the axial value goes to zz.
-I_L_AXIAL = 0.000938
-I_L_TRANSVERSE = 0.0121
-# Fig. 4 gives I_w = diag(0.0004, 0.0004, 0.03375), z the wheel axis.  The
-# transverse values violate A + B >= C (docs/PAPER_NOTES.md, erratum 3).  CHOICE: keep the axial
-# value m_w R^2 (a ring) and use the transverse inertia of a ring of width
-# WHEEL_WIDTH: m R^2 / 2 + m w^2 / 12.
-I_W_AXIAL = 0.03375
-I_W_TRANSVERSE = M_W * R**2 / 2.0 + M_W * WHEEL_WIDTH**2 / 12.0
+I_L_AXIAL = ROBOT.I_l[0]
+I_L_TRANSVERSE = ROBOT.I_l[1]
+# Fig. 4 gives I_w = diag(0.0004, 0.0004, 0.03375), z the wheel axis.  The transverse values violate
+# A + B >= C (docs/PAPER_NOTES.md, erratum 3); lwhr.toml holds the ring's m R^2 / 2 + m w^2 / 12.
+I_W_AXIAL = ROBOT.I_w[2]
+I_W_TRANSVERSE = ROBOT.I_w[0]
 
 # --- Table I (decoded in docs/PAPER_NOTES.md) ----------------------------------
 # sgn(1) = -1: leg 1 is the right leg (y < 0).
@@ -50,28 +54,19 @@ JOINT_KINDS = ("hip_roll", "hip_pitch", "knee", "wheel")
 JOINT_NAMES = tuple(f"{s}_{j}" for s in SIDES for j in JOINT_KINDS)  # fixed, public order
 LINK_KINDS = ("hip", "thigh", "shank", "wheel")
 
-# --- CHOICE: joint ranges (rad) and motor torque limits (N m) -----------------
-JOINT_RANGE_RAD = {
-    "hip_roll": (-0.5, 0.5),
-    "hip_pitch": (-1.6, 1.6),
-    "knee": (-2.6, 0.0),
-    "wheel": None,  # continuous
-}
-TORQUE_LIMIT_NM = {"hip_roll": 80.0, "hip_pitch": 120.0, "knee": 120.0, "wheel": 40.0}
-
-# CHOICE: nominal (home) posture per leg: (roll, pitch, knee, wheel).  The knee angle puts the
-# CoM within about 1 mm of the axle, so the robot starts statically balanced (with (0, 0.5, -1.0)
-# the CoM is 3 cm behind the axle: docs/PAPER_NOTES.md, "Home posture").
-HOME_LEG_Q = (0.0, 0.5, -0.92, 0.0)
+# CHOICE: joint ranges (rad), motor torque limits (N m) and the home posture per leg
+# (roll, pitch, knee, wheel): lwhr.toml, models/lwhr/README.md
+JOINT_RANGE_RAD = ROBOT.joint_range_rad
+TORQUE_LIMIT_NM = ROBOT.torque_limit_nm
+HOME_LEG_Q = ROBOT.home_leg_q
 
 
 def home_wheel_centre_depth() -> float:
     """Depth of the wheel centre below the base origin at the home posture (m)."""
-    _, pitch, knee, _ = HOME_LEG_Q
-    return H_B / 2.0 + L * math.cos(pitch) + L * math.cos(pitch + knee)
+    return ROBOT.home_wheel_centre_depth()
 
 
-HOME_BASE_HEIGHT = home_wheel_centre_depth() + R  # base z on flat ground (1.2453 m)
+HOME_BASE_HEIGHT = ROBOT.home_base_height  # base z on flat ground (1.2453 m)
 
 
 # --- eq. (33) gains and Sec. IV-B forward command ------------------------------

@@ -40,6 +40,7 @@ from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .params import Gains
+from .robot import load_robot, scale_gains
 from .runlog import ColumnLog
 from .singular import singular_margins
 from .strategies import make_actuation, solver_name
@@ -107,6 +108,8 @@ class RunConfig:
     spawn_height_m: float = 0.0  # the home posture is spawned this far above the ground
     initial_wheel_speed_radps: float = 0.0  # both wheels spin at this rate at spawn (base at rest)
     task_layer: str = "paper"  # "paper" or "friction-aware" (lwhr_qp.task_layer, docs/TASK_LAYER.md)
+    # a shipped robot's name or a robot file (lwhr_qp.robot, docs/ROBOTS.md); None: the paper's (lwhr)
+    robot: str | None = None
     # True: a completed run goes on past the finish until the errors settle (module docstring)
     settle: bool = True
     # True: the compiled step (lwhr_qp.fastpath) where it covers the run, and for wbc the compiled constraint
@@ -130,6 +133,8 @@ class RunConfig:
             self.gains = default_gains(self.task_layer)
         elif is_gain_file(self.gains):
             self.gains = load_gains_file(self.gains)
+        if self.robot is not None:
+            load_robot(self.robot)  # validated up front, naming the file and key
 
 
 def check_run_options(speed_mps: float, duration_s: float) -> None:
@@ -309,9 +314,9 @@ def _unstable(m, d, t_before: float, views=None) -> str:
 
 
 def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
-    course = cfg.course
-    robot = LwhrModel()
-    m = course.build_model()
+    robot = LwhrModel(robot=cfg.robot)
+    course = cfg.course.for_robot(robot.robot)  # the one-wheel panels on this robot's wheel tracks
+    m = course.build_model(robot.mjcf_path)
     if cfg.control_dt_s < m.opt.timestep - 1e-12:
         raise InvalidInputError(
             f"control period {cfg.control_dt_s} s is shorter than the MuJoCo step {m.opt.timestep} s"
@@ -349,7 +354,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     ctrl = Controller(
         robot,
         distributor=distributor,
-        gains=gains_by_name(cfg.gains),
+        gains=scale_gains(gains_by_name(cfg.gains), robot),  # stated for the paper's robot (docs/ROBOTS.md)
         v_desired_mps=cfg.speed_mps,
         mu=course.friction,
         dt=substeps * m.opt.timestep,
@@ -362,10 +367,11 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     # the terrain map ahead (lwhr_qp.drop_preview): the paper's maps, and wbc under the paper's task layer
     # (with the friction-aware layer, the preview raised wbc's corner slip at mu = 0.35: docs/WBC.md)
     ctrl.drop_preview = drop_preview_for(ctrl, course, flight_handling=cfg.flight_handling)
-    estimator = ContactEstimator(course.heights, level_height=course.level_height)
+    estimator = ContactEstimator(course.heights, level_height=course.level_height, radius_m=robot.robot.R,
+                                 half_width_m=robot.robot.W_w / 2.0)  # fmt: skip
     weights = ContactWeights(ctrl.dt)
     weights.reset(estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
-    nominal_base_height = P.HOME_BASE_HEIGHT
+    nominal_base_height = robot.robot.home_base_height
 
     n_steps = int(math.ceil(cfg.duration_s / (substeps * m.opt.timestep) - 1e-9))
     watch = SettleWatch(course) if cfg.settle and course.panels else None

@@ -49,15 +49,19 @@ class Panel:
     length: float
     wheels: str
     top_length: float = 0.0
+    # half the robot's track (W_B / 2, Fig. 4): a one-wheel panel sits on that wheel's track
+    # (Course.for_robot places a course's panels for another robot)
+    track_half_m: float = P.W_B / 2.0
 
     def __post_init__(self):
         # derived geometry, computed once (the controller queries panels every step)
         s = math.radians(self.slope_deg)
         run = self.length * math.cos(s)
         if self.wheels == "both":
-            y_range = (-BOTH_HALF_WIDTH, BOTH_HALF_WIDTH)
+            half = self.track_half_m + TRACK_HALF_WIDTH  # BOTH_HALF_WIDTH for the paper's robot
+            y_range = (-half, half)
         else:
-            c = WHEEL_TRACK_Y.get(self.wheels, 0.0)
+            c = {"right": -self.track_half_m, "left": self.track_half_m}.get(self.wheels, 0.0)
             y_range = (c - TRACK_HALF_WIDTH, c + TRACK_HALF_WIDTH)
         for name, value in (
             ("slope_rad", s),
@@ -145,14 +149,23 @@ class Course:
     def with_pushes(self, pushes: tuple[Push, ...]) -> Course:
         return replace(self, pushes=tuple(pushes))
 
+    def for_robot(self, robot) -> Course:
+        """This course with its panels on ``robot``'s wheel tracks (y = -+W_B / 2; a two-wheel panel
+        W_B / 2 + TRACK_HALF_WIDTH either side): a course file names panels by wheel, not by y."""
+        half = robot.W_B / 2.0
+        if all(p.track_half_m == half for p in self.panels):
+            return self
+        return replace(self, panels=tuple(replace(p, track_half_m=half) for p in self.panels))
+
     # ------------------------------------------------------------ scene
-    def build_spec(self):
-        """A MuJoCo ``MjSpec``: the robot (``lwhr.xml``) on this course's ground and panels."""
+    def build_spec(self, mjcf_path=None):
+        """A MuJoCo ``MjSpec``: the robot (``mjcf_path``, default the paper's ``lwhr.xml``) on this course's
+        ground and panels."""
         import mujoco
 
         from .model import MJCF_PATH
 
-        spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+        spec = mujoco.MjSpec.from_file(str(MJCF_PATH if mjcf_path is None else mjcf_path))
         spec.visual.headlight.diffuse = [0.6, 0.6, 0.6]
         spec.visual.headlight.ambient = [0.3, 0.3, 0.3]
         tex = spec.add_texture()
@@ -195,12 +208,13 @@ class Course:
             g.rgba = [0.8, 0.7, 0.5, 1]
         return spec
 
-    def build_model(self):
-        """The compiled MuJoCo model; a scene MuJoCo rejects is a :class:`ConfigError` naming the panel."""
+    def build_model(self, mjcf_path=None):
+        """The compiled MuJoCo model (the robot's MJCF as in :meth:`build_spec`); a scene MuJoCo rejects
+        is a :class:`ConfigError` naming the panel."""
         import re
 
         try:
-            return self.build_spec().compile()
+            return self.build_spec(mjcf_path).compile()
         except ValueError as exc:
             msg = " ".join(str(exc).split())
             hit = re.search(r"panel(\d+)", msg)

@@ -1,4 +1,4 @@
-"""Regenerate models/lwhr/{lwhr.urdf, lwhr.xml, scene.xml} from lwhr_qp.params."""
+"""Regenerate models/lwhr/{lwhr.urdf, lwhr.xml, scene.xml} from models/robots/lwhr.toml (lwhr_qp.params.ROBOT)."""
 
 from lwhr_qp.model_files import write_all
 

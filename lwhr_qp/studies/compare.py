@@ -43,7 +43,8 @@ def _active(f, frames, mu, facets, f_min, f_max, tol=1e-4) -> list[str]:
 
 
 def compare_study(course, strategies=DEFAULT_STRATEGIES, duration_s: float = 10.0, threshold_n: float = 1.0,
-                  formulation=None, task_layer: str = "paper") -> dict:  # fmt: skip
+                  formulation=None, task_layer: str = "paper", robot=None) -> dict:  # fmt: skip
+    """``robot``: a shipped robot or a robot file (``RunConfig.robot``; None: the paper's)."""
     runs = {}
     for strategy, solver in strategies:
         label = strategy + (f" ({solver})" if solver else "")
@@ -56,6 +57,7 @@ def compare_study(course, strategies=DEFAULT_STRATEGIES, duration_s: float = 10.
                 duration_s=duration_s,
                 record_distribution=strategy in ("qp", "wbc"),
                 task_layer=task_layer,
+                robot=robot,
             )  # fmt: skip
         )
     form = load_formulation(formulation)

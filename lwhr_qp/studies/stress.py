@@ -51,6 +51,7 @@ class RunSpec:
     flight_handling: bool = True  # RunConfig.flight_handling: the paper's maps see the contact estimate
     gains: str | dict | None = None  # None: the task layer's default (lwhr_qp.task_layer.default_gains)
     task_layer: str = "paper"  # RunConfig.task_layer: "paper" or "friction-aware" (lwhr_qp.task_layer)
+    robot: str | None = None  # RunConfig.robot: a shipped robot or a robot file (None: the paper's)
 
 
 def spec_gains(gains: str | dict):
@@ -156,6 +157,7 @@ def run_one(spec: RunSpec, extra=None) -> dict:
                 duration_s=spec.duration_s,
                 flight_handling=spec.flight_handling,
                 task_layer=spec.task_layer,
+                robot=spec.robot,
                 settle=False,  # sweeps record nothing past the finish: every metric they keep ends there
             )  # fmt: skip
         )

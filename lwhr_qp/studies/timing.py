@@ -26,14 +26,14 @@ from ..distribution.workspaces import NATIVE
 from ..formulation import load_formulation
 
 
-def record_problems(steps: int, course_name: str = "paper") -> list[tuple]:
+def record_problems(steps: int, course_name: str = "paper", robot=None) -> list[tuple]:
     """Distribution inputs of ``steps`` control steps (evenly spread) of a closed-form course run."""
     from ..sim import RunConfig, simulate
     from ..terrain import load_course
 
     # the paper's two-contact loop: every step one two-contact distribution problem
     cfg = RunConfig(load_course(course_name), strategy="closed-form", duration_s=10.0, record_distribution=True,
-                    flight_handling=False)  # fmt: skip
+                    flight_handling=False, robot=robot)  # fmt: skip
     r = simulate(cfg)
     recorded = r.distribution_inputs or []
     steps = min(steps, len(recorded))
@@ -106,11 +106,12 @@ def _time_solver(name: str, problems: list, solve, deviation) -> dict:
     return _entry(name, ts, ok, dev)
 
 
-def timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[dict], list[tuple], list, list[bool]]:
-    """Returns (entries, recorded inputs, problems, per-problem "no cone or bound active" flags)."""
+def timing_study(steps: int = 1000, course_name: str = "paper", robot=None):
+    """Returns (entries, recorded inputs, problems, per-problem "no cone or bound active" flags);
+    ``robot``: the robot the problems are recorded on (None: the paper's)."""
     warnings.simplefilter("ignore")
     form = load_formulation("wrench_tracking")
-    inputs = record_problems(steps, course_name)
+    inputs = record_problems(steps, course_name, robot)
     problems = [build(form, w, p1, p2, n1, n2, mu) for (w, p1, p2, n1, n2, mu) in inputs]
     cf = [closed_form_forces(w, p1, p2) for (w, p1, p2, n1, n2, mu) in inputs]
     inactive = [
@@ -213,7 +214,7 @@ def timing_boxplot(entries_times: list[dict], path: Path) -> Path:
 
 
 # ---------------------------------------------------------------- the whole-body QP family
-def record_wbc_problems(steps: int, course_name: str = "paper") -> list[tuple]:
+def record_wbc_problems(steps: int, course_name: str = "paper", robot=None) -> list[tuple]:
     """``(problem, row labels, solution)`` of ``steps`` control steps (evenly spread) of a ``wbc`` run.
 
     These are the whole-body QPs of :mod:`lwhr_qp.wbc`: 20 variables, 9-12 equalities (dynamics,
@@ -222,21 +223,22 @@ def record_wbc_problems(steps: int, course_name: str = "paper") -> list[tuple]:
     from ..sim import RunConfig, simulate
     from ..terrain import load_course
 
-    r = simulate(RunConfig(load_course(course_name), strategy="wbc", duration_s=10.0, record_distribution=True))
+    r = simulate(RunConfig(load_course(course_name), strategy="wbc", duration_s=10.0, record_distribution=True,
+                           robot=robot))  # fmt: skip
     recorded = [rec for rec in (r.wbc_problems or []) if rec[2] is not None]
     steps = min(steps, len(recorded))
     idx = np.linspace(0, len(recorded) - 1, steps).round().astype(int) if steps else []
     return [recorded[i] for i in idx]
 
 
-def wbc_timing_study(steps: int = 1000, course_name: str = "paper") -> tuple[list[dict], list[tuple]]:
+def wbc_timing_study(steps: int = 1000, course_name: str = "paper", robot=None) -> tuple[list[dict], list[tuple]]:
     """Every installed solver on recorded whole-body QPs (cold through qpsolvers; native cold and warm).
 
     ``max_dev_n`` is the largest GRF difference from the solution the loop used (DAQP's); the QP is
     strictly convex, so every solver that succeeds must reproduce it up to its tolerance.
     """
     warnings.simplefilter("ignore")
-    recs = record_wbc_problems(steps, course_name)
+    recs = record_wbc_problems(steps, course_name, robot)
     problems = [p for p, _, _ in recs]
     ref = [x for _, _, x in recs]
     entries = []

@@ -239,7 +239,7 @@ def _posture_weight(F: WbcFormulation, active, leg: int, kind: str) -> float:
     return F.posture
 
 
-def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i: int):
+def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i: int, radius: float = P.R):
     """An airborne wheel: rim speed servo to the ground it lands on, and a touchdown PD on its height.
 
     Rim: the material point under the centre should move like the ground (at rest):
@@ -268,7 +268,7 @@ def airborne_wheel(t: DynamicsTerms, refs: TaskReferences, F: WbcFormulation, i:
         b[r] = -F.wheel_spin_k * float(e @ (c.J_material @ t.v)) - float(e @ c.drift_material)
     A[2, V_DOT] = c.J_centre[2] - t.J_com[2]
     rel = float(c.centre_in_world[2] - t.com_in_world[2])
-    rel_target = refs.ground_height_m[i] + P.R - float(t.com_in_world[2])
+    rel_target = refs.ground_height_m[i] + radius - float(t.com_in_world[2])  # radius: the robot's R
     rel_rate = float(c.centre_velocity_in_world[2] - t.com_velocity_in_world[2])
     b[2] = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(c.drift_centre[2] - t.drift_com[2])
     # fore-aft: the same PD holds the centre where it was at takeoff, relative to the CoM
@@ -320,6 +320,7 @@ def build_wbc(
     posture_joints,
     limited_joints,
     torque_limit_in_v_order: np.ndarray,
+    wheel_radius: float = P.R,
 ) -> tuple[qpsolvers.Problem, list[str]]:
     """Stack every task and constraint of one step into a ``qpsolvers.Problem`` (and row labels)."""
     if not (math.isfinite(mu) and mu > 0):
@@ -329,7 +330,8 @@ def build_wbc(
     tasks.append(base_orientation(t, refs, F, inertia_diag))
     tasks.append(leg_posture(t, F, posture_joints, active))
     for i in range(2):
-        tasks.append(contact_x_acceleration(t, refs, F, i) if active[i] else airborne_wheel(t, refs, F, i))
+        airborne = not active[i]
+        tasks.append(airborne_wheel(t, refs, F, i, wheel_radius) if airborne else contact_x_acceleration(t, refs, F, i))
     At = np.vstack([a for a, _, _ in tasks])
     bt = np.concatenate([b for _, b, _ in tasks])
     wt = np.concatenate([w for _, _, w in tasks])

@@ -28,7 +28,6 @@ import numpy as np
 import pinocchio as pin
 import qpsolvers
 
-from .. import params as P
 from ..contact_map import closed_form_forces
 from ..distribution.qp import _facet_dirs, _frames_of_floats, pyramid_apothem
 from ..errors import InvalidInputError
@@ -431,7 +430,7 @@ class InPlaceBuilder:
         At[r + 3, :NV] = rel_J[2]
         com, vcom = st.com_in_world, st.com_velocity_in_world
         rel = float(st.wheel_centre_in_world[i, 2] - com[2])
-        rel_target = refs.ground_height_m[i] + P.R - float(com[2])
+        rel_target = refs.ground_height_m[i] + t.robot.robot.R - float(com[2])  # the robot's wheel radius R
         rel_rate = float(t.centre_velocity[i, 2] - vcom[2])
         bt[r + 3] = F.touchdown_kp * (rel_target - rel) - F.touchdown_kd * rel_rate - float(rel_drift[2])
         hold = float(refs.takeoff_x_m[i])

@@ -7,7 +7,6 @@ import time
 from dataclasses import dataclass, replace
 
 import numpy as np
-import pinocchio as pin
 import qpsolvers
 
 from .. import params as P
@@ -16,6 +15,7 @@ from ..distribution.solvers import NATIVE_SOLVERS, check_solver_name
 from ..distribution.workspaces import NATIVE
 from ..errors import SolverError
 from ..model import LwhrModel, RobotState
+from ..robot import scale_formulation
 from .build import FORCES, NV, V_DOT, TaskReferences, build_wbc
 from .formulation import WbcFormulation, load_wbc_formulation
 from .inplace import InPlaceBuilder, StackedTerms, copy_problem
@@ -106,7 +106,8 @@ class WholeBodyQP:
 
     def __init__(self, robot: LwhrModel, formulation=None, solver: str | None = None):
         self.robot = robot
-        self.formulation: WbcFormulation = load_wbc_formulation(formulation)
+        # task_mass_kg (a_x* = f_p,x / task_mass) follows the robot's mass as the gains do (docs/ROBOTS.md)
+        self.formulation: WbcFormulation = scale_formulation(load_wbc_formulation(formulation), robot)
         self.solver = check_solver_name(solver if solver is not None else self.formulation.solver)
         self._workspace = NATIVE[self.solver]() if self.solver in NATIVE_SOLVERS else None
         self.fallbacks = 0
@@ -116,7 +117,8 @@ class WholeBodyQP:
         self.record: list | None = None
         model = robot.model
         # posture: roll, pitch and knee of both legs towards home; their position limits
-        home = dict(zip(P.JOINT_KINDS, P.HOME_LEG_Q))
+        rb = robot.robot  # the robot's description (lwhr_qp.robot.Robot)
+        home = dict(zip(P.JOINT_KINDS, rb.home_leg_q))
         self._posture, self._limited = [], []
         for k, name in enumerate(P.JOINT_NAMES):
             kind = name.split("_", 1)[1]
@@ -124,14 +126,12 @@ class WholeBodyQP:
             if kind == "wheel":
                 continue
             self._posture.append((j.idx_v, j.idx_q, home[kind], k // 4, kind))
-            lo, hi = P.JOINT_RANGE_RAD[kind]
+            lo, hi = rb.joint_range_rad[kind]
             self._limited.append((j.idx_v, j.idx_q, lo, hi))
         self._tau_limit_v = np.zeros(NV - 6)
         self._tau_limit_v[robot.v_index - 6] = robot.torque_limit
         # centroidal inertia at home (world axes), for the orientation task's mu_G / diag(I_G)
-        q_home, v0 = robot.mj_to_pin(robot.neutral_home(), np.zeros(14))
-        pin.ccrba(model, robot.data, q_home, v0)
-        self.inertia_diag = np.diag(robot.data.Ig.inertia).copy()
+        self.inertia_diag = robot.home_centroidal_inertia()
         self.builder = InPlaceBuilder(
             self.formulation,
             inertia_diag=self.inertia_diag,
@@ -173,6 +173,7 @@ class WholeBodyQP:
             posture_joints=self._posture,
             limited_joints=self._limited,
             torque_limit_in_v_order=self._tau_limit_v,
+            wheel_radius=self.robot.robot.R,
         )
         return t, problem, labels
 
