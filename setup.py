@@ -12,6 +12,7 @@ from setuptools import find_packages, setup
 DATA = {  # package in the wheel -> folder in the repository
     "lwhr_qp._data.models.lwhr": "models/lwhr",
     "lwhr_qp._data.models.courses": "models/courses",
+    "lwhr_qp._data.models.robots": "models/robots",
     "lwhr_qp._data.formulations": "formulations",
 }
 

@@ -64,6 +64,7 @@ def test_wheel_contents(dists):
     for folder in DATA_FOLDERS:
         expected.update({f"lwhr_qp/_data/{rel}": b for rel, b in _repo_files(folder).items()})
     for must in ("models/lwhr/lwhr.urdf", "models/lwhr/lwhr.xml", "models/courses/paper.toml",
+                 "models/robots/lwhr.toml", "models/robots/lwhr_large.toml",
                  "formulations/torque_limited.toml"):  # fmt: skip
         assert f"lwhr_qp/_data/{must}" in data, must
     assert sorted(data) == sorted(expected), "the wheel's data differs from models/ and formulations/"
