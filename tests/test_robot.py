@@ -158,3 +158,12 @@ def test_second_robot_stands_and_completes_the_paper_course(tmp_path, capsys):
     r = lwhr_qp.run(course="paper", strategy="wbc", robot="lwhr_large")
     assert r.metrics["completed"] and not r.metrics["fell"], r.metrics["events"]
     assert r.metrics["config"]["robot"] == "lwhr_large"
+
+
+def test_make_controller_takes_the_robot(large):
+    ctrl = lwhr_qp.make_controller(robot="lwhr_large", gains="tuned")
+    assert ctrl.model.robot.name == "lwhr_large" and ctrl.gains == scale_gains(GAIN_SETS["tuned"], large)
+    paper = lwhr_qp.make_controller(gains="tuned")
+    assert ctrl.com_height_desired_m == pytest.approx(1.5 * paper.com_height_desired_m, rel=1e-9)  # CoM at home
+    with pytest.raises(lwhr_qp.LwhrError, match="another robot"):
+        lwhr_qp.make_controller(robot="lwhr_large", model=LwhrModel())
