@@ -211,10 +211,16 @@ def _with_robot(specs, robot):
 
     if robot is None:
         return specs
-    from .robot import load_robot
-
-    load_robot(robot)
+    _check_robot(robot)
     return [dataclasses.replace(s, robot=robot) for s in specs]
+
+
+def _check_robot(robot) -> None:
+    """``--robot``: a bad name or file is refused before any run or output folder (naming the file and key)."""
+    if robot is not None:
+        from .robot import load_robot
+
+        load_robot(robot)
 
 
 def _sweep_setup(args):
@@ -346,6 +352,7 @@ def _cmd_timing(args) -> int:
 
     if not 1 <= args.steps <= MAX_STEPS:
         raise SystemExit(_fail(f"--steps {args.steps}: must be in [1, {MAX_STEPS}]"))
+    _check_robot(args.robot)
     with _out_dir(args, "timing") as out:
         entries, inputs, problems, inactive = timing_study(args.steps, args.course, args.robot)
         meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
@@ -383,6 +390,7 @@ def _cmd_compare(args) -> int:
         course = course.with_friction(args.friction)
     strategies = parse_strategies(args.strategies)
     check_run_options(5.0, args.duration)
+    _check_robot(args.robot)
     with _out_dir(args, "compare") as out:
         result = compare_study(course, strategies, duration_s=args.duration, task_layer=args.task_layer,
                                robot=args.robot)  # fmt: skip
@@ -407,6 +415,7 @@ def _cmd_bench(args) -> int:
     if args.repeats < 1:
         raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
     load_course(args.course)  # validate before any run or folder
+    _check_robot(args.robot)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     with _out_dir(args, "bench") as out:
         report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress,

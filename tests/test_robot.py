@@ -167,3 +167,17 @@ def test_make_controller_takes_the_robot(large):
     assert ctrl.com_height_desired_m == pytest.approx(1.5 * paper.com_height_desired_m, rel=1e-9)  # CoM at home
     with pytest.raises(lwhr_qp.LwhrError, match="another robot"):
         lwhr_qp.make_controller(robot="lwhr_large", model=LwhrModel())
+
+
+@pytest.mark.parametrize("command", ["run", "stress", "evaluate", "scan", "compare", "bench", "timing", "demo"])
+def test_every_simulating_command_takes_robot(command, tmp_path, capsys):
+    """``--robot`` on every command that simulates; a bad file is one line naming it and its key, before
+    any run or output."""
+    f = tmp_path / "bad.toml"
+    f.write_text(LARGE.read_text().replace("m_B = 30.0", "m_B = -30.0"))
+    out = tmp_path / "o"
+    extra = [] if command == "demo" else ["--out", str(out)]
+    assert main([command, "--robot", str(f), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(f) in err and "'mass.m_B'" in err, err
+    assert not out.exists() or not any(out.iterdir())
