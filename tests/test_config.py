@@ -146,3 +146,23 @@ def test_bad_run_file_names_file_and_key(tmp_path, capsys, text, key):
     assert not (out / "metrics.json").exists()
     with pytest.raises(ConfigError):
         lwhr_qp.run(config=f)
+
+
+def test_run_file_tables_and_relative_paths(tmp_path, capsys):
+    """A ``[course]`` table and a robot file named relative to the run file; both recorded so that the
+    run's metrics.json repeats it from another working directory."""
+    from lwhr_qp.robot import ROBOT_DIR
+
+    sub = tmp_path / "cfg"
+    sub.mkdir()
+    (sub / "bot.toml").write_text((ROBOT_DIR / "lwhr_large.toml").read_text())
+    (sub / "run.toml").write_text('robot = "bot.toml"\nduration = 0.2\nspeed = 1.0\n[course]\nname = "mine"\n'
+                                  'friction = 0.9\nlength = 4.0\n')  # fmt: skip
+    o1, o2 = tmp_path / "o1", tmp_path / "o2"
+    assert main(["run", "--quiet", "--config", str(sub / "run.toml"), "--out", str(o1)]) == 0
+    m1 = json.loads((o1 / "metrics.json").read_text())
+    assert m1["config"]["robot"] == str((sub / "bot.toml").resolve())
+    assert m1["config"]["course"] == {"name": "mine", "friction": 0.9, "length": 4.0}
+    assert m1["course"] == "mine" and m1["friction"] == 0.9
+    assert main(["run", "--quiet", "--config", str(o1 / "metrics.json"), "--out", str(o2)]) == 0
+    assert _same_but_timing(m1, json.loads((o2 / "metrics.json").read_text())) == []
