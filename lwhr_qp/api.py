@@ -16,17 +16,21 @@ Units are SI throughout: metres, seconds, newtons, radians (degrees only where a
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .config import CLI_ONLY_KEYS, config_record, is_gain_file, load_run_config, run_options_from_dict
 from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
 from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
 from .model import SCENE_PATH, LwhrModel, RobotState, home_qpos
 from .params import Gains
+from .robot import load_robot, scale_gains
 from .sim import RunConfig, simulate
 from .sim import RunResult as _SimResult
 from .strategies import check_strategy, make_actuation
@@ -108,12 +112,13 @@ class RunResult(_SimResult):
         return plot_orientation(self, *others, labels=labels)
 
 
-def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
-    """A gain set: a name (``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, or a dict.
+def resolve_gains(gains: str | Path | Gains | dict[str, Any] = "tuned") -> Gains:
+    """A gain set: a name (``tuned``, ``hand-tuned``, ``minimal``, ``paper``, ``stiff-height``), a ``Gains``, a
+    dict, or a gain file (a ``Path``, or a str ending in ``.toml``: :mod:`lwhr_qp.config`).
 
-    A dict overrides fields of the ``tuned`` set (:meth:`Gains.tuned`, whatever the task layer), e.g.
-    ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``; ``Gains()`` itself is eq. (33) as printed
-    (the ``paper`` set; see :class:`lwhr_qp.params.Gains`).
+    A dict, like a gain file, overrides fields of the ``tuned`` set (:meth:`Gains.tuned`, whatever the task
+    layer; a file may name another ``base``), e.g. ``{"kp_o": (150, 150, 150), "kd_i": (80, 0, 0)}``;
+    ``Gains()`` itself is eq. (33) as printed (the ``paper`` set; see :class:`lwhr_qp.params.Gains`).
     (fields of :class:`lwhr_qp.params.Gains`: ``kp_z`` N/m, ``kd_z`` N s/m, ``kp_o`` N m/rad,
     ``kd_o`` N m s/rad, ``kp_i`` N/m, ``kd_i`` N s/m, ``kd_x`` N s/m, ``accel_feedback`` N s^2/m,
     ``accel_filter_hz`` Hz).
@@ -137,12 +142,31 @@ def resolve_gains(gains: str | Gains | dict[str, Any] = "tuned") -> Gains:
     return gains_by_name(gains)
 
 
+def _with_config(fn):
+    """``run(config=FILE, ...)``: the run file's options (:func:`lwhr_qp.config.load_run_config`), with the
+    arguments passed explicitly overriding them, as the CLI's options override ``--config``."""
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        bound = sig.bind(*args, **kwargs)
+        config = bound.arguments.pop("config", None)
+        if config is None:
+            return fn(*args, **kwargs)
+        doc = run_options_from_dict(config, "config") if isinstance(config, dict) else load_run_config(config)
+        options = {k: v for k, v in doc.items() if k not in CLI_ONLY_KEYS}
+        return fn(**{**options, **bound.arguments})
+
+    return wrapper
+
+
+@_with_config
 def run(
     course: str | Path | dict | Course = "paper",
     strategy: str = "closed-form",
     solver: str | None = None,
     formulation: str | Path | None = None,
-    gains: str | Gains | dict[str, Any] | None = None,
+    gains: str | Path | Gains | dict[str, Any] | None = None,
     friction: float | None = None,
     speed: float = 5.0,
     duration: float = 10.0,
@@ -150,6 +174,11 @@ def run(
     out: str | Path | None = None,
     progress: bool = False,
     task_layer: str = "paper",
+    flight_handling: bool = True,
+    spawn_height: float = 0.0,
+    wheel_speed: float = 0.0,
+    robot: str | Path | None = None,
+    config: str | Path | dict | None = None,
 ) -> RunResult:
     """Run the balance controller on a course in MuJoCo, as ``lwhr-qp run`` does.
 
@@ -163,9 +192,9 @@ def run(
         formulation: ``wrench_tracking`` (default), ``torque_limited``, ``free_fx``, or a TOML path;
             for ``wbc`` a whole-body formulation (default ``formulations/wbc.toml``).
         gains: a gain-set name, a :class:`lwhr_qp.params.Gains` (``Gains()`` is the paper's printed
-            set, ``Gains.tuned()`` the default), or a dict of overrides of ``Gains.tuned()``
-            whatever the task layer (see :func:`resolve_gains`).  A custom set is recorded in
-            ``metrics["gains"]`` as a dict of its values.  ``None``: the task layer's default
+            set, ``Gains.tuned()`` the default), a dict of overrides of ``Gains.tuned()`` whatever the
+            task layer, or a gain file (``Path`` or ``"....toml"``; see :func:`resolve_gains`).  A custom
+            set is recorded in ``metrics["gains"]`` as a dict of its values.  ``None``: the task layer's default
             (``tuned`` for ``paper``, ``hand-tuned`` for ``friction-aware``; lwhr_qp.task_layer.DEFAULT_GAINS).
         friction: ground friction coefficient (dimensionless), replacing the course's; ``None`` keeps it.
         speed: desired forward speed ``v_d`` (m/s); the paper's is 5.
@@ -176,6 +205,18 @@ def run(
         task_layer: ``paper`` (eqs. (18), (23) and Sec. IV-B as printed) or ``friction-aware``
             (the desired wrench and contact targets shaped into the wheels' cones, with a preview
             of the course ahead; docs/TASK_LAYER.md).
+        flight_handling: the controller sees the per-wheel contact estimate and handles flight and
+            landing (``False``: the paper's two contacts at every step; ``lwhr-qp run --no-flight-handling``).
+        spawn_height: spawn the home posture this far above the ground (m).
+        wheel_speed: initial rate of both wheels (rad/s).
+        robot: a shipped robot (``lwhr``, the paper's, the default; ``lwhr_large``) or a robot file
+            (docs/ROBOTS.md); the gains, stated for the paper's robot, follow it
+            (:func:`lwhr_qp.robot.scale_gains`).
+        config: a run file (``lwhr-qp run --config``; docs/OUTPUTS.md, "Run file"), or a dict of its
+            content such as a run's ``metrics["config"]``: its options, with
+            the arguments passed here overriding them (its ``out``, ``video``, ``viewer``, ``quiet`` are
+            the CLI's and ignored).  ``metrics["config"]`` records every run's resolved configuration
+            in that schema.
 
     Returns:
         A :class:`RunResult` with ``metrics`` (dict), ``log`` (dict of numpy arrays) and
@@ -191,7 +232,7 @@ def run(
     if gains is None:
         gains = default_gains(task_layer)
     g = resolve_gains(gains)
-    custom = not isinstance(gains, str)
+    custom = not isinstance(gains, str) or is_gain_file(gains)
     cfg = RunConfig(
         course=c,
         strategy=strategy,
@@ -205,11 +246,19 @@ def run(
         quiet=True,
         progress=progress,
         task_layer=task_layer,
+        flight_handling=bool(flight_handling),
+        spawn_height_m=float(spawn_height),
+        initial_wheel_speed_radps=float(wheel_speed),
+        robot=None if robot is None else str(robot),
     )
     r = simulate(cfg)
     metrics = dict(r.metrics)
-    if custom:
-        metrics["gains"] = dataclasses.asdict(g)
+    metrics["config"] = config_record({
+        "course": course, "strategy": strategy, "solver": solver, "formulation": formulation, "gains": cfg.gains,
+        "speed": cfg.speed_mps, "duration": cfg.duration_s, "control_rate": float(control_rate), "friction": friction,
+        "flight_handling": cfg.flight_handling, "task_layer": task_layer, "spawn_height": cfg.spawn_height_m,
+        "wheel_speed": cfg.initial_wheel_speed_radps, "robot": cfg.robot,
+    })  # fmt: skip
     fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
     fields["metrics"] = metrics
     result = RunResult(**fields, course=cfg.course)
@@ -249,7 +298,7 @@ def make_controller(
     strategy: str = "closed-form",
     solver: str | None = None,
     formulation: str | Path | None = None,
-    gains: str | Gains | dict[str, Any] | None = None,
+    gains: str | Path | Gains | dict[str, Any] | None = None,
     speed: float = 5.0,
     friction: float = 1.0,
     control_rate: float = 1000.0,
@@ -257,6 +306,7 @@ def make_controller(
     model: LwhrModel | None = None,
     task_layer: str = "paper",
     course: str | Path | dict | Course | None = None,
+    robot: str | Path | None = None,
 ) -> Controller:
     """The Sec. III controller, assembled as the simulator assembles it, for your own loop.
 
@@ -280,8 +330,12 @@ def make_controller(
             simulator's does (``lwhr_qp.drop_preview.drop_preview_for``: the paper's maps, and
             ``wbc`` under the paper's task layer).  ``None``: no preview of either kind, only the
             slopes under the wheels (from the state's contact normals).
+        robot: a shipped robot's name or a robot file (as in :func:`run`), when ``model`` is ``None``;
+            the gains follow it (:func:`lwhr_qp.robot.scale_gains`).
     """
-    robot = model if model is not None else LwhrModel()
+    if model is not None and robot is not None and load_robot(robot) != model.robot:
+        raise InvalidInputError(f"robot {robot!r}: the model given is of another robot ({model.robot.name})")
+    robot = model if model is not None else LwhrModel(robot=robot)
     distributor, wbc = make_actuation(
         robot, strategy, solver=solver, formulation=None if formulation is None else str(formulation)
     )
@@ -290,11 +344,11 @@ def make_controller(
     if not (float(friction) > 0 and np.isfinite(friction)):
         raise InvalidInputError(f"friction {friction}: must be > 0")
     check_task_layer(task_layer)
-    terrain = None if course is None else load_course(course)
+    terrain = None if course is None else load_course(course).for_robot(robot.robot)
     ctrl = Controller(
         robot,
         distributor=distributor,
-        gains=resolve_gains(default_gains(task_layer) if gains is None else gains),
+        gains=scale_gains(resolve_gains(default_gains(task_layer) if gains is None else gains), robot),
         v_desired_mps=float(speed),
         mu=float(friction),
         dt=1.0 / float(control_rate),

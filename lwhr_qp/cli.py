@@ -72,7 +72,7 @@ def _cmd_demo(args) -> int:
     check_run_options(0.0, args.duration)
     with _typed("--course"):
         load_course(args.course)
-    summary = gravity_compensation_demo(args.course, args.duration)
+    summary = gravity_compensation_demo(args.course, args.duration, args.robot)
     for k, v in summary.items():
         print(f"{k:>18}: {v}")
     return 0
@@ -82,10 +82,13 @@ def _cmd_run(args) -> int:
     import datetime
     from pathlib import Path
 
+    from .config import config_record
     from .outputs import _temp_in, output_folder, write_run
     from .sim import RunConfig, simulate
     from .terrain import load_course
 
+    if args.config:
+        _apply_config(args)
     if args.strategy == "closed-form" and args.solver is not None:
         raise SystemExit(_fail(f"--solver {args.solver}: --strategy closed-form solves no QP; "
                                "a solver goes with qp, auto or wbc"))  # fmt: skip
@@ -112,6 +115,7 @@ def _cmd_run(args) -> int:
         spawn_height_m=args.spawn_height,
         initial_wheel_speed_radps=args.wheel_speed,
         task_layer=args.task_layer,
+        robot=args.robot,
     )
     out = Path(args.out) if args.out else Path("runs") / datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     if args.video:
@@ -126,6 +130,7 @@ def _cmd_run(args) -> int:
             if video is not None:
                 cfg.video_path = str(video)
             result = simulate(cfg)
+            result.metrics["config"] = config_record({**vars(args), "gains": cfg.gains})
             paths = write_run(out, result, cfg.course, video=video)
         finally:
             if video is not None:
@@ -142,6 +147,21 @@ def _cmd_run(args) -> int:
     if m["unstable"] or m["interrupted"]:
         return _fail(f"{last} (outputs in {out}/, completed: false)")
     return 0
+
+
+def _apply_config(args) -> None:
+    """``run --config FILE``: the file's options, except those given on the command line (they override it)."""
+    from .config import load_run_config
+
+    options = load_run_config(args.config)
+    parser = build_parser()
+    run = parser._subparsers._group_actions[0].choices["run"]
+    for action in run._actions:
+        action.default = argparse.SUPPRESS
+    explicit = vars(parser.parse_args(args.argv))  # only the options typed (and the subcommand's defaults)
+    for key, value in options.items():
+        if key not in explicit:
+            setattr(args, key, value)
 
 
 def _out_dir(args, name: str):
@@ -205,12 +225,13 @@ def _cmd_stress(args) -> int:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
     specs = build_specs(args.course, frictions, strategies, pushes, task_layers=task_layers, speed_mps=args.speed,
                         duration_s=args.duration, flight_handling=args.flight_handling)  # fmt: skip
+    specs = _with_robot(specs, args.robot)
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
         (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
                             journal=out / JOURNAL_NAME, resume=args.resume)  # fmt: skip
         summary = summarise(records)
-        meta = {"course": args.course, "task_layers": task_layers,
+        meta = {"course": args.course, "task_layers": task_layers, "robot": args.robot or "lwhr",
                 "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
                 "machine": machine_info()}  # fmt: skip
         paths = write_stress(out, records, summary, meta)
@@ -247,6 +268,22 @@ def evaluate_line(gains: str, label: str, s: dict) -> str:
     return (f"gains {gains:<8} {label:<22} completed {s['completed']}/{s['total']} "
             f"({100 * s['completion_rate']:.0f}%)  median speed {_num(s['median_avg_speed_mps'], '.2f', 'm/s')}  "
             f"worst pitch {_num(s['worst_pitch_deg'], '.1f', 'deg')}")  # fmt: skip
+def _with_robot(specs, robot):
+    """The sweep's runs on ``--robot`` (validated before any worker starts)."""
+    import dataclasses
+
+    if robot is None:
+        return specs
+    _check_robot(robot)
+    return [dataclasses.replace(s, robot=robot) for s in specs]
+
+
+def _check_robot(robot) -> None:
+    """``--robot``: a bad name or file is refused before any run or output folder (naming the file and key)."""
+    if robot is not None:
+        from .robot import load_robot
+
+        load_robot(robot)
 
 
 def _sweep_setup(args):
@@ -277,6 +314,7 @@ def _cmd_evaluate(args) -> int:
     strategies, courses = _sweep_setup(args)
     specs = ev.build_specs(courses, strategies, gain_sets, speed_mps=args.speed, duration_s=args.duration,
                            flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
+    specs = _with_robot(specs, args.robot)
     with _out_dir(args, "evaluate") as out:
         (out / "evaluate.json").unlink(missing_ok=True)  # a stale study's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -287,6 +325,7 @@ def _cmd_evaluate(args) -> int:
         report = {"seed": args.seed, "courses": len(courses), "strategies": summary[gain_sets[0]],
                   "gains": gain_sets, "by_gains": summary, "ranges": args.ranges, "duration_s": args.duration,
                   "speed_mps": args.speed, "task_layer": args.task_layer, "executor": _executor_name(args),
+                  "robot": args.robot or "lwhr",
                   "machine": machine_info(),
                   "course_definitions": courses}  # fmt: skip
         paths = ev.write_evaluate(out, records, report)
@@ -318,6 +357,7 @@ def _cmd_scan(args) -> int:
         raise SystemExit(_fail(f"--seed {args.seed}: course {paper[0]} is the paper course; choose another seed"))
     specs = sc.build_specs(courses, strategies, orientation, position, speed_mps=args.speed, duration_s=args.duration,
                           flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
+    specs = _with_robot(specs, args.robot)
     with _out_dir(args, "scan") as out:
         (out / "scan.json").unlink(missing_ok=True)
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
@@ -340,7 +380,7 @@ def _cmd_scan(args) -> int:
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
                   "ranges": args.ranges, "duration_s": args.duration, "speed_mps": args.speed,
-                  "flight_handling": bool(args.flight_handling),
+                  "flight_handling": bool(args.flight_handling), "robot": args.robot or "lwhr",
                   "machine": machine_info(), "course_definitions": courses}  # fmt: skip
         paths = sc.write_scan(out, rows, orientation, position, report)
     if not args.quiet:
@@ -378,15 +418,16 @@ def _cmd_timing(args) -> int:
 
     with _typed("--course"):
         load_course(args.course)  # before the folder
+    _check_robot(args.robot)
     with _out_dir(args, "timing") as out:
-        entries, inputs, problems, inactive = timing_study(args.steps, args.course)
+        entries, inputs, problems, inactive = timing_study(args.steps, args.course, args.robot)
         meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
                 "inactive": sum(inactive), "machine": machine_info()}  # fmt: skip
         clean = [{k: v for k, v in e.items() if k != "times_us"} for e in entries]
         (out / "timing.json").unlink(missing_ok=True)  # timing.json last: its presence means a complete study
         timing_boxplot(entries, out / "timing.png")
         save_problems(out / "problems", inputs, problems)
-        wbc_entries, wbc_recs = wbc_timing_study(args.steps, args.course)
+        wbc_entries, wbc_recs = wbc_timing_study(args.steps, args.course, args.robot)
         wbc_clean = [{k: v for k, v in e.items() if k != "times_us"} for e in wbc_entries]
         save_wbc_problems(out / "problems_wbc", wbc_recs)
         with atomic_path(out / "timing_wbc.md") as tmp:
@@ -442,9 +483,12 @@ def _cmd_compare(args) -> int:
     with _typed(solver_option="--strategies"):
         strategies = parse_strategies(args.strategies)
     check_run_options(5.0, args.duration)
+    _check_robot(args.robot)
     with _out_dir(args, "compare") as out:
-        result = compare_study(course, strategies, duration_s=args.duration, task_layer=args.task_layer)
+        result = compare_study(course, strategies, duration_s=args.duration, task_layer=args.task_layer,
+                               robot=args.robot)  # fmt: skip
         paths = write_compare(out, result, course, {"course": course.name, "friction": course.friction,
+                                                    "robot": args.robot or "lwhr",
                                                     "task_layer": args.task_layer,
                                                     "machine": machine_info()})  # fmt: skip
     if not args.quiet:
@@ -465,9 +509,11 @@ def _cmd_bench(args) -> int:
         raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
     with _typed("--course"):
         load_course(args.course)  # validate before any run or folder
+    _check_robot(args.robot)
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     with _out_dir(args, "bench") as out:
-        report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress)
+        report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress,
+                              robot=args.robot)  # fmt: skip
         write_json_atomic(out / "bench.json", report)
     if not args.quiet:
         print(loop_table(report["loop"]))
@@ -542,6 +588,20 @@ def _friction(text: str) -> float:
     if v > MAX_FRICTION:
         raise argparse.ArgumentTypeError(f"{text!r} must be in (0, {MAX_FRICTION:g}] (a friction coefficient)")
     return v
+def _gains_option(text: str) -> str:
+    """``--gains``: a gain-set name, or a gain file (checked when the run is assembled, naming the key)."""
+    from .config import is_gain_file
+    from .controller import GAIN_SETS
+
+    if text in GAIN_SETS or is_gain_file(text):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: not a gain set ({', '.join(GAIN_SETS)}) nor a gain file (PATH.toml)")
+
+
+def _robot_option(parser) -> None:
+    parser.add_argument("--robot", default=None, metavar="NAME|PATH",
+                        help="the robot: lwhr (the paper's, the default), lwhr_large, or a robot file "
+                        "(docs/ROBOTS.md); the gains follow it by the same closed-loop frequencies")  # fmt: skip
 
 
 def _task_layer_option(parser) -> None:
@@ -558,6 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="model demo: the paper course under gravity-compensating torques")
     demo.add_argument("--course", default="paper", help=COURSE_HELP)
     demo.add_argument("--duration", type=float, default=3.0, help="simulated time (s)")
+    _robot_option(demo)
     demo.set_defaults(func=_cmd_demo)
 
     run = sub.add_parser("run", help="the balance controller on a course in MuJoCo (the main job)")
@@ -574,9 +635,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--gains",
         default=None,
-        choices=["tuned", "hand-tuned", "minimal", "paper", "stiff-height"],
-        help="'paper' is eq. (33) as printed; see docs/REPRODUCTION.md; default: the task layer's "
-        "(tuned for paper, hand-tuned for friction-aware)",
+        type=_gains_option,
+        metavar="NAME|PATH.toml",
+        help="tuned, hand-tuned, minimal, paper, stiff-height, or a gain file (keys of lwhr_qp.params.Gains, "
+        "unnamed ones from tuned; docs/OUTPUTS.md); 'paper' is eq. (33) as printed (docs/REPRODUCTION.md); "
+        "default: the task layer's (tuned for paper, hand-tuned for friction-aware)",
     )
     run.add_argument("--speed", type=_finite_float, default=5.0, help="desired forward speed v_d (m/s); paper: 5")
     run.add_argument("--duration", type=_positive_float, default=10.0, help="time limit (s), at most 600")
@@ -597,6 +660,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--video", action="store_true", help="write video.mp4 (offscreen, MUJOCO_GL=egl)")
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
     run.add_argument("--quiet", action="store_true", help="no summary and no progress bar; errors and warnings only")
+    _robot_option(run)
+    run.add_argument("--config", default=None, metavar="PATH.toml",
+                     help="a run file holding any of these options (docs/OUTPUTS.md, 'Run file'); options given "
+                     "on the command line override it; metrics.json's config is such a file")  # fmt: skip
     run.set_defaults(func=_cmd_run)
 
     rank = sub.add_parser("rank", help="rank of G_C on sampled reachable configurations (rank.json, rank.png)")
@@ -627,6 +694,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help=FLIGHT_HELP)
     stress.add_argument("--task-layer", "--task-layers", dest="task_layer", default="paper",
                         help="task layers, comma-separated: paper, friction-aware (docs/TASK_LAYER.md)")  # fmt: skip
+    _robot_option(stress)
     stress.add_argument("--quiet", action="store_true", help="print nothing but errors")
     stress.set_defaults(func=_cmd_stress)
 
@@ -643,7 +711,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--strategies", default=strategies,
                         help="strategies, comma-separated, each with an optional :solver (as stress)")  # fmt: skip
         if name == "evaluate":
-            sp.add_argument("--gains", default="tuned", help="comma-separated gain sets, e.g. tuned,paper")
+            sp.add_argument("--gains", default="tuned",
+                            help="comma-separated gain sets or gain files, e.g. tuned,paper,mine.toml")
         else:
             from .studies.scan import DEFAULT_ORIENTATION, DEFAULT_POSITION
 
@@ -661,6 +730,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="friction of the generated courses, drawn uniformly; default: 0.6,1.0 "
                         "(lwhr_qp.studies.evaluate.RANGES)")  # fmt: skip
         _task_layer_option(sp)
+        _robot_option(sp)
         sp.add_argument("--quiet", action="store_true", help="print nothing but errors")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 
@@ -668,6 +738,7 @@ def build_parser() -> argparse.ArgumentParser:
     timing.add_argument("--steps", type=int, default=1000, help="control steps recorded (problems), at most 600000")
     timing.add_argument("--course", default="paper", help=COURSE_HELP)
     timing.add_argument("--out", default=None, help="output folder; default runs/timing-<timestamp>")
+    _robot_option(timing)
     timing.add_argument("--quiet", action="store_true", help="print nothing but errors")
     timing.set_defaults(func=_cmd_timing)
 
@@ -688,6 +759,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
     bench.add_argument("--repeats", type=int, default=3, help="runs per strategy, interleaved")
     bench.add_argument("--out", default=None, help="output folder; default runs/bench-<timestamp>")
+    _robot_option(bench)
     bench.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress lines)")
     bench.set_defaults(func=_cmd_bench)
 
@@ -700,6 +772,7 @@ def build_parser() -> argparse.ArgumentParser:
                          help="strategies, comma-separated, each with an optional :solver (as stress)")  # fmt: skip
     compare.add_argument("--duration", type=_positive_float, default=10.0, help="time limit of each run (s)")
     _task_layer_option(compare)
+    _robot_option(compare)
     compare.add_argument("--out", default=None, help="output folder; default runs/compare-<timestamp>")
     compare.add_argument("--quiet", action="store_true", help="print nothing but errors")
     compare.set_defaults(func=_cmd_compare)
@@ -740,6 +813,7 @@ def main(argv: list[str] | None = None) -> int:
         old_term = signal.signal(signal.SIGTERM, _sigterm)
     try:
         args = build_parser().parse_args(argv)
+        args.argv = list(sys.argv[1:] if argv is None else argv)  # run --config: which options were typed
         return int(args.func(args) or 0)
     except SystemExit as exc:
         return int(exc.code) if isinstance(exc.code, int) else 2
