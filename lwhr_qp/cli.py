@@ -172,8 +172,9 @@ def _cmd_stress(args) -> int:
         paths = write_stress(out, records, summary, meta)
     if not args.quiet:
         for label, s in summary.items():
-            print(f"{label:<40} lowest friction completed: {s['lowest_friction_completed']}  "
-                  f"(max friction ratio where completed: {s['max_friction_ratio_where_completed']})")  # fmt: skip
+            print(f"{label:<40} lowest friction completed: {s['lowest_friction_completed']}  (max friction ratio "
+                  f"where completed: commanded {_ratio(s['max_friction_ratio_commanded_where_completed'])}, "
+                  f"realized {_ratio(s['max_friction_ratio_realized_where_completed'])})")  # fmt: skip
         failed = sum(1 for r in records if r["error"])
         print(f"{len(records)} runs, {failed} failed; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
     unstable = [r for r in records if r.get("unstable")]
@@ -381,6 +382,11 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _ratio(r: float | None) -> str:
+    """A friction ratio (tangential over mu times normal; <= 1 inside the cone) for the console."""
+    return "none" if r is None else f"{r:.3f}"
+
+
 def _print_summary(m: dict) -> None:
     rows = [
         ("course", m["course"]),
@@ -400,7 +406,9 @@ def _print_summary(m: dict) -> None:
             ", ".join(f"{m['rms_orientation_error_deg'][k]:.2f}" for k in ("roll", "pitch", "yaw")),
         ),
         ("CoM height range (m)", f"{m['com_height_range_m']:.3f}"),
-        ("max friction ratio", f"{m['max_friction_ratio']:.3f}"),
+        ("max friction ratio, commanded GRFs", _ratio(m["max_friction_ratio_commanded"])),
+        ("max friction ratio, realized (MuJoCo)", _ratio(m["max_friction_ratio_realized"])),
+        ("steps commanding tension (f_n <= 0)", m["tension_steps"]),
         ("max slip speed (m/s)", f"{m['max_slip_speed_mps']:.3f}"),
         ("GRF tracking RMSE (N)", f"{m['grf_tracking_rmse_n']:.2f}"),
         (

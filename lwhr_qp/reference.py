@@ -38,7 +38,7 @@ DEFAULT_LOOP_CONFIGS = (("closed-form flight-handling", "closed-form", None),)
 DEFAULT_GAINS_CONFIGS = (("closed-form default", "closed-form", None),)
 DEFAULT_GAINS = _LAYER_DEFAULT_GAINS[PAPER]  # the paper task layer's default set (``tuned``)
 # metrics that measure the machine, not the controller
-TIMING_KEYS = ("controller_step_us", "real_time_factor")
+TIMING_KEYS = ("controller_step_us", "real_time_factor", "startup_s", "compile_s")
 REFERENCE_EVERY = 500
 REFERENCE_COLUMNS = (
     "t_s", "com_x_m", "com_y_m", "com_z_m", "com_vx_mps",
@@ -211,28 +211,30 @@ def friction_ratio_condition(ratio: float, mu: float) -> float:
     return math.sqrt(1.0 + k * k) + math.sqrt(1.0 + 1.0 / (k * k))
 
 
-def _friction_ratio_differences(recorded: dict, now: dict) -> list[str]:
-    """``max_friction_ratio`` at the metric tolerance carried through the ratio
-    (:func:`friction_ratio_condition`: ``METRIC_RTOL`` times it, plus ``METRIC_ATOL``), and taken out
-    of the two dicts for the generic comparison.  A ratio at ``FRICTION_RATIO_CAP`` (a command with
-    no normal load) is compared at the plain tolerance: the cap is a flag, not a quotient."""
-    from .sim import FRICTION_RATIO_CAP
+FRICTION_RATIO_KEYS = ("max_friction_ratio", "max_friction_ratio_commanded", "max_friction_ratio_realized")
 
-    key = "max_friction_ratio"
-    if key not in recorded:
-        return []
-    r0 = recorded.pop(key)
-    if key not in now:
-        return [f"metrics.{key}: missing"]
-    r1 = now.pop(key)
-    if not isinstance(r0, float) or not isinstance(r1, (int, float)):
-        return [] if r0 == r1 else [f"metrics.{key}: recorded {r0!r}, now {r1!r}"]
-    rtol = METRIC_RTOL
-    if r0 < FRICTION_RATIO_CAP:
-        rtol *= min(friction_ratio_condition(r0, float(recorded.get("friction", 1.0))), 1.0 / METRIC_RTOL)
-    if abs(float(r1) - r0) <= METRIC_ATOL + rtol * abs(r0):
-        return []
-    return [f"metrics.{key}: recorded {r0!r}, now {float(r1)!r} (tolerance {rtol:.3g} relative)"]
+
+def _friction_ratio_differences(recorded: dict, now: dict) -> list[str]:
+    """The friction ratios (:data:`FRICTION_RATIO_KEYS`) at the metric tolerance carried through the
+    ratio (:func:`friction_ratio_condition`: ``METRIC_RTOL`` times it, plus ``METRIC_ATOL``), and taken
+    out of the two dicts for the generic comparison."""
+    out = []
+    for key in FRICTION_RATIO_KEYS:
+        if key not in recorded:
+            continue
+        r0 = recorded.pop(key)
+        if key not in now:
+            out.append(f"metrics.{key}: missing")
+            continue
+        r1 = now.pop(key)
+        if not isinstance(r0, float) or not isinstance(r1, (int, float)):
+            out += [] if r0 == r1 else [f"metrics.{key}: recorded {r0!r}, now {r1!r}"]
+            continue
+        mu = float(recorded.get("friction", 1.0))
+        rtol = METRIC_RTOL * min(friction_ratio_condition(r0, mu), 1.0 / METRIC_RTOL)
+        if abs(float(r1) - r0) > METRIC_ATOL + rtol * abs(r0):
+            out.append(f"metrics.{key}: recorded {r0!r}, now {float(r1)!r} (tolerance {rtol:.3g} relative)")
+    return out
 
 
 def _without_tied_argmin_times(recorded: dict, now: dict) -> tuple[dict, dict]:

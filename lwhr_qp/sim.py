@@ -37,6 +37,7 @@ from .contact_state import ContactEstimator, ContactState, ContactWeights, airbo
 from .controller import Controller, gains_by_name
 from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
+from .friction import friction_metrics
 from .model import LwhrModel
 from .runlog import ColumnLog
 from .singular import singular_margins
@@ -46,7 +47,6 @@ from .terrain import Course
 
 FALL_HEIGHT_FRACTION = 0.6
 FALL_TILT_DEG = 45.0
-FRICTION_RATIO_CAP = 1000.0
 MAX_DURATION_S = 600.0  # longest --duration accepted
 MAX_SPEED_MPS = 20.0
 # MuJoCo warnings that mean the integration blew up (MuJoCo resets the state after BADQACC)
@@ -747,22 +747,14 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
             v = np.degrees(log[f"phi_{k}_rad"][i : i + METRICS_CHUNK])
             peak, squares_deg = max(peak, float(np.abs(v).max())), squares_deg + float(np.sum(v**2))
         max_abs[k], rms[k] = peak, math.sqrt(squares_deg / t.size)
-    max_ratio, nonpositive, squares = 0.0, [0, 0], 0.0
+    squares = 0.0
     for i in range(0, t.size, METRICS_CHUNK):
         rows = slice(i, i + METRICS_CHUNK)
         for w in range(2):
             f = np.stack([log[f"grf_cmd_{w + 1}{a}_n"][rows] for a in "xyz"], axis=1)
-            th = log[f"theta_g{w + 1}_rad"][rows]
-            n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
-            fn = np.einsum("ij,ij->i", f, n)
-            ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
-            # a non-positive commanded normal force (pulling on the ground) is outside every cone:
-            # its ratio is reported as FRICTION_RATIO_CAP, and such steps are counted
-            ratio = np.where(fn > 1e-6, ft / (course.friction * np.maximum(fn, 1e-6)), np.where(ft > 1e-6, np.inf, 0.0))
-            max_ratio = max(max_ratio, float(np.minimum(ratio, FRICTION_RATIO_CAP).max()))
-            nonpositive[w] += int(np.sum(fn <= 1e-6))
             meas = np.stack([log[f"grf_meas_{w + 1}{a}_n"][rows] for a in "xyz"], axis=1)
             squares += float(np.sum((f - meas) ** 2))
+    friction = friction_metrics(log, course.friction, METRICS_CHUNK)
     step_us = log["step_time_us"]
     distance = float(log["com_x_m"][-1] - log["com_x_m"][0])
     recovery = panel_recovery(log, course)
@@ -775,7 +767,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "max_abs_orientation_error_deg": max_abs,
         "rms_orientation_error_deg": rms,
         "com_height_range_m": float(log["com_z_m"].max() - log["com_z_m"].min()),
-        "max_friction_ratio": max_ratio,
+        "max_friction_ratio": friction.pop("max_friction_ratio"),  # the commanded ratio's alias (lwhr_qp.friction)
         "max_slip_speed_mps": float(max(log["slip_1_mps"].max(), log["slip_2_mps"].max())),
         "grf_tracking_rmse_n": math.sqrt(squares / (6 * t.size)),
         "controller_step_us": {"median": float(np.median(step_us)), "p99": float(np.percentile(step_us, 99))},
@@ -791,7 +783,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "flight_handling": bool(cfg.flight_handling),
         "real_time_factor": float(sim_time) / max(wall, 1e-9),
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
-        "nonpositive_normal_command_steps": int(sum(nonpositive)),
+        **friction,  # max_friction_ratio_commanded, _realized, tension_steps, nonpositive_normal_command_steps
         "panel_recovery_s": recovery,
         **claim_metrics(log, course),  # settle_time_s, fGx_tracking_rmse_n, contact_x_error_rms_m
         "version": __version__,

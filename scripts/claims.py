@@ -166,18 +166,12 @@ def realized_friction() -> None:
     ``hand-tuned``, closed form and auto (which hands the closed form's cone-violating steps to the QP)."""
     import numpy as np
 
+    from lwhr_qp.friction import normal_tangential
+
     course = load_course("paper")
 
-    def ratios(log, kind: str):
-        out = []
-        for w in (1, 2):
-            f = np.stack([log[f"grf_{kind}_{w}{a}_n"] for a in "xyz"], axis=1)
-            th = log[f"theta_g{w}_rad"]
-            n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)  # the terrain normal, from the slope
-            fn = np.einsum("ij,ij->i", f, n)
-            ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
-            out.append((fn, ft))
-        return out
+    def ratios(log, kind: str):  # per wheel (f_n, f_t): lwhr_qp.friction, the metrics' own computation
+        return [normal_tangential(log, kind, w) for w in (1, 2)]
 
     for gains in ("tuned", "hand-tuned"):
         for strategy, solver in (("closed-form", None), ("auto", "proxqp")):
@@ -186,7 +180,8 @@ def realized_friction() -> None:
             upto = m["settle_run"]["steps_to_finish"]
             log = {k: np.asarray(v)[:upto] for k, v in log.items()}
             cmd, meas = ratios(log, "cmd"), ratios(log, "meas")
-            line = (f"{gains:<10} {strategy:<11} commanded max ratio {m['max_friction_ratio']:.3f}; "
+            line = (f"{gains:<10} {strategy:<11} commanded max ratio {m['max_friction_ratio_commanded']:.3f} "
+                    f"(realized {m['max_friction_ratio_realized']:.3f}, tension steps {m['tension_steps']}); "
                     f"max slip {m['max_slip_speed_mps']:.3f} m/s")  # fmt: skip
             for w in (0, 1):
                 fn_c, ft_c = cmd[w]

@@ -210,9 +210,7 @@ def test_friction_ratio_condition_bounds_the_worst_perturbation():
 
 def test_friction_ratio_tolerance_follows_the_load():
     """At the shipped default's 22.6 (a 1 N normal load) the 0.26 % between the compiled and the Python
-    path passes and a 6 % change does not; at hand-tuned's 0.743 a 1 % change is caught; the cap is
-    compared as a flag."""
-    from lwhr_qp.sim import FRICTION_RATIO_CAP
+    path passes and a 6 % change does not; at hand-tuned's 0.743 a 1 % change is caught."""
 
     def diffs(r0, r1, mu=1.0):
         return _metric_diffs({"max_friction_ratio": r0, "friction": mu}, {"max_friction_ratio": r1, "friction": mu})
@@ -221,8 +219,6 @@ def test_friction_ratio_tolerance_follows_the_load():
     assert diffs(22.6, 22.6 * 1.06) != [] and diffs(22.6, 22.6 / 1.06) != []
     assert diffs(0.743, 0.743 * 1.004) == []
     assert diffs(0.743, 0.743 * 1.01) != []
-    assert diffs(FRICTION_RATIO_CAP, FRICTION_RATIO_CAP) == []
-    assert diffs(FRICTION_RATIO_CAP, 0.99 * FRICTION_RATIO_CAP) != []
 
 
 def test_argmin_times_are_compared_only_where_the_minimum_moved():

@@ -148,7 +148,8 @@ def _write_compare(st, result: dict, course, meta: dict) -> dict[str, str]:
     fig_orientation(logs, st.path(names["orientation"]), course, "Orientation errors by strategy")
     fig_grfs(logs, st.path(names["grfs"]), course, "Commanded GRFs by strategy")
     keys = ("completed", "fell", "sim_time_s", "distance_m", "avg_com_speed_mps", "com_height_range_m",
-            "max_friction_ratio", "max_slip_speed_mps", "grf_tracking_rmse_n", "fallbacks",
+            "max_friction_ratio_commanded", "max_friction_ratio_realized", "tension_steps",
+            "max_slip_speed_mps", "grf_tracking_rmse_n", "fallbacks",
             "qp_answered_fraction")  # fmt: skip
     table = {k: {m: r.metrics[m] for m in keys} for k, r in runs.items()}
     for k, r in runs.items():

@@ -30,9 +30,12 @@ from ..errors import InvalidInputError
 from ..terrain import MAX_FRICTION
 
 JOURNAL_NAME = "records.jsonl"
+# the friction keys of metrics.json a record keeps (lwhr_qp.friction); max_friction_ratio is the commanded one's alias
+FRICTION_KEYS = ("max_friction_ratio_commanded", "max_friction_ratio_realized", "tension_steps")
 RECORD_FIELDS = (
     "friction", "strategy", "solver", "push", "completed", "fell", "unstable", "max_friction_ratio",
     "max_slip_speed_mps", "avg_com_speed_mps", "fallbacks", "sim_time_s", "error", "task_layer", "landing_slip_mps",
+    "max_friction_ratio_commanded", "max_friction_ratio_realized", "tension_steps",
 )  # fmt: skip
 
 
@@ -161,7 +164,7 @@ def run_one(spec: RunSpec, extra=None) -> dict:
         )
         m = result.metrics
         for k in ("completed", "fell", "unstable", "max_friction_ratio", "max_slip_speed_mps", "avg_com_speed_mps",
-                  "fallbacks", "sim_time_s", "landing_slip_mps"):  # fmt: skip
+                  "fallbacks", "sim_time_s", "landing_slip_mps", *FRICTION_KEYS):  # fmt: skip
             rec[k] = m[k]
         if extra is not None:
             rec.update(extra(result))
@@ -323,7 +326,7 @@ def _failed_record(spec: RunSpec, error: str) -> dict:
         "push": "" if spec.push is None else ",".join(f"{x:g}" for x in spec.push), "completed": False,
         "fell": False, "unstable": False, "max_friction_ratio": None, "max_slip_speed_mps": None,
         "avg_com_speed_mps": None, "fallbacks": 0, "sim_time_s": 0.0, "error": error,
-        "task_layer": spec.task_layer, "landing_slip_mps": None,
+        "task_layer": spec.task_layer, "landing_slip_mps": None, **dict.fromkeys(FRICTION_KEYS),
     }  # fmt: skip
 
 
@@ -361,11 +364,13 @@ def summarise(records: list[dict]) -> dict:
             "task_layer": key[3],
             "lowest_friction_completed": done[0] if done else None,
             "completed_frictions": done,
-            "max_friction_ratio_where_completed": _worst(done_rows, "max_friction_ratio"),
+            "max_friction_ratio_where_completed": _worst(done_rows, "max_friction_ratio"),  # the commanded one's alias
+            **{f"{k}_where_completed": _worst(done_rows, k) for k in FRICTION_KEYS},
             "max_slip_speed_mps_where_completed": _worst(done_rows, "max_slip_speed_mps"),
             "landing_slip_mps_where_completed": _worst(done_rows, "landing_slip_mps"),
             "at_lowest_friction": {
-                k: _worst(lowest, k) for k in ("max_friction_ratio", "max_slip_speed_mps", "landing_slip_mps")
+                k: _worst(lowest, k)
+                for k in ("max_friction_ratio", "max_slip_speed_mps", "landing_slip_mps", *FRICTION_KEYS)
             },
             "failed_runs": sum(1 for r in rows if r["error"]),
         }
@@ -404,12 +409,14 @@ def stress_figure(records: list[dict], path: Path) -> Path:
         a1.plot(mu, [1.0 if r["completed"] else 0.0 for r in rows], style, label=label)
         slip = [math.nan if r["max_slip_speed_mps"] is None else r["max_slip_speed_mps"] for r in rows]
         a2.plot(mu, slip, style, label=label)
-        ratio = [math.nan if r["max_friction_ratio"] is None else r["max_friction_ratio"] for r in rows]
-        a3.plot(mu, ratio, style, label=label)
+        for k, how, tail in (("max_friction_ratio", style, " commanded"),
+                             ("max_friction_ratio_realized", ":", " realized")):  # fmt: skip
+            ratio = [math.nan if r.get(k) is None else r[k] for r in rows]
+            a3.plot(mu, ratio, how, label=label + tail)
     a1.set_ylabel("completed (1) / not (0)")
     a1.set_yticks([0, 1])
     a2.set_ylabel("max contact slip speed (m/s)")
-    a3.set_ylabel("max friction ratio |f_t| / (μ f_n)")
+    a3.set_ylabel("max friction ratio |f_t| / (μ f_n),\ncommanded and realized (MuJoCo)")
     a3.set_yscale("log")
     a3.axhline(1.0, color="k", lw=0.8)
     a3.set_xlabel("ground friction coefficient μ")
