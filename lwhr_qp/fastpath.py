@@ -228,17 +228,27 @@ def _drop_ahead(spans, x, y, ahead, samples, drop):
 
 # ------------------------------------------------------------------ the step's kernels
 @_jit
-def _bridge(qpos, qvel, q, v, q_src, v_src, cont):
-    """:meth:`LwhrModel.mj_to_pin` into ``q``, ``v``."""
-    src = np.empty(15 + 2 * cont.shape[0])
+def _bridge(qpos, qvel, q, v, idx, rows, k):
+    """:meth:`LwhrModel.mj_to_pin` into ``q``, ``v``, and MuJoCo's state into the log row ``rows[k]``
+    (``sim.LOG_FLOATS``' ``mj_pose``, ``mj_rates``: ``qpos[3:15]``, ``qvel[6:14]``).  ``idx``: the
+    model's ``_q_src``, ``_v_src`` and ``_cont_mj_list`` end to end (one argument: each costs the
+    call its dispatch)."""
+    nq, nv = q.shape[0], v.shape[0]
+    nc = idx.shape[0] - nq - nv
+    src = np.empty(15 + 2 * nc)
     for i in range(15):
         src[i] = qpos[i]
+    for i in range(12):
+        rows[k, ROW_POSE + i] = qpos[3 + i]
+    for i in range(8):
+        rows[k, ROW_RATES + i] = qvel[6 + i]
     w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w * n, x * n, y * n, z * n
-    for j in range(cont.shape[0]):
-        src[15 + j] = math.cos(qpos[cont[j]])
-        src[15 + cont.shape[0] + j] = math.sin(qpos[cont[j]])
+    for j in range(nc):
+        a = qpos[idx[nq + nv + j]]
+        src[15 + j] = math.cos(a)
+        src[15 + nc + j] = math.sin(a)
     vel = np.empty(14)
     for i in range(14):
         vel[i] = qvel[i]
@@ -246,10 +256,10 @@ def _bridge(qpos, qvel, q, v, q_src, v_src, cont):
     vel[0] = (1 - 2 * (y * y + z * z)) * vx + 2 * (x * y + w * z) * vy + 2 * (x * z - w * y) * vz
     vel[1] = 2 * (x * y - w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z + w * x) * vz
     vel[2] = 2 * (x * z + w * y) * vx + 2 * (y * z - w * x) * vy + (1 - 2 * (x * x + y * y)) * vz
-    for i in range(q.shape[0]):
-        q[i] = src[q_src[i]]
-    for i in range(v.shape[0]):
-        v[i] = vel[v_src[i]]
+    for i in range(nq):
+        q[i] = src[idx[i]]
+    for i in range(nv):
+        v[i] = vel[idx[nq + i]]
 
 
 @_jit
@@ -625,7 +635,7 @@ def _back(par, mem, M, jac, v, v_idx, lim, out, ctrl, rows, k, t, vcontact, prel
         tau = min(max(s, -lim[a]), lim[a])
         out[OUT_TAU + a] = tau
         ctrl[a] = tau
-    # the log row (sim.LOG_FLOATS); columns 22-27, 38, 39, 42-43 are written by the loop
+    # the log row (sim.LOG_FLOATS); columns 22-27, 38, 39, 42-43 are written by the loop, 48-67 by _bridge
     row = rows[k]
     row[0] = t
     for i in range(3):
@@ -654,6 +664,7 @@ def _back(par, mem, M, jac, v, v_idx, lim, out, ctrl, rows, k, t, vcontact, prel
 
 
 # constants the kernels read as globals (frozen at compile time)
+ROW_POSE, ROW_RATES = 48, 60  # the log row's MuJoCo qpos[3:15] and qvel[6:14] (sim.LOG_FLOATS)
 P_R = P.R
 P_HALF_WIDTH = P.WHEEL_WIDTH / 2.0
 P_G = P.GRAVITY_MPS2
@@ -762,9 +773,7 @@ class FastStep:
             cols[rows_.start // 3, lo:hi] = 0
         self.cols = cols
         self.wheel_v = np.array(robot.wheel_v_index, dtype=np.int64)
-        self.q_src = np.array(robot._q_src, dtype=np.int64)
-        self.v_src = np.array(robot._v_src, dtype=np.int64)
-        self.cont = np.array(robot._cont_mj_list, dtype=np.int64)
+        self.bridge_idx = np.array([*robot._q_src, *robot._v_src, *robot._cont_mj_list], dtype=np.int64)
         self.v_idx = np.array(ctrl._v_idx, dtype=np.int64) + 6  # actuator order -> Pinocchio v
         self.lim = np.array(robot.torque_limit, dtype=float)
         self.M = np.empty((robot.nv, robot.nv))
@@ -772,6 +781,8 @@ class FastStep:
         self.out = np.zeros(N_OUT)
         self.qpos, self.qvel, self.ctrl_v = d.qpos, d.qvel, d.ctrl
         self.rows, self.vcontact, self.prel, self.axes = rows, vcontact, prel, axes
+        if rows.shape[1] != ROW_RATES + 8:
+            raise AssertionError("fastpath.ROW_POSE / ROW_RATES do not match sim.LOG_FLOATS")
         self.strings = _CLOSED_FORM  # the last step's strategy, solver, status (log.row's keywords)
         self.times = (0.0, 0.0, 0.0)  # (build, solve, distribution) us, as sim._solver_times
         self.t_state = 0.0
@@ -796,7 +807,7 @@ class FastStep:
         two-contact one with flight handling: the loop then runs the Python step on it
         (:meth:`hand_over`, ``Controller.step``, :meth:`take_back`)."""
         q, v = self.q, self.v
-        _bridge(self.qpos, self.qvel, q, v, self.q_src, self.v_src, self.cont)
+        _bridge(self.qpos, self.qvel, q, v, self.bridge_idx, self.rows, k)
         model, data = self._model, self._data
         pin.forwardKinematics(model, data, q, v)
         pin.computeJointJacobians(model, data)

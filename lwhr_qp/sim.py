@@ -66,6 +66,10 @@ LOG_COLUMNS = (
     + ["strategy", "solver", "status", "solve_time_us", "step_time_us"]
     + ["contact_est_1", "contact_est_2", "contact_true_1", "contact_true_2"]
     + ["clearance_1_m", "clearance_2_m", "contact_weight_1", "contact_weight_2"]
+    + [f"q_{n}_rad" for n in P.JOINT_NAMES]
+    + [f"qd_{n}_radps" for n in P.JOINT_NAMES]
+    + ["wheel_speed_1_radps", "wheel_speed_2_radps"]
+    + ["base_qw", "base_qx", "base_qy", "base_qz"]
 )
 # the float columns of each log row, in the order simulate() writes them (ColumnLog.float_layout):
 # blocks are split into their named columns by _columns
@@ -74,6 +78,7 @@ LOG_FLOATS = (
     ("p_x_desired", (2,)), ("p_x", (2,)), ("grf_cmd", (6,)), ("grf_meas", (2, 3)), ("tau", (8,)),
     ("theta_g", (2,)), ("solve_time_us", ()), ("step_time_us", ()),
     ("contact_est", (2,)), ("contact_true", (2,)), ("clearance", (2,)), ("contact_weight", (2,)),
+    ("mj_pose", (12,)), ("mj_rates", (8,)),  # MuJoCo's qpos[3:15] (base quaternion, joints) and qvel[6:14]
 )  # fmt: skip
 METRICS_CHUNK = 4096  # steps per chunk of compute_metrics' per-step arithmetic
 LANDING_WINDOW_S = 0.1  # landing_slip_mps: the worst slip within this time after a touchdown
@@ -332,6 +337,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     ctrl_v = d.ctrl
     R_base = d.xmat[m.body("base").id].reshape(3, 3)
     base_id = m.body("base").id
+    joint_order = [int(m.jnt_qposadr[m.joint(n).id]) - 7 for n in P.JOINT_NAMES]  # the log's joint columns
+    if sorted(joint_order) != list(range(8)) or any(m.jnt_dofadr[m.joint(n).id] - 6 != i
+                                                    for n, i in zip(P.JOINT_NAMES, joint_order)):  # fmt: skip
+        raise InvalidInputError("the MuJoCo model's joints are not the free joint then the 8 hinges")
 
     distributor, wbc = make_actuation(robot, cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
     if wbc is not None and cfg.fast_path and fastpath.numba_available():
@@ -417,6 +426,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             t_state = fast.t_state
         else:
             q, v = robot.mj_to_pin(qpos_v, qvel_v, out=(st.q, st.v))
+            mj_state = qpos_v[3:15].tolist() + qvel_v[6:14].tolist()  # the log's pose and rates, before mj_step
             # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
             # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
             if fast is None:
@@ -463,7 +473,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             log.row(_step, **fast.strings)
             times[_step] = (t_start, t_state, t_control, t_mj, perf(), *fast.times)
         else:
-            _log_python_row(log, _step, t, st, diag, grf_meas, slopes, est, truth, contact)
+            _log_python_row(log, _step, t, st, diag, grf_meas, slopes, est, truth, contact, mj_state)
             np.dot(J_mat6, st.v, out=v_contact[_step])
             p_rel_rows[_step] = diag.p_rel.reshape(-1)
             axis_rows[_step] = st.wheel_axis_in_world.reshape(-1)
@@ -528,7 +538,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     timings = _timings(times[:n_logged], wall_end) if n_logged else None
     extra = {"p_rel": p_rel_rows[:n_logged].reshape(-1, 2, 3), "wheel_axis": axis_rows[:n_logged].reshape(-1, 2, 3)}
     del times  # the stamps (64 bytes a step) are not needed past here: keep them out of the peak below
-    log = _columns(cols)
+    log = _columns(cols, joint_order)
     # every metric but settle_time_s up to the finish: the steps after it only measure the settling
     n_fin = n_logged if finish_step is None else finish_step
     sim_time, fallbacks = (d.time, ctrl.fallbacks) if finish_step is None else (finish["time"], finish["fallbacks"])
@@ -586,8 +596,10 @@ def _singular_margins_chunked(log, p_rel, wheel_axis, chunk: int = METRICS_CHUNK
     return out
 
 
-def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact) -> None:
-    """One row of the log on the Python path: the floats in one slice assignment (LOG_FLOATS), then the strings."""
+def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact, mj_state) -> None:
+    """One row of the log on the Python path: the floats in one slice assignment (LOG_FLOATS), then the strings.
+
+    ``mj_state``: MuJoCo's ``qpos[3:15] + qvel[6:14]`` before the step (a list of 20 floats)."""
     ph0, ph1, ph2 = diag.phi.tolist()
     com0, com1, com2 = st.com_in_world.tolist()
     cv0, cv1, cv2 = st.com_velocity_in_world.tolist()
@@ -598,7 +610,7 @@ def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact) 
         t, com0, com1, com2, cv0, cv1, cv2, ph0, ph1, ph2, diag.fGx_desired, w0, pd1, pd2, px1, px2,
         *diag.grf.tolist(), *grf_meas.reshape(-1).tolist(), *diag.tau.tolist(),
         *slopes,  # also gives the contact normals, terrain_normal(theta_g)
-        diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights,
+        diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights, *mj_state,
     ])  # fmt: skip
     log.row(k, strategy=diag.strategy, solver=diag.solver, status=diag.status)
 
@@ -685,12 +697,13 @@ def _slip(vel: np.ndarray, theta_g: np.ndarray, meas: np.ndarray, chunk: int = 4
     return out
 
 
-def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _columns(cols: dict[str, np.ndarray], joint_order=tuple(range(8))) -> dict[str, np.ndarray]:
     """The named log columns (LOG_COLUMNS) from the per-step blocks that :func:`simulate` logs.
 
     Blocks (``com``, ``grf_cmd``, ...) are split into their named columns here; a column that
     ``log.row`` writes under its LOG_COLUMNS name passes through as it is, so adding a scalar
-    column is its name in LOG_COLUMNS and one keyword of ``log.row``.
+    column is its name in LOG_COLUMNS and one keyword of ``log.row``.  ``joint_order[j]``: the
+    MuJoCo joint (0-7, in qpos order after the free joint) of ``P.JOINT_NAMES[j]``.
     """
     if not cols:
         return {c: np.zeros(0) for c in LOG_COLUMNS}
@@ -726,6 +739,13 @@ def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out[f"clearance_{i + 1}_m"] = cols["clearance"][:, i]
     for i in range(2):
         out[f"contact_weight_{i + 1}"] = cols["contact_weight"][:, i]
+    pose, rates = cols["mj_pose"], cols["mj_rates"]
+    for name, i in zip(P.JOINT_NAMES, joint_order):  # MuJoCo's joint i: qpos[7 + i], qvel[6 + i]
+        out[f"q_{name}_rad"], out[f"qd_{name}_radps"] = pose[:, 4 + i], rates[:, i]
+    out["wheel_speed_1_radps"] = out[f"qd_{P.SIDES[0]}_wheel_radps"]  # wheel 1 is the right wheel
+    out["wheel_speed_2_radps"] = out[f"qd_{P.SIDES[1]}_wheel_radps"]
+    for k, a in enumerate("wxyz"):
+        out[f"base_q{a}"] = pose[:, k]
     # every other column of LOG_COLUMNS is logged by log.row under its own name
     # (strategy, solver, status, solve_time_us, step_time_us, ...)
     missing = [c for c in LOG_COLUMNS if c not in out and c not in cols]

@@ -371,12 +371,12 @@ def test_log_layout_matches_the_kernel():
     for name, shape in LOG_FLOATS:
         cols[name] = c
         c += int(np.prod(shape, dtype=int))
-    assert c == 48
+    assert c == 68
     expected = {"t_s": 0, "com": 1, "com_v": 4, "phi": 7, "fGx_desired_n": 10, "fGx_command_n": 11,
                 "p_x_desired": 12, "p_x": 14, "grf_cmd": 16, "grf_meas": 22, "tau": 28, "theta_g": 36,
                 "solve_time_us": 38, "step_time_us": 39, "contact_est": 40, "contact_true": 42,
-                "clearance": 44, "contact_weight": 46}  # fmt: skip
-    assert cols == expected
+                "clearance": 44, "contact_weight": 46, "mj_pose": FP.ROW_POSE, "mj_rates": FP.ROW_RATES}  # fmt: skip
+    assert cols == expected and (FP.ROW_POSE, FP.ROW_RATES) == (48, 60)
 
 
 def _step_count(monkeypatch):

@@ -238,3 +238,44 @@ def test_status_column_shows_every_step_with_a_qp_fallback(tmp_path):
         assert len(marked) <= result.metrics["fallbacks"] <= 3 * len(marked)
     assert min(py.log["t_s"][sorted(failed)]) == pytest.approx(2.21, abs=0.02)
     assert fast.metrics["fallbacks"] == py.metrics["fallbacks"]
+
+
+@pytest.mark.parametrize("fast_path", [True, False], ids=["compiled", "python"])
+def test_joint_wheel_and_orientation_columns_are_mujocos_state(fast_path, monkeypatch):
+    """``q_*``, ``qd_*``, ``wheel_speed_*`` and ``base_q*`` equal MuJoCo's ``qpos`` / ``qvel`` at the state
+    each row's step saw (recorded before each control step's first ``mj_step``, read by joint name from
+    the model), on both paths; the paper course's first ramp, where the legs and the base move."""
+    import mujoco
+
+    seen, real_step = {}, mujoco.mj_step
+
+    def spy(m, d, *args):
+        seen.setdefault(round(d.time, 9), (d.qpos.copy(), d.qvel.copy(), m))
+        return real_step(m, d, *args)
+
+    monkeypatch.setattr(mujoco, "mj_step", spy)
+    r = simulate(RunConfig(load_course("paper"), duration_s=2.3, settle=False, fast_path=fast_path))
+    log = r.log
+    n = len(log["t_s"])
+    assert n == 2300
+    m = seen[0.0][2]
+    for k in (0, 1, 1234, 2210, n - 1):  # 2210: on the first ramp
+        qpos, qvel, _ = seen[round(float(log["t_s"][k]), 9)]
+        for name in P.JOINT_NAMES:
+            j = m.joint(name)
+            assert log[f"q_{name}_rad"][k] == qpos[m.jnt_qposadr[j.id]], (k, name)
+            assert log[f"qd_{name}_radps"][k] == qvel[m.jnt_dofadr[j.id]], (k, name)
+        for w, side in ((1, "right"), (2, "left")):
+            assert log[f"wheel_speed_{w}_radps"][k] == qvel[m.jnt_dofadr[m.joint(f"{side}_wheel").id]]
+        base = m.body("base").jntadr[0]
+        assert m.jnt_type[base] == mujoco.mjtJoint.mjJNT_FREE
+        a = m.jnt_qposadr[base] + 3
+        assert [log[f"base_q{c}"][k] for c in "wxyz"] == qpos[a : a + 4].tolist()
+    # the quaternion is the base's orientation: its pitch is the logged pitch error (heading 0),
+    # and the wheels roll forward at about v / R
+    w_, x_, y_, z_ = (log[f"base_q{c}"] for c in "wxyz")
+    pitch = np.arcsin(np.clip(2 * (w_ * y_ - z_ * x_), -1, 1))
+    np.testing.assert_allclose(pitch, -log["phi_pitch_rad"], atol=1e-9)
+    assert np.median(log["wheel_speed_1_radps"][1000:2000]) == pytest.approx(
+        np.median(log["com_vx_mps"][1000:2000]) / P.R, rel=0.1
+    )
