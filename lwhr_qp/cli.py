@@ -418,6 +418,11 @@ def _print_summary(m: dict) -> None:
         ("real-time factor", f"{m['real_time_factor']:.1f}"),
         ("fallbacks", m["fallbacks"]),
     ]
+    st = m.get("standing")
+    if st is not None:  # a standing run (speed 0): what it measured
+        what = (f"{'stood' if st['stood'] else 'did not stand'} {st['stood_s']:.3f} s, CoM drift {st['drift_m']:.3f} m "
+                f"(max {st['max_drift_m']:.3f} m), peak orientation error {st['peak_orientation_error_deg']:.2f} deg")
+        rows.insert([k for k, _ in rows].index("fell") + 1, ("standing", what))
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{w}}  {v}")

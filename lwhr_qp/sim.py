@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from . import __version__, fastpath
+from . import __version__, fastpath, jit_clock
 from . import params as P
 from .claim_metrics import SETTLE_CAP_S, SettleWatch, claim_metrics, settle_times
 from .contact_state import ContactEstimator, ContactState, ContactWeights, airborne_time, touchdowns
@@ -408,6 +408,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop allocates many small arrays and frees them by refcount; no cycles to collect
+    jit_clock.watch()  # numba's kernels compile or load on their first call, in the loop: timed apart
+    jit0 = jit_clock.totals()
     wall0 = time.perf_counter()
     for _step in range(n_steps + cap_steps):
         if finish_step is None and _step >= n_steps:  # the time limit (the extension has its own cap)
@@ -523,7 +525,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
             break
     wall_end = time.perf_counter()
-    wall = wall_end - wall0
+    startup_s, compile_s = (b - a for a, b in zip(jit0, jit_clock.totals()))
+    wall = wall_end - wall0 - startup_s  # the loop's own time: without the kernels' one-off compile or load
     if gc_was_enabled:
         gc.enable()
     if bar is not None:
@@ -539,6 +542,13 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     extra = {"p_rel": p_rel_rows[:n_logged].reshape(-1, 2, 3), "wheel_axis": axis_rows[:n_logged].reshape(-1, 2, 3)}
     del times  # the stamps (64 bytes a step) are not needed past here: keep them out of the peak below
     log = _columns(cols, joint_order)
+    stood = len(log["t_s"]) == n_steps and not (fell or interrupted or completed)
+    standing = standing_outcome(log, cfg, stood, float(d.time))
+    if standing is not None and standing["stood"]:  # a standing run's goal is the duration, not the finish
+        completed, settle_end = True, "not extended"
+        events.append(f"stood for {standing['stood_s']:.3f} s (a standing run, speed 0): CoM drift "
+                      f"{standing['drift_m']:.3f} m (at most {standing['max_drift_m']:.3f} m), peak orientation error "
+                      f"{standing['peak_orientation_error_deg']:.2f} deg")  # fmt: skip
     # every metric but settle_time_s up to the finish: the steps after it only measure the settling
     n_fin = n_logged if finish_step is None else finish_step
     sim_time, fallbacks = (d.time, ctrl.fallbacks) if finish_step is None else (finish["time"], finish["fallbacks"])
@@ -552,8 +562,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         "cap_s": SETTLE_CAP_S,
     }
     metrics["real_time_factor"] = float(d.time) / max(wall, 1e-9)  # every simulated step
+    metrics["startup_s"], metrics["compile_s"] = startup_s, compile_s  # kept out of real_time_factor
     metrics["singular_margins"] = _singular_margins_chunked(upto, extra["p_rel"][:n_fin], extra["wheel_axis"][:n_fin])
     del extra, p_rel_rows, axis_rows  # not log columns: out of the peak of the figures that follow
+    metrics["standing"] = standing
     metrics["unstable"] = unstable
     metrics["interrupted"] = interrupted
     metrics["fallback_fraction"] = fallbacks / max(1, n_fin)
@@ -569,6 +581,22 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         timings=timings,
         wbc_problems=ctrl.wbc.record if ctrl.wbc is not None else None,
     )
+
+
+def standing_outcome(log, cfg: RunConfig, stood: bool, sim_time_s: float) -> dict | None:
+    """What a standing run (``speed_mps == 0``) measured; ``None`` for a run that moves.
+
+    ``stood``: it ran its whole duration without a fall or an interruption (``completed`` then means
+    that); ``stood_s``: the time simulated (``sim_time_s``); ``drift_m`` and ``max_drift_m``: the CoM's horizontal
+    distance from where it started, at the end and at most; ``peak_orientation_error_deg``: the
+    largest ``|roll|``, ``|pitch|`` or ``|yaw|`` error over the run."""
+    if cfg.speed_mps != 0.0:
+        return None
+    x, y = log["com_x_m"], log["com_y_m"]
+    drift = np.hypot(x - x[0], y - y[0])
+    peak = max(float(np.abs(log[f"phi_{a}_rad"]).max()) for a in ("roll", "pitch", "yaw"))
+    return {"stood": bool(stood), "stood_s": sim_time_s, "drift_m": float(drift[-1]),
+            "max_drift_m": float(drift.max()), "peak_orientation_error_deg": math.degrees(peak)}  # fmt: skip
 
 
 def _singular_margins_chunked(log, p_rel, wheel_axis, chunk: int = METRICS_CHUNK) -> dict:

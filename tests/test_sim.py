@@ -89,6 +89,14 @@ def test_standing_still_on_flat_ground(standing):
     drift = np.hypot(log["com_x_m"] - log["com_x_m"][0], log["com_y_m"] - log["com_y_m"][0]).max()
     assert drift < 0.05
     assert max(m["max_abs_orientation_error_deg"].values()) < 1.0
+    # a standing run's goal is its duration: it says so and what it measured (docs/OUTPUTS.md)
+    assert m["completed"] and m["standing"]["stood"] and m["standing"]["stood_s"] == m["sim_time_s"]
+    end = np.hypot(log["com_x_m"][-1] - log["com_x_m"][0], log["com_y_m"][-1] - log["com_y_m"][0])
+    assert m["standing"]["max_drift_m"] == pytest.approx(drift, rel=1e-12)
+    assert m["standing"]["drift_m"] == pytest.approx(end, rel=1e-12)
+    peak = max(np.degrees(np.abs(log[f"phi_{a}_rad"])).max() for a in ("roll", "pitch", "yaw"))
+    assert m["standing"]["peak_orientation_error_deg"] == pytest.approx(peak, rel=1e-12)
+    assert m["events"][-1].startswith("stood for 10.000 s") and m["settle_run"]["ended"] == "not extended"
     weight = P.GRAVITY_MPS2 * 24.000002
     # after 50 ms of spawn settling (the soft contacts take up the weight from zero penetration)
     s = log["t_s"] > 0.05
@@ -134,6 +142,14 @@ def test_fall_is_detected():
     r = simulate(RunConfig(_push_course([0.0, 600.0, 0.0]), speed_mps=0.0, duration_s=4.0))
     assert r.metrics["fell"] and not r.metrics["completed"]
     assert any("fell" in e for e in r.metrics["events"])
+    assert r.metrics["standing"]["stood"] is False and not any("stood" in e for e in r.metrics["events"])
+
+
+def test_a_short_standing_run_completes_and_a_moving_one_has_no_standing_outcome():
+    stand = simulate(RunConfig(load_course("flat"), speed_mps=0.0, duration_s=0.2)).metrics
+    assert stand["completed"] and not stand["fell"] and stand["standing"]["stood_s"] == pytest.approx(0.2, abs=2e-3)
+    move = simulate(RunConfig(load_course("flat"), speed_mps=1.0, duration_s=0.2)).metrics
+    assert not move["completed"] and move["standing"] is None  # the time limit before the finish
 
 
 def test_bad_run_config():

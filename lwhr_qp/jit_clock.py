@@ -1,0 +1,77 @@
+"""The one-off cost of the numba kernels (lwhr_qp.fastpath, lwhr_qp.wbc.kernels), kept apart from a run's timing.
+
+The kernels are compiled on their first call in a process: from numba's on-disk cache when an
+earlier process compiled them (a few tenths of a second), else from scratch (about 20 s, the
+first run after an install).  numba broadcasts events around both (``numba.core.event``):
+``numba:compiler_lock`` while it holds its compiler lock (a cache load or a compile) and
+``numba:compile`` around a compile proper, which happens only on a cache miss.  :func:`watch`
+registers one listener for each, once per process, which
+
+* sums their durations (the outermost event of a nested set: a kernel compiles its callees
+  inside its own compile), read with :func:`totals`;
+* prints :data:`COMPILING_MESSAGE` to stderr at the start of the process's first compile, so
+  that a user knows why the first run is slow (and not on a run that loads from the cache).
+
+``lwhr_qp.sim`` reads :func:`totals` around the control loop: ``startup_s`` (every cache load
+and compile during the run) and ``compile_s`` (the compiles) in ``metrics.json``, and the
+real-time factor is computed without them (docs/OUTPUTS.md).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+COMPILING_MESSAGE = "compiling (once per install, about 20 s)"
+
+_totals = {"startup": 0.0, "compile": 0.0}
+_state = {"watching": False, "announced": False}
+
+
+def _say(line: str) -> None:
+    """``line`` on stderr, above a progress bar if one is drawn there (tqdm's ``write`` redraws it below)."""
+    if "tqdm" in sys.modules:
+        from tqdm import tqdm
+
+        tqdm.write(line, file=sys.stderr)
+        sys.stderr.flush()
+    else:
+        print(line, file=sys.stderr, flush=True)
+
+
+def _clock(listener_base, key: str, announce: bool):
+    """A ``numba.core.event.Listener``: sums the durations of the outermost events of one kind."""
+
+    class Clock(listener_base):
+        depth, t0 = 0, 0.0
+
+        def on_start(self, event) -> None:
+            if self.depth == 0:
+                self.t0 = time.perf_counter()
+                if announce and not _state["announced"]:
+                    _state["announced"] = True
+                    _say(COMPILING_MESSAGE)
+            self.depth += 1
+
+        def on_end(self, event) -> None:
+            self.depth -= 1
+            if self.depth == 0:
+                _totals[key] += time.perf_counter() - self.t0
+
+    return Clock()
+
+
+def watch() -> None:
+    """Register the listeners (once per process); nothing when numba has not been imported."""
+    if _state["watching"] or "numba" not in sys.modules:
+        return
+    from numba.core import event
+
+    event.register("numba:compiler_lock", _clock(event.Listener, "startup", announce=False))
+    event.register("numba:compile", _clock(event.Listener, "compile", announce=True))
+    _state["watching"] = True
+
+
+def totals() -> tuple[float, float]:
+    """Seconds numba spent since :func:`watch`: ``(loading or compiling kernels, compiling them)``."""
+    return _totals["startup"], _totals["compile"]
