@@ -28,6 +28,33 @@ def sh_commands() -> list[list[str]]:
     return out
 
 
+PROMISES = ("completes", "falls", "stands")  # the outcomes a README comment can promise for a `run`
+
+
+def sh_lines() -> list[tuple[list[str], str]]:
+    """Every command line of the README's ``sh`` blocks with its comment (``""`` without one)."""
+    out = []
+    for block in code_blocks("sh"):
+        for line in block.splitlines():
+            args = shlex.split(line, comments=True)
+            if args:
+                parts = re.split(r"\s#\s*", line, maxsplit=1)  # no command here quotes a " # "
+                out.append((args, parts[1].strip() if len(parts) > 1 else ""))
+    return out
+
+
+def promise(comment: str) -> tuple[str | None, float | None]:
+    """The outcome a command's comment promises: the first of PROMISES it names (``completes``,
+    ``falls``, ``stands``; None: it promises only its output files), and the time given right after
+    it (``falls at 3.17 s``, ``stands 10 s``), if any."""
+    found = [(m.start(), m) for w in PROMISES for m in re.finditer(rf"\b{w}\b(?: at)? ?([0-9.]+ s\b)?", comment)]
+    if not found:
+        return None, None
+    _, m = min(found, key=lambda f: f[0])
+    word = m.group(0).split()[0]
+    return word, float(m.group(1)[:-2]) if m.group(1) else None
+
+
 def shorten(args: list[str], out_dir: Path | None = None) -> list[str]:
     """``args`` with the run-length flags set to SHORT and ``--out`` moved under ``out_dir``."""
     args = list(args)

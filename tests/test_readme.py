@@ -5,6 +5,8 @@
   ``--duration``, ``--samples``, ``--steps`` and ``--random`` shortened (``readme_commands.SHORT``),
   ``--duration 0.2`` added to runs that rely on the 10 s default and ``scan`` cut to one grid
   point.  Each run's outputs are read back and checked against the flags the README gives.
+  A ``run`` whose comment promises an outcome (``completes``, ``falls [at T s]``, ``stands [T s]``:
+  ``readme_commands.promise``) runs at full length instead, and the promise is checked.
 * ``tcp://scheduler:8786`` stands for a Dask scheduler: the test starts a local one.
 * Skipped here, run elsewhere: ``make run`` and ``make test`` (the main job and this suite;
   ``make run`` is the README's first ``lwhr-qp run`` line at full length), ``pip install .``
@@ -24,7 +26,7 @@ import lwhr_qp
 from lwhr_qp.cli import main
 from lwhr_qp.controller import GAIN_SETS
 
-from .readme_commands import SHORT, code_blocks, sh_commands, shorten
+from .readme_commands import SHORT, code_blocks, promise, sh_commands, sh_lines, shorten
 
 pytestmark = pytest.mark.slow
 
@@ -34,8 +36,8 @@ ELSEWHERE = {"make": "the main job and this suite", "pip": "tests/test_packaging
 DASK_PLACEHOLDER = "tcp://scheduler:8786"
 
 
-def _cli_lines() -> list[list[str]]:
-    return [a for a in sh_commands() if a[0] in (CLI, "lwhr-qp")]
+def _cli_lines() -> list[tuple[list[str], str]]:
+    return [(a, c) for a, c in sh_lines() if a[0] in (CLI, "lwhr-qp")]
 
 
 def test_every_readme_command_is_covered():
@@ -44,6 +46,8 @@ def test_every_readme_command_is_covered():
     for args in cmds:
         assert args[0] in (CLI, "lwhr-qp") or args[0] in ELSEWHERE, f"README command nobody runs: {args}"
     assert {tuple(a) for a in cmds if a[0] == "make"} == {("make", "run"), ("make", "test")}
+    # the runs promise each outcome somewhere (a README that dropped them would test less)
+    assert {promise(c)[0] for a, c in _cli_lines() if a[1] == "run"} >= {"completes", "falls", "stands"}
     # the console script the README calls is this package's entry point
     (ep,) = [e for e in importlib.metadata.entry_points(group="console_scripts") if e.name == "lwhr-qp"]
     assert ep.value == "lwhr_qp.cli:main"
@@ -60,11 +64,12 @@ def _flag(args, name, default=None):
     return args[args.index(name) + 1] if name in args else default
 
 
-@pytest.mark.parametrize("args", _cli_lines(), ids=lambda a: " ".join(a[1:]))
-def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
+@pytest.mark.parametrize("args, comment", _cli_lines(), ids=[" ".join(a[1:]) for a, _ in _cli_lines()])
+def test_readme_cli_command(args, comment, tmp_path, monkeypatch, capsys, request):
     monkeypatch.chdir(tmp_path)
-    argv = shorten(args[1:])
-    if argv[0] in ("run", "stress", "compare", "evaluate", "scan") and "--duration" not in argv:
+    promised, at_s = promise(comment) if args[1] == "run" else (None, None)
+    argv = shorten(args[1:]) if promised is None else list(args[1:])  # a promised outcome: the full run
+    if promised is None and argv[0] in ("run", "stress", "compare", "evaluate", "scan") and "--duration" not in argv:
         argv += ["--duration", SHORT["--duration"]]
     if argv[0] == "scan":  # one grid point: the shipped set, so that the scan reports it beside the best
         t = GAIN_SETS["tuned"]
@@ -94,7 +99,7 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
             assert m["friction"] == float(_flag(argv, "--friction"))
         if "--solver" in argv:
             assert m["solver"] == _flag(argv, "--solver")
-        assert m["sim_time_s"] == pytest.approx(float(SHORT["--duration"]), abs=2e-3)
+        _check_promise(m, promised, at_s)
         assert m["version"] == lwhr_qp.__version__
         for f in ("log.csv", "fig_orientation.png", "fig_contacts.png") + (("video.mp4",) if "--video" in argv else ()):
             assert (out / f).stat().st_size > 0, f
@@ -125,6 +130,20 @@ def test_readme_cli_command(args, tmp_path, monkeypatch, capsys, request):
         assert any(p.suffix == ".png" for p in out.iterdir()) and any(p.suffix == ".md" for p in out.iterdir())
     else:
         pytest.fail(f"no check for README command {argv[0]!r}")
+
+
+def _check_promise(m: dict, promised: str | None, at_s: float | None) -> None:
+    """The outcome a README comment promises (readme_commands.promise), or the shortened run's length."""
+    if promised is None:
+        assert m["sim_time_s"] == pytest.approx(float(SHORT["--duration"]), abs=2e-3)
+    elif promised == "completes":
+        assert m["completed"] and not m["fell"], m["events"]
+    elif promised == "falls":
+        assert m["fell"] and not m["completed"], m["events"]
+    else:  # stands: a standing run that stood its whole duration (docs/OUTPUTS.md)
+        assert m["completed"] and m["standing"]["stood"], m["events"]
+    if at_s is not None:  # the time the comment gives, to its last digit
+        assert m["sim_time_s"] == pytest.approx(at_s, abs=0.006), m["events"]
 
 
 @pytest.mark.parametrize("code", code_blocks("python"), ids=lambda c: c.splitlines()[0][:40])
