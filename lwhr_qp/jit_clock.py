@@ -7,8 +7,8 @@ first run after an install).  numba broadcasts events around both (``numba.core.
 ``numba:compile`` around a compile proper, which happens only on a cache miss.  :func:`watch`
 registers one listener for each, once per process, which
 
-* sums their durations (the outermost event of a nested set: a kernel compiles its callees
-  inside its own compile), read with :func:`totals`;
+* sums their durations per thread (the outermost event of a nested set: a kernel compiles its
+  callees inside its own compile), read with :func:`totals` in the thread that runs the loop;
 * prints :data:`COMPILING_MESSAGE` to stderr at the start of the process's first compile, so
   that a user knows why the first run is slow (and not on a run that loads from the cache).
 
@@ -20,12 +20,14 @@ real-time factor is computed without them (docs/OUTPUTS.md).
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 COMPILING_MESSAGE = "compiling (once per install, about 20 s)"
 
-_totals = {"startup": 0.0, "compile": 0.0}
+_totals: dict[int, dict[str, float]] = {}  # per thread: runs in threads (a Dask worker) time their own
 _state = {"watching": False, "announced": False}
+_watch_lock = threading.Lock()
 
 
 def _say(line: str) -> None:
@@ -43,20 +45,27 @@ def _clock(listener_base, key: str, announce: bool):
     """A ``numba.core.event.Listener``: sums the durations of the outermost events of one kind."""
 
     class Clock(listener_base):
-        depth, t0 = 0, 0.0
+        def __init__(self):
+            self.depth: dict[int, int] = {}  # per thread: the nesting of its events
+            self.t0: dict[int, float] = {}
 
         def on_start(self, event) -> None:
-            if self.depth == 0:
-                self.t0 = time.perf_counter()
+            tid = threading.get_ident()
+            depth = self.depth.get(tid, 0)
+            if depth == 0:
+                self.t0[tid] = time.perf_counter()
                 if announce and not _state["announced"]:
                     _state["announced"] = True
                     _say(COMPILING_MESSAGE)
-            self.depth += 1
+            self.depth[tid] = depth + 1
 
         def on_end(self, event) -> None:
-            self.depth -= 1
-            if self.depth == 0:
-                _totals[key] += time.perf_counter() - self.t0
+            tid = threading.get_ident()
+            depth = self.depth.get(tid, 0) - 1
+            self.depth[tid] = max(depth, 0)
+            if depth == 0:
+                mine = _totals.setdefault(tid, {"startup": 0.0, "compile": 0.0})
+                mine[key] += time.perf_counter() - self.t0[tid]
 
     return Clock()
 
@@ -67,11 +76,15 @@ def watch() -> None:
         return
     from numba.core import event
 
-    event.register("numba:compiler_lock", _clock(event.Listener, "startup", announce=False))
-    event.register("numba:compile", _clock(event.Listener, "compile", announce=True))
-    _state["watching"] = True
+    with _watch_lock:
+        if not _state["watching"]:
+            event.register("numba:compiler_lock", _clock(event.Listener, "startup", announce=False))
+            event.register("numba:compile", _clock(event.Listener, "compile", announce=True))
+            _state["watching"] = True
 
 
 def totals() -> tuple[float, float]:
-    """Seconds numba spent since :func:`watch`: ``(loading or compiling kernels, compiling them)``."""
-    return _totals["startup"], _totals["compile"]
+    """Seconds numba spent in this thread since :func:`watch`: ``(loading or compiling kernels, compiling
+    them)``; the compiler lock's time includes waiting for another thread's compile."""
+    mine = _totals.get(threading.get_ident(), {"startup": 0.0, "compile": 0.0})
+    return mine["startup"], mine["compile"]

@@ -17,8 +17,6 @@ import pytest
 
 from lwhr_qp.jit_clock import COMPILING_MESSAGE
 
-pytestmark = pytest.mark.slow
-
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -42,6 +40,7 @@ def _run(root: Path, out: str):
     return p.stderr, json.loads((root / out / "metrics.json").read_text())
 
 
+@pytest.mark.slow
 def test_first_run_says_it_compiles_and_its_real_time_factor_leaves_the_compile_out(fresh_copy):
     err1, m1 = _run(fresh_copy, "first")
     err2, m2 = _run(fresh_copy, "second")
@@ -55,3 +54,27 @@ def test_first_run_says_it_compiles_and_its_real_time_factor_leaves_the_compile_
     for m in (m1, m2):
         assert m["sim_time_s"] == pytest.approx(0.05, abs=2e-3)
     assert m1["sim_time_s"] / m1["real_time_factor"] < m1["compile_s"]
+
+
+def test_the_clock_times_a_compile_in_the_thread_that_compiles():
+    """A fresh numba function compiled in a worker thread: that thread's totals grow by a compile, the
+    main thread's do not (runs in threads, as on a Dask worker, time their own loops)."""
+    import threading
+
+    numba = pytest.importorskip("numba")
+    from lwhr_qp import jit_clock
+
+    jit_clock.watch()
+    before, seen = jit_clock.totals(), {}
+
+    def work():
+        t0 = jit_clock.totals()
+        numba.njit(lambda x: x * 2.0 + 1.0)(3.0)  # compiles here (no cache for a lambda)
+        seen["delta"] = [b - a for a, b in zip(t0, jit_clock.totals())]
+
+    th = threading.Thread(target=work)
+    th.start()
+    th.join()
+    startup, compile_ = seen["delta"]
+    assert compile_ > 0.0 and startup >= compile_
+    assert jit_clock.totals() == before
