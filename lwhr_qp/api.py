@@ -5,7 +5,7 @@ Everything here is importable from ``lwhr_qp`` itself::
     import lwhr_qp
 
     result = lwhr_qp.run(course="paper", strategy="qp", solver="proxqp-native", duration=2.0)
-    result.metrics["max_friction_ratio"]      # the keys of metrics.json (docs/OUTPUTS.md)
+    result.metrics["max_friction_ratio_realized"]  # the keys of metrics.json (docs/OUTPUTS.md)
     result.log["grf_cmd_1z_n"]                # numpy arrays, one per log.csv column
     result.to_dataframe()                     # the same log as a pandas DataFrame (extra: dataframe)
 
@@ -49,7 +49,8 @@ class RunResult(_SimResult):
 
     Attributes:
         metrics: the keys of ``metrics.json`` (docs/OUTPUTS.md), e.g. ``completed``, ``fell``,
-            ``max_friction_ratio``, ``rms_orientation_error_deg`` and ``version``.
+            ``max_friction_ratio_commanded`` / ``_realized``, ``tension_steps``,
+            ``rms_orientation_error_deg`` and ``version``.
         log: one numpy array per ``log.csv`` column (``t_s``, ``com_x_m``, ``grf_cmd_1z_n``, ...),
             one entry per control step.
         events: what ended the run (completion, a fall and its reason).
