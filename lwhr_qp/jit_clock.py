@@ -70,6 +70,12 @@ def _clock(listener_base, key: str, announce: bool):
     return Clock()
 
 
+def silence() -> None:
+    """No :data:`COMPILING_MESSAGE` in this process (the test suite: it would land in the stderr of
+    whichever test compiles first; ``tests/test_first_run.py`` checks it in processes of its own)."""
+    _state["announced"] = True
+
+
 def watch() -> None:
     """Register the listeners (once per process); nothing when numba has not been imported."""
     if _state["watching"] or "numba" not in sys.modules:

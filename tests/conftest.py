@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from lwhr_qp import jit_clock
 from lwhr_qp import params as P
 from lwhr_qp.model import SCENE_PATH, LwhrModel
 
@@ -14,6 +15,9 @@ from lwhr_qp.model import SCENE_PATH, LwhrModel
 settings.register_profile("repeatable", derandomize=True, database=None, deadline=None)
 settings.register_profile("explore", derandomize=False, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
+# the first compile's message on stderr (lwhr_qp.jit_clock) would land in whichever test of this
+# process compiles first; tests/test_first_run.py checks it in processes of its own
+jit_clock.silence()
 
 
 @pytest.fixture(scope="session")
