@@ -257,9 +257,10 @@ def _num(value, fmt: str, unit: str = "") -> str:
 
 def stress_line(label: str, s: dict) -> str:
     """One combination of a stress sweep, as printed (the friction coefficient and the ratio are unitless)."""
-    ratio = _num(s["max_friction_ratio_where_completed"], ".2f")
+    commanded = _num(s["max_friction_ratio_commanded_where_completed"], ".2f")
+    realized = _num(s["max_friction_ratio_realized_where_completed"], ".2f")
     return f"{label:<40} lowest friction completed: {_num(s['lowest_friction_completed'], 'g')}  " + (
-        f"(max friction ratio where completed: {ratio})"
+        f"(max friction ratio where completed: commanded {commanded}, realized {realized})"
     )
 
 
@@ -524,6 +525,11 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _ratio(r: float | None) -> str:
+    """A friction ratio (tangential over mu times normal; <= 1 inside the cone) for the console."""
+    return "none" if r is None else f"{r:.3f}"
+
+
 def _print_summary(m: dict) -> None:
     rows = [
         ("course", m["course"]),
@@ -543,7 +549,9 @@ def _print_summary(m: dict) -> None:
             ", ".join(f"{m['rms_orientation_error_deg'][k]:.2f}" for k in ("roll", "pitch", "yaw")),
         ),
         ("CoM height range (m)", f"{m['com_height_range_m']:.3f}"),
-        ("max friction ratio", f"{m['max_friction_ratio']:.3f}"),
+        ("max friction ratio, commanded GRFs", _ratio(m["max_friction_ratio_commanded"])),
+        ("max friction ratio, realized (MuJoCo)", _ratio(m["max_friction_ratio_realized"])),
+        ("steps commanding tension (f_n <= 0)", m["tension_steps"]),
         ("max slip speed (m/s)", f"{m['max_slip_speed_mps']:.3f}"),
         ("GRF tracking RMSE (N)", f"{m['grf_tracking_rmse_n']:.2f}"),
         (
@@ -553,6 +561,11 @@ def _print_summary(m: dict) -> None:
         ("real-time factor", f"{m['real_time_factor']:.1f}"),
         ("fallbacks", m["fallbacks"]),
     ]
+    st = m.get("standing")
+    if st is not None:  # a standing run (speed 0): what it measured
+        what = (f"{'stood' if st['stood'] else 'did not stand'} {st['stood_s']:.3f} s, CoM drift {st['drift_m']:.3f} m "
+                f"(max {st['max_drift_m']:.3f} m), peak orientation error {st['peak_orientation_error_deg']:.2f} deg")
+        rows.insert([k for k, _ in rows].index("fell") + 1, ("standing", what))
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{w}}  {v}")

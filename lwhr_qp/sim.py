@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from . import __version__, fastpath
+from . import __version__, fastpath, jit_clock
 from . import params as P
 from .claim_metrics import SETTLE_CAP_S, SettleWatch, claim_metrics, settle_times
 from .config import gains_record, is_gain_file, load_gains_file
@@ -38,6 +38,7 @@ from .contact_state import ContactEstimator, ContactState, ContactWeights, airbo
 from .controller import Controller, gains_by_name
 from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
+from .friction import friction_metrics
 from .model import LwhrModel
 from .params import Gains
 from .robot import load_robot, scale_gains
@@ -49,7 +50,6 @@ from .terrain import Course
 
 FALL_HEIGHT_FRACTION = 0.6
 FALL_TILT_DEG = 45.0
-FRICTION_RATIO_CAP = 1000.0
 MAX_DURATION_S = 600.0  # longest --duration accepted
 MAX_SPEED_MPS = 20.0
 # MuJoCo warnings that mean the integration blew up (MuJoCo resets the state after BADQACC)
@@ -69,6 +69,10 @@ LOG_COLUMNS = (
     + ["strategy", "solver", "status", "solve_time_us", "step_time_us"]
     + ["contact_est_1", "contact_est_2", "contact_true_1", "contact_true_2"]
     + ["clearance_1_m", "clearance_2_m", "contact_weight_1", "contact_weight_2"]
+    + [f"q_{n}_rad" for n in P.JOINT_NAMES]
+    + [f"qd_{n}_radps" for n in P.JOINT_NAMES]
+    + ["wheel_speed_1_radps", "wheel_speed_2_radps"]
+    + ["base_qw", "base_qx", "base_qy", "base_qz"]
 )
 # the float columns of each log row, in the order simulate() writes them (ColumnLog.float_layout):
 # blocks are split into their named columns by _columns
@@ -77,6 +81,7 @@ LOG_FLOATS = (
     ("p_x_desired", (2,)), ("p_x", (2,)), ("grf_cmd", (6,)), ("grf_meas", (2, 3)), ("tau", (8,)),
     ("theta_g", (2,)), ("solve_time_us", ()), ("step_time_us", ()),
     ("contact_est", (2,)), ("contact_true", (2,)), ("clearance", (2,)), ("contact_weight", (2,)),
+    ("mj_pose", (12,)), ("mj_rates", (8,)),  # MuJoCo's qpos[3:15] (base quaternion, joints) and qvel[6:14]
 )  # fmt: skip
 METRICS_CHUNK = 4096  # steps per chunk of compute_metrics' per-step arithmetic
 LANDING_WINDOW_S = 0.1  # landing_slip_mps: the worst slip within this time after a touchdown
@@ -343,6 +348,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     ctrl_v = d.ctrl
     R_base = d.xmat[m.body("base").id].reshape(3, 3)
     base_id = m.body("base").id
+    joint_order = [int(m.jnt_qposadr[m.joint(n).id]) - 7 for n in P.JOINT_NAMES]  # the log's joint columns
+    if sorted(joint_order) != list(range(8)) or any(m.jnt_dofadr[m.joint(n).id] - 6 != i
+                                                    for n, i in zip(P.JOINT_NAMES, joint_order)):  # fmt: skip
+        raise InvalidInputError("the MuJoCo model's joints are not the free joint then the 8 hinges")
 
     distributor, wbc = make_actuation(robot, cfg.strategy, solver=cfg.solver, formulation=cfg.formulation)
     if wbc is not None and cfg.fast_path and fastpath.numba_available():
@@ -411,6 +420,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     bar = _progress(n_steps, cfg.progress and not cfg.quiet)
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop allocates many small arrays and frees them by refcount; no cycles to collect
+    jit_clock.watch()  # numba's kernels compile or load on their first call, in the loop: timed apart
+    jit0 = jit_clock.totals()
     wall0 = time.perf_counter()
     for _step in range(n_steps + cap_steps):
         if finish_step is None and _step >= n_steps:  # the time limit (the extension has its own cap)
@@ -429,6 +440,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             t_state = fast.t_state
         else:
             q, v = robot.mj_to_pin(qpos_v, qvel_v, out=(st.q, st.v))
+            mj_state = qpos_v[3:15].tolist() + qvel_v[6:14].tolist()  # the log's pose and rates, before mj_step
             # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward),
             # looked up at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
             if fast is None:
@@ -475,7 +487,7 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             log.row(_step, **fast.strings)
             times[_step] = (t_start, t_state, t_control, t_mj, perf(), *fast.times)
         else:
-            _log_python_row(log, _step, t, st, diag, grf_meas, slopes, est, truth, contact)
+            _log_python_row(log, _step, t, st, diag, grf_meas, slopes, est, truth, contact, mj_state)
             np.dot(J_mat6, st.v, out=v_contact[_step])
             p_rel_rows[_step] = diag.p_rel.reshape(-1)
             axis_rows[_step] = st.wheel_axis_in_world.reshape(-1)
@@ -525,7 +537,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
             events.append(f"fell at t = {d.time:.3f} s: {fall_reason}")
             break
     wall_end = time.perf_counter()
-    wall = wall_end - wall0
+    startup_s, compile_s = (b - a for a, b in zip(jit0, jit_clock.totals()))
+    wall = wall_end - wall0 - startup_s  # the loop's own time: without the kernels' one-off compile or load
     if gc_was_enabled:
         gc.enable()
     if bar is not None:
@@ -540,7 +553,14 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     timings = _timings(times[:n_logged], wall_end) if n_logged else None
     extra = {"p_rel": p_rel_rows[:n_logged].reshape(-1, 2, 3), "wheel_axis": axis_rows[:n_logged].reshape(-1, 2, 3)}
     del times  # the stamps (64 bytes a step) are not needed past here: keep them out of the peak below
-    log = _columns(cols)
+    log = _columns(cols, joint_order)
+    stood = len(log["t_s"]) == n_steps and not (fell or interrupted or completed)
+    standing = standing_outcome(log, cfg, stood, float(d.time))
+    if standing is not None and standing["stood"]:  # a standing run's goal is the duration, not the finish
+        completed, settle_end = True, "not extended"
+        events.append(f"stood for {standing['stood_s']:.3f} s (a standing run, speed 0): CoM drift "
+                      f"{standing['drift_m']:.3f} m (at most {standing['max_drift_m']:.3f} m), peak orientation error "
+                      f"{standing['peak_orientation_error_deg']:.2f} deg")  # fmt: skip
     # every metric but settle_time_s up to the finish: the steps after it only measure the settling
     n_fin = n_logged if finish_step is None else finish_step
     sim_time, fallbacks = (d.time, ctrl.fallbacks) if finish_step is None else (finish["time"], finish["fallbacks"])
@@ -554,8 +574,10 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         "cap_s": SETTLE_CAP_S,
     }
     metrics["real_time_factor"] = float(d.time) / max(wall, 1e-9)  # every simulated step
+    metrics["startup_s"], metrics["compile_s"] = startup_s, compile_s  # kept out of real_time_factor
     metrics["singular_margins"] = _singular_margins_chunked(upto, extra["p_rel"][:n_fin], extra["wheel_axis"][:n_fin])
     del extra, p_rel_rows, axis_rows  # not log columns: out of the peak of the figures that follow
+    metrics["standing"] = standing
     metrics["unstable"] = unstable
     metrics["interrupted"] = interrupted
     metrics["fallback_fraction"] = fallbacks / max(1, n_fin)
@@ -571,6 +593,22 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         timings=timings,
         wbc_problems=ctrl.wbc.record if ctrl.wbc is not None else None,
     )
+
+
+def standing_outcome(log, cfg: RunConfig, stood: bool, sim_time_s: float) -> dict | None:
+    """What a standing run (``speed_mps == 0``) measured; ``None`` for a run that moves.
+
+    ``stood``: it ran its whole duration without a fall or an interruption (``completed`` then means
+    that); ``stood_s``: the time simulated (``sim_time_s``); ``drift_m`` and ``max_drift_m``: the CoM's horizontal
+    distance from where it started, at the end and at most; ``peak_orientation_error_deg``: the
+    largest ``|roll|``, ``|pitch|`` or ``|yaw|`` error over the run."""
+    if cfg.speed_mps != 0.0:
+        return None
+    x, y = log["com_x_m"], log["com_y_m"]
+    drift = np.hypot(x - x[0], y - y[0])
+    peak = max(float(np.abs(log[f"phi_{a}_rad"]).max()) for a in ("roll", "pitch", "yaw"))
+    return {"stood": bool(stood), "stood_s": sim_time_s, "drift_m": float(drift[-1]),
+            "max_drift_m": float(drift.max()), "peak_orientation_error_deg": math.degrees(peak)}  # fmt: skip
 
 
 def _singular_margins_chunked(log, p_rel, wheel_axis, chunk: int = METRICS_CHUNK) -> dict:
@@ -598,8 +636,10 @@ def _singular_margins_chunked(log, p_rel, wheel_axis, chunk: int = METRICS_CHUNK
     return out
 
 
-def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact) -> None:
-    """One row of the log on the Python path: the floats in one slice assignment (LOG_FLOATS), then the strings."""
+def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact, mj_state) -> None:
+    """One row of the log on the Python path: the floats in one slice assignment (LOG_FLOATS), then the strings.
+
+    ``mj_state``: MuJoCo's ``qpos[3:15] + qvel[6:14]`` before the step (a list of 20 floats)."""
     ph0, ph1, ph2 = diag.phi.tolist()
     com0, com1, com2 = st.com_in_world.tolist()
     cv0, cv1, cv2 = st.com_velocity_in_world.tolist()
@@ -610,7 +650,7 @@ def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact) 
         t, com0, com1, com2, cv0, cv1, cv2, ph0, ph1, ph2, diag.fGx_desired, w0, pd1, pd2, px1, px2,
         *diag.grf.tolist(), *grf_meas.reshape(-1).tolist(), *diag.tau.tolist(),
         *slopes,  # also gives the contact normals, terrain_normal(theta_g)
-        diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights,
+        diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights, *mj_state,
     ])  # fmt: skip
     log.row(k, strategy=diag.strategy, solver=diag.solver, status=diag.status)
 
@@ -697,12 +737,13 @@ def _slip(vel: np.ndarray, theta_g: np.ndarray, meas: np.ndarray, chunk: int = 4
     return out
 
 
-def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+def _columns(cols: dict[str, np.ndarray], joint_order=tuple(range(8))) -> dict[str, np.ndarray]:
     """The named log columns (LOG_COLUMNS) from the per-step blocks that :func:`simulate` logs.
 
     Blocks (``com``, ``grf_cmd``, ...) are split into their named columns here; a column that
     ``log.row`` writes under its LOG_COLUMNS name passes through as it is, so adding a scalar
-    column is its name in LOG_COLUMNS and one keyword of ``log.row``.
+    column is its name in LOG_COLUMNS and one keyword of ``log.row``.  ``joint_order[j]``: the
+    MuJoCo joint (0-7, in qpos order after the free joint) of ``P.JOINT_NAMES[j]``.
     """
     if not cols:
         return {c: np.zeros(0) for c in LOG_COLUMNS}
@@ -738,6 +779,13 @@ def _columns(cols: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         out[f"clearance_{i + 1}_m"] = cols["clearance"][:, i]
     for i in range(2):
         out[f"contact_weight_{i + 1}"] = cols["contact_weight"][:, i]
+    pose, rates = cols["mj_pose"], cols["mj_rates"]
+    for name, i in zip(P.JOINT_NAMES, joint_order):  # MuJoCo's joint i: qpos[7 + i], qvel[6 + i]
+        out[f"q_{name}_rad"], out[f"qd_{name}_radps"] = pose[:, 4 + i], rates[:, i]
+    out["wheel_speed_1_radps"] = out[f"qd_{P.SIDES[0]}_wheel_radps"]  # wheel 1 is the right wheel
+    out["wheel_speed_2_radps"] = out[f"qd_{P.SIDES[1]}_wheel_radps"]
+    for k, a in enumerate("wxyz"):
+        out[f"base_q{a}"] = pose[:, k]
     # every other column of LOG_COLUMNS is logged by log.row under its own name
     # (strategy, solver, status, solve_time_us, step_time_us, ...)
     missing = [c for c in LOG_COLUMNS if c not in out and c not in cols]
@@ -759,22 +807,14 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
             v = np.degrees(log[f"phi_{k}_rad"][i : i + METRICS_CHUNK])
             peak, squares_deg = max(peak, float(np.abs(v).max())), squares_deg + float(np.sum(v**2))
         max_abs[k], rms[k] = peak, math.sqrt(squares_deg / t.size)
-    max_ratio, nonpositive, squares = 0.0, [0, 0], 0.0
+    squares = 0.0
     for i in range(0, t.size, METRICS_CHUNK):
         rows = slice(i, i + METRICS_CHUNK)
         for w in range(2):
             f = np.stack([log[f"grf_cmd_{w + 1}{a}_n"][rows] for a in "xyz"], axis=1)
-            th = log[f"theta_g{w + 1}_rad"][rows]
-            n = np.stack([-np.sin(th), np.zeros_like(th), np.cos(th)], axis=1)
-            fn = np.einsum("ij,ij->i", f, n)
-            ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
-            # a non-positive commanded normal force (pulling on the ground) is outside every cone:
-            # its ratio is reported as FRICTION_RATIO_CAP, and such steps are counted
-            ratio = np.where(fn > 1e-6, ft / (course.friction * np.maximum(fn, 1e-6)), np.where(ft > 1e-6, np.inf, 0.0))
-            max_ratio = max(max_ratio, float(np.minimum(ratio, FRICTION_RATIO_CAP).max()))
-            nonpositive[w] += int(np.sum(fn <= 1e-6))
             meas = np.stack([log[f"grf_meas_{w + 1}{a}_n"][rows] for a in "xyz"], axis=1)
             squares += float(np.sum((f - meas) ** 2))
+    friction = friction_metrics(log, course.friction, METRICS_CHUNK)
     step_us = log["step_time_us"]
     distance = float(log["com_x_m"][-1] - log["com_x_m"][0])
     recovery = panel_recovery(log, course)
@@ -787,7 +827,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "max_abs_orientation_error_deg": max_abs,
         "rms_orientation_error_deg": rms,
         "com_height_range_m": float(log["com_z_m"].max() - log["com_z_m"].min()),
-        "max_friction_ratio": max_ratio,
+        "max_friction_ratio": friction.pop("max_friction_ratio"),  # the commanded ratio's alias (lwhr_qp.friction)
         "max_slip_speed_mps": float(max(log["slip_1_mps"].max(), log["slip_2_mps"].max())),
         "grf_tracking_rmse_n": math.sqrt(squares / (6 * t.size)),
         "controller_step_us": {"median": float(np.median(step_us)), "p99": float(np.percentile(step_us, 99))},
@@ -803,7 +843,7 @@ def compute_metrics(log, cfg: RunConfig, completed, fell, sim_time, wall, fallba
         "flight_handling": bool(cfg.flight_handling),
         "real_time_factor": float(sim_time) / max(wall, 1e-9),
         "qp_answered_fraction": float(np.mean(log["strategy"] == "qp")),
-        "nonpositive_normal_command_steps": int(sum(nonpositive)),
+        **friction,  # max_friction_ratio_commanded, _realized, tension_steps, nonpositive_normal_command_steps
         "panel_recovery_s": recovery,
         **claim_metrics(log, course),  # settle_time_s, fGx_tracking_rmse_n, contact_x_error_rms_m
         "version": __version__,

@@ -70,11 +70,15 @@ def test_evaluate_and_stress_lines_round_with_units():
     none = evaluate_line("paper", "wbc", {**s, "completed": 0, "completion_rate": 0.0, "median_avg_speed_mps": None,
                                           "worst_pitch_deg": None})  # fmt: skip
     assert none.endswith("completed 0/50 (0%)  median speed none  worst pitch none"), none
-    row = {"lowest_friction_completed": 0.4, "max_friction_ratio_where_completed": 62.85983986133389}
+    row = {"lowest_friction_completed": 0.4, "max_friction_ratio_commanded_where_completed": 62.85983986133389,
+           "max_friction_ratio_realized_where_completed": 0.9349}  # fmt: skip
     line = stress_line("qp", row)
-    assert line.endswith("lowest friction completed: 0.4  (max friction ratio where completed: 62.86)"), line
-    assert "completed: none  (max friction ratio where completed: none)" in stress_line(
-        "qp", {"lowest_friction_completed": None, "max_friction_ratio_where_completed": None}
+    assert line.endswith("lowest friction completed: 0.4  (max friction ratio where completed: commanded 62.86, "
+                         "realized 0.93)"), line  # fmt: skip
+    none = {"lowest_friction_completed": None, "max_friction_ratio_commanded_where_completed": None,
+            "max_friction_ratio_realized_where_completed": None}  # fmt: skip
+    assert "completed: none  (max friction ratio where completed: commanded none, realized none)" in stress_line(
+        "qp", none
     )
 
 
