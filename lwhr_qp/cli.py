@@ -187,14 +187,15 @@ def _cmd_stress(args) -> int:
 def _sweep_setup(args):
     """Strategies, the checks shared by ``evaluate`` and ``scan``, and the random courses."""
     from .sim import check_run_options
-    from .studies.evaluate import parse_friction_range, random_courses, ranges_with_friction, strategy_labels
+    from .studies.evaluate import parse_friction_range, random_courses, strategy_labels
+    from .studies.ranges import ranges_by_name
 
     strategies = strategy_labels(args.strategies)
     check_run_options(args.speed, args.duration)
     if not 1 <= args.workers <= MAX_WORKERS:
         raise SystemExit(_fail(f"--workers {args.workers}: must be in [1, {MAX_WORKERS}]"))
     friction = None if args.friction_range is None else parse_friction_range(args.friction_range)
-    args.ranges = ranges_with_friction(friction)
+    args.ranges = ranges_by_name(args.ranges_name, friction)
     return strategies, random_courses(args.random, args.seed, args.ranges)
 
 
@@ -219,7 +220,9 @@ def _cmd_evaluate(args) -> int:
         records = ev.label_records(specs, records, strategies)
         summary = ev.summarise(records, strategies, gain_sets)
         report = {"seed": args.seed, "courses": len(courses), "strategies": summary[gain_sets[0]],
-                  "gains": gain_sets, "by_gains": summary, "ranges": args.ranges, "duration_s": args.duration,
+                  "gains": gain_sets, "by_gains": summary, "ranges_name": args.ranges_name, "ranges": args.ranges,
+                  "quality_bounds": ev.QUALITY_BOUNDS, "landing_slip_bound_mps": ev.LANDING_SLIP_BOUND_MPS,
+                  "duration_s": args.duration,
                   "speed_mps": args.speed, "task_layer": args.task_layer, "executor": _executor_name(args),
                   "machine": machine_info(),
                   "course_definitions": courses}  # fmt: skip
@@ -227,9 +230,12 @@ def _cmd_evaluate(args) -> int:
     if not args.quiet:
         for g, rows in summary.items():
             for label, s in rows.items():
+                land = s["landing_slip_within_0_5_rate"]
                 print(f"gains {g:<8} {label:<22} completed {s['completed']}/{s['total']} "
-                      f"({100 * s['completion_rate']:.0f}%)  median speed {s['median_avg_speed_mps']}  "
-                      f"worst pitch {s['worst_pitch_deg']}")  # fmt: skip
+                      f"({100 * s['completion_rate']:.0f}%)  within bounds {s['completed_within_bounds']}/"
+                      f"{s['total']} ({100 * s['within_bounds_rate']:.0f}%)  median speed {s['median_avg_speed_mps']}  "
+                      f"worst pitch {s['worst_pitch_deg']}  landing slip <= 0.5 m/s "
+                      f"{'-' if land is None else f'{100 * land:.0f}%'}")  # fmt: skip
         print(f"{len(records)} runs; outputs in {out}/: " + ", ".join(p.name for p in paths.values()))
     unstable = [r for r in records if r.get("unstable")]
     if unstable:
@@ -275,8 +281,8 @@ def _cmd_scan(args) -> int:
                   "layer_default_against_each": sc.paired_against_each(specs, records, default, rows),
                   "score": {"ranking": "completion_rate, then score", "tracking_weight_per_deg": sc.TRACKING_WEIGHT,
                             "effort_weight_per_nm": sc.EFFORT_WEIGHT},
-                  "ranges": args.ranges, "duration_s": args.duration, "speed_mps": args.speed,
-                  "flight_handling": bool(args.flight_handling),
+                  "ranges_name": args.ranges_name, "ranges": args.ranges, "duration_s": args.duration,
+                  "speed_mps": args.speed, "flight_handling": bool(args.flight_handling),
                   "machine": machine_info(), "course_definitions": courses}  # fmt: skip
         paths = sc.write_scan(out, rows, orientation, position, report)
     if not args.quiet:
@@ -541,6 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--resume", action="store_true", help="keep the finished runs in OUT/records.jsonl")
         sp.add_argument("--flight-handling", action=argparse.BooleanOptionalAction, default=True,
                         help="the paper's maps see the contact estimate (the default)")  # fmt: skip
+        sp.add_argument("--ranges", dest="ranges_name", default="paper", choices=("paper", "wide"),
+                        help="the generator's ranges: paper (lwhr_qp.studies.evaluate.RANGES) or wide "
+                        "(steeper, tighter, longer, harder pushes; docs/RANGES.md)")  # fmt: skip
         sp.add_argument("--friction-range", default=None, metavar="LO,HI",
                         help="friction of the generated courses, drawn uniformly (default: 0.6,1.0, "
                         "lwhr_qp.studies.evaluate.RANGES)")  # fmt: skip

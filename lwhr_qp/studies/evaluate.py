@@ -39,13 +39,18 @@ RANGES = {
     "push_duration_s": [0.1, 0.1],
 }
 DEFAULT_STRATEGIES = "closed-form,qp,auto,wbc"
-SUMMARY_KEYS = ("completed", "total", "completion_rate", "median_avg_speed_mps", "worst_pitch_deg")
+SUMMARY_KEYS = ("completed", "total", "completion_rate", "median_avg_speed_mps", "worst_pitch_deg",
+                "completed_within_bounds", "within_bounds_rate")  # fmt: skip
+# A completed run is within bounds when each of these stays at or below its bound (peak roll and pitch
+# errors, the worst slip of a loaded wheel); written into evaluate.json as quality_bounds.
+QUALITY_BOUNDS = {"max_abs_roll_deg": 15.0, "max_abs_pitch_deg": 15.0, "max_slip_speed_mps": 1.0}
+LANDING_SLIP_BOUND_MPS = 0.5  # landing_slip_mps (lwhr_qp.sim.contact_metrics) at or below this counts as slip-free
 CSV_FIELDS = (
     "course", "strategy", "solver", "gains", "friction", "panels", "course_length_m", "completed", "fell", "unstable",
     "sim_time_s", "avg_com_speed_mps", "max_abs_roll_deg", "max_abs_pitch_deg", "max_abs_yaw_deg",
     "rms_orientation_deg", "rms_torque_nm", "max_friction_ratio", "max_slip_speed_mps", "fallbacks", "error",
     "avg_com_speed_window_mps", "margin_p_GO_z_m", "margin_vertical_load_n", "margin_axle_horizontal",
-    "margin_lateral_separation_m",
+    "margin_lateral_separation_m", "landing_slip_mps", "within_bounds",
 )  # fmt: skip
 MAX_COURSES = 10_000
 
@@ -73,7 +78,12 @@ def ranges_with_friction(friction: tuple[float, float] | None = None) -> dict:
 
 
 def random_course(seed: int, index: int, ranges: dict = RANGES) -> dict:
-    """Course ``index`` of ``seed``: a course dict (what a course TOML file holds)."""
+    """Course ``index`` of ``seed``: a course dict (what a course TOML file holds).  Ranges with
+    ``"generator": "wide"`` go to :func:`lwhr_qp.studies.ranges.wide_course` (docs/RANGES.md)."""
+    if ranges.get("generator") == "wide":
+        from .ranges import wide_course
+
+        return wide_course(seed, index, ranges)
     rng = np.random.default_rng([int(seed), int(index)])
 
     def uniform(key):
@@ -204,8 +214,38 @@ def label_records(specs: list[RunSpec], records: list[dict], strategies) -> list
     for spec, rec in zip(specs, records):
         c = spec.course["course"]
         out.append({**rec, "course": c["name"], "panels": len(c["panel"]), "course_length_m": c["length"],
-                    "gains": spec.gains, "label": label[(spec.strategy, spec.solver)]})  # fmt: skip
+                    "gains": spec.gains, "label": label[(spec.strategy, spec.solver)],
+                    "within_bounds": within_bounds(rec)})  # fmt: skip
     return out
+
+
+def within_bounds(rec: dict) -> bool:
+    """A completed run (no error) whose every :data:`QUALITY_BOUNDS` metric is known and at or below its bound."""
+    if not rec.get("completed") or rec.get("error"):
+        return False
+    return all(rec.get(k) is not None and rec[k] <= bound for k, bound in QUALITY_BOUNDS.items())
+
+
+def quality_summary(rows: list[dict]) -> dict:
+    """The quality-aware counts of one strategy's runs: ``completed_within_bounds`` and ``within_bounds_rate``
+    (over every run, those that raised included), the median peak roll of the completed runs, and their
+    landing slip: ``landing_runs`` (completed runs with a touchdown), the share of those at or below
+    :data:`LANDING_SLIP_BOUND_MPS` (``landing_slip_within_0_5_rate``), the median and the worst."""
+    done = [r for r in rows if r["completed"] and not r["error"]]
+    good = sum(1 for r in rows if within_bounds(r))
+    roll = [r["max_abs_roll_deg"] for r in done if r.get("max_abs_roll_deg") is not None]
+    slip = [r["landing_slip_mps"] for r in done if r.get("landing_slip_mps") is not None]
+    low = sum(1 for v in slip if v <= LANDING_SLIP_BOUND_MPS)
+    return {
+        "completed_within_bounds": good,
+        "within_bounds_rate": good / len(rows) if rows else None,
+        "median_peak_roll_deg": float(np.median(roll)) if roll else None,
+        "landing_runs": len(slip),
+        "landing_slip_within_0_5": low,
+        "landing_slip_within_0_5_rate": low / len(slip) if slip else None,
+        "median_landing_slip_mps": float(np.median(slip)) if slip else None,
+        "worst_landing_slip_mps": max(slip) if slip else None,
+    }
 
 
 def summarise(records: list[dict], strategies, gain_sets) -> dict[str, dict[str, dict]]:
@@ -234,6 +274,7 @@ def summarise(records: list[dict], strategies, gain_sets) -> dict[str, dict[str,
                 # the smallest singular margin over every run with a result (lwhr_qp/singular.py)
                 "min_singular_margins": _min_margins(rows),
                 "min_singular_margins_in_contact": _min_margins(rows, "margin_in_contact_"),
+                **quality_summary(rows),
             }
     return out
 
@@ -300,5 +341,6 @@ def evaluate_figure(records: list[dict], report: dict, path: Path) -> Path:
     return path
 
 
-__all__ = ["RANGES", "SUMMARY_KEYS", "build_specs", "parse_friction_range", "random_course", "random_courses",
-           "ranges_with_friction", "run_eval", "summarise", "write_evaluate"]  # fmt: skip
+__all__ = ["LANDING_SLIP_BOUND_MPS", "QUALITY_BOUNDS", "RANGES", "SUMMARY_KEYS", "build_specs",
+           "parse_friction_range", "quality_summary", "random_course", "random_courses", "ranges_with_friction",
+           "run_eval", "summarise", "within_bounds", "write_evaluate"]  # fmt: skip
