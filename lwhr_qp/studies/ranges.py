@@ -11,8 +11,8 @@ The argument rests on four pieces, each a function here:
   drive force over the normal load;
 * :data:`ONE_WHEEL_RISE_MAX_M`: a one-wheel panel never lifts its wheel so high that the robot,
   legs held rigid, would have its CoM over the lower wheel;
-* :func:`landing_x`: a wheel launched off a ramp (ballistic, legs rigid) lands before the next
-  ramp on its track.
+* :func:`landing_x_worst`: a wheel launched off a ramp (ballistic, legs rigid) lands before the
+  next ramp on its track, at any speed within one push of the model's.
 """
 
 from __future__ import annotations
@@ -128,13 +128,28 @@ def landing_x(panel: dict, v: float) -> float:
     return x_top + vx * (vz + math.sqrt(vz * vz + 2.0 * g * h)) / g
 
 
+def landing_x_worst(panel: dict, v_lo: float, v_hi: float) -> float:
+    """The farthest :func:`landing_x` over speeds in ``[v_lo, v_hi]``.  Each of its two cases grows with
+    the speed, but the switch from "down on the top, then off the drop" to "clears the top" (at
+    ``v*^2 = top g / sin(2 theta)``) shortens the flight, so the top case's value at ``min(v*, v_hi)``
+    can be the farthest."""
+    worst = landing_x(panel, v_hi)
+    top = panel.get("top_length", 0.0)
+    if top > 0.0:
+        s = math.radians(panel["slope_deg"])
+        v_star = math.sqrt(top * P.GRAVITY_MPS2 / math.sin(2.0 * s))
+        if v_star >= v_lo:
+            worst = max(worst, landing_x(panel, min(v_star, v_hi)))
+    return worst
+
+
 def _tracks(wheels: str) -> set[str]:
     return {"right", "left"} if wheels == "both" else {wheels}
 
 
 def panel_passable(panel: dict, earlier: list[dict], friction: float, ranges: dict) -> bool:
     """The panel against the course's friction, a one-wheel rise, and the landings of the earlier
-    panels on its tracks (each at the model's speed plus one push's speed change)."""
+    panels on its tracks (each at the worst speed within one push's speed change of the model's)."""
     if friction < friction_needed(panel["slope_deg"], panel["x"], ranges):
         return False
     rise = panel["length"] * math.sin(math.radians(panel["slope_deg"]))
@@ -143,7 +158,8 @@ def panel_passable(panel: dict, earlier: list[dict], friction: float, ranges: di
     v_d = ranges["passable"]["speed_mps"]
     for q in earlier:
         if _tracks(q["wheels"]) & _tracks(panel["wheels"]):
-            if panel["x"] < landing_x(q, model_speed(q["x"], v_d) + push_dv(ranges)):
+            v, dv = model_speed(q["x"], v_d), push_dv(ranges)
+            if panel["x"] < landing_x_worst(q, max(0.0, v - dv), v + dv):
                 return False
     return True
 
@@ -240,5 +256,6 @@ def ranges_by_name(name: str, friction: tuple[float, float] | None = None) -> di
     return out
 
 
-__all__ = ["ONE_WHEEL_RISE_MAX_M", "WIDE_RANGES", "friction_needed", "home_com_height", "landing_x", "model_speed",
+__all__ = ["ONE_WHEEL_RISE_MAX_M", "WIDE_RANGES", "friction_needed", "home_com_height", "landing_x", "landing_x_worst",
+           "model_speed",
            "model_time_at", "panel_passable", "ranges_by_name", "wide_course"]  # fmt: skip
