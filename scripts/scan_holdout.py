@@ -12,7 +12,7 @@ with the scan's best and the task layer's default set (``tuned`` for the paper's
 the scan ran (``flight_handling`` of ``scan.json``; a scan.json without the key is from the
 two-contact loop) and with its task layer (``task_layer``; without the key: ``paper``), so that the
 held-out check judges the scan's best on the loop and layer it was chosen on.  The held-out courses
-are drawn from the scan's ranges (``ranges``, its friction range included) unless
+are drawn from the scan's ranges (``ranges_name``, paper or wide, and the friction range of ``ranges``) unless
 ``--friction-range LO,HI`` names another.
 """
 
@@ -26,6 +26,7 @@ from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.outputs import machine_info, output_folder
 from lwhr_qp.studies import evaluate as ev
 from lwhr_qp.studies import scan as sc
+from lwhr_qp.studies.ranges import ranges_by_name
 from lwhr_qp.studies.stress import JOURNAL_NAME, run_sweep
 from lwhr_qp.task_layer import check_task_layer, default_gains
 from lwhr_qp.terrain import MAX_FRICTION
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
         friction = ranges["friction"] if a.friction_range is None else ev.parse_friction_range(a.friction_range)
     except InvalidInputError as exc:
         sys.exit(f"error: {exc}")
-    a.ranges = ev.ranges_with_friction(friction)
+    a.ranges = ranges_by_name(scan.get("ranges_name", "paper"), friction)  # the scan's generator (docs/RANGES.md)
     if not (math.isfinite(a.friction) and 0 < a.friction <= MAX_FRICTION):
         sys.exit(f"error: --friction {a.friction}: must be in (0, {MAX_FRICTION:g}]")
     if a.paper:
