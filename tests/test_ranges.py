@@ -45,26 +45,43 @@ def test_home_com_height_is_the_models():
     assert rg.ONE_WHEEL_RISE_MAX_M == pytest.approx(W_B * 0.3 / math.hypot(0.3, z), abs=2e-3)
 
 
-def test_speed_model():
-    """x(t) = 5 (t - 2.5 (1 - exp(-t / 2.5))): tau = (24 kg + 1) / 10 N s/m; the paper course (12 m)
-    finished at 4.494 s with the tuned gains (docs/paper_course_results.json)."""
-    assert rg.model_time_at(12.0, 5.0) == pytest.approx(4.494, abs=0.05)
-    for x in (0.5, 2.0, 12.0, 30.0):
-        t = rg.model_time_at(x, 5.0)
-        assert 5.0 * (t - 2.5 * (1.0 - math.exp(-t / 2.5))) == pytest.approx(x, abs=1e-6)  # M_HIP: 1e-6 kg
-        # the speed is the derivative of the distance (central difference of x over t)
-        v_fd = (2 * 1e-3) / (rg.model_time_at(x + 1e-3, 5.0) - rg.model_time_at(x - 1e-3, 5.0))
-        assert rg.model_speed(x, 5.0) == pytest.approx(v_fd, rel=1e-5)
-    assert rg.model_time_at(30.0, 5.0) < 10.0 - 1.0  # the longest course finishes well inside --duration 10
+PAPER_MAPS = {"tau_s": 1.80, "delay_s": 0.475}
+WBC = {"tau_s": 2.65, "delay_s": 0.35}
+
+
+def _x(t, tau, delay):
+    tp = max(0.0, t - delay)
+    return 5.0 * (tp - tau * (1.0 - math.exp(-tp / tau)))
+
+
+def test_speed_models():
+    """x(t) = 5 (t' - tau (1 - exp(-t' / tau))), t' = t - delay; on the flat 30 m course of docs/RANGES.md the
+    closed form finished at 8.26 s and wbc at 8.88 s (tuned gains, friction 0.8)."""
+    models = rg.WIDE_RANGES["passable"]["speed_models"]
+    assert models == {"paper maps": PAPER_MAPS, "wbc": WBC}
+    assert rg.model_time_at(30.0, 5.0, PAPER_MAPS) == pytest.approx(8.26, abs=0.05)
+    assert rg.model_time_at(30.0, 5.0, WBC) == pytest.approx(8.88, abs=0.05)
+    assert rg.model_time_at(30.0, 5.0, WBC) < 10.0 - 1.0  # the longest course ends 1 s inside --duration 10
+    for m in (PAPER_MAPS, WBC):
+        for x in (0.5, 2.0, 12.0, 30.0):
+            t = rg.model_time_at(x, 5.0, m)
+            assert _x(t, m["tau_s"], m["delay_s"]) == pytest.approx(x, abs=1e-9)
+            # the speed is the derivative of the distance (central difference of x over t)
+            v_fd = (2 * 1e-3) / (rg.model_time_at(x + 1e-3, 5.0, m) - rg.model_time_at(x - 1e-3, 5.0, m))
+            assert rg.model_speed(x, 5.0, m) == pytest.approx(v_fd, rel=1e-5)
+    lo, hi = rg.speed_band(10.0, rg.WIDE_RANGES)  # wbc's speed less, the paper maps' plus 100 N x 0.1 s / 24 kg
+    dv = 10.0 / 24.0
+    assert lo == pytest.approx(rg.model_speed(10.0, 5.0, WBC) - dv, rel=1e-6)
+    assert hi == pytest.approx(rg.model_speed(10.0, 5.0, PAPER_MAPS) + dv, rel=1e-6)
 
 
 def test_friction_needed_by_hand():
-    """20 deg panel at x = 2 m: v = 5 (1 - exp(-t / 2.5)) at the model's t(2 m), less 100 N x 0.1 s / 24 kg."""
-    t = rg.model_time_at(2.0, 5.0)
-    v = 5 * (1 - math.exp(-t / 2.5)) - 10.0 / 24.0
+    """20 deg panel at x = 2 m: the drive force 10 (5 - v) at the slowest model's speed less 100 N x 0.1 s / 24 kg."""
+    t = rg.model_time_at(2.0, 5.0, WBC)
+    v = 5 * (1 - math.exp(-(t - 0.35) / 2.65)) - 10.0 / 24.0
     want = math.tan(math.radians(20)) + 10.0 * (5 - v) / (24 * G * math.cos(math.radians(20)))
     assert rg.friction_needed(20.0, 2.0, rg.WIDE_RANGES) == pytest.approx(want, rel=1e-6)  # M_HIP: 1e-6 kg
-    assert want == pytest.approx(0.504, abs=1e-3)
+    assert want == pytest.approx(0.506, abs=1e-3)
     # at full speed the drive force is about 0; the margin of 0.05 stays
     assert rg.friction_needed(20.0, 1000.0, rg.WIDE_RANGES) == pytest.approx(math.tan(math.radians(20)) + 0.05)
 
@@ -129,9 +146,10 @@ def test_wide_courses_cover_the_ranges_and_are_passable():
             assert mu >= math.tan(s) + 0.05  # climbing at any speed needs mu >= tan(slope) (plus the margin)
             if p["wheels"] != "both":
                 assert p["length"] * math.sin(s) <= 0.1811  # 0.6 sin(atan(0.3 / 0.9476))
-            for q in panels[:k]:  # a wheel lands before its track's next ramp, at no less than the model's speed
+            for q in panels[:k]:  # a wheel lands before its track's next ramp, at either model's speed
                 if _tracks(q["wheels"]) & _tracks(p["wheels"]):
-                    assert p["x"] >= _flight_by_steps(q, rg.model_speed(q["x"], 5.0), dt=1e-3) - 1e-2
+                    for m in (PAPER_MAPS, WBC):
+                        assert p["x"] >= _flight_by_steps(q, rg.model_speed(q["x"], 5.0, m), dt=1e-3) - 1e-2
         for u in c["push"]:
             fx, fy, fz = u["force"]
             assert fz == 0.0 and (fx == 0.0 or fy == 0.0) and max(abs(fx), abs(fy)) <= 100.0
@@ -144,10 +162,10 @@ def test_wide_courses_cover_the_ranges_and_are_passable():
     assert min(spacing) < 0.9 and max(spacing) > 2.4 and min(spacing) >= 0.8 and max(spacing) <= 2.5
     assert 0.0 in tops and max(tops) > 0.95 and max(lengths) > 29.0
     assert max(fx for fx, _, _, _ in pushes) > 90 and min(fy for _, fy, _, _ in pushes) < -90
-    on_panel = 0  # pushes whose model time puts the CoM over a panel
+    on_panel = 0  # pushes whose time puts the CoM over a panel by one of the models
     for _, _, t, c in pushes:
-        x = 5.0 * (t - 2.5 * (1.0 - math.exp(-t / 2.5)))
-        on_panel += any(p["x"] <= x + 1e-3 and x - 1e-3 <= rg.panel_end(p) for p in c["panel"])
+        xs = [_x(t, m["tau_s"], m["delay_s"]) for m in (PAPER_MAPS, WBC)]
+        on_panel += any(p["x"] <= x + 1e-3 and x - 1e-3 <= rg.panel_end(p) for p in c["panel"] for x in xs)
     assert on_panel > len(pushes) / 4
 
 

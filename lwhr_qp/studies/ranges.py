@@ -5,8 +5,9 @@ argument of docs/RANGES.md says the course stays passable for this robot; a draw
 drawn again (rejection sampling: the courses are uniform over the passable part of the ranges).
 The argument rests on four pieces, each a function here:
 
-* :func:`model_time_at` / :func:`model_speed`: the speed along the course under the Sec. IV-B
-  forward command ``f_Gx = k_D,x (v_d - v) - a`` on the whole mass (``tau = (m + 1) / k_D,x``);
+* :func:`model_time_at` / :func:`speed_band`: where the robot is and how fast, from a first-order
+  speed model (the Sec. IV-B forward command ``f_Gx = k_D,x (v_d - v) - a`` on the whole mass) with
+  a time constant and a start delay fitted per strategy family to runs on flat ground;
 * :func:`friction_needed`: climbing a slope at the model's speed needs ``mu >= tan(theta)`` plus the
   drive force over the normal load;
 * :data:`ONE_WHEEL_RISE_MAX_M`: a one-wheel panel never lifts its wheel so high that the robot,
@@ -42,11 +43,14 @@ WIDE_RANGES = {
     "pushes": [0, 3],
     "push_axes": ["x", "y"],  # fore-aft or lateral, with equal probability
     "push_force_n": [-100.0, 100.0],
-    "push_on_panel_share": 0.5,  # share of pushes timed while the CoM is over a panel (by the speed model)
+    "push_on_panel_share": 0.5,  # share of pushes timed while the CoM is over a panel (by one speed model)
     "push_t_s": [0.3, None],  # None: up to the speed model's finish time
     "push_duration_s": [0.1, 0.1],
     "passable": {  # docs/RANGES.md
         "speed_mps": 5.0,  # the speed model's reference v_d (the default --speed)
+        # x(t) = v_d (t' - tau (1 - exp(-t' / tau))), t' = t - delay: least-squares fits to the CoM x of
+        # 10 s runs on a flat 30 m course at friction 0.8, tuned gains (RMS 0.047 m and 0.033 m; docs/RANGES.md)
+        "speed_models": {"paper maps": {"tau_s": 1.80, "delay_s": 0.475}, "wbc": {"tau_s": 2.65, "delay_s": 0.35}},
         "min_friction_margin": 0.05,  # mu - tan(theta) at least this, even where the drive force is ~0
         "draws_per_item": 100,  # rejection draws before a course gets no further panel (or push)
     },
@@ -71,32 +75,36 @@ def home_com_height() -> float:
 ONE_WHEEL_RISE_MAX_M = P.W_B * math.sin(math.atan2(P.W_B / 2.0, home_com_height()))  # 0.181 m
 
 
-def _tau_s() -> float:
-    """The speed model's time constant: (m + accel_feedback) / k_D,x of the Sec. IV-B forward command."""
-    g = P.PAPER_GAINS
-    return (TOTAL_MASS_KG + g.accel_feedback) / g.kd_x
+def model_x(t: float, v_d: float, model: dict) -> float:
+    """Distance (m) after ``t`` s from rest: ``v_d (t' - tau (1 - exp(-t' / tau)))``, ``t' = t - delay``."""
+    tau, tp = model["tau_s"], max(0.0, t - model["delay_s"])
+    return v_d * (tp - tau * (1.0 - math.exp(-tp / tau)))
 
 
-def model_x(t: float, v_d: float) -> float:
-    """Distance (m) after ``t`` s from rest: ``v_d (t - tau (1 - exp(-t / tau)))``."""
-    tau = _tau_s()
-    return v_d * (t - tau * (1.0 - math.exp(-t / tau)))
-
-
-def model_time_at(x: float, v_d: float) -> float:
+def model_time_at(x: float, v_d: float, model: dict) -> float:
     """The time (s) the speed model reaches ``x`` (bisection on :func:`model_x`, monotonic)."""
-    lo, hi = 0.0, 1.0
-    while model_x(hi, v_d) < x:
-        hi *= 2.0
+    lo, hi = model["delay_s"], model["delay_s"] + 1.0
+    while model_x(hi, v_d, model) < x:
+        hi += 2.0 * (hi - model["delay_s"])
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if model_x(mid, v_d) < x else (lo, mid)
+        lo, hi = (mid, hi) if model_x(mid, v_d, model) < x else (lo, mid)
     return 0.5 * (lo + hi)
 
 
-def model_speed(x: float, v_d: float) -> float:
-    """The speed model's speed (m/s) at ``x``: ``v_d (1 - exp(-t / tau))``."""
-    return v_d * (1.0 - math.exp(-model_time_at(x, v_d) / _tau_s()))
+def model_speed(x: float, v_d: float, model: dict) -> float:
+    """The speed model's speed (m/s) at ``x``: ``v_d (1 - exp(-t' / tau))``."""
+    tp = model_time_at(x, v_d, model) - model["delay_s"]
+    return v_d * (1.0 - math.exp(-tp / model["tau_s"]))
+
+
+def speed_band(x: float, ranges: dict) -> tuple[float, float]:
+    """The speeds (m/s) a strategy may have at ``x``: the slowest and the fastest speed model, less and
+    plus one push's speed change (:func:`push_dv`)."""
+    p = ranges["passable"]
+    vs = [model_speed(x, p["speed_mps"], m) for m in p["speed_models"].values()]
+    dv = push_dv(ranges)
+    return max(0.0, min(vs) - dv), max(vs) + dv
 
 
 def push_dv(ranges: dict) -> float:
@@ -107,9 +115,9 @@ def push_dv(ranges: dict) -> float:
 
 def friction_needed(slope_deg: float, x: float, ranges: dict) -> float:
     """The friction a panel at ``x`` needs: ``tan(theta) + max(margin, F_drive / (m g cos(theta)))``,
-    the drive force ``k_D,x (v_d - v)`` at the model's speed less one push's speed change."""
+    the drive force ``k_D,x (v_d - v)`` at the low end of :func:`speed_band` (the most drive force)."""
     v_d = ranges["passable"]["speed_mps"]
-    v = max(0.0, model_speed(x, v_d) - push_dv(ranges))
+    v = speed_band(x, ranges)[0]
     s = math.radians(slope_deg)
     drive = P.PAPER_GAINS.kd_x * (v_d - v) / (TOTAL_MASS_KG * P.GRAVITY_MPS2 * math.cos(s))
     return math.tan(s) + max(ranges["passable"]["min_friction_margin"], drive)
@@ -149,17 +157,15 @@ def _tracks(wheels: str) -> set[str]:
 
 def panel_passable(panel: dict, earlier: list[dict], friction: float, ranges: dict) -> bool:
     """The panel against the course's friction, a one-wheel rise, and the landings of the earlier
-    panels on its tracks (each at the worst speed within one push's speed change of the model's)."""
+    panels on its tracks (each at the worst speed of its :func:`speed_band`)."""
     if friction < friction_needed(panel["slope_deg"], panel["x"], ranges):
         return False
     rise = panel["length"] * math.sin(math.radians(panel["slope_deg"]))
     if panel["wheels"] != "both" and rise > ONE_WHEEL_RISE_MAX_M:
         return False
-    v_d = ranges["passable"]["speed_mps"]
     for q in earlier:
         if _tracks(q["wheels"]) & _tracks(panel["wheels"]):
-            v, dv = model_speed(q["x"], v_d), push_dv(ranges)
-            if panel["x"] < landing_x_worst(q, max(0.0, v - dv), v + dv):
+            if panel["x"] < landing_x_worst(q, *speed_band(q["x"], ranges)):
                 return False
     return True
 
@@ -194,7 +200,7 @@ def _draw_panels(rng, friction: float, ranges: dict) -> tuple[list[dict], float]
 
 def _draw_pushes(rng, panels: list[dict], t_finish: float, ranges: dict) -> list[dict]:
     lo, hi = ranges["pushes"]
-    v_d = ranges["passable"]["speed_mps"]
+    v_d, models = ranges["passable"]["speed_mps"], list(ranges["passable"]["speed_models"].values())
     t_lo = ranges["push_t_s"][0]
     t_hi = t_finish if ranges["push_t_s"][1] is None else ranges["push_t_s"][1]
     pushes: list[dict] = []
@@ -204,8 +210,8 @@ def _draw_pushes(rng, panels: list[dict], t_finish: float, ranges: dict) -> list
             f = round(float(rng.uniform(*ranges["push_force_n"])), 2)
             d = round(float(rng.uniform(*ranges["push_duration_s"])), 3)
             if panels and rng.random() < ranges["push_on_panel_share"]:
-                p = panels[int(rng.integers(len(panels)))]
-                t = model_time_at(float(rng.uniform(p["x"], panel_end(p))), v_d)
+                p, m = panels[int(rng.integers(len(panels)))], models[int(rng.integers(len(models)))]
+                t = model_time_at(float(rng.uniform(p["x"], panel_end(p))), v_d, m)  # one family's time there
             else:
                 t = float(rng.uniform(t_lo, t_hi))
             t = round(t, 3)
@@ -225,7 +231,8 @@ def wide_course(seed: int, index: int, ranges: dict = WIDE_RANGES) -> dict:
     lo, hi = ranges["runout_m"]
     runout = float(rng.uniform(lo, max(lo, min(hi, ranges["max_length_m"] - end))))
     length = round(end + runout, 3)
-    t_finish = model_time_at(length, ranges["passable"]["speed_mps"])
+    p = ranges["passable"]
+    t_finish = max(model_time_at(length, p["speed_mps"], m) for m in p["speed_models"].values())
     course = {
         "name": f"wide-{seed}-{index:03d}",
         "description": f"wide course {index} of seed {seed} (lwhr_qp.studies.ranges.WIDE_RANGES)",
@@ -257,5 +264,4 @@ def ranges_by_name(name: str, friction: tuple[float, float] | None = None) -> di
 
 
 __all__ = ["ONE_WHEEL_RISE_MAX_M", "WIDE_RANGES", "friction_needed", "home_com_height", "landing_x", "landing_x_worst",
-           "model_speed",
-           "model_time_at", "panel_passable", "ranges_by_name", "wide_course"]  # fmt: skip
+           "model_speed", "model_time_at", "speed_band", "panel_passable", "ranges_by_name", "wide_course"]  # fmt: skip
