@@ -8,12 +8,12 @@ The argument rests on four pieces, each a function here:
 * :func:`model_time_at` / :func:`speed_band`: where the robot is and how fast, from a first-order
   speed model (the Sec. IV-B forward command ``f_Gx = k_D,x (v_d - v) - a`` on the whole mass) with
   a time constant and a start delay fitted per strategy family to runs on flat ground;
-* :func:`friction_needed`: climbing a slope at the model's speed needs ``mu >= tan(theta)`` plus the
-  drive force over the normal load;
+* :func:`friction_needed`: climbing a slope needs ``mu >= tan(theta)`` plus the drive force over the
+  normal load (at the slow end of the speed band);
 * :data:`ONE_WHEEL_RISE_MAX_M`: a one-wheel panel never lifts its wheel so high that the robot,
   legs held rigid, would have its CoM over the lower wheel;
 * :func:`landing_x_worst`: a wheel launched off a ramp (ballistic, legs rigid) lands before the
-  next ramp on its track, at any speed within one push of the model's.
+  next ramp on its track, at any speed of the band.
 """
 
 from __future__ import annotations
