@@ -136,6 +136,8 @@ def test_wide_courses_cover_the_ranges_and_are_passable():
     for c in courses:
         mu, panels = c["friction"], c["panel"]
         assert 0.45 <= mu <= 1.0 and c["length"] <= 30.0 and c["name"].startswith("wide-")
+        t_avail = 10.0 - 0.5 - 0.35 * len(panels)  # both models reach the finish 0.5 s + 0.35 s per panel early
+        assert all(_x(t_avail, m["tau_s"], m["delay_s"]) >= c["length"] - 1e-6 for m in (PAPER_MAPS, WBC))
         lengths.append(c["length"])
         spacing += [b["x"] - a["x"] for a, b in zip(panels, panels[1:])]
         for k, p in enumerate(panels):

@@ -13,7 +13,10 @@ The argument rests on four pieces, each a function here:
 * :data:`ONE_WHEEL_RISE_MAX_M`: a one-wheel panel never lifts its wheel so high that the robot,
   legs held rigid, would have its CoM over the lower wheel;
 * :func:`landing_x_worst`: a wheel launched off a ramp (ballistic, legs rigid) lands before the
-  next ramp on its track, at any speed of the band.
+  next ramp on its track, at any speed of the band;
+
+and the course ends where the slower model still finishes inside the default run time
+(:func:`reachable_m`).
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ WIDE_RANGES = {
     "wheels": ["both", "right", "left"],
     "first_panel_x_m": [1.5, 2.5],
     "spacing_m": [0.8, 2.5],  # ramp start to ramp start
-    "runout_m": [3.0, 12.0],  # from the last drop to the finish, cut to max_length_m
+    "runout_m": [3.0, 28.0],  # from the last drop to the finish, cut to max_length_m and reachable_m
     "max_length_m": 30.0,
     "friction": [0.45, 1.0],
     "pushes": [0, 3],
@@ -51,6 +54,9 @@ WIDE_RANGES = {
         # x(t) = v_d (t' - tau (1 - exp(-t' / tau))), t' = t - delay: least-squares fits to the CoM x of
         # 10 s runs on a flat 30 m course at friction 0.8, tuned gains (RMS 0.047 m and 0.033 m; docs/RANGES.md)
         "speed_models": {"paper maps": {"tau_s": 1.80, "delay_s": 0.475}, "wbc": {"tau_s": 2.65, "delay_s": 0.35}},
+        "duration_s": 10.0,  # the default --duration: the slower model must finish inside it ...
+        "finish_margin_s": 0.5,  # ... by this margin ...
+        "panel_time_s": 0.35,  # ... with this allowance per panel (wbc lost 0.24-0.34 s per panel, docs/RANGES.md)
         "min_friction_margin": 0.05,  # mu - tan(theta) at least this, even where the drive force is ~0
         "draws_per_item": 100,  # rejection draws before a course gets no further panel (or push)
     },
@@ -222,14 +228,25 @@ def _draw_pushes(rng, panels: list[dict], t_finish: float, ranges: dict) -> list
     return sorted(pushes, key=lambda q: q["t"])
 
 
+def reachable_m(n_panels: int, ranges: dict) -> float:
+    """The longest course (m) the slower speed model finishes in time: by ``duration_s - finish_margin_s``
+    less ``panel_time_s`` per panel (the time a strategy loses on each panel, measured; docs/RANGES.md)."""
+    p = ranges["passable"]
+    t = p["duration_s"] - p["finish_margin_s"] - p["panel_time_s"] * n_panels
+    return min(model_x(t, p["speed_mps"], m) for m in p["speed_models"].values())
+
+
 def wide_course(seed: int, index: int, ranges: dict = WIDE_RANGES) -> dict:
     """Course ``index`` of ``seed`` from the wide ranges: a course dict, passable by docs/RANGES.md."""
     rng = np.random.default_rng([int(seed), int(index)])
     friction = round(float(rng.uniform(*ranges["friction"])), 3)
     panels, first = _draw_panels(rng, friction, ranges)
-    end = max((panel_end(p) for p in panels), default=first)
     lo, hi = ranges["runout_m"]
-    runout = float(rng.uniform(lo, max(lo, min(hi, ranges["max_length_m"] - end))))
+    while panels and max(panel_end(q) for q in panels) + lo > reachable_m(len(panels), ranges):
+        panels.pop()  # the course would not end in time: it loses its last panels
+    end = max((panel_end(q) for q in panels), default=first)
+    room = min(ranges["max_length_m"], reachable_m(len(panels), ranges)) - end
+    runout = float(rng.uniform(lo, max(lo, min(hi, room))))
     length = round(end + runout, 3)
     p = ranges["passable"]
     t_finish = max(model_time_at(length, p["speed_mps"], m) for m in p["speed_models"].values())
@@ -264,4 +281,5 @@ def ranges_by_name(name: str, friction: tuple[float, float] | None = None) -> di
 
 
 __all__ = ["ONE_WHEEL_RISE_MAX_M", "WIDE_RANGES", "friction_needed", "home_com_height", "landing_x", "landing_x_worst",
-           "model_speed", "model_time_at", "speed_band", "panel_passable", "ranges_by_name", "wide_course"]  # fmt: skip
+           "model_speed", "model_time_at", "panel_passable", "ranges_by_name", "reachable_m", "speed_band",
+           "wide_course"]  # fmt: skip
