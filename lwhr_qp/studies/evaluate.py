@@ -335,7 +335,8 @@ def evaluate_figure(records: list[dict], report: dict, path: Path) -> Path:
     for a in (a1, a2, a3):
         a.set_xticks(np.arange(len(labels)), labels)
         a.grid(alpha=0.3, axis="y")
-    fig.suptitle(f"{report['courses']} random courses, seed {report['seed']}")
+    ranges = report.get("ranges_name", "paper")
+    fig.suptitle(f"{report['courses']} random courses ({ranges} ranges), seed {report['seed']}")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
