@@ -64,12 +64,16 @@ def test_a_solver_for_the_closed_form_is_refused(tmp_path, capsys):
 
 def test_evaluate_and_stress_lines_round_with_units():
     s = {"completed": 49, "total": 50, "completion_rate": 0.98, "median_avg_speed_mps": 2.3578267078238877,
-         "worst_pitch_deg": 12.649}  # fmt: skip
+         "worst_pitch_deg": 12.649, "completed_within_bounds": 47, "within_bounds_rate": 0.94,
+         "landing_slip_within_0_5_rate": 0.9166}  # fmt: skip
     line = evaluate_line("tuned", "closed-form", s)
-    assert line.endswith("completed 49/50 (98%)  median speed 2.36 m/s  worst pitch 12.6 deg"), line
+    assert line.endswith("completed 49/50 (98%)  within bounds 47/50 (94%)  median speed 2.36 m/s  "
+                         "worst pitch 12.6 deg  landing slip <= 0.5 m/s 92%"), line  # fmt: skip
     none = evaluate_line("paper", "wbc", {**s, "completed": 0, "completion_rate": 0.0, "median_avg_speed_mps": None,
-                                          "worst_pitch_deg": None})  # fmt: skip
-    assert none.endswith("completed 0/50 (0%)  median speed none  worst pitch none"), none
+                                          "worst_pitch_deg": None, "completed_within_bounds": 0,
+                                          "within_bounds_rate": 0.0, "landing_slip_within_0_5_rate": None})  # fmt: skip
+    assert none.endswith("completed 0/50 (0%)  within bounds 0/50 (0%)  median speed none  worst pitch none  "
+                         "landing slip <= 0.5 m/s none"), none  # fmt: skip
     row = {"lowest_friction_completed": 0.4, "max_friction_ratio_commanded_where_completed": 62.85983986133389,
            "max_friction_ratio_realized_where_completed": 0.9349}  # fmt: skip
     line = stress_line("qp", row)
