@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS := solvers,dask,video,test,dev
 
-.PHONY: run test bench lint clean models
+.PHONY: run test bench lint clean models reproduce
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,6 +31,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/lwhr-qp bench --out runs/bench
 	$(BIN)/python scripts/bench.py
+
+# every number and figure the docs quote: docs/results/*.json, docs/figures/*.png (docs/REPRODUCTION.md)
+reproduce: $(STAMP)
+	MUJOCO_GL=egl $(BIN)/lwhr-qp reproduce --out docs
 
 lint: $(STAMP)
 	$(BIN)/ruff check lwhr_qp tests scripts examples setup.py

@@ -381,6 +381,28 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_reproduce(args) -> int:
+    from pathlib import Path
+
+    from .studies import reproduce as rp
+
+    rp.parse_only(args.only)  # before the folder is created
+    out = Path(args.out) if args.out else Path("runs") / "reproduce"
+    command = "lwhr-qp " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else "lwhr-qp reproduce"
+    results = rp.reproduce(out, quick=args.quick, only=args.only, progress=not args.quiet, command=command)
+    docs = rp.default_docs()
+    if args.quick and docs is not None:
+        bad = rp.check_docs(docs, results, dict(rp.QUICK_CHECKS))
+        for line in bad:
+            print(f"mismatch: {line}", file=sys.stderr)
+        if bad:
+            return _fail(f"{len(bad)} quoted number(s) differ from the fresh results (outputs in {out}/)")
+    if not args.quiet:
+        print(f"outputs in {out}/: results/ ({', '.join(results)}), figures/"
+              + ("" if not args.quick or docs is None else f"; the docs' quoted numbers hold ({docs})"))  # fmt: skip
+    return 0
+
+
 def _print_summary(m: dict) -> None:
     rows = [
         ("course", m["course"]),
@@ -572,6 +594,14 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--out", default=None)
     compare.add_argument("--quiet", action="store_true")
     compare.set_defaults(func=_cmd_compare)
+    reproduce = sub.add_parser("reproduce", help="regenerate every number and figure the docs quote "
+                               "(results/*.json, figures/*.png; docs/REPRODUCTION.md)")  # fmt: skip
+    reproduce.add_argument("--quick", action="store_true",
+                           help="a subset, then check the docs' numbers it covers against it (exit 2 on a mismatch)")
+    reproduce.add_argument("--only", default=None, metavar="STUDIES", help="comma-separated studies to run")
+    reproduce.add_argument("--out", default=None, help="output folder; default runs/reproduce")
+    reproduce.add_argument("--quiet", action="store_true")
+    reproduce.set_defaults(func=_cmd_reproduce)
     return p
 
 
