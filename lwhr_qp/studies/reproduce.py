@@ -33,6 +33,7 @@ STRESS_FRICTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
 QUICK_STRESS_POINT = ("closed-form", 0.3)
 EVALUATE = {"seed": 1, "courses": 20, "strategies": "closed-form,qp,auto,wbc"}
 LONG_COURSES_M = (20.0, 25.0)
+TIMING_STEPS = {"force_qp": 1000, "wbc": 300}
 MARKER = re.compile(r"<!--r:([\w./+-]+?)(?:\*([0-9.eE+-]+))?-->\s*(-?[0-9]+(?:\.[0-9]+)?|true|false)")
 # (result key, tolerance in the result's units): what --quick regenerates and checks against the docs;
 # the tolerance allows for another CPU's rounding in a deterministic simulation, not for a change
@@ -220,9 +221,10 @@ def study_decoupling(ctx: _Context) -> dict:
     results = [dc.measure(c) for c in dc.cases(gains=("tuned",))]
     ctx.figure("decoupling.png", lambda p: dc.figure(results, p))
     ctx.say(f"decoupling: {len(results)} cases")
-    return {"force_n": dc.FORCE_N, "t_perturb_s": dc.T_PERTURB_S, "hold_s": dc.HOLD_S,
-            "cases": {f"{r['strategy']}/{r['hip_pitch_rad']:g}": {k: v for k, v in r.items() if k != "series"}
-                      for r in results}}  # fmt: skip
+    cases: dict = {}
+    for r in results:
+        cases.setdefault(r["strategy"], {})[f"{r['hip_pitch_rad']:g}"] = {k: v for k, v in r.items() if k != "series"}
+    return {"force_n": dc.FORCE_N, "t_perturb_s": dc.T_PERTURB_S, "hold_s": dc.HOLD_S, "cases": cases}
 
 
 def study_push(ctx: _Context) -> dict:
@@ -230,7 +232,25 @@ def study_push(ctx: _Context) -> dict:
 
     rows = push_recovery_table()
     ctx.say("push: " + ", ".join(f"{r['strategy']} {r['direction']} {r['max_push_n']:.0f} N" for r in rows))
-    return {"rows": {f"{r['strategy']}/{r['direction']}": r for r in rows}}
+    table: dict = {}
+    for r in rows:
+        table.setdefault(r["strategy"], {})[r["direction"]] = r["max_push_n"]
+    return {"loop": "default (flight handling on)", "gains": "tuned", "max_push_n": table}
+
+
+def study_timing(ctx: _Context) -> dict:
+    """Recorded paper-course problems through every installed solver: the force QP and the whole-body QP."""
+    from .timing import timing_study, wbc_timing_study
+
+    def keyed(entries):
+        return {e["name"].replace("/", "-").replace(" ", "-"): {k: v for k, v in e.items() if k != "times_us"}
+                for e in entries}  # fmt: skip
+
+    entries, _, problems, inactive = timing_study(TIMING_STEPS["force_qp"])
+    ctx.say(f"timing: {len(problems)} force QPs")
+    wbc_entries, recs = wbc_timing_study(TIMING_STEPS["wbc"])
+    ctx.say(f"timing: {len(recs)} whole-body QPs")
+    return {"steps": TIMING_STEPS, "inactive": sum(inactive), "force_qp": keyed(entries), "wbc": keyed(wbc_entries)}
 
 
 def study_bench(ctx: _Context) -> dict:
@@ -249,6 +269,7 @@ STUDIES = {
     "evaluate": (study_evaluate, False, "lwhr-qp evaluate --random N --seed 1 --strategies S"),
     "decoupling": (study_decoupling, False, "lwhr_qp.studies.decoupling"),
     "push": (study_push, False, "lwhr_qp.studies.push"),
+    "timing": (study_timing, False, "lwhr-qp timing --steps N"),
     "bench": (study_bench, False, "lwhr-qp bench --repeats 1"),
 }
 QUICK = tuple(n for n, (_, q, _) in STUDIES.items() if q)
