@@ -388,7 +388,8 @@ def _cmd_reproduce(args) -> int:
 
     rp.parse_only(args.only)  # before the folder is created
     out = Path(args.out) if args.out else Path("runs") / "reproduce"
-    command = "lwhr-qp " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else "lwhr-qp reproduce"
+    command = ("lwhr-qp reproduce" + (" --quick" if args.quick else "") + (f" --only {args.only}" if args.only else "")
+               + f" --out {out}")  # fmt: skip
     results = rp.reproduce(out, quick=args.quick, only=args.only, progress=not args.quiet, command=command)
     docs = rp.default_docs()
     if args.quick and docs is not None:

@@ -20,7 +20,7 @@ SUMMARY_KEYS = ("completed", "fell", "sim_time_s", "distance_m", "avg_com_speed_
                 "max_abs_orientation_error_deg", "rms_orientation_error_deg", "com_height_range_m",
                 "max_friction_ratio", "max_slip_speed_mps", "grf_tracking_rmse_n", "panel_recovery_s",
                 "settle_time_s", "fGx_tracking_rmse_n", "contact_x_error_rms_m", "fallbacks", "unstable",
-                "events")  # fmt: skip
+                "contact_estimate_accuracy", "landing_slip_mps", "airborne_time_s", "events")  # fmt: skip
 
 
 def run_summary(result) -> dict:
@@ -93,6 +93,19 @@ def uphill() -> dict:
         m = simulate(RunConfig(load_course("paper"), gains="stiff-height", strategy=strategy, solver=solver)).metrics
         out[f"paper_stiff-height_{strategy}"] = {"completed": m["completed"],
                                                  "max_roll_deg": m["max_abs_orientation_error_deg"]["roll"]}
+    return out
+
+
+def drop() -> dict:
+    """Spawned 5 cm above flat ground with the wheels spinning at 20 rad/s, standing for 2 s
+    (``lwhr-qp run --course flat --speed 0 --duration 2 --spawn-height 0.05 --wheel-speed 20``), with the
+    flight handling (the default loop) and without it (the paper's two-contact loop)."""
+    out = {}
+    for label, handling in (("default", True), ("two_contact", False)):
+        m = simulate(RunConfig(load_course("flat"), speed_mps=0.0, duration_s=2.0, spawn_height_m=0.05,
+                               initial_wheel_speed_radps=20.0, flight_handling=handling)).metrics  # fmt: skip
+        out[label] = {k: m.get(k) for k in ("fell", "sim_time_s", "max_slip_speed_mps", "landing_slip_mps",
+                                            "contact_estimate_accuracy", "com_height_range_m")}  # fmt: skip
     return out
 
 

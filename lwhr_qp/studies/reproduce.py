@@ -163,7 +163,7 @@ def study_claims(ctx: _Context) -> dict:
     from . import claims
 
     out = {}
-    for name in ("actuation", "mass_scaled_a", "facet_alignment", "uphill"):
+    for name in ("actuation", "drop", "mass_scaled_a", "facet_alignment", "uphill"):
         t = time.perf_counter()
         out[name] = getattr(claims, name)()
         ctx.say(f"claims: {name} ({time.perf_counter() - t:.1f} s)")
@@ -390,3 +390,36 @@ def default_docs() -> Path | None:
     """The checkout's docs/ folder, where the package runs from one (None for an installed copy)."""
     docs = Path(__file__).resolve().parents[2] / "docs"
     return docs if (docs / "REPRODUCTION.md").exists() else None
+
+
+def _format_like(printed: str, value, scale: float) -> str:
+    if printed in ("true", "false"):
+        return "true" if value else "false"
+    digits = len(printed.split(".")[1]) if "." in printed else 0
+    text = f"{float(value) * scale:.{digits}f}"
+    return "0" + text[2:] if text.startswith("-0") and float(text) == 0 else text
+
+
+def fill_quoted(path: Path, results: dict) -> list[str]:
+    """Rewrite every marked number of ``path`` from ``results``, keeping its printed digits (the way the
+    docs' numbers are written); returns the keys that have no result (left as they were)."""
+    path = Path(path)
+    missing = []
+
+    def sub(m):
+        key, scale, printed = m.group(1), float(m.group(2) or 1.0), m.group(3)
+        try:
+            value = _numeric(lookup(results, key))
+        except (KeyError, IndexError, ValueError):
+            value = None
+        if value is None:
+            missing.append(key)
+            return m.group(0)
+        return m.group(0)[: m.start(3) - m.start(0)] + _format_like(printed, value, scale)
+
+    text = MARKER.sub(sub, path.read_text())
+    from ..outputs import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return missing
