@@ -56,7 +56,9 @@ def mass_scaled_a() -> dict:
 
 def facet_alignment(mu: float = 0.5) -> dict:
     """The shipped QP pyramid (a vertex on the rolling direction t) against one rotated by pi/N (a facet
-    on t), on the paper course at friction ``mu``; the closed form for reference."""
+    on t), on the paper course at friction ``mu``, on the paper's two-contact loop and on the default loop;
+    the closed form for reference.  On the Python path (``fast_path=False``): the compiled step holds its
+    own copy of the facet directions, which the patch below would not reach."""
     import lwhr_qp.distribution as dist
     import lwhr_qp.distribution.qp as qp
 
@@ -69,14 +71,18 @@ def facet_alignment(mu: float = 0.5) -> dict:
         return {k: m[k] for k in ("completed", "fell", "sim_time_s", "distance_m", "max_friction_ratio")}
 
     course = load_course("paper")
-    out = {"friction": mu, "closed_form": row(simulate(RunConfig(course, friction=mu)).metrics)}
-    for label, dirs in (("vertex_on_t", shipped), ("facet_on_t", facets_on_t)):
-        qp._facet_dirs = dist._facet_dirs = dirs
-        try:
-            out[label] = row(simulate(RunConfig(course, strategy="qp", solver="proxqp", friction=mu)).metrics)
-        finally:
-            qp._facet_dirs = dist._facet_dirs = shipped
-    out["forward_fraction_facet_on_t"] = math.cos(math.pi / 4)  # 4 facets: mu cos(pi/N) along t
+    out: dict = {"friction": mu, "forward_fraction_facet_on_t": math.cos(math.pi / 4)}  # 4 facets: mu cos(pi/N)
+    for loop, handling in (("two_contact", False), ("default", True)):
+        out[loop] = {"closed_form": row(simulate(RunConfig(course, friction=mu, flight_handling=handling,
+                                                                  fast_path=False)).metrics)}
+        for label, dirs in (("vertex_on_t", shipped), ("facet_on_t", facets_on_t)):
+            qp._facet_dirs = dist._facet_dirs = dirs
+            try:
+                m = simulate(RunConfig(course, strategy="qp", solver="proxqp", friction=mu,
+                                       flight_handling=handling, fast_path=False)).metrics  # fmt: skip
+            finally:
+                qp._facet_dirs = dist._facet_dirs = shipped
+            out[loop][label] = row(m)
     return out
 
 
