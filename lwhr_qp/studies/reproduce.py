@@ -34,7 +34,7 @@ QUICK_STRESS_POINT = ("closed-form", 0.3)
 EVALUATE = {"seed": 1, "courses": 20, "strategies": "closed-form,qp,auto,wbc"}
 LONG_COURSES_M = (20.0, 25.0)
 TIMING_STEPS = {"force_qp": 1000, "wbc": 300}
-MARKER = re.compile(r"<!--r:([\w./+-]+?)(?:\*([0-9.eE+-]+))?-->\s*(-?[0-9]+(?:\.[0-9]+)?|true|false)")
+MARKER = re.compile(r"<!--r:([\w./+-]+?)(?:\*([0-9.eE+-]+))?-->\s*(-?[0-9]+(?:\.[0-9]+)?(?:e[+-]?[0-9]+)?|true|false)")
 # (result key, tolerance in the result's units): what --quick regenerates and checks against the docs;
 # the tolerance allows for another CPU's rounding in a deterministic simulation, not for a change
 QUICK_CHECKS = (
@@ -47,6 +47,15 @@ QUICK_CHECKS = (
     ("rank/min_rank", 0), ("rank/max_rank", 0),
     ("stress/points/closed-form/0.3/completed", 0), ("stress/points/closed-form/0.3/max_friction_ratio", 0.02),
 )  # fmt: skip
+
+
+def result_key(text: str) -> str:
+    """A label as a key a marker can name (``qp (proxqp)`` -> ``qp-proxqp``)."""
+    return re.sub(r"[^\w.+-]+", "-", text).strip("-")
+
+
+def _keyed(rows: dict) -> dict:
+    return {result_key(k): v for k, v in rows.items()}
 
 
 def _say(progress, t0: float, text: str) -> None:
@@ -196,7 +205,7 @@ def study_stress(ctx: _Context) -> dict:
     if not ctx.quick:
         ctx.figure("stress.png", lambda p: stress_figure(records, p))
     ctx.say(f"stress: {sum(r['completed'] for r in records)} of {len(records)} completed")
-    return {"course": "paper", "frictions": frictions, "points": points, "summary": summarise(records)}
+    return {"course": "paper", "frictions": frictions, "points": points, "summary": _keyed(summarise(records))}
 
 
 def study_evaluate(ctx: _Context) -> dict:
@@ -243,8 +252,7 @@ def study_timing(ctx: _Context) -> dict:
     from .timing import timing_study, wbc_timing_study
 
     def keyed(entries):
-        return {e["name"].replace("/", "-").replace(" ", "-"): {k: v for k, v in e.items() if k != "times_us"}
-                for e in entries}  # fmt: skip
+        return {result_key(e["name"]): {k: v for k, v in e.items() if k != "times_us"} for e in entries}
 
     entries, _, problems, inactive = timing_study(TIMING_STEPS["force_qp"])
     ctx.say(f"timing: {len(problems)} force QPs")
@@ -256,7 +264,8 @@ def study_timing(ctx: _Context) -> dict:
 def study_bench(ctx: _Context) -> dict:
     from ..benchmarks import bench_report
 
-    return bench_report(repeats=1, progress=ctx.say if ctx.progress else None)
+    report = bench_report(repeats=1, progress=ctx.say if ctx.progress else None)
+    return {**report, "loop": _keyed(report["loop"]), "task_layer": _keyed(report["task_layer"])}
 
 
 # name -> (function, in the quick run, what it corresponds to on the command line)
@@ -350,8 +359,14 @@ def _differs(printed: str, value, scale: float, tol: float) -> bool:
     q = {"true": 1.0, "false": 0.0}.get(printed)
     if q is not None:
         return q != v
-    digits = len(printed.split(".")[1]) if "." in printed else 0
-    return abs(float(printed) - v * scale) > abs(tol * scale) + 0.5 * 10.0**-digits + 1e-9
+    return abs(float(printed) - v * scale) > abs(tol * scale) + _half_unit(printed) + 1e-12 * abs(v * scale)
+
+
+def _half_unit(printed: str) -> float:
+    """Half a unit in the last printed digit (``2.76``: 0.005; ``1.6e-16``: 0.05e-16)."""
+    mantissa, _, exp = printed.partition("e")
+    digits = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    return 0.5 * 10.0 ** (int(exp or 0) - digits)
 
 
 def load_results(folder: Path) -> dict:
@@ -395,8 +410,9 @@ def default_docs() -> Path | None:
 def _format_like(printed: str, value, scale: float) -> str:
     if printed in ("true", "false"):
         return "true" if value else "false"
-    digits = len(printed.split(".")[1]) if "." in printed else 0
-    text = f"{float(value) * scale:.{digits}f}"
+    mantissa, e, _ = printed.partition("e")
+    digits = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    text = f"{float(value) * scale:.{digits}{'e' if e else 'f'}}"
     return "0" + text[2:] if text.startswith("-0") and float(text) == 0 else text
 
 
