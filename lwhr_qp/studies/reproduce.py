@@ -218,9 +218,9 @@ def study_evaluate(ctx: _Context) -> dict:
     specs = ev.build_specs(courses, strategies, ["tuned"], flight_handling=True)
     ctx.say(f"evaluate: {len(specs)} runs ({EVALUATE['courses']} courses, seed {EVALUATE['seed']})")
     records = ev.label_records(specs, run_sweep(specs, workers=1, progress=False, runner=ev.run_eval), strategies)
-    summary = ev.summarise(records, strategies, ["tuned"])["tuned"]
-    report = {**EVALUATE, "strategies": summary}
-    ctx.figure("evaluate.png", lambda p: ev.evaluate_figure(records, {**report, "gains": ["tuned"]}, p))
+    summary = ev.summarise(records, strategies, ["tuned"])
+    report = {**EVALUATE, "strategies": summary["tuned"], "gains": "tuned", "ranges": ev.RANGES}
+    ctx.figure("evaluate.png", lambda p: ev.evaluate_figure(records, {**report, "by_gains": summary}, p))
     return report
 
 
@@ -311,11 +311,13 @@ def reproduce(out, quick: bool = False, only: str | None = None, progress: bool 
         ctx = _Context(folder, quick, progress)
         for name in names:
             ctx.say(f"{name}: start")
+            t = time.perf_counter()
             data = STUDIES[name][0](ctx)
             results[name] = data
-            info = {**stamp(command, quick), "study": STUDIES[name][2]}
+            info = {**stamp(command, quick), "study": STUDIES[name][2], "wall_s": round(time.perf_counter() - t, 1)}
             write_json_atomic(folder / "results" / f"{name}.json", {"stamp": info, **data})
             ctx.say(f"{name}: wrote results/{name}.json")
+        ctx.say(f"done: {', '.join(names)}")
     return results
 
 
