@@ -53,7 +53,7 @@ _HALF_PI = math.pi / 2  # theta_o of the minimum-norm closed form (20)
 # * "minimal": the smallest change we found that completes the paper course: K_D,i 30 -> 60.
 #   It completes, but with 35 deg of pitch error and (QP) 42 deg of roll.
 # * "tuned" (default): the gain scan's best (`lwhr-qp scan`, 60 random training courses of seed
-#   2000, never the paper course; docs/REPRODUCTION.md, "The scan that sets the default gains"):
+#   2000, never the paper course; docs/design/001-gains-from-the-scan.md):
 #   K_P,o 30 -> 150, K_D,o 10 -> 45, K_P,i 500 -> 200, K_D,i 30 -> 60; the "- a" term is kept.
 # * "hand-tuned": the earlier default, chosen by hand on the paper course: K_P,o 100, K_D,o 30,
 #   the same position task.  Numbers in docs/ measured before the scan-derived default used it.

@@ -35,7 +35,7 @@ assembly, the estimate and the paper's task layer as for the closed form, and on
 with both wheels at weight 1 and no landing the whole-body QP (:mod:`lwhr_qp.wbc`) takes the
 kernels' state (a :class:`RobotState` of views) and references and replaces the maps' torques
 (:meth:`FastStep._wbc_step`); every other step is ``Controller.step``'s.  Why numba, and what it
-costs: docs/PERFORMANCE.md, "Fourth pass" and "Fifth pass".
+costs: docs/design/007-compiled-step.md.
 """
 
 from __future__ import annotations

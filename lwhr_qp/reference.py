@@ -161,7 +161,7 @@ def compare_run(recorded_run: dict, result, rtol: float = 0.0, atol: float = 0.0
                        {"metrics": rec["metrics"], "columns": rec["columns"]}, rtol, atol)  # fmt: skip
 
 
-# The stated tolerance of the regression test (docs/PERFORMANCE.md, "Third pass", has the
+# The stated tolerance of the regression test (docs/design/009-reference-tolerance.md has the
 # measurements).  The loop amplifies rounding: a reordered sum is a change of about 1e-16 relative,
 # and a 1e-15 m/s nudge of the initial velocity moves the recorded columns after the first panel
 # by up to 1e-4 (closed form) and 0.1 (QP) relative, the metrics by up to 1.3e-4.  Up to step
@@ -263,7 +263,7 @@ def _without_noise_peaks(metrics: dict, recorded: dict | None = None) -> dict:
     """``metrics`` without the ``panel_recovery_s`` peak and return time of an axis whose recorded
     error never left the recovery band on that panel: the peak is then noise (0.006 deg of yaw on
     the paper course's first, two-wheel panel) and the return time the place of its maximum, which
-    rounding moves by several steps (docs/PERFORMANCE.md, "Third pass")."""
+    rounding moves by several steps (docs/design/009-reference-tolerance.md)."""
     from .sim import RECOVERY_BAND_DEG
 
     recorded = metrics if recorded is None else recorded

@@ -40,7 +40,7 @@ TASK_LAYERS = (PAPER, FRICTION_AWARE)
 # The gain set (lwhr_qp.controller.GAIN_SETS) each layer runs with when none is named.  The
 # friction-aware layer's margins and preview were chosen with "hand-tuned"; with "tuned"'s stiffer
 # orientation loop wbc slips 0.525 m/s at mu = 0.35 on the paper course (aim 0.5) at every cone
-# margin from 0.65 to 0.85 (docs/REPRODUCTION.md, "The scan's best ships as `tuned`").
+# margin from 0.65 to 0.85 (docs/design/001-gains-from-the-scan.md).
 DEFAULT_GAINS = {PAPER: "tuned", FRICTION_AWARE: "hand-tuned"}
 CONE_MARGIN = 0.75  # CHOICE: the layer plans with 0.75 mu, inside the QP's pyramid (docs/TASK_LAYER.md)
 PREVIEW_S = 0.4  # CHOICE: look this far ahead in time (at the current speed) for the next panel

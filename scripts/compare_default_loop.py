@@ -3,7 +3,7 @@
 For the closed form, qp daqp-native, qp proxqp-native and auto, one whole run each way
 (``fast_path`` True / False); prints the differences beyond the reference tolerance
 (``lwhr_qp.reference.compare_run_within_tolerance``, the Python run as the record) and the
-largest relative difference of any metric.  Used in docs/PERFORMANCE.md ("The default loop").
+largest relative difference of any metric.  Its history: docs/design/007-compiled-step.md.
 Run: ``.venv/bin/python scripts/compare_default_loop.py``.
 """
 

@@ -8,7 +8,7 @@ times around every step, with ``time.perf_counter``:
 * each of the Pinocchio algorithms ``LwhrModel.state`` runs;
 * the whole ``LwhrModel.state``.
 
-It prints the medians over the steps.  docs/PERFORMANCE.md ("Third pass") quotes it.
+It prints the medians over the steps.  docs/design/007-compiled-step.md describes the step it times.
 
     python scripts/loop_parts.py [steps]
 """

@@ -503,8 +503,7 @@ def test_default_loop_metrics_equal_the_python_paths_on_the_paper_course():
     flight events (airborne time per wheel, counted from MuJoCo's truth).  With the default gains,
     ``tuned``: there the closed form's commanded friction ratio peaks at 22.6 on a step of almost no
     normal load, where the two paths differ by 0.26 %, inside the ratio's own tolerance
-    (``lwhr_qp.reference.friction_ratio_condition``; docs/REPRODUCTION.md, "The scan's best ships as
-    `tuned`")."""
+    (``lwhr_qp.reference.friction_ratio_condition``; docs/design/001-gains-from-the-scan.md)."""
     from lwhr_qp.reference import compare_run_within_tolerance, reference_record
 
     course = load_course("paper")

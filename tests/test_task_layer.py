@@ -349,7 +349,7 @@ def test_wbc_friction_aware_meets_the_aim_at_mu_035():
 
 def test_each_task_layer_runs_its_own_default_gains(tmp_path, capsys):
     """No gains named: the paper's layer runs ``tuned``, the friction-aware one ``hand-tuned``
-    (its margins were chosen with it, docs/REPRODUCTION.md, "The scan's best ships as `tuned`"); a named
+    (its margins were chosen with it, docs/design/001-gains-from-the-scan.md); a named
     set is kept with either layer."""
     from lwhr_qp.controller import GAIN_SETS
 

@@ -141,7 +141,7 @@ def test_wbc_two_wheel_flight_off_a_steep_panel_needs_the_lean(monkeypatch, lean
     robot lands nose-down and falls at 2.45 s (pitch 45 deg), as before the preview reached wbc; the
     lean with the wrong sign falls earlier (2.38 s).  docs/WBC.md, "The drop preview".  Measured with
     the ``hand-tuned`` gains, to which the run is pinned: the stiffer orientation loop of ``tuned``
-    lands this course without the preview (docs/REPRODUCTION.md, "The scan's best ships as `tuned`")."""
+    lands this course without the preview (docs/design/001-gains-from-the-scan.md)."""
     import functools
 
     from lwhr_qp.studies.evaluate import random_course

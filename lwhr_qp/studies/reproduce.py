@@ -24,12 +24,13 @@ from pathlib import Path
 
 from ..errors import InvalidInputError
 
-DOC_FILES = ("REPRODUCTION.md", "PERFORMANCE.md", "WBC.md")
+DOC_FILES = ("REPRODUCTION.md", "PERFORMANCE.md", "WBC.md", "TASK_LAYER.md")
 PAPER_STRATEGIES = (("closed-form", None), ("qp", "proxqp"), ("auto", "proxqp"), ("wbc", None))
 QUICK_STRATEGIES = ("closed-form", "wbc")
 GAIN_SETS = ("paper", "minimal", "tuned", "hand-tuned")
 RANK_SAMPLES = {"quick": 300, "full": 1000}
 STRESS_FRICTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
+TASK_LAYER_FRICTIONS = (0.25, 0.3, 0.35, 0.4, 0.5, 1.0)
 QUICK_STRESS_POINT = ("closed-form", 0.3)
 EVALUATE = {"seed": 1, "courses": 20, "strategies": "closed-form,qp,auto,wbc"}
 LONG_COURSES_M = (20.0, 25.0)
@@ -208,6 +209,22 @@ def study_stress(ctx: _Context) -> dict:
     return {"course": "paper", "frictions": frictions, "points": points, "summary": _keyed(summarise(records))}
 
 
+def study_task_layer(ctx: _Context) -> dict:
+    """The friction sweep with both task layers (docs/TASK_LAYER.md), the default loop."""
+    from .stress import build_specs, run_sweep, stress_figure, summarise
+
+    specs = build_specs("paper", list(TASK_LAYER_FRICTIONS), [(s, sv) for s, sv in PAPER_STRATEGIES if s != "auto"],
+                        [None], task_layers=("paper", "friction-aware"))  # fmt: skip
+    ctx.say(f"task layers: {len(specs)} runs (the friction-aware layer on the Python path)")
+    records = run_sweep(specs, workers=1, progress=False)
+    points: dict = {}
+    for r in records:
+        points.setdefault(r["task_layer"], {}).setdefault(r["strategy"], {})[f"{r['friction']:g}"] = r
+    ctx.figure("stress_task_layers.png", lambda p: stress_figure(records, p))
+    return {"course": "paper", "frictions": list(TASK_LAYER_FRICTIONS), "points": points,
+            "summary": _keyed(summarise(records))}  # fmt: skip
+
+
 def study_evaluate(ctx: _Context) -> dict:
     """Held-out random courses (:data:`EVALUATE`), every strategy, the default loop and gains."""
     from . import evaluate as ev
@@ -275,6 +292,8 @@ STUDIES = {
     "claims": (study_claims, False, "lwhr_qp.studies.claims"),
     "rank": (study_rank, True, "lwhr-qp rank --samples N"),
     "stress": (study_stress, True, "lwhr-qp stress --course paper --friction F --strategies S"),
+    "task_layer": (study_task_layer, False, "lwhr-qp stress --course paper --friction F --strategies S "
+                   "--task-layer paper,friction-aware"),
     "evaluate": (study_evaluate, False, "lwhr-qp evaluate --random N --seed 1 --strategies S"),
     "decoupling": (study_decoupling, False, "lwhr_qp.studies.decoupling"),
     "push": (study_push, False, "lwhr_qp.studies.push"),
