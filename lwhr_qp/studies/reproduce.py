@@ -32,7 +32,8 @@ RANK_SAMPLES = {"quick": 300, "full": 1000}
 STRESS_FRICTIONS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
 TASK_LAYER_FRICTIONS = (0.25, 0.3, 0.35, 0.4, 0.5, 1.0)
 QUICK_STRESS_POINT = ("closed-form", 0.3)
-EVALUATE = {"seed": 1, "courses": 20, "strategies": "closed-form,qp,auto,wbc"}
+SWEEP_STRATEGIES = "closed-form,qp,auto,wbc"  # the sweeps' default: qp and auto with proxqp-native
+EVALUATE = {"seed": 1, "courses": 50, "strategies": SWEEP_STRATEGIES}
 LONG_COURSES_M = (20.0, 25.0)
 TIMING_STEPS = {"force_qp": 1000, "wbc": 300}
 MARKER = re.compile(r"<!--r:([\w./+-]+?)(?:\*([0-9.eE+-]+))?-->\s*(-?[0-9]+(?:\.[0-9]+)?(?:e[+-]?[0-9]+)?|true|false)")
@@ -191,12 +192,12 @@ def study_rank(ctx: _Context) -> dict:
 
 def study_stress(ctx: _Context) -> dict:
     """The friction sweep on the paper course, every strategy (the quick run: one point)."""
-    from .stress import build_specs, run_sweep, stress_figure, summarise
+    from .stress import build_specs, parse_strategies, run_sweep, stress_figure, summarise
 
     if ctx.quick:
         strategies, frictions = [(QUICK_STRESS_POINT[0], None)], [QUICK_STRESS_POINT[1]]
     else:
-        strategies, frictions = list(PAPER_STRATEGIES), list(STRESS_FRICTIONS)
+        strategies, frictions = parse_strategies(SWEEP_STRATEGIES), list(STRESS_FRICTIONS)
     specs = build_specs("paper", frictions, strategies, [None])
     ctx.say(f"stress: {len(specs)} runs")
     records = run_sweep(specs, workers=1, progress=False)
@@ -211,10 +212,10 @@ def study_stress(ctx: _Context) -> dict:
 
 def study_task_layer(ctx: _Context) -> dict:
     """The friction sweep with both task layers (docs/TASK_LAYER.md), the default loop."""
-    from .stress import build_specs, run_sweep, stress_figure, summarise
+    from .stress import build_specs, parse_strategies, run_sweep, stress_figure, summarise
 
-    specs = build_specs("paper", list(TASK_LAYER_FRICTIONS), [(s, sv) for s, sv in PAPER_STRATEGIES if s != "auto"],
-                        [None], task_layers=("paper", "friction-aware"))  # fmt: skip
+    specs = build_specs("paper", list(TASK_LAYER_FRICTIONS), parse_strategies("closed-form,qp,wbc"), [None],
+                        task_layers=("paper", "friction-aware"))  # fmt: skip
     ctx.say(f"task layers: {len(specs)} runs (the friction-aware layer on the Python path)")
     records = run_sweep(specs, workers=1, progress=False)
     points: dict = {}
