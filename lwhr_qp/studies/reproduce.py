@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, LwhrError
 
 DOC_FILES = ("REPRODUCTION.md", "PERFORMANCE.md", "WBC.md", "TASK_LAYER.md")
 PAPER_STRATEGIES = (("closed-form", None), ("qp", "proxqp"), ("auto", "proxqp"), ("wbc", None))
@@ -49,6 +49,10 @@ QUICK_CHECKS = (
     ("rank/min_rank", 0), ("rank/max_rank", 0),
     ("stress/points/closed-form/0.3/completed", 0), ("stress/points/closed-form/0.3/max_friction_ratio", 0.02),
 )  # fmt: skip
+
+
+class ReproduceError(LwhrError):
+    """A study of the run failed (the message names it); the other studies' results were written."""
 
 
 def result_key(text: str) -> str:
@@ -329,15 +333,24 @@ def reproduce(out, quick: bool = False, only: str | None = None, progress: bool 
         (folder / "results").mkdir(exist_ok=True)
         (folder / "figures").mkdir(exist_ok=True)
         ctx = _Context(folder, quick, progress)
+        failed = []
         for name in names:
             ctx.say(f"{name}: start")
             t = time.perf_counter()
-            data = STUDIES[name][0](ctx)
+            try:
+                data = STUDIES[name][0](ctx)
+            except (LwhrError, OSError, ArithmeticError, LookupError, TypeError, ValueError, RuntimeError) as exc:
+                failed.append(f"{name} ({type(exc).__name__}: {' '.join(str(exc).split())})")
+                ctx.say(f"{name}: failed: {failed[-1]}; going on with the other studies")
+                continue
             results[name] = data
             info = {**stamp(command, quick), "study": STUDIES[name][2], "wall_s": round(time.perf_counter() - t, 1)}
             write_json_atomic(folder / "results" / f"{name}.json", {"stamp": info, **data})
             ctx.say(f"{name}: wrote results/{name}.json")
-        ctx.say(f"done: {', '.join(names)}")
+        ctx.say(f"done: {', '.join(results)}")
+    if failed:
+        raise ReproduceError(f"{len(failed)} of {len(names)} studies failed, the others' results are in {out}: "
+                             + "; ".join(failed))  # fmt: skip
     return results
 
 
