@@ -13,12 +13,16 @@ digits printed.  :func:`check_docs` compares every marker of :data:`DOC_FILES` w
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import math
+import os
 import re
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -94,8 +98,23 @@ class _Context:
 
     def __init__(self, out: Path, quick: bool, progress: bool):
         self.out, self.quick, self.progress, self.t0 = out, quick, progress, time.perf_counter()
+        self.signal: int | None = None
+        self.wakeup: int | None = None  # the read end of the signal pipe (:func:`_interrupts`)
+
+    def check(self) -> None:
+        """Raise the interrupt a run swallowed (``simulate`` ends an interrupted run as a result)."""
+        if self.wakeup is not None:
+            try:
+                got = os.read(self.wakeup, 512)
+            except BlockingIOError:
+                got = b""
+            if signal.SIGINT in got or signal.SIGTERM in got:
+                self.signal = signal.SIGTERM if signal.SIGTERM in got else signal.SIGINT
+        if self.signal is not None:
+            raise KeyboardInterrupt
 
     def say(self, text: str) -> None:
+        self.check()
         _say(self.progress, self.t0, text)
 
     def figure(self, name: str, draw) -> None:
@@ -111,6 +130,7 @@ def _run(ctx: _Context, label: str, course, **cfg):
 
     t = time.perf_counter()
     r = simulate(RunConfig(course, **cfg))
+    ctx.check()
     m = r.metrics
     outcome = "completed" if m["completed"] else ("fell" if m["fell"] else "time limit")
     ctx.say(f"{label}: {outcome}, {m['avg_com_speed_mps']:.2f} m/s ({time.perf_counter() - t:.1f} s)")
@@ -290,6 +310,27 @@ def study_bench(ctx: _Context) -> dict:
     return {**report, "loop": _keyed(report["loop"]), "task_layer": _keyed(report["task_layer"])}
 
 
+@contextlib.contextmanager
+def _interrupts(ctx: _Context):
+    """Every SIGINT and SIGTERM is also written to a pipe (``signal.set_wakeup_fd``), which ``ctx.check`` reads:
+    a library run that ends an interrupted simulation as a result (``simulate``'s own handler) does not hide it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    r, w = os.pipe()
+    os.set_blocking(r, False)
+    os.set_blocking(w, False)
+    old = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    ctx.wakeup = r
+    try:
+        yield
+    finally:
+        signal.set_wakeup_fd(old)
+        ctx.wakeup = None
+        os.close(r)
+        os.close(w)
+
+
 # name -> (function, in the quick run, what it corresponds to on the command line)
 STUDIES = {
     "paper": (study_paper, True, "lwhr-qp run --course paper --strategy S"),
@@ -318,12 +359,32 @@ def parse_only(text: str | None) -> list[str]:
     return names
 
 
-def reproduce(out, quick: bool = False, only: str | None = None, progress: bool = True, command: str = "",
-              docs: Path | None = None) -> dict:  # fmt: skip
+def _run_studies(ctx: _Context, names: list[str], command: str, results: dict, failed: list[str]) -> None:
+    """Each study in turn; its JSON written (atomically) as soon as it finishes; a failing study is noted in
+    ``failed`` and the others go on."""
+    from ..outputs import write_json_atomic
+
+    for name in names:
+        ctx.say(f"{name}: start")
+        t = time.perf_counter()
+        try:
+            data = STUDIES[name][0](ctx)
+        except (LwhrError, OSError, ArithmeticError, LookupError, TypeError, ValueError, RuntimeError) as exc:
+            failed.append(f"{name} ({type(exc).__name__}: {' '.join(str(exc).split())})")
+            ctx.say(f"{name}: failed: {failed[-1]}; going on with the other studies")
+            continue
+        ctx.check()
+        results[name] = data
+        info = {**stamp(command, ctx.quick), "study": STUDIES[name][2], "wall_s": round(time.perf_counter() - t, 1)}
+        write_json_atomic(ctx.out / "results" / f"{name}.json", {"stamp": info, **data})
+        ctx.say(f"{name}: wrote results/{name}.json")
+
+
+def reproduce(out, quick: bool = False, only: str | None = None, progress: bool = True, command: str = "") -> dict:
     """Run the studies into ``out/results`` and ``out/figures``; return ``{study: results}``.
 
     Each study's JSON is written (atomically) as soon as it finishes, under the lock of ``out``."""
-    from ..outputs import output_folder, write_json_atomic
+    from ..outputs import output_folder
 
     names = [n for n in parse_only(only) if not quick or n in QUICK]
     if not names:
@@ -334,19 +395,8 @@ def reproduce(out, quick: bool = False, only: str | None = None, progress: bool 
         (folder / "figures").mkdir(exist_ok=True)
         ctx = _Context(folder, quick, progress)
         failed = []
-        for name in names:
-            ctx.say(f"{name}: start")
-            t = time.perf_counter()
-            try:
-                data = STUDIES[name][0](ctx)
-            except (LwhrError, OSError, ArithmeticError, LookupError, TypeError, ValueError, RuntimeError) as exc:
-                failed.append(f"{name} ({type(exc).__name__}: {' '.join(str(exc).split())})")
-                ctx.say(f"{name}: failed: {failed[-1]}; going on with the other studies")
-                continue
-            results[name] = data
-            info = {**stamp(command, quick), "study": STUDIES[name][2], "wall_s": round(time.perf_counter() - t, 1)}
-            write_json_atomic(folder / "results" / f"{name}.json", {"stamp": info, **data})
-            ctx.say(f"{name}: wrote results/{name}.json")
+        with _interrupts(ctx):
+            _run_studies(ctx, names, command, results, failed)
         ctx.say(f"done: {', '.join(results)}")
     if failed:
         raise ReproduceError(f"{len(failed)} of {len(names)} studies failed, the others' results are in {out}: "
