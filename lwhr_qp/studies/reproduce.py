@@ -73,14 +73,19 @@ def _say(progress, t0: float, text: str) -> None:
         print(f"reproduce [{time.perf_counter() - t0:7.1f} s] {text}", file=sys.stderr, flush=True)
 
 
+CODE_PATHS = ("lwhr_qp", "models", "formulations", "pyproject.toml", "setup.py")  # what a result depends on
+
+
 def git_commit() -> str:
-    """The commit of the checkout this package runs from (``+dirty`` with uncommitted changes), or "unknown"."""
+    """The commit of the checkout this package runs from (``+dirty`` with uncommitted changes to
+    :data:`CODE_PATHS`: the docs may change while a run is under way), or "unknown"."""
     root = Path(__file__).resolve().parents[2]
     try:
         head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                               timeout=10, check=True).stdout.strip()  # fmt: skip
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
+                                *CODE_PATHS], capture_output=True, text=True, timeout=10,
+                               check=True).stdout.strip()  # fmt: skip
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return head + ("+dirty" if dirty else "") if head else "unknown"
