@@ -1,4 +1,4 @@
-"""Rewrite the marked numbers of docs/REPRODUCTION.md, PERFORMANCE.md and WBC.md from docs/results/*.json.
+"""Rewrite the marked numbers of the docs (REPRODUCTION.md, PERFORMANCE.md, WBC.md, TASK_LAYER.md) from docs/results.
 
     python scripts/fill_docs.py [RESULTS_DIR]
 
