@@ -91,10 +91,11 @@ def git_commit() -> str:
     return head + ("+dirty" if dirty else "") if head else "unknown"
 
 
-def stamp(command: str, quick: bool) -> dict:
+def stamp(command: str, quick: bool, commit: str | None = None) -> dict:
+    """``commit``: the one the run started on (its code was imported then), by default the current one."""
     from .. import __version__
 
-    return {"version": __version__, "commit": git_commit(), "quick": quick, "command": command,
+    return {"version": __version__, "commit": commit or git_commit(), "quick": quick, "command": command,
             "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}  # fmt: skip
 
 
@@ -103,6 +104,7 @@ class _Context:
 
     def __init__(self, out: Path, quick: bool, progress: bool):
         self.out, self.quick, self.progress, self.t0 = out, quick, progress, time.perf_counter()
+        self.commit = git_commit()  # the code this run imported; HEAD may move while it runs
         self.signal: int | None = None
         self.wakeup: int | None = None  # the read end of the signal pipe (:func:`_interrupts`)
 
@@ -380,7 +382,8 @@ def _run_studies(ctx: _Context, names: list[str], command: str, results: dict, f
             continue
         ctx.check()
         results[name] = data
-        info = {**stamp(command, ctx.quick), "study": STUDIES[name][2], "wall_s": round(time.perf_counter() - t, 1)}
+        info = {**stamp(command, ctx.quick, ctx.commit), "study": STUDIES[name][2],
+                "wall_s": round(time.perf_counter() - t, 1)}
         write_json_atomic(ctx.out / "results" / f"{name}.json", {"stamp": info, **data})
         ctx.say(f"{name}: wrote results/{name}.json")
 
