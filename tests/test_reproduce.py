@@ -63,6 +63,16 @@ def test_quick_checks_are_quoted_and_generated_by_the_quick_studies():
         rp.lookup(results, key)  # the full run has every key the quick run checks
 
 
+def test_quick_refuses_to_replace_a_full_run(tmp_path):
+    (tmp_path / "results").mkdir()
+    full = tmp_path / "results" / "paper.json"
+    full.write_text(json.dumps({"stamp": {"quick": False}, "closed-form": {}}))
+    before = full.read_text()
+    with pytest.raises(rp.InvalidInputError, match="full run"):
+        rp.reproduce(tmp_path, quick=True, progress=False)
+    assert full.read_text() == before and not (tmp_path / "figures").exists()
+
+
 def test_only_rejects_unknown_studies():
     with pytest.raises(rp.InvalidInputError, match="--only"):
         rp.parse_only("paper,nosuch")

@@ -388,6 +388,19 @@ def _run_studies(ctx: _Context, names: list[str], command: str, results: dict, f
         ctx.say(f"{name}: wrote results/{name}.json")
 
 
+def _refuse_to_replace_a_full_run(out: Path, names: list[str]) -> None:
+    """A quick run writes the same file names with fewer results: never over a full run's (``--out docs``)."""
+    for name in names:
+        path = out / "results" / f"{name}.json"
+        try:
+            full = json.loads(path.read_text())["stamp"]["quick"] is False
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if full:
+            raise InvalidInputError(f"--quick --out {out}: {path} holds a full run's results, which the quick run "
+                                    "would replace with a subset; choose another --out")  # fmt: skip
+
+
 def reproduce(out, quick: bool = False, only: str | None = None, progress: bool = True, command: str = "") -> dict:
     """Run the studies into ``out/results`` and ``out/figures``; return ``{study: results}``.
 
@@ -397,6 +410,8 @@ def reproduce(out, quick: bool = False, only: str | None = None, progress: bool 
     names = [n for n in parse_only(only) if not quick or n in QUICK]
     if not names:
         raise InvalidInputError(f"--only {only!r}: none of these is in the quick run ({', '.join(QUICK)})")
+    if quick:
+        _refuse_to_replace_a_full_run(Path(out), names)
     results = {}
     with output_folder(Path(out)) as folder:
         (folder / "results").mkdir(exist_ok=True)
