@@ -536,6 +536,29 @@ def _ratio(r: float | None) -> str:
     return "none" if r is None else f"{r:.3f}"
 
 
+def _cmd_reproduce(args) -> int:
+    from pathlib import Path
+
+    from .studies import reproduce as rp
+
+    rp.parse_only(args.only)  # before the folder is created
+    out = Path(args.out) if args.out else Path("runs") / "reproduce"
+    command = ("lwhr-qp reproduce" + (" --quick" if args.quick else "") + (f" --only {args.only}" if args.only else "")
+               + f" --out {out}")  # fmt: skip
+    results = rp.reproduce(out, quick=args.quick, only=args.only, progress=not args.quiet, command=command)
+    docs = rp.default_docs()
+    if args.quick and docs is not None:
+        bad = rp.check_docs(docs, results, dict(rp.QUICK_CHECKS))
+        for line in bad:
+            print(f"mismatch: {line}", file=sys.stderr)
+        if bad:
+            return _fail(f"{len(bad)} quoted number(s) differ from the fresh results (outputs in {out}/)")
+    if not args.quiet:
+        print(f"outputs in {out}/: results/ ({', '.join(results)}), figures/"
+              + ("" if not args.quick or docs is None else f"; the docs' quoted numbers hold ({docs})"))  # fmt: skip
+    return 0
+
+
 def _print_summary(m: dict) -> None:
     rows = [
         ("course", m["course"]),
@@ -798,6 +821,14 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--out", default=None, help="output folder; default runs/compare-<timestamp>")
     compare.add_argument("--quiet", action="store_true", help="print nothing but errors")
     compare.set_defaults(func=_cmd_compare)
+    reproduce = sub.add_parser("reproduce", help="regenerate every number and figure the docs quote "
+                               "(results/*.json, figures/*.png; docs/REPRODUCTION.md)")  # fmt: skip
+    reproduce.add_argument("--quick", action="store_true",
+                           help="a subset, then check the docs' numbers it covers against it (exit 2 on a mismatch)")
+    reproduce.add_argument("--only", default=None, metavar="STUDIES", help="comma-separated studies to run")
+    reproduce.add_argument("--out", default=None, help="output folder; default runs/reproduce")
+    reproduce.add_argument("--quiet", action="store_true", help="no progress lines")
+    reproduce.set_defaults(func=_cmd_reproduce)
     for choice in sub._choices_actions:  # each subcommand's --help opens with its one-line summary
         sub.choices[choice.dest].description = sub.choices[choice.dest].description or choice.help
     return p

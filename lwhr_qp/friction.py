@@ -17,7 +17,8 @@ the Coulomb cone (the QP's pyramid, eq. 24 with docs/OUTPUTS.md's apothem, lies 
 * ``nonpositive_normal_command_steps``: wheel-steps (both wheels summed) with a commanded
   ``f_n <= FN_EPS_N``, in contact or not (an airborne wheel is commanded no force).
 
-``scripts/claims.py realized-friction`` prints the per-wheel detail with :func:`normal_tangential`.
+``lwhr_qp.studies.claims.realized_friction`` (``lwhr-qp reproduce``) gives the per-wheel detail with
+:func:`normal_tangential`.
 """
 
 from __future__ import annotations
