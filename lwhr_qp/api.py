@@ -15,6 +15,7 @@ Units are SI throughout: metres, seconds, newtons, radians (degrees only where a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -147,7 +148,7 @@ def run(
 
     Raises:
         lwhr_qp.errors.LwhrError: a bad course, strategy, solver, formulation or gain
-            (the message names it).
+            (the message names it); ``lwhr_qp.outputs.OutputFolderBusy`` when a command holds ``out``.
     """
     c = load_course(course)
     check_strategy(strategy)
@@ -170,18 +171,20 @@ def run(
         progress=progress,
         task_layer=task_layer,
     )
-    r = simulate(cfg)
-    metrics = dict(r.metrics)
-    if custom:
-        metrics["gains"] = dataclasses.asdict(g)
-    fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
-    fields["metrics"] = metrics
-    result = RunResult(**fields, course=cfg.course)
-    if out is not None:
-        from .outputs import write_run
+    from .outputs import output_folder, write_run
 
-        result.out = Path(out)
-        write_run(result.out, result, cfg.course)
+    # out: held like the CLI's --out for the whole run (OutputFolderBusy while a command holds it)
+    with contextlib.nullcontext() if out is None else output_folder(Path(out)):
+        r = simulate(cfg)
+        metrics = dict(r.metrics)
+        if custom:
+            metrics["gains"] = dataclasses.asdict(g)
+        fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
+        fields["metrics"] = metrics
+        result = RunResult(**fields, course=cfg.course)
+        if out is not None:
+            result.out = Path(out)
+            write_run(result.out, result, cfg.course)
     return result
 
 

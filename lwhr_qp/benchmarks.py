@@ -180,13 +180,13 @@ def loop_benchmarks(
     per-run ratios, to show the spread).  On a shared machine absolute times move with the
     load; the ratio to ``mj_step`` is measured on the same steps, so it moves much less.
     """
-    from .sim import RunConfig, simulate
+    from .sim import RunConfig, simulate_whole
     from .terrain import load_course
 
     c = load_course(course)
 
     def one(strategy, solver, duration):
-        return simulate(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration))
+        return simulate_whole(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration))
 
     for _, strategy, solver in configs:  # warm-up: imports, caches, solver set-up
         one(strategy, solver, 0.5)
@@ -240,13 +240,13 @@ def task_layer_benchmarks(
     repeat: the configurations run interleaved, after one warm-up run each.  Every configuration
     runs on the Python path (``fast_path=False``): the friction-aware layer has no compiled step
     (lwhr_qp.fastpath), so the layers are compared on the same code path."""
-    from .sim import RunConfig, simulate
+    from .sim import RunConfig, simulate_whole
     from .terrain import load_course
 
     c = load_course(course)
 
     def step_us(strategy, solver, layer, duration) -> float:
-        r = simulate(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration,
+        r = simulate_whole(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration,
                                fast_path=False))  # fmt: skip
         return float(r.metrics["controller_step_us"]["median"])
 

@@ -162,9 +162,8 @@ def _cmd_stress(args) -> int:
     specs = build_specs(args.course, frictions, strategies, pushes, task_layers=task_layers, speed_mps=args.speed,
                         duration_s=args.duration, flight_handling=args.flight_handling)  # fmt: skip
     with _out_dir(args, "stress") as out:  # checked writable (and held) before the sweep
-        (out / "stress.json").unlink(missing_ok=True)  # a stale sweep's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
-                            journal=out / JOURNAL_NAME, resume=args.resume)  # fmt: skip
+                            journal=out / JOURNAL_NAME, resume=args.resume, stale=out / "stress.json")  # fmt: skip
         summary = summarise(records)
         meta = {"course": args.course, "task_layers": task_layers,
                 "executor": f"dask {args.dask}" if args.dask else f"processes x{args.workers}",
@@ -212,10 +211,9 @@ def _cmd_evaluate(args) -> int:
     specs = ev.build_specs(courses, strategies, gain_sets, speed_mps=args.speed, duration_s=args.duration,
                            flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
     with _out_dir(args, "evaluate") as out:
-        (out / "evaluate.json").unlink(missing_ok=True)  # a stale study's marker goes before records.jsonl changes
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
                             runner=ev.run_eval, journal=out / JOURNAL_NAME, resume=args.resume,
-                            desc="evaluate")  # fmt: skip
+                            desc="evaluate", stale=out / "evaluate.json", extra_fields=ev.EXTRA_FIELDS)  # fmt: skip
         records = ev.label_records(specs, records, strategies)
         summary = ev.summarise(records, strategies, gain_sets)
         report = {"seed": args.seed, "courses": len(courses), "strategies": summary[gain_sets[0]],
@@ -242,7 +240,7 @@ def _cmd_evaluate(args) -> int:
 def _cmd_scan(args) -> int:
     from .outputs import machine_info
     from .studies import scan as sc
-    from .studies.evaluate import run_eval
+    from .studies.evaluate import EXTRA_FIELDS, run_eval
     from .studies.stress import JOURNAL_NAME, run_sweep
     from .task_layer import default_gains
 
@@ -255,9 +253,9 @@ def _cmd_scan(args) -> int:
     specs = sc.build_specs(courses, strategies, orientation, position, speed_mps=args.speed, duration_s=args.duration,
                           flight_handling=args.flight_handling, task_layer=args.task_layer)  # fmt: skip
     with _out_dir(args, "scan") as out:
-        (out / "scan.json").unlink(missing_ok=True)
         records = run_sweep(specs, workers=args.workers, dask_address=args.dask, progress=not args.quiet,
-                            runner=run_eval, journal=out / JOURNAL_NAME, resume=args.resume, desc="scan")  # fmt: skip
+                            runner=run_eval, journal=out / JOURNAL_NAME, resume=args.resume, desc="scan",
+                            stale=out / "scan.json", extra_fields=EXTRA_FIELDS)  # fmt: skip
         rows = sc.score_grid(specs, records)
         best = sc.best_row(rows)
         tuned = sc.find_row(rows, sc.TUNED)
@@ -591,8 +589,17 @@ def _library_error(exc: Exception) -> str | None:
     return None
 
 
-def _sigterm(signum, frame):
-    raise KeyboardInterrupt  # the same clean-up as Ctrl-C: temporary files removed, workers stopped
+class _Interrupt:
+    """SIGINT and SIGTERM alike: the first raises ``KeyboardInterrupt`` (the clean-up of a Ctrl-C:
+    temporary files removed, workers stopped); a repeated one is ignored while that clean-up runs."""
+
+    def __init__(self):
+        self.seen = False
+
+    def __call__(self, signum, frame):
+        if not self.seen:
+            self.seen = True
+            raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -602,9 +609,9 @@ def main(argv: list[str] | None = None) -> int:
 
     # GLFW reports a missing display through warnings before MuJoCo raises; the error we print says it all
     warnings.filterwarnings("ignore", module=r"glfw(\..*)?")
-    old_term = None
+    old, interrupt, sigs = {}, _Interrupt(), (signal.SIGINT, signal.SIGTERM)
     if threading.current_thread() is threading.main_thread():
-        old_term = signal.signal(signal.SIGTERM, _sigterm)
+        old = {s: signal.signal(s, interrupt) for s in sigs}
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
@@ -615,6 +622,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         return _fail(_os_error(exc))
     except KeyboardInterrupt:
+        interrupt.seen = True
         return _fail("interrupted")
     except MemoryError:
         return _fail("out of memory")
@@ -624,8 +632,9 @@ def main(argv: list[str] | None = None) -> int:
             raise
         return _fail(line)
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for s, h in old.items():  # the program itself (argv None), interrupted: a repeated signal
+            # during the interpreter's exit must not turn exit 2 into a death by signal (143)
+            signal.signal(s, signal.SIG_IGN if interrupt.seen and argv is None else h)
 
 
 if __name__ == "__main__":

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import json
 import math
 import os
 import platform
+import re
 import signal
+import stat
 import tempfile
 from pathlib import Path
 
@@ -49,13 +52,40 @@ LOG_DOC = {
 
 
 LOCK_NAME = ".lwhr-qp.lock"
+# the temporary files of _temp_in: ".<name>.<8 characters of tempfile's>.tmp[.<suffix>]"
+TEMP_PATTERN = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?")
+
+
+def _umask() -> int:
+    """The process's umask (read without changing it where Linux allows)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):  # pragma: no cover - not Linux
+        pass
+    mask = os.umask(0o022)  # pragma: no cover
+    os.umask(mask)  # pragma: no cover
+    return mask  # pragma: no cover
 
 
 def _temp_in(folder: Path, name: str) -> Path:
-    """A fresh, unique temporary file next to ``folder / name`` (hidden; same suffix, for matplotlib)."""
+    """A fresh, unique temporary file next to ``folder / name`` (hidden; same suffix, for matplotlib),
+    with the mode an ordinary new file gets (``0o666`` less the umask; ``mkstemp`` makes ``0o600``)."""
     fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{Path(name).suffix}", dir=folder)
-    os.close(fd)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    finally:
+        os.close(fd)
     return Path(tmp)
+
+
+def _name_the_file(exc: BaseException, dest: Path, temps=()) -> None:
+    """An OS error while writing a temporary file names the file it stands for (a full disk's
+    ``write`` names none)."""
+    if isinstance(exc, OSError) and (exc.filename is None or str(exc.filename) in {str(t) for t in temps}):
+        exc.filename = str(dest)
 
 
 @contextlib.contextmanager
@@ -84,8 +114,9 @@ def atomic_path(path: Path):
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        _name_the_file(exc, path, (tmp,))
         raise
 
 
@@ -102,10 +133,12 @@ class Staged:
     def __init__(self, folder: Path, marker: str):
         self.folder, self.marker = Path(folder), marker
         self._files: dict[str, Path] = {}
+        self._last: str | None = None  # the file being written (an OS error without a name is its)
 
     def path(self, name: str) -> Path:
         if name not in self._files:
             self._files[name] = _temp_in(self.folder, name)
+        self._last = name
         return self._files[name]
 
     def adopt(self, name: str, tmp: Path) -> None:
@@ -130,6 +163,8 @@ class Staged:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
+        if exc is not None and self._last is not None:
+            _name_the_file(exc, self.folder / self._last, self._files.values())
         self.discard()  # after publish() there is nothing left to discard
 
 
@@ -143,19 +178,26 @@ def output_folder(path: Path):
 
     A second command on the same folder is refused with :class:`OutputFolderBusy` instead of mixing
     its files with the first's.  Creating the lock file is also the check that the folder is
-    writable, so it fails before any work starts.  A folder this command created is removed again
-    if the command fails and leaves it empty.
+    writable, so it fails before any work starts.  The lock is opened without following a
+    symbolic link (one in its place is refused: nothing is created outside the folder).  Once
+    held, the temporary files an earlier command of this library left (killed mid-write:
+    :data:`TEMP_PATTERN`) are removed.  The folders this command created are removed again,
+    deepest first, if it fails and leaves them empty.
     """
     path = Path(path)
-    created = not path.exists()
     if path.exists() and not path.is_dir():
         raise OutputError(path, "exists and is not a folder")
-    path.mkdir(parents=True, exist_ok=True)
+    created, p = [], path
+    while not p.exists() and p != p.parent:  # the folders this command creates, deepest first
+        created.append(p)
+        p = p.parent
     lock = path / LOCK_NAME
     ok = False
     try:
+        path.mkdir(parents=True, exist_ok=True)
         fd = _acquire(lock, path)
         try:
+            _reap_temp_files(path)
             yield path
             ok = True
         finally:
@@ -164,16 +206,39 @@ def output_folder(path: Path):
             finally:
                 os.close(fd)
     finally:
-        if created and not ok:
-            try:
-                path.rmdir()  # only if empty
-            except OSError:
-                pass
+        if not ok:
+            for folder in created:
+                try:
+                    folder.rmdir()  # only if empty
+                except OSError:
+                    break
+
+
+def _reap_temp_files(folder: Path) -> None:
+    """Remove this library's stale temporary files in ``folder`` (the caller holds its lock)."""
+    for entry in os.scandir(folder):
+        if TEMP_PATTERN.fullmatch(entry.name) and entry.is_file(follow_symlinks=False):
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(entry.path)
+
+
+def _open_lock(lock: Path) -> int:
+    flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0) | os.O_NONBLOCK
+    try:
+        fd = os.open(lock, flags, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise OutputError(lock, "is a symbolic link, not a lock file of lwhr-qp; remove it") from None
+        raise
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise OutputError(lock, "is not a regular file, not a lock file of lwhr-qp; remove it")
+    return fd
 
 
 def _acquire(lock: Path, folder: Path) -> int:
     while True:
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = _open_lock(lock)
         if fcntl is None:  # pragma: no cover
             return fd
         try:
@@ -187,7 +252,7 @@ def _acquire(lock: Path, folder: Path) -> int:
             os.close(fd)
             raise
         try:
-            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+            same = os.fstat(fd).st_ino == os.stat(lock, follow_symlinks=False).st_ino
         except FileNotFoundError:
             same = False
         if same:  # not a lock file that its previous holder unlinked while we opened it

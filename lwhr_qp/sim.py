@@ -284,6 +284,15 @@ def simulate(cfg: RunConfig) -> RunResult:
     return result
 
 
+def simulate_whole(cfg: RunConfig) -> RunResult:
+    """:func:`simulate` for a study that needs whole runs: SIGINT/SIGTERM during the run raise
+    ``KeyboardInterrupt`` instead of returning what was simulated (nothing partial is published)."""
+    result = simulate(cfg)
+    if result.metrics["interrupted"]:
+        raise KeyboardInterrupt(result.events[-1] if result.events else "interrupted")
+    return result
+
+
 def _unstable(m, d, t_before: float, views=None) -> str:
     """Why the state is no longer a valid simulation ('' if it is).
 

@@ -439,10 +439,13 @@ def test_finished_records_are_journaled_and_resume_skips_them(tmp_path):
     assert run_sweep(specs, workers=1, progress=False, runner=must_not_run, journal=journal, resume=True) == recs
     # a sweep killed after its first record (and in the middle of writing its second line)
     journal.write_text(journal.read_text().splitlines()[0] + '\n{"spec": {"cour')
-    again = run_sweep(specs, workers=1, progress=False, runner=tagged_run, journal=journal, resume=True)
+    killed = journal.read_text()
+    again = run_sweep(specs, workers=1, progress=False, runner=tagged_run, journal=journal, resume=True,
+                      warn=lambda line: None)  # fmt: skip
     kept = next(i for i, s in enumerate(specs) if s.friction == lines[0]["record"]["friction"])
     assert "rerun" not in again[kept] and again[1 - kept]["rerun"] is True
-    assert len(journal.read_text().splitlines()) == 2
+    text = journal.read_text()  # appended after the cut line, ended first: never rewritten
+    assert text.startswith(killed + "\n") and len(text.splitlines()) == 3
 
 
 def test_stress_resume_through_the_cli(tmp_path, capsys, monkeypatch):

@@ -17,7 +17,7 @@ import numpy as np
 from ..contact_map import closed_form_forces
 from ..distribution.qp import _facet_dirs, _frames, pyramid_apothem
 from ..formulation import load_formulation
-from ..sim import RunConfig, simulate
+from ..sim import RunConfig, simulate_whole
 
 DEFAULT_STRATEGIES = (("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native"), ("wbc", None))
 ACTIVE_TOL = 1e-6
@@ -47,7 +47,7 @@ def compare_study(course, strategies=DEFAULT_STRATEGIES, duration_s: float = 10.
     runs = {}
     for strategy, solver in strategies:
         label = strategy + (f" ({solver})" if solver else "")
-        runs[label] = simulate(
+        runs[label] = simulate_whole(
             RunConfig(
                 course,
                 strategy=strategy,

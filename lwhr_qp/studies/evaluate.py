@@ -48,6 +48,9 @@ CSV_FIELDS = (
     "margin_lateral_separation_m",
 )  # fmt: skip
 MAX_COURSES = 10_000
+# the fields run_extra adds to every finished record (checked when a journal is resumed)
+EXTRA_FIELDS = ("max_abs_roll_deg", "max_abs_pitch_deg", "max_abs_yaw_deg", "rms_orientation_deg", "rms_torque_nm",
+                "avg_com_speed_window_mps")  # fmt: skip
 
 
 def parse_friction_range(text: str) -> tuple[float, float]:

@@ -20,13 +20,17 @@ import dataclasses
 import itertools
 import json
 import math
+import os
+import signal
+import stat
+import sys
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InvalidInputError
+from ..errors import InvalidInputError, LwhrError
 from ..terrain import MAX_FRICTION
 
 JOURNAL_NAME = "records.jsonl"
@@ -173,9 +177,40 @@ def run_one(spec: RunSpec, extra=None) -> dict:
     return rec
 
 
+def _watch_parent(parent: int) -> None:
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(0.2)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def worker_init(parent: int) -> None:
+    """A pool worker dies with the sweep's process, even a SIGKILLed one: the kernel's parent-death
+    signal (Linux ``prctl(PR_SET_PDEATHSIG)``), and a thread that watches the parent elsewhere.
+    Ctrl-C goes to the whole process group: the parent handles it, a worker ignores it between runs."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # 1: PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the thread alone
+            pass
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os.kill(os.getpid(), signal.SIGKILL)
+    import threading
+
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="lwhr-qp-parent-watch").start()
+
+
+def _pool(workers: int) -> cf.ProcessPoolExecutor:
+    return cf.ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(),))
+
+
 def _executor(workers: int, dask_address: str | None):
     if dask_address is None:
-        return cf.ProcessPoolExecutor(max_workers=workers), None
+        return _pool(workers), None
     try:
         from distributed import Client
     except ImportError:
@@ -193,31 +228,151 @@ def _spec_key(spec: RunSpec) -> str:
     return json.dumps(dataclasses.asdict(spec), sort_keys=True)
 
 
-def read_journal(path: Path, specs: list[RunSpec]) -> dict[int, dict]:
+# the types of a record's fields (a record read back from a journal is checked against them)
+_FLAGS = ("completed", "fell", "unstable")
+_TEXTS = ("strategy", "solver", "push", "error", "task_layer")
+_NUMBERS = ("friction", "sim_time_s")  # finite numbers
+_IDENTITY = ("friction", "strategy", "solver", "push", "task_layer")  # must be the spec's own
+
+
+class JournalError(LwhrError):
+    """``records.jsonl`` cannot be used (not a regular file); the message names it."""
+
+    def __init__(self, path, why: str):
+        super().__init__(f"{path}: {why}")
+
+
+def _reject(value):
+    raise ValueError(f"holds {value}")
+
+
+def _no_duplicates(pairs):
+    seen = {}
+    for k, v in pairs:
+        if k in seen:
+            raise ValueError(f"duplicated key {k!r}")
+        seen[k] = v
+    return seen
+
+
+def _open_journal(path: Path, flags: int) -> int:
+    """A file descriptor on the journal, refused unless it is a regular file (never blocks on a FIFO)."""
+    fd = os.open(path, flags | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0), 0o666)
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
+        raise JournalError(path, f"the sweep's journal is {kind}; move it away or choose another --out")
+    return fd
+
+
+def check_journal(path: Path) -> bytes:
+    """The journal's bytes (``b""`` when there is none); refused unless it is a regular file."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return b""
+    if stat.S_ISDIR(st.st_mode):  # os.open of a folder for reading succeeds: say what it is
+        raise JournalError(path, "the sweep's journal is a folder; move it away or choose another --out")
+    fd = _open_journal(path, os.O_RDONLY)
+    try:
+        chunks = []
+        while chunk := os.read(fd, 1 << 20):
+            chunks.append(chunk)
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
+
+
+def record_problem(rec, spec: RunSpec, extra_fields=()) -> str | None:
+    """Why a journaled record of ``spec`` cannot be reused as a finished run (None: it can)."""
+    if not isinstance(rec, dict) or not isinstance(rec.get("error"), str):
+        return "no record with an 'error' text"
+    if rec["error"]:
+        return None  # a failed or interrupted run: rerun (not a bad line)
+    expect = _failed_record(spec, "")
+    for k in (*RECORD_FIELDS, *extra_fields):
+        if k not in rec:
+            return f"no {k!r}"
+        v = rec[k]
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        if k in _FLAGS and not isinstance(v, bool) or k in _TEXTS and not isinstance(v, str):
+            return f"{k!r} = {v!r} has the wrong type"
+        if k == "fallbacks" and not (isinstance(v, int) and not isinstance(v, bool) and v >= 0):
+            return f"{k!r} = {v!r} is not a count"
+        if k in _NUMBERS and not number or k not in (*_FLAGS, *_TEXTS, "fallbacks") and not (v is None or number):
+            return f"{k!r} = {v!r} is not a number"
+        if k in _IDENTITY and v != expect[k]:
+            return f"{k!r} = {v!r} is not its run's ({expect[k]!r})"
+    return None
+
+
+def read_journal(path: Path, specs: list[RunSpec], extra_fields=(), problems: list | None = None) -> dict[int, dict]:
     """The finished records (no error) of ``specs`` found in the journal at ``path``, by spec index.
 
-    A line cut short by a kill is skipped; so is a record of a spec not in ``specs``.
+    The last line of a spec decides: a failed or interrupted record is not finished.  A line that
+    cannot be read (cut short by a kill, not UTF-8 or JSON, a duplicated key, NaN or Infinity, a
+    record of the wrong shape or types) is skipped, and ``problems`` gets ``"line N: why"``; a record
+    of a spec not in ``specs`` is skipped silently.  Raises :class:`JournalError` unless ``path`` is
+    a regular file (or absent).
     """
     index = {_spec_key(s): i for i, s in enumerate(specs)}
     done: dict[int, dict] = {}
-    if not Path(path).is_file():
-        return done
-    for line in Path(path).read_text().splitlines():
-        try:
-            entry = json.loads(line)
-            key, rec = json.dumps(entry["spec"], sort_keys=True), entry["record"]
-        except (json.JSONDecodeError, KeyError, TypeError):
+    problems = [] if problems is None else problems
+    data = check_journal(path)
+    lines = data.split(b"\n")
+    for n, raw in enumerate(lines, 1):
+        if not raw.strip():
             continue
-        if key in index and isinstance(rec, dict) and not rec.get("error"):
-            done[index[key]] = rec
+        if n == len(lines):
+            problems.append(f"line {n}: cut short")
+            continue
+        try:
+            entry = json.loads(raw.decode("utf-8"), object_pairs_hook=_no_duplicates, parse_constant=_reject)
+            key, rec = json.dumps(entry["spec"], sort_keys=True), entry["record"]
+        except UnicodeDecodeError:
+            problems.append(f"line {n}: not UTF-8")
+            continue
+        except (ValueError, KeyError, TypeError, RecursionError) as exc:
+            why = exc.args[0] if isinstance(exc, ValueError) and exc.args else type(exc).__name__
+            problems.append(f"line {n}: {why if not isinstance(exc, KeyError) else f'no {exc}'}")
+            continue
+        if key not in index:
+            continue
+        i = index[key]
+        why = record_problem(rec, specs[i], extra_fields)
+        if why is not None:
+            problems.append(f"line {n}: {why}")
+        if why is None and not rec["error"]:
+            done[i] = rec
+        else:
+            done.pop(i, None)
     return done
 
 
-def _journal(path: Path | None, spec: RunSpec, rec: dict) -> None:
+def _journal(path: Path | None, spec: RunSpec, rec: dict, start_line: bool = False) -> None:
+    """Append one record's line (after an end of line first when ``start_line``: the journal ended in a cut line)."""
     if path is None:
         return
-    with open(path, "a") as fh:  # one line per record, flushed as it completes
-        fh.write(json.dumps({"spec": dataclasses.asdict(spec), "record": rec}) + "\n")
+    line = ("\n" if start_line else "") + json.dumps({"spec": dataclasses.asdict(spec), "record": rec}) + "\n"
+    data = line.encode()
+    try:
+        fd = _open_journal(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+        try:
+            while data:
+                data = data[os.write(fd, data):]
+        finally:
+            os.close(fd)
+    except JournalError:
+        raise
+    except OSError as exc:
+        exc.filename = exc.filename or str(path)
+        raise
+
+
+def _finite_record(rec: dict) -> dict:
+    """A fresh record with its non-finite numbers as None (``stress.csv`` never holds nan or inf)."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in rec.items()}
 
 
 def _kill_workers(ex) -> None:
@@ -237,53 +392,96 @@ def _kill_workers(ex) -> None:
 
 def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None = None, progress: bool = True,
               client=None, runner=None, journal: Path | None = None, resume: bool = False,
-              desc: str = "stress sweep") -> list[dict]:  # fmt: skip
+              desc: str = "stress sweep", stale: Path | None = None, extra_fields=(),
+              warn=None) -> list[dict]:  # fmt: skip
     """Run every spec; results in the order of ``specs``.
 
     ``client``: an existing ``distributed.Client`` (tests pass a ``LocalCluster``'s).
     ``runner``: the picklable worker function, :func:`run_one` by default.
-    ``journal``: a ``records.jsonl`` each finished record is appended to; ``resume``: keep the
-    records already there (those without an error) and run only the other specs.
+    ``journal``: a ``records.jsonl`` each finished record is appended to (never rewritten);
+    ``resume``: keep the records already there that finished (:func:`read_journal`; the
+    ``extra_fields`` of ``runner``'s records checked too) and run only the other specs; lines that
+    cannot be read go to ``warn`` (one line; default: stderr) and their runs are rerun.
+    ``stale``: a published result (``stress.json``) removed once the options, the scheduler and the
+    journal have been checked, before anything is run or journaled.
     """
     runner = runner or run_one
     if workers < 1:
         raise InvalidInputError(f"--workers {workers}: must be >= 1")
-    results: dict[int, dict] = read_journal(journal, specs) if (resume and journal is not None) else {}
-    if journal is not None:
-        with open(journal, "w") as fh:  # rewrite: the kept records, then the new ones as they finish
-            for i in sorted(results):
-                fh.write(json.dumps({"spec": dataclasses.asdict(specs[i]), "record": results[i]}) + "\n")
+    problems: list[str] = []
+    data = check_journal(journal) if journal is not None else b""  # refused before anything changes
+    results: dict[int, dict] = read_journal(journal, specs, extra_fields, problems) if (resume and data) else {}
+    if problems:
+        (warn or _warn)(f"{journal}: {len(problems)} unreadable line(s), their runs are rerun "
+                        f"({'; '.join(problems[:3])}{'; ...' if len(problems) > 3 else ''})")  # fmt: skip
     todo = [i for i in range(len(specs)) if i not in results]
-    suspects: list[int] = []
     own_client = None
-    if not todo:
-        return [results[i] for i in range(len(specs))]
     if client is not None:
         ex = client.get_executor(pure=False)
     else:
         ex, own_client = _executor(workers, dask_address)  # fails fast on an unreachable scheduler
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    if stale is not None:
+        Path(stale).unlink(missing_ok=True)
+    cut = [bool(data) and not data.endswith(b"\n")]  # the journal ends in a cut line: end it first
 
-        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", desc=desc)
+    def record(i: int, rec: dict) -> None:
+        results[i] = _finite_record(rec)
+        _journal(journal, specs[i], results[i], start_line=cut[0])
+        cut[0] = False
+        if bar is not None:
+            bar.update(1)
+
+    bar = None
+    try:
+        if todo and progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(specs), initial=len(specs) - len(todo), unit="run", desc=desc)
+        suspects = _submit_all(ex, runner, specs, todo, record, owned=own_client is None and client is None)
+    finally:
+        if own_client is not None:
+            own_client.close()
+        elif client is None:
+            ex.shutdown(wait=True, cancel_futures=True)
+    for i in sorted(suspects):  # isolate the run that killed its worker
+        solo = _pool(1)
+        try:
+            rec = solo.submit(runner, specs[i]).result()
+        except cf.process.BrokenProcessPool as exc:
+            rec = _failed_record(specs[i], f"worker process died: {type(exc).__name__}: {exc}")
+        except BaseException:
+            _kill_workers(solo)
+            raise
+        finally:
+            solo.shutdown(wait=True, cancel_futures=True)
+        record(i, rec)
+    if bar is not None:
+        bar.close()
+    return [results[i] for i in range(len(specs))]
+
+
+def _warn(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr)
+
+
+def _submit_all(ex, runner, specs, todo, record, owned: bool) -> list[int]:
+    """Run ``todo`` on ``ex``, passing each finished record to ``record``; the runs a broken pool took down."""
+    suspects: list[int] = []
     futures = {}
     try:
         futures = {ex.submit(runner, specs[i]): i for i in todo}
         for fut in cf.as_completed(futures):
             i = futures[fut]
             try:
-                results[i] = fut.result()
+                rec = fut.result()
             except cf.process.BrokenProcessPool:
-                suspects.append(i)  # this run or a neighbour killed the pool: retried alone below
+                suspects.append(i)  # this run or a neighbour killed the pool: retried alone
                 continue
             except Exception as exc:  # noqa: BLE001 - e.g. a Dask worker killed while running it
-                results[i] = _failed_record(specs[i], f"worker died: {type(exc).__name__}: {exc}")
-            _journal(journal, specs[i], results[i])
-            if bar is not None:
-                bar.update(1)
+                rec = _failed_record(specs[i], f"worker died: {type(exc).__name__}: {exc}")
+            record(i, rec)
     except BaseException:  # Ctrl-C / SIGTERM / an error here: no worker may outlive the sweep
-        if own_client is None and client is None:
+        if owned:
             # the pool's manager thread fails every future left (BrokenProcessPool) once its workers
             # are dead; one cancelled here first, CPython 3.11 fails again: InvalidStateError, a
             # traceback from that thread on stderr
@@ -292,28 +490,7 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
             for fut in futures:
                 fut.cancel()
         raise
-    finally:
-        if own_client is not None:
-            own_client.close()
-        elif client is None:
-            ex.shutdown(wait=True, cancel_futures=True)
-    for i in sorted(suspects):  # isolate the run that killed its worker
-        solo = cf.ProcessPoolExecutor(max_workers=1)
-        try:
-            results[i] = solo.submit(runner, specs[i]).result()
-        except cf.process.BrokenProcessPool as exc:
-            results[i] = _failed_record(specs[i], f"worker process died: {type(exc).__name__}: {exc}")
-        except BaseException:
-            _kill_workers(solo)
-            raise
-        finally:
-            solo.shutdown(wait=True, cancel_futures=True)
-        _journal(journal, specs[i], results[i])
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    return [results[i] for i in range(len(specs))]
+    return suspects
 
 
 def _failed_record(spec: RunSpec, error: str) -> dict:

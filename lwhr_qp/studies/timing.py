@@ -28,13 +28,13 @@ from ..formulation import load_formulation
 
 def record_problems(steps: int, course_name: str = "paper") -> list[tuple]:
     """Distribution inputs of ``steps`` control steps (evenly spread) of a closed-form course run."""
-    from ..sim import RunConfig, simulate
+    from ..sim import RunConfig, simulate_whole
     from ..terrain import load_course
 
     # the paper's two-contact loop: every step one two-contact distribution problem
     cfg = RunConfig(load_course(course_name), strategy="closed-form", duration_s=10.0, record_distribution=True,
                     flight_handling=False)  # fmt: skip
-    r = simulate(cfg)
+    r = simulate_whole(cfg)
     recorded = r.distribution_inputs or []
     steps = min(steps, len(recorded))
     idx = np.linspace(0, len(recorded) - 1, steps).round().astype(int) if steps else []
@@ -219,10 +219,10 @@ def record_wbc_problems(steps: int, course_name: str = "paper") -> list[tuple]:
     These are the whole-body QPs of :mod:`lwhr_qp.wbc`: 20 variables, 9-12 equalities (dynamics,
     rolling or zero force) and 30-40 inequalities, as the closed loop met them on the course.
     """
-    from ..sim import RunConfig, simulate
+    from ..sim import RunConfig, simulate_whole
     from ..terrain import load_course
 
-    r = simulate(RunConfig(load_course(course_name), strategy="wbc", duration_s=10.0, record_distribution=True))
+    r = simulate_whole(RunConfig(load_course(course_name), strategy="wbc", duration_s=10.0, record_distribution=True))
     recorded = [rec for rec in (r.wbc_problems or []) if rec[2] is not None]
     steps = min(steps, len(recorded))
     idx = np.linspace(0, len(recorded) - 1, steps).round().astype(int) if steps else []

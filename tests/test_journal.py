@@ -1,0 +1,180 @@
+"""A sweep's journal (``records.jsonl``) is append-only: nothing a later command does loses it, a line
+it cannot read is reported and its run rerun, and ``--resume`` reruns exactly the unfinished runs."""
+
+import csv
+import dataclasses
+import json
+import os
+
+import pytest
+
+from lwhr_qp.cli import main
+from lwhr_qp.studies.stress import JOURNAL_NAME, JournalError, build_specs, read_journal, run_sweep, write_stress
+
+from .crashy import fake_run, must_not_run, nan_run
+from .test_hardening import one_line_error
+
+SPECS = build_specs("flat", [0.8, 1.0], [("closed-form", None)], [None], duration_s=0.3)
+STRESS = ["stress", "--quiet", "--friction", "0.8,1.0", "--strategies", "closed-form", "--course", "flat",
+          "--duration", "0.3", "--workers", "1"]  # fmt: skip
+
+
+def line(spec, rec) -> bytes:
+    return (json.dumps({"spec": dataclasses.asdict(spec), "record": rec}) + "\n").encode()
+
+
+def done(spec) -> dict:
+    rec = fake_run(spec)
+    del rec["rerun"]
+    return rec
+
+
+# each: the journal's bytes for SPECS[1] (SPECS[0] has a finished record before it); True: a warning line
+SECOND = {
+    "failed": (lambda s: line(s, {**done(s), "completed": False, "error": "ValueError: bad"}), False),
+    "interrupted": (lambda s: line(s, {**done(s), "error": "interrupted"}), False),
+    "nan": (lambda s: line(s, {**done(s), "max_slip_speed_mps": float("nan")}), True),
+    "infinity": (lambda s: line(s, {**done(s), "max_friction_ratio": float("inf")}), True),
+    "empty record": (lambda s: line(s, {}), True),
+    "record not a dict": (lambda s: line(s, [1, 2]), True),
+    "completed a string": (lambda s: line(s, {**done(s), "completed": "yes"}), True),
+    "fallbacks a float": (lambda s: line(s, {**done(s), "fallbacks": 0.5}), True),
+    "missing field": (lambda s: line(s, {k: v for k, v in done(s).items() if k != "sim_time_s"}), True),
+    "another run's friction": (lambda s: line(s, {**done(s), "friction": 0.3}), True),
+    "duplicated key": (lambda s: line(s, done(s))[:-2] + b', "record": ' + json.dumps(done(s)).encode() + b"}\n",
+                       True),
+    "non-utf8": (lambda s: line(s, {**done(s), "strategy": "closed-form\udcff"}).replace(b"\\udcff", b"\xff"), True),
+    "cut short": (lambda s: line(s, done(s))[:40], True),
+    "not json": (lambda s: b"{spec: 1}\n", True),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", sorted(SECOND))
+def test_resume_reruns_exactly_the_unfinished_records(case, tmp_path):
+    """The finished record is kept (its runner would raise), the other is rerun; the journal only grows."""
+    journal = tmp_path / JOURNAL_NAME
+    make, warned = SECOND[case]
+    old = line(SPECS[0], done(SPECS[0])) + make(SPECS[1])
+    journal.write_bytes(old)
+    warnings = []
+    recs = run_sweep(SPECS, workers=1, progress=False, runner=fake_run, journal=journal, resume=True,
+                     warn=warnings.append)  # fmt: skip
+    assert recs[0] == done(SPECS[0]) and recs[1]["rerun"] is True
+    assert len(warnings) == int(warned) and all(JOURNAL_NAME in w and "line 2" in w for w in warnings), warnings
+    new = journal.read_bytes()
+    assert new.startswith(old)  # append-only: not one byte of the old journal changed
+    assert read_journal(journal, SPECS, problems=[]) == dict(enumerate(recs))  # the new line is read back
+    # every spec finished now: a second resume runs nothing (the runner would raise) and warns as before
+    assert run_sweep(SPECS, workers=1, progress=False, runner=must_not_run, journal=journal, resume=True,
+                     warn=warnings.append) == recs  # fmt: skip
+
+
+def test_a_later_failed_line_of_a_spec_decides(tmp_path):
+    journal = tmp_path / JOURNAL_NAME
+    journal.write_bytes(b"".join(line(s, done(s)) for s in SPECS) + line(SPECS[0], {**done(SPECS[0]),
+                                                                                    "error": "interrupted"}))
+    assert set(read_journal(journal, SPECS)) == {1}
+
+
+def test_non_finite_results_are_never_written(tmp_path):
+    """A run whose numbers come back NaN or Infinity: empty fields in stress.csv, null in the journal."""
+    journal = tmp_path / JOURNAL_NAME
+    recs = run_sweep(SPECS[:1], workers=1, progress=False, runner=nan_run, journal=journal)
+    assert recs[0]["max_friction_ratio"] is None and recs[0]["max_slip_speed_mps"] is None
+    write_stress(tmp_path, recs, {}, {})
+    text = (tmp_path / "stress.csv").read_text() + journal.read_text()
+    assert not any(w in text.lower() for w in ("nan", "inf")), text
+    row = next(csv.DictReader(open(tmp_path / "stress.csv")))
+    assert row["max_friction_ratio"] == "" and row["max_slip_speed_mps"] == ""
+
+
+def _finished(folder):
+    """A finished sweep's folder (its files' content is the command's business alone: any bytes do)."""
+    folder.mkdir()
+    files = {JOURNAL_NAME: b"".join(line(s, done(s)) for s in SPECS), "stress.json": b'{"runs": []}\n',
+             "stress.csv": b"old\n", "stress.png": b"old"}  # fmt: skip
+    for name, data in files.items():
+        (folder / name).write_bytes(data)
+    return files
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "nonsense::"])
+@pytest.mark.parametrize("resume", [False, True])
+def test_bad_dask_address_leaves_a_finished_sweep_untouched(address, resume, tmp_path, capsys):
+    pytest.importorskip("distributed")
+    out = tmp_path / "s"
+    files = _finished(out)
+    args = [*STRESS, "--dask", address, "--out", str(out)] + (["--resume"] if resume else [])
+    assert main(args) == 2
+    one_line_error(capsys.readouterr().err, f"--dask {address}")
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == files  # byte-identical, nothing added
+    new = tmp_path / "new" / "deeper"
+    assert main([*STRESS, "--dask", address, "--out", str(new)]) == 2
+    assert not (tmp_path / "new").exists()  # no empty journal, no folder left
+
+
+def test_a_new_sweep_on_a_finished_folder_appends(tmp_path, capsys, monkeypatch):
+    """Without --resume every run is rerun, and its records go after the old ones."""
+    import lwhr_qp.studies.stress as stress
+
+    out = tmp_path / "s"
+    files = _finished(out)
+    monkeypatch.setattr(stress, "run_one", fake_run)
+    assert main([*STRESS, "--out", str(out)]) == 0
+    journal = (out / JOURNAL_NAME).read_bytes()
+    assert journal.startswith(files[JOURNAL_NAME]) and len(journal.splitlines()) == 4
+    assert json.loads((out / "stress.json").read_text())["runs"][0]["rerun"] is True
+
+
+def test_bad_lines_through_the_cli_are_one_warning(tmp_path, capsys, monkeypatch):
+    import lwhr_qp.studies.stress as stress
+
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / JOURNAL_NAME).write_bytes(line(SPECS[0], {}) + b"\xff\xfe\n" + line(SPECS[1], done(SPECS[1]))[:30])
+    monkeypatch.setattr(stress, "run_one", fake_run)
+    assert main([*STRESS, "--out", str(out), "--resume"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning:") and "3 unreadable line" in err[0], err
+    assert "not UTF-8" in err[0] and "cut short" in err[0]
+    runs = json.loads((out / "stress.json").read_text())["runs"]
+    assert [r["rerun"] for r in runs] == [True, True]
+
+
+def _unblock_later(fifo, seconds=60.0):
+    """Open both ends of ``fifo`` after ``seconds``: a command blocked opening it fails the test instead of hanging."""
+    import threading
+
+    def open_both():
+        for flags in (os.O_RDONLY, os.O_WRONLY):
+            try:
+                os.close(os.open(fifo, flags | os.O_NONBLOCK))
+            except OSError:
+                pass
+
+    timer = threading.Timer(seconds, open_both)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
+@pytest.mark.parametrize("kind", ["fifo", "folder", "symlink to a fifo", "symlink to a folder"])
+def test_a_journal_that_is_not_a_file_is_refused(kind, tmp_path, capsys):
+    """One line naming the journal, at once (a FIFO used to block the command forever)."""
+    out = tmp_path / "s"
+    out.mkdir()
+    target = out / JOURNAL_NAME if not kind.startswith("symlink") else tmp_path / "elsewhere"
+    os.mkfifo(target) if kind.endswith("fifo") else target.mkdir()
+    if kind.startswith("symlink"):
+        (out / JOURNAL_NAME).symlink_to(target)
+    timer = _unblock_later(target) if kind.endswith("fifo") else None
+    try:
+        for resume in ([], ["--resume"]):
+            assert main([*STRESS, "--out", str(out), *resume]) == 2
+            one_line_error(capsys.readouterr().err, JOURNAL_NAME)
+    finally:
+        if timer is not None:
+            timer.cancel()
+    assert sorted(p.name for p in out.iterdir()) == [JOURNAL_NAME]
+    with pytest.raises(JournalError, match="FIFO" if kind.endswith("fifo") else "folder"):
+        read_journal(out / JOURNAL_NAME, SPECS)
