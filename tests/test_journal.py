@@ -141,21 +141,25 @@ def test_bad_lines_through_the_cli_are_one_warning(tmp_path, capsys, monkeypatch
     assert [r["rerun"] for r in runs] == [True, True]
 
 
-def _unblock_later(fifo, seconds=60.0):
-    """Open both ends of ``fifo`` after ``seconds``: a command blocked opening it fails the test instead of hanging."""
+def _unblock_later(fifo, seconds=30.0):
+    """From ``seconds`` on, keep opening both ends of ``fifo``: a command blocked opening it fails the
+    test instead of hanging it.  Returns the event that stops it."""
     import threading
 
+    stop = threading.Event()
+
     def open_both():
-        for flags in (os.O_RDONLY, os.O_WRONLY):
-            try:
-                os.close(os.open(fifo, flags | os.O_NONBLOCK))
-            except OSError:
-                pass
+        while not stop.wait(0.5):
+            for flags in (os.O_RDONLY, os.O_WRONLY):
+                try:
+                    os.close(os.open(fifo, flags | os.O_NONBLOCK))
+                except OSError:
+                    pass
 
     timer = threading.Timer(seconds, open_both)
     timer.daemon = True
     timer.start()
-    return timer
+    return stop
 
 
 @pytest.mark.parametrize("kind", ["fifo", "folder", "symlink to a fifo", "symlink to a folder"])
@@ -167,14 +171,14 @@ def test_a_journal_that_is_not_a_file_is_refused(kind, tmp_path, capsys):
     os.mkfifo(target) if kind.endswith("fifo") else target.mkdir()
     if kind.startswith("symlink"):
         (out / JOURNAL_NAME).symlink_to(target)
-    timer = _unblock_later(target) if kind.endswith("fifo") else None
+    stop = _unblock_later(target) if kind.endswith("fifo") else None
     try:
         for resume in ([], ["--resume"]):
             assert main([*STRESS, "--out", str(out), *resume]) == 2
             one_line_error(capsys.readouterr().err, JOURNAL_NAME)
     finally:
-        if timer is not None:
-            timer.cancel()
+        if stop is not None:
+            stop.set()
     assert sorted(p.name for p in out.iterdir()) == [JOURNAL_NAME]
     with pytest.raises(JournalError, match="FIFO" if kind.endswith("fifo") else "folder"):
         read_journal(out / JOURNAL_NAME, SPECS)
