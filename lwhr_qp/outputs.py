@@ -76,6 +76,9 @@ def _temp_in(folder: Path, name: str) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=f".tmp{Path(name).suffix}", dir=folder)
     try:
         os.fchmod(fd, 0o666 & ~_umask())
+    except BaseException:
+        os.unlink(tmp)
+        raise
     finally:
         os.close(fd)
     return Path(tmp)

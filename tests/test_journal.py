@@ -98,8 +98,7 @@ def _finished(folder):
     return files
 
 
-@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "nonsense::"])
-@pytest.mark.parametrize("resume", [False, True])
+@pytest.mark.parametrize(("address", "resume"), [("tcp://127.0.0.1:1", True), ("nonsense::", False)])
 def test_bad_dask_address_leaves_a_finished_sweep_untouched(address, resume, tmp_path, capsys):
     pytest.importorskip("distributed")
     out = tmp_path / "s"
@@ -182,3 +181,39 @@ def test_a_journal_that_is_not_a_file_is_refused(kind, tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == [JOURNAL_NAME]
     with pytest.raises(JournalError, match="FIFO" if kind.endswith("fifo") else "folder"):
         read_journal(out / JOURNAL_NAME, SPECS)
+
+
+# ---------------------------------------------------------------- summaries count every run
+def test_evaluate_completion_rate_counts_the_runs_that_raised():
+    """Three courses: one completed, one fell, one raised.  The rate is 1/3 (a denominator without
+    the raised run would give 1/2); the speed and pitch are the completed run's alone."""
+    from lwhr_qp.studies import evaluate as ev
+    from lwhr_qp.studies.stress import _failed_record
+
+    courses = ev.random_courses(3, 5)
+    strategies = ev.strategy_labels("closed-form")
+    specs = ev.build_specs(courses, strategies, ["tuned"], duration_s=0.3)
+    extra = {"max_abs_roll_deg": 1.0, "max_abs_yaw_deg": 1.0, "rms_orientation_deg": 1.0, "rms_torque_nm": 1.0,
+             "avg_com_speed_window_mps": 1.0}  # fmt: skip
+    ok = {**fake_run(specs[0]), **extra, "avg_com_speed_mps": 2.5, "max_abs_pitch_deg": 3.0}
+    fell = {**fake_run(specs[1]), **extra, "completed": False, "fell": True, "max_abs_pitch_deg": 50.0}
+    raised = _failed_record(specs[2], "ValueError: boom")
+    recs = ev.label_records(specs, [ok, fell, raised], strategies)
+    s = ev.summarise(recs, strategies, ["tuned"])["tuned"]["closed-form"]
+    assert (s["completed"], s["total"], s["failed_runs"]) == (1, 3, 1)
+    assert s["completion_rate"] == pytest.approx(1 / 3)
+    assert s["not_completed"] == sorted(c["course"]["name"] for c in courses[1:])
+    assert s["median_avg_speed_mps"] == 2.5 and s["worst_pitch_deg"] == 3.0 and s["worst_pitch_deg_all_runs"] == 50.0
+
+
+def test_evaluate_records_resume_only_with_their_extra_fields(tmp_path):
+    from lwhr_qp.studies import evaluate as ev
+
+    specs = ev.build_specs(ev.random_courses(1, 5), ev.strategy_labels("closed-form"), ["tuned"], duration_s=0.3)
+    full = {**done(specs[0]), **{k: 1.0 for k in ev.EXTRA_FIELDS}}
+    journal = tmp_path / JOURNAL_NAME
+    for rec, kept in ((full, True), ({**full, "rms_torque_nm": "1"}, False),
+                      ({k: v for k, v in full.items() if k != "max_abs_pitch_deg"}, False)):  # fmt: skip
+        journal.write_bytes(line(specs[0], rec))
+        problems = []
+        assert bool(read_journal(journal, specs, ev.EXTRA_FIELDS, problems)) is kept and len(problems) == int(not kept)

@@ -144,8 +144,17 @@ def short_result():
     return simulate(RunConfig(load_course("flat"), duration_s=0.05))
 
 
+@pytest.fixture
+def quick_figures(monkeypatch):
+    """The figures as a few bytes (what is staged and renamed matters here, not what matplotlib draws)."""
+    import lwhr_qp.plots
+
+    for name in ("fig_orientation", "fig_contacts"):
+        monkeypatch.setattr(lwhr_qp.plots, name, lambda logs, path, course: Path(path).write_bytes(b"new png"))
+
+
 @pytest.mark.parametrize("mask", [0o022, 0o027])
-def test_outputs_have_the_umask_mode(mask, tmp_path, short_result):
+def test_outputs_have_the_umask_mode(mask, tmp_path, short_result, quick_figures):
     old = os.umask(mask)
     try:
         paths = outputs.write_run(tmp_path / "o", short_result, load_course("flat"))
@@ -234,8 +243,10 @@ def test_a_file_size_limit_names_the_file(tmp_path):
 
 
 @pytest.mark.parametrize("stage", ["log.csv", "fig_orientation.png", "metrics.json"])
-def test_a_full_disk_names_the_file_being_written(stage, tmp_path, monkeypatch, short_result):
+def test_a_full_disk_names_the_file_being_written(stage, tmp_path, monkeypatch, short_result, request):
     """A ``write`` that fails names no file: the error names the output it stands for, not its temp."""
+    if not stage.endswith(".png"):
+        request.getfixturevalue("quick_figures")
     real_open = open
 
     def full_open(path, mode="r", *a, **k):
@@ -297,3 +308,67 @@ def test_json_of_a_sweep_published_last(tmp_path):
     assert calls[0] == ("unlink", "stress.json") and calls[-1] == ("replace", "stress.json")
     assert sorted(c[1] for c in calls[1:-1]) == ["stress.csv", "stress.png"]
     assert json.loads((tmp_path / "stress.json").read_text())["runs"] == recs
+
+
+# ---------------------------------------------------------------- every stage of the atomic write
+OLD = {"log.csv": "old log\n", "metrics.json": '{"old": true}\n', "fig_orientation.png": "old",
+       "fig_contacts.png": "old"}  # fmt: skip
+WRITE_STAGES = [f"{what} {k}" for what in ("mkstemp", "chmod") for k in (1, 2, 3, 4)]
+PUBLISH_STAGES = ["unlink marker"] + [f"replace {k}" for k in (1, 2, 3, 4)]
+
+
+@pytest.mark.parametrize("stage", WRITE_STAGES + PUBLISH_STAGES)
+def test_each_stage_of_the_atomic_write(stage, tmp_path, monkeypatch, short_result, quick_figures):
+    """An OSError injected at one stage: before publishing begins, the earlier run's files are
+    byte-identical; once it has begun, metrics.json (renamed last) is gone; never a temp file."""
+    out = tmp_path / "o"
+    out.mkdir()
+    for name, text in OLD.items():
+        (out / name).write_text(text)
+    what, _, k = stage.rpartition(" ")
+    calls, replaced = [0], []
+    real = {"mkstemp": outputs.tempfile.mkstemp, "chmod": outputs.os.fchmod, "replace": outputs.os.replace}
+
+    def fail_at(name):
+        def f(*a, **kw):
+            calls[0] += 1
+            if calls[0] == int(k):
+                raise OSError(errno.EIO, f"injected at {stage}")
+            if name == "replace":
+                replaced.append(Path(a[1]).name)
+            return real[name](*a, **kw)
+
+        return f
+
+    if what == "unlink":
+        real_unlink = Path.unlink
+
+        def unlink(self, *a, **kw):
+            if self.name == "metrics.json" and self.parent == out:
+                raise OSError(errno.EIO, f"injected at {stage}")
+            return real_unlink(self, *a, **kw)
+
+        monkeypatch.setattr(Path, "unlink", unlink)
+    else:
+        name = what.split()[0]
+        monkeypatch.setattr(outputs.tempfile if name == "mkstemp" else outputs.os,
+                            {"mkstemp": "mkstemp", "chmod": "fchmod", "replace": "replace"}[name], fail_at(name))
+    with pytest.raises(OSError, match="injected"):
+        outputs.write_run(out, short_result, load_course("flat"))
+    assert temp_files(out) == []
+    now = {p.name: p.read_bytes() for p in out.iterdir()}
+    if stage in WRITE_STAGES or stage == "unlink marker":
+        assert now == {n: t.encode() for n, t in OLD.items()}
+    else:  # publishing had begun: the files renamed so far are new, the rest old, and no marker
+        assert "metrics.json" not in now and "metrics.json" not in replaced
+        assert len(replaced) == int(k) - 1
+        for n in OLD:
+            if n != "metrics.json":
+                assert (now[n] != OLD[n].encode()) is (n in replaced), n
+
+
+def test_write_run_renames_metrics_last(tmp_path, monkeypatch, short_result, quick_figures):
+    order, real = [], os.replace
+    monkeypatch.setattr(outputs.os, "replace", lambda a, b: (order.append(Path(b).name), real(a, b)))
+    outputs.write_run(tmp_path / "o", short_result, load_course("flat"))
+    assert order[-1] == "metrics.json" and sorted(order) == sorted(OLD)
