@@ -137,9 +137,11 @@ def test_evaluate_outputs_fixed_keys_and_resume(tmp_path, monkeypatch):
     monkeypatch.undo()
     journal = out / JOURNAL_NAME
     journal.write_text("\n".join(journal.read_text().splitlines()[:3]) + '\n{"spec": {"cou')
+    killed = journal.read_text()
     assert main([*EVAL_ARGS, "--out", str(out), "--resume"]) == 0
     assert (out / "evaluate.csv").read_text() == first
-    assert len(journal.read_text().splitlines()) == 8
+    text = journal.read_text()  # the cut line ended and kept: the journal is only appended to
+    assert text.startswith(killed + "\n") and len(text.splitlines()) == 9
 
 
 def test_scan_scores_from_its_records(tmp_path):
