@@ -310,13 +310,13 @@ def _cmd_timing(args) -> int:
         raise SystemExit(_fail(f"--steps {args.steps}: must be in [1, {MAX_STEPS}]"))
     with _out_dir(args, "timing") as out:
         entries, inputs, problems, inactive = timing_study(args.steps, args.course)
+        wbc_entries, wbc_recs = wbc_timing_study(args.steps, args.course)  # both studies before any file changes
         meta = {"problems": len(problems), "course": args.course, "inequalities": int(problems[0].G.shape[0]),
                 "inactive": sum(inactive), "machine": machine_info()}  # fmt: skip
         clean = [{k: v for k, v in e.items() if k != "times_us"} for e in entries]
         (out / "timing.json").unlink(missing_ok=True)  # timing.json last: its presence means a complete study
         timing_boxplot(entries, out / "timing.png")
         save_problems(out / "problems", inputs, problems)
-        wbc_entries, wbc_recs = wbc_timing_study(args.steps, args.course)
         wbc_clean = [{k: v for k, v in e.items() if k != "times_us"} for e in wbc_entries]
         save_wbc_problems(out / "problems_wbc", wbc_recs)
         with atomic_path(out / "timing_wbc.md") as tmp:

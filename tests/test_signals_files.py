@@ -64,6 +64,39 @@ def test_a_signal_mid_study_publishes_nothing(command, sig, tmp_path, monkeypatc
     assert (out / marker).read_text() == '{"old": true}\n'
 
 
+def test_a_signal_in_the_last_timing_study_leaves_the_earlier_one(tmp_path, monkeypatch, capsys):
+    """SIGTERM during the second (whole-body QP) study: not a file of the folder has changed."""
+    import lwhr_qp.studies.timing as timing
+
+    def interrupted(*a, **k):
+        signal.raise_signal(signal.SIGTERM)
+
+    monkeypatch.setattr(timing, "wbc_timing_study", interrupted)
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "timing.json").write_text("[]\n")
+    assert main(["timing", "--quiet", "--steps", "5", "--course", "flat", "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, "interrupted")
+    assert [p.name for p in out.iterdir()] == ["timing.json"] and (out / "timing.json").read_text() == "[]\n"
+
+
+def test_a_signal_during_rank_publishes_nothing(tmp_path, monkeypatch, capsys):
+    import lwhr_qp.studies.rank as rank
+
+    real = rank.rank_study
+
+    def interrupted(*a, **k):
+        report = real(*a, **k)
+        signal.raise_signal(signal.SIGTERM)
+        return report
+
+    monkeypatch.setattr(rank, "rank_study", interrupted)
+    out = tmp_path / "o"
+    assert main(["rank", "--quiet", "--samples", "5", "--out", str(out)]) == 2
+    one_line_error(capsys.readouterr().err, "interrupted")
+    assert not out.exists()
+
+
 def _children(pid: int) -> list[int]:
     psutil = pytest.importorskip("psutil")
     return [p.pid for p in psutil.Process(pid).children(recursive=True)]
