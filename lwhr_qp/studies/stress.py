@@ -7,9 +7,12 @@ sweep goes on; a worker process that dies takes its pool down, so the runs still
 on it are recorded as failed and the sweep goes on with a fresh pool.
 
 Each finished record is appended to a journal (``records.jsonl`` in the output folder) as it
-completes, so a killed sweep keeps what it finished; ``resume=True`` reuses the journal's
-records that have no error and runs only the rest.  An exception in the parent (Ctrl-C, or
-SIGTERM, which the CLI turns into one) kills the pool's worker processes before it propagates.
+completes, so a killed sweep keeps what it finished.  The journal is only ever appended to
+(never rewritten, truncated or removed), and it, the options and the scheduler are checked
+before it or a published result changes; ``resume=True`` reuses, per run, its last journal line
+when that is a finished record (:func:`read_journal`) and runs only the rest.  An exception in
+the parent (Ctrl-C, or SIGTERM, which the CLI turns into one) kills the pool's worker processes
+before it propagates; a worker also dies with a parent killed outright (:func:`worker_init`).
 """
 
 from __future__ import annotations
@@ -188,8 +191,10 @@ def _watch_parent(parent: int) -> None:
 def worker_init(parent: int) -> None:
     """A pool worker dies with the sweep's process, even a SIGKILLed one: the kernel's parent-death
     signal (Linux ``prctl(PR_SET_PDEATHSIG)``), and a thread that watches the parent elsewhere.
-    Ctrl-C goes to the whole process group: the parent handles it, a worker ignores it between runs."""
+    Ctrl-C goes to the whole process group: the parent handles it, a worker ignores it between runs;
+    SIGTERM ends a worker between runs silently (not the parent's handler, inherited by the fork)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
         import ctypes
 
@@ -363,8 +368,6 @@ def _journal(path: Path | None, spec: RunSpec, rec: dict, start_line: bool = Fal
                 data = data[os.write(fd, data):]
         finally:
             os.close(fd)
-    except JournalError:
-        raise
     except OSError as exc:
         exc.filename = exc.filename or str(path)
         raise
