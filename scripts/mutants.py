@@ -136,6 +136,25 @@ MUTANTS = (
     Mutant("fast-log-slip-input-swapped", "lwhr_qp/fastpath.py",
            "vcontact[k, r] = s", "vcontact[k, (r + 3) % 6] = s",
            ("tests/test_fastpath.py",)),
+    # the sweeps' journal, the evaluation's summary and the atomic write (docs/OUTPUTS.md)
+    Mutant("resume-keeps-failed-records", "lwhr_qp/studies/stress.py",
+           "if why is None and not rec[\"error\"]:", "if why is None:",
+           ("tests/test_journal.py::test_resume_reruns_exactly_the_unfinished_records",)),
+    Mutant("resume-keeps-non-finite-records", "lwhr_qp/studies/stress.py",
+           "object_pairs_hook=_no_duplicates, parse_constant=_reject)", "object_pairs_hook=_no_duplicates)",
+           ("tests/test_journal.py::test_resume_reruns_exactly_the_unfinished_records",)),
+    Mutant("completion-rate-drops-raised-runs", "lwhr_qp/studies/evaluate.py",
+           "\"completion_rate\": len(done) / len(rows) if rows else None,",
+           "\"completion_rate\": len(done) / len([r for r in rows if not r[\"error\"]]) if rows else None,",
+           ("tests/test_journal.py::test_evaluate_completion_rate_counts_the_runs_that_raised",)),
+    Mutant("atomic-marker-renamed-first", "lwhr_qp/outputs.py",
+           "key=lambda n: n == self.marker)", "key=lambda n: n != self.marker)",
+           ("tests/test_signals_files.py::test_each_stage_of_the_atomic_write",
+            "tests/test_signals_files.py::test_write_run_renames_metrics_last")),
+    Mutant("atomic-stale-marker-kept", "lwhr_qp/outputs.py",
+           "            (self.folder / self.marker).unlink(missing_ok=True)\n", "",
+           ("tests/test_signals_files.py::test_each_stage_of_the_atomic_write",
+            "tests/test_signals_files.py::test_json_of_a_sweep_published_last")),
 )  # fmt: skip
 
 # what the suite reads besides the package: the README's commands, the examples, the scripts some
