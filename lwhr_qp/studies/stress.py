@@ -423,8 +423,6 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
         ex = client.get_executor(pure=False)
     else:
         ex, own_client = _executor(workers, dask_address)  # fails fast on an unreachable scheduler
-    if stale is not None:
-        Path(stale).unlink(missing_ok=True)
     cut = [bool(data) and not data.endswith(b"\n")]  # the journal ends in a cut line: end it first
 
     def record(i: int, rec: dict) -> None:
@@ -436,6 +434,8 @@ def run_sweep(specs: list[RunSpec], workers: int = 2, dask_address: str | None =
 
     bar = None
     try:
+        if stale is not None:
+            Path(stale).unlink(missing_ok=True)
         if todo and progress:
             from tqdm import tqdm
 
