@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -71,8 +72,9 @@ def test_resume_reruns_exactly_the_unfinished_records(case, tmp_path):
 
 def test_a_later_failed_line_of_a_spec_decides(tmp_path):
     journal = tmp_path / JOURNAL_NAME
-    journal.write_bytes(b"".join(line(s, done(s)) for s in SPECS) + line(SPECS[0], {**done(SPECS[0]),
-                                                                                    "error": "interrupted"}))
+    journal.write_bytes(
+        b"".join(line(s, done(s)) for s in SPECS) + line(SPECS[0], {**done(SPECS[0]), "error": "interrupted"})
+    )
     assert set(read_journal(journal, SPECS)) == {1}
 
 
@@ -161,13 +163,22 @@ def _unblock_later(fifo, seconds=30.0):
     return stop
 
 
-@pytest.mark.parametrize("kind", ["fifo", "folder", "symlink to a fifo", "symlink to a folder"])
+KINDS = {"fifo": "FIFO", "folder": "folder", "symlink to a fifo": "FIFO", "symlink to a folder": "folder",
+         "symlink to /dev/full": "device"}  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
 def test_a_journal_that_is_not_a_file_is_refused(kind, tmp_path, capsys):
     """One line naming the journal, at once (a FIFO used to block the command forever)."""
     out = tmp_path / "s"
     out.mkdir()
     target = out / JOURNAL_NAME if not kind.startswith("symlink") else tmp_path / "elsewhere"
-    os.mkfifo(target) if kind.endswith("fifo") else target.mkdir()
+    if kind.endswith("/dev/full"):
+        target = Path("/dev/full")
+        if not target.exists():
+            pytest.skip("no /dev/full")
+    else:
+        os.mkfifo(target) if kind.endswith("fifo") else target.mkdir()
     if kind.startswith("symlink"):
         (out / JOURNAL_NAME).symlink_to(target)
     stop = _unblock_later(target) if kind.endswith("fifo") else None
@@ -179,7 +190,7 @@ def test_a_journal_that_is_not_a_file_is_refused(kind, tmp_path, capsys):
         if stop is not None:
             stop.set()
     assert sorted(p.name for p in out.iterdir()) == [JOURNAL_NAME]
-    with pytest.raises(JournalError, match="FIFO" if kind.endswith("fifo") else "folder"):
+    with pytest.raises(JournalError, match=KINDS[kind]):
         read_journal(out / JOURNAL_NAME, SPECS)
 
 

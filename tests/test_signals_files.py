@@ -384,8 +384,11 @@ def test_each_stage_of_the_atomic_write(stage, tmp_path, monkeypatch, short_resu
         monkeypatch.setattr(Path, "unlink", unlink)
     else:
         name = what.split()[0]
-        monkeypatch.setattr(outputs.tempfile if name == "mkstemp" else outputs.os,
-                            {"mkstemp": "mkstemp", "chmod": "fchmod", "replace": "replace"}[name], fail_at(name))
+        monkeypatch.setattr(
+            outputs.tempfile if name == "mkstemp" else outputs.os,
+            {"mkstemp": "mkstemp", "chmod": "fchmod", "replace": "replace"}[name],
+            fail_at(name),
+        )
     with pytest.raises(OSError, match="injected"):
         outputs.write_run(out, short_result, load_course("flat"))
     assert temp_files(out) == []

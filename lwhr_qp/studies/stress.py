@@ -266,8 +266,10 @@ def _open_journal(path: Path, flags: int) -> int:
     mode = os.fstat(fd).st_mode
     if not stat.S_ISREG(mode):
         os.close(fd)
-        kind = "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
-        raise JournalError(path, f"the sweep's journal is {kind}; move it away or choose another --out")
+        kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode)
+                else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "a socket")  # fmt: skip
+        raise JournalError(path, f"the sweep's journal is {kind}, not a regular file; move it away or choose "
+                                 "another --out")  # fmt: skip
     return fd
 
 
@@ -365,7 +367,7 @@ def _journal(path: Path | None, spec: RunSpec, rec: dict, start_line: bool = Fal
         fd = _open_journal(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
         try:
             while data:
-                data = data[os.write(fd, data):]
+                data = data[os.write(fd, data) :]
         finally:
             os.close(fd)
     except OSError as exc:
