@@ -15,6 +15,7 @@ Units are SI throughout: metres, seconds, newtons, radians (degrees only where a
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import inspect
@@ -225,7 +226,7 @@ def run(
 
     Raises:
         lwhr_qp.errors.LwhrError: a bad course, strategy, solver, formulation or gain
-            (the message names it).
+            (the message names it); ``lwhr_qp.outputs.OutputFolderBusy`` when a command holds ``out``.
     """
     c = load_course(course)
     check_strategy(strategy)
@@ -252,22 +253,24 @@ def run(
         initial_wheel_speed_radps=float(wheel_speed),
         robot=None if robot is None else str(robot),
     )
-    r = simulate(cfg)
-    metrics = dict(r.metrics)
-    metrics["config"] = config_record({
-        "course": course, "strategy": strategy, "solver": solver, "formulation": formulation, "gains": cfg.gains,
-        "speed": cfg.speed_mps, "duration": cfg.duration_s, "control_rate": float(control_rate), "friction": friction,
-        "flight_handling": cfg.flight_handling, "task_layer": task_layer, "spawn_height": cfg.spawn_height_m,
-        "wheel_speed": cfg.initial_wheel_speed_radps, "robot": cfg.robot,
-    })  # fmt: skip
-    fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
-    fields["metrics"] = metrics
-    result = RunResult(**fields, course=cfg.course)
-    if out is not None:
-        from .outputs import write_run
+    from .outputs import output_folder, write_run
 
-        result.out = Path(out)
-        write_run(result.out, result, cfg.course)
+    # out: held like the CLI's --out for the whole run (OutputFolderBusy while a command holds it)
+    with contextlib.nullcontext() if out is None else output_folder(Path(out)):
+        r = simulate(cfg)
+        metrics = dict(r.metrics)
+        metrics["config"] = config_record({
+            "course": course, "strategy": strategy, "solver": solver, "formulation": formulation, "gains": cfg.gains,
+            "speed": cfg.speed_mps, "duration": cfg.duration_s, "control_rate": float(control_rate),
+            "friction": friction, "flight_handling": cfg.flight_handling, "task_layer": task_layer,
+            "spawn_height": cfg.spawn_height_m, "wheel_speed": cfg.initial_wheel_speed_radps, "robot": cfg.robot,
+        })  # fmt: skip
+        fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
+        fields["metrics"] = metrics
+        result = RunResult(**fields, course=cfg.course)
+        if out is not None:
+            result.out = Path(out)
+            write_run(result.out, result, cfg.course)
     return result
 
 

@@ -181,13 +181,13 @@ def loop_benchmarks(
     per-run ratios, to show the spread).  On a shared machine absolute times move with the
     load; the ratio to ``mj_step`` is measured on the same steps, so it moves much less.
     """
-    from .sim import RunConfig, simulate
+    from .sim import RunConfig, simulate_whole
     from .terrain import load_course
 
     c = load_course(course)
 
     def one(strategy, solver, duration):
-        return simulate(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration, robot=robot))
+        return simulate_whole(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration, robot=robot))
 
     for _, strategy, solver in configs:  # warm-up: imports, caches, solver set-up
         one(strategy, solver, 0.5)
@@ -242,14 +242,14 @@ def task_layer_benchmarks(
     repeat: the configurations run interleaved, after one warm-up run each.  Every configuration
     runs on the Python path (``fast_path=False``): the friction-aware layer has no compiled step
     (lwhr_qp.fastpath), so the layers are compared on the same code path."""
-    from .sim import RunConfig, simulate
+    from .sim import RunConfig, simulate_whole
     from .terrain import load_course
 
     c = load_course(course)
 
     def step_us(strategy, solver, layer, duration) -> float:
-        r = simulate(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration,
-                               fast_path=False, robot=robot))  # fmt: skip
+        r = simulate_whole(RunConfig(c, strategy=strategy, solver=solver, task_layer=layer, duration_s=duration,
+                                     fast_path=False, robot=robot))  # fmt: skip
         return float(r.metrics["controller_step_us"]["median"])
 
     for _, strategy, solver, layer in configs:  # warm-up
