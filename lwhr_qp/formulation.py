@@ -53,6 +53,7 @@ FORMULATION_DIR = formulations_dir()
 SHIPPED_FORMULATIONS = ("wrench_tracking", "torque_limited", "free_fx")
 MAX_FACETS = 64  # friction pyramid facets (each is one inequality per wheel)
 MAX_EPS_RATIO = 0.005  # cost.eps <= MAX_EPS_RATIO * wrench_weights[2]**2 (see the module docstring)
+MAX_WEIGHT = 1e9  # a cost weight that large swamps every other term (and its square stays a float)
 ROBOT_WEIGHT_N = (P.M_B + 2 * (2 * P.M_L + P.M_W + P.M_HIP)) * 9.81
 
 _SCHEMA = {
@@ -94,6 +95,29 @@ def _num(src, key, v, *, positive=False, nonneg=False) -> float:
     if nonneg and v < 0:
         raise ConfigError(src, key, v, "must be >= 0 (a negative weight)")
     return float(v)
+
+
+def check_weight(src, key, v, *, positive=False) -> float:
+    """A cost weight: finite, ``>= 0`` (``> 0`` with ``positive``) and at most ``MAX_WEIGHT``."""
+    x = _num(src, key, v, positive=positive, nonneg=True)
+    if x > MAX_WEIGHT:
+        raise ConfigError(src, key, v, f"must be <= {MAX_WEIGHT:g} (a weight that large swamps every other term)")
+    return x
+
+
+def check_normal_force_bounds(src, fmin: float, fmax: float) -> None:
+    """``friction.f_min`` / ``f_max`` (N per wheel): ``0 <= f_min <= f_max``, and the two wheels
+    can carry the robot's weight but need not push more than it (both QPs' rule)."""
+    if fmin > fmax:
+        raise ConfigError(src, "friction.f_min", fmin, f"f_min > f_max = {fmax}")
+    if fmin < 0:
+        raise ConfigError(src, "friction.f_min", fmin, "must be >= 0: a wheel cannot pull on the ground")
+    if 2 * fmin > ROBOT_WEIGHT_N:
+        raise ConfigError(src, "friction.f_min", fmin, f"two wheels would push at least {2 * fmin:g} N, more "
+                          f"than the robot's weight {ROBOT_WEIGHT_N:.0f} N: it cannot stand still")  # fmt: skip
+    if 2 * fmax < ROBOT_WEIGHT_N:
+        raise ConfigError(src, "friction.f_max", fmax, f"two wheels carry at most {2 * fmax:g} N, less than "
+                          f"the robot's weight {ROBOT_WEIGHT_N:.0f} N: no supporting force")  # fmt: skip
 
 
 def _as_float(v) -> float:
@@ -150,10 +174,10 @@ def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers
         w = c["wrench_weights"]
         if not isinstance(w, list) or len(w) != 6:
             raise ConfigError(source, "cost.wrench_weights", w, "must be a list of 6 numbers")
-        kw["wrench_weights"] = tuple(_num(source, f"cost.wrench_weights[{i}]", x, nonneg=True) for i, x in enumerate(w))
+        kw["wrench_weights"] = tuple(check_weight(source, f"cost.wrench_weights[{i}]", x) for i, x in enumerate(w))
     for key in ("w_int", "eps"):
         if key in c:
-            kw[key] = _num(source, f"cost.{key}", c[key], nonneg=True)
+            kw[key] = check_weight(source, f"cost.{key}", c[key])
     if "mu" in fr:
         kw["mu"] = _num(source, "friction.mu", fr["mu"], positive=True)
     if "facets" in fr:
@@ -164,17 +188,7 @@ def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers
     for key in ("f_min", "f_max"):
         if key in fr:
             kw[key] = _num(source, f"friction.{key}", fr[key])
-    fmin, fmax = kw.get("f_min", Formulation.f_min), kw.get("f_max", Formulation.f_max)
-    if fmin > fmax:
-        raise ConfigError(source, "friction.f_min", fmin, f"f_min > f_max = {fmax}")
-    if fmin < 0:
-        raise ConfigError(source, "friction.f_min", fmin, "must be >= 0: a wheel cannot pull on the ground")
-    if 2 * fmin > ROBOT_WEIGHT_N:
-        raise ConfigError(source, "friction.f_min", fmin, f"two wheels would push at least {2 * fmin:g} N, more "
-                          f"than the robot's weight {ROBOT_WEIGHT_N:.0f} N: it cannot stand still")  # fmt: skip
-    if 2 * fmax < ROBOT_WEIGHT_N:
-        raise ConfigError(source, "friction.f_max", fmax, f"two wheels carry at most {2 * fmax:g} N, less than "
-                          f"the robot's weight {ROBOT_WEIGHT_N:.0f} N: no supporting force")  # fmt: skip
+    check_normal_force_bounds(source, kw.get("f_min", Formulation.f_min), kw.get("f_max", Formulation.f_max))
     wz = kw.get("wrench_weights", Formulation.wrench_weights)[2]
     if wz <= 0:
         raise ConfigError(source, "cost.wrench_weights[2]", wz, "the weight on f_G,z must be > 0: with it 0 the "

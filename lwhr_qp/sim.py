@@ -831,12 +831,13 @@ def panel_recovery(log, course, band_deg: float = RECOVERY_BAND_DEG) -> list[dic
     """
     t, x = log["t_s"], log["com_x_m"]
     out = []
-    starts = [p.x for p in course.panels] + [math.inf]
+    starts = np.sort([p.x for p in course.panels])  # the next panel: the first to start once this one is left
     for k, p in enumerate(course.panels):
         entry: dict = {"panel": k + 1, "wheels": p.wheels}
         left = np.flatnonzero(x >= p.x_end)
         on = np.flatnonzero(x >= p.x)
-        nxt = np.flatnonzero(x >= starts[k + 1])
+        j = int(np.searchsorted(starts, p.x_end))  # a panel beside this one (the other track) is not next
+        nxt = np.flatnonzero(x >= starts[j]) if j < starts.size else left[:0]
         i1 = int(nxt[0]) if nxt.size else len(t)
         for axis in ("pitch", "yaw"):
             entry[f"{axis}_return_s"] = entry[f"{axis}_settle_s"] = entry[f"peak_{axis}_deg"] = None
@@ -844,7 +845,8 @@ def panel_recovery(log, course, band_deg: float = RECOVERY_BAND_DEG) -> list[dic
                 continue
             i0 = int(left[0])
             err = np.abs(np.degrees(log[f"phi_{axis}_rad"]))
-            entry[f"peak_{axis}_deg"] = float(err[int(on[0]) : i1].max())
+            on_seg = err[int(on[0]) : i1]
+            entry[f"peak_{axis}_deg"] = float(on_seg.max()) if on_seg.size else None
             seg = err[i0:i1]
             if seg.size == 0:
                 continue

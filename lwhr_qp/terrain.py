@@ -19,11 +19,15 @@ and ``[[course.push]]`` are our additions)::
 
 A panel is a wedge: it rises at ``slope_deg`` over ``length`` (along the slope),
 optionally stays level for ``top_length``, then drops vertically back to the ground.
+Panels may be listed in any order (the course holds them sorted by ``x``); a right and a left
+panel may stand side by side at the same ``x``; two panels that overlap on one wheel's track
+are refused, naming both.  At most ``MAX_PANELS`` panels.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -40,6 +44,10 @@ BOTH_HALF_WIDTH = P.W_B / 2.0 + TRACK_HALF_WIDTH  # m, half width of a two-wheel
 MAX_SLOPE_DEG = 60.0
 MAX_FRICTION = 10.0  # larger coefficients make MuJoCo's contact solver blow up (1e300: unstable at t = 0)
 WHEEL_TRACK_Y = {"right": -P.W_B / 2.0, "left": P.W_B / 2.0}
+# CHOICE: the most panels a course may hold.  The terrain queries visit every panel each control
+# step, so the run's cost grows with the count (20000 panels: 42 s for 0.3 s simulated); the
+# generators draw at most a handful.
+MAX_PANELS = 1000
 
 
 @dataclass(frozen=True)
@@ -215,9 +223,11 @@ _PUSH_KEYS = {"t", "force", "duration"}
 
 
 def _is_number(value) -> bool:
+    """A finite real number: Python's or numpy's (``np.float32``, ``np.int64``), never a bool."""
     from .formulation import _as_float
 
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(_as_float(value))
+    real = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+    return real and math.isfinite(_as_float(value))
 
 
 def _number(source: str, key: str, value) -> float:
@@ -248,6 +258,30 @@ def _unknown(source: str, prefix: str, table: dict, allowed: set[str]) -> None:
             raise ConfigError(source, f"{prefix}{k}", table[k], f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
+def _sorted_panels(source: str, panels: list[Panel]) -> list[Panel]:
+    """The panels in x order (file order among equal x); two that overlap on a wheel track are refused.
+
+    A ``both`` panel lies on both tracks; a right and a left panel never share one (their y ranges,
+    ``WHEEL_TRACK_Y`` +- ``TRACK_HALF_WIDTH``, are apart), so they may stand side by side at any x.
+    One sort and one sweep per track: on a track sorted by x, a panel overlaps an earlier one
+    exactly when it starts before the furthest end seen so far.
+    """
+    order = sorted(range(len(panels)), key=lambda i: (panels[i].x, i))
+    for track in WHEEL_TRACK_Y:
+        reach = None  # the file index of the panel on this track that ends furthest along x so far
+        for i in order:
+            p = panels[i]
+            if p.wheels not in ("both", track):
+                continue
+            if reach is not None and p.x < panels[reach].x_end:
+                b = panels[reach]
+                raise ConfigError(source, f"course.panel[{i}].x", p.x, f"panel overlaps course.panel[{reach}] "
+                                  f"(x {b.x}..{b.x_end:.3f}) on the {track} wheel's track")  # fmt: skip
+            if reach is None or p.x_end > panels[reach].x_end:
+                reach = i
+    return [panels[i] for i in order]
+
+
 def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
     if not isinstance(doc, dict) or set(doc) != {"course"} or not isinstance(doc["course"], dict):
         keys = list(doc) if isinstance(doc, dict) else doc
@@ -263,6 +297,8 @@ def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
     raw_panels = c.get("panel", [])
     if not isinstance(raw_panels, list):
         raise ConfigError(source, "course.panel", raw_panels, "must be an array of tables [[course.panel]]")
+    if len(raw_panels) > MAX_PANELS:
+        raise ConfigError(source, "course.panel", f"<{len(raw_panels)} panels>", f"at most {MAX_PANELS} panels")
     for i, rp in enumerate(raw_panels):
         pre = f"course.panel[{i}]."
         if not isinstance(rp, dict):
@@ -285,15 +321,7 @@ def course_from_dict(doc: dict, source: str = "<memory>") -> Course:
         if top < 0.0:
             raise ConfigError(source, pre + "top_length", rp["top_length"], "must be >= 0")
         panels.append(Panel(x=x, slope_deg=slope, length=plen, wheels=wheels, top_length=top))
-    for i, a in enumerate(panels):
-        for j in range(i):
-            b = panels[j]
-            x_overlap = a.x < b.x_end and b.x < a.x_end
-            y_overlap = a.y_range[0] < b.y_range[1] and b.y_range[0] < a.y_range[1]
-            if x_overlap and y_overlap:
-                raise ConfigError(
-                    source, f"course.panel[{i}].x", a.x, f"panel overlaps course.panel[{j}] (x {b.x}..{b.x_end:.3f})"
-                )
+    panels = _sorted_panels(source, panels)
     pushes = []
     raw_push = c.get("push", [])
     if not isinstance(raw_push, list):

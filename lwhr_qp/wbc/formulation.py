@@ -7,8 +7,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..formulation import FORMULATION_DIR, check_tables
-from ..formulation import _num as formulation_num
+from ..formulation import FORMULATION_DIR, check_normal_force_bounds, check_tables, check_weight
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -43,7 +42,6 @@ _SCHEMA = {
     "limits": {"torque", "joint_horizon_s"},
 }
 MAX_FACETS = 64
-MAX_WEIGHT = 1e9
 
 
 @dataclass(frozen=True)
@@ -95,15 +93,7 @@ class WbcFormulation:
             v = getattr(self, key)
             named = key if v is not None else base  # a None follows base: a bad base is named as itself
             v = getattr(self, named)
-            object.__setattr__(self, key, _num(self.source, f"cost.{named}", v))
-
-
-def _num(src: str, key: str, v, *, positive: bool = False) -> float:
-    """A finite, non-negative weight (``> 0`` with ``positive``) of at most ``MAX_WEIGHT``."""
-    x = formulation_num(src, key, v, positive=positive, nonneg=True)
-    if x > MAX_WEIGHT:
-        raise ConfigError(src, key, v, f"must be <= {MAX_WEIGHT:g} (a weight that large swamps every other term)")
-    return x
+            object.__setattr__(self, key, check_weight(self.source, f"cost.{named}", v))
 
 
 def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormulation:
@@ -119,7 +109,7 @@ def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormula
     positive = {"task_mass_kg", "regularisation"}
     for k in _COST_KEYS:
         if k in c:
-            kw[k] = _num(source, f"cost.{k}", c[k], positive=k in positive)
+            kw[k] = check_weight(source, f"cost.{k}", c[k], positive=k in positive)
     # orientation_roll_two_wheels and posture_pitch_knee_two_wheels, when absent, follow
     # orientation and posture: WbcFormulation.__post_init__ resolves them
     if "wrench_force" in kw and "wrench_moment" in kw and kw["wrench_force"] == kw["wrench_moment"] == 0:
@@ -127,7 +117,7 @@ def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormula
             source, "cost.wrench_force", 0, "wrench_force and wrench_moment are both 0: no support asked for"
         )
     if "mu" in fr:
-        kw["mu"] = _num(source, "friction.mu", fr["mu"], positive=True)
+        kw["mu"] = check_weight(source, "friction.mu", fr["mu"], positive=True)
     if "facets" in fr:
         n = fr["facets"]
         if not isinstance(n, int) or isinstance(n, bool) or not 3 <= n <= MAX_FACETS:
@@ -135,16 +125,14 @@ def wbc_formulation_from_dict(doc: dict, source: str = "<memory>") -> WbcFormula
         kw["facets"] = n
     for key in ("f_min", "f_max"):
         if key in fr:
-            kw[key] = _num(source, f"friction.{key}", fr[key])
-    fmin, fmax = kw.get("f_min", WbcFormulation.f_min), kw.get("f_max", WbcFormulation.f_max)
-    if fmax <= 0 or fmin > fmax:
-        raise ConfigError(source, "friction.f_max", fmax, f"must be > 0 and >= f_min = {fmin}")
+            kw[key] = check_weight(source, f"friction.{key}", fr[key])
+    check_normal_force_bounds(source, kw.get("f_min", WbcFormulation.f_min), kw.get("f_max", WbcFormulation.f_max))
     if "torque" in lim:
         if not isinstance(lim["torque"], bool):
             raise ConfigError(source, "limits.torque", lim["torque"], "must be true or false")
         kw["torque_limits"] = lim["torque"]
     if "joint_horizon_s" in lim:
-        T = _num(source, "limits.joint_horizon_s", lim["joint_horizon_s"], positive=True)
+        T = check_weight(source, "limits.joint_horizon_s", lim["joint_horizon_s"], positive=True)
         if not 1e-3 <= T <= 1.0:
             raise ConfigError(source, "limits.joint_horizon_s", T, "must be in [0.001, 1] s")
         kw["joint_horizon_s"] = T
