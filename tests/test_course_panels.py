@@ -112,8 +112,8 @@ def test_panels_out_of_order_equal_the_sorted_course():
 
 
 def test_numpy_numbers_are_numbers_and_bools_are_not():
-    doc = {"course": {"friction": np.float32(0.8), "length": np.int64(9),
-                      "panel": [{"x": np.float64(2.0), "slope_deg": np.int32(20), "length": np.float32(0.5)}]}}  # fmt: skip
+    panel = {"x": np.float64(2.0), "slope_deg": np.int32(20), "length": np.float32(0.5)}
+    doc = {"course": {"friction": np.float32(0.8), "length": np.int64(9), "panel": [panel]}}
     c = load_course(doc)
     assert (c.friction, c.length, c.panels[0].slope_deg) == (pytest.approx(0.8), 9.0, 20.0)
     assert all(type(v) is float for v in (c.friction, c.length, c.panels[0].x, c.panels[0].length))
