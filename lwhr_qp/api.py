@@ -16,22 +16,27 @@ Units are SI throughout: metres, seconds, newtons, radians (degrees only where a
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import params as P
 from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
 from .drop_preview import drop_preview_for
 from .errors import InvalidInputError, LwhrError
 from .model import LwhrModel
 from .params import Gains
-from .sim import RunConfig, simulate
+from .sim import RunConfig, check_control_rate, check_number, check_run_options, check_speed, simulate
 from .sim import RunResult as _SimResult
 from .strategies import check_strategy, make_actuation
 from .task_layer import check_task_layer, default_gains, make_task_layer
-from .terrain import Course, load_course
+from .terrain import MAX_FRICTION, Course, load_course
+
+MAX_COM_HEIGHT_M = P.R + 2 * P.L + P.H_B  # the body's top with both legs straight
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas
@@ -149,9 +154,13 @@ def run(
         lwhr_qp.errors.LwhrError: a bad course, strategy, solver, formulation or gain
             (the message names it).
     """
-    c = load_course(course)
     check_strategy(strategy)
     check_task_layer(task_layer)
+    dt = check_control_rate(control_rate, "control_rate")
+    check_run_options(speed, duration, dt, names=("speed", "duration"))
+    if out is not None and not isinstance(out, (str, os.PathLike)):
+        raise InvalidInputError(f"out = {out!r}: must be a folder path (str or os.PathLike) or None")
+    c = load_course(course)
     if gains is None:
         gains = default_gains(task_layer)
     g = resolve_gains(gains)
@@ -164,7 +173,7 @@ def run(
         gains=g if custom else gains,
         speed_mps=float(speed),
         duration_s=float(duration),
-        control_dt_s=1.0 / float(control_rate),
+        control_dt_s=dt,
         friction=friction,
         quiet=True,
         progress=progress,
@@ -183,6 +192,15 @@ def run(
         result.out = Path(out)
         write_run(result.out, result, cfg.course)
     return result
+
+
+def _check_rate_hz(control_rate) -> float:
+    """The controller's own loop may run at any rate (the acceleration filter follows it): a positive,
+    finite number of Hz, whose period (s) is returned."""
+    rate = check_number("control_rate", control_rate)
+    if not (math.isfinite(rate) and rate > 0 and math.isfinite(1.0 / rate)):
+        raise InvalidInputError(f"control_rate {control_rate}: must be a positive, finite rate (Hz)")
+    return 1.0 / rate
 
 
 def make_controller(
@@ -224,10 +242,16 @@ def make_controller(
     distributor, wbc = make_actuation(
         robot, strategy, solver=solver, formulation=None if formulation is None else str(formulation)
     )
-    if not (float(control_rate) > 0 and np.isfinite(control_rate)):
-        raise InvalidInputError(f"control_rate {control_rate}: must be > 0 Hz")
-    if not (float(friction) > 0 and np.isfinite(friction)):
-        raise InvalidInputError(f"friction {friction}: must be > 0")
+    dt = _check_rate_hz(control_rate)
+    check_speed(speed, "speed")
+    mu = check_number("friction", friction)
+    if not (math.isfinite(mu) and 0 < mu <= MAX_FRICTION):
+        raise InvalidInputError(f"friction {friction}: must be in (0, {MAX_FRICTION:g}] (a friction coefficient)")
+    if com_height is not None:
+        h = check_number("com_height", com_height)
+        if not (math.isfinite(h) and 0 < h <= MAX_COM_HEIGHT_M):
+            raise InvalidInputError(f"com_height {com_height}: must be in (0, {MAX_COM_HEIGHT_M:g}] m (the CoM "
+                                    "above the ground, at most the body's top with both legs straight)")  # fmt: skip
     check_task_layer(task_layer)
     terrain = None if course is None else load_course(course)
     ctrl = Controller(
@@ -235,8 +259,8 @@ def make_controller(
         distributor=distributor,
         gains=resolve_gains(default_gains(task_layer) if gains is None else gains),
         v_desired_mps=float(speed),
-        mu=float(friction),
-        dt=1.0 / float(control_rate),
+        mu=mu,
+        dt=dt,
         wbc=wbc,
         task_layer=make_task_layer(task_layer, terrain=terrain),
     )

@@ -46,9 +46,10 @@ def _cmd_run(args) -> int:
     from pathlib import Path
 
     from .outputs import _temp_in, output_folder, write_run
-    from .sim import RunConfig, simulate
+    from .sim import RunConfig, check_control_rate, simulate
     from .terrain import load_course
 
+    control_dt_s = check_control_rate(args.control_rate, "--control-rate")
     course = load_course(args.course)
     from .strategies import make_actuation
 
@@ -61,7 +62,7 @@ def _cmd_run(args) -> int:
         gains=args.gains,
         speed_mps=args.speed,
         duration_s=args.duration,
-        control_dt_s=1.0 / args.control_rate,
+        control_dt_s=control_dt_s,
         friction=args.friction,
         quiet=args.quiet,
         viewer=args.viewer,
@@ -364,8 +365,10 @@ def _cmd_compare(args) -> int:
 def _cmd_bench(args) -> int:
     from .benchmarks import bench_report, loop_table, task_layer_table
     from .outputs import write_json_atomic
+    from .sim import check_run_options
     from .terrain import load_course
 
+    check_run_options(5.0, args.duration)
     if args.repeats < 1:
         raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
     load_course(args.course)  # validate before any run or folder

@@ -196,6 +196,8 @@ class Controller:
         touchdown task); it defaults to ``ground_height_m`` for both.
         """
         t0 = time.perf_counter()
+        if not isinstance(st, RobotState):
+            raise InvalidInputError(f"step: state must be a RobotState (LwhrModel.state), got {type(st).__name__}")
         phi, wrench_set, wrench, z_d = self._wrench_task(st, ground_height_m)
         if self.drop_preview is not None:  # a drop ahead: lean (31) and step forward (23) before it
             self._preview_shift_m = 0.0

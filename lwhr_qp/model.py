@@ -253,6 +253,23 @@ class LwhrModel:
         cx, cy, cz = wheel_centre
         return (cx + s * dx, cy + s * dy, cz + s * dz)
 
+    def _check_configuration(self, q, v) -> tuple[np.ndarray, np.ndarray]:
+        """``(q, v)`` as float arrays of Pinocchio's sizes, finite, with a unit base quaternion."""
+        out = []
+        for name, a, n in (("q", q, self.model.nq), ("v", v, self.model.nv)):
+            arr = np.asarray(a)
+            if arr.dtype.kind not in "iuf" or arr.shape != (n,):
+                raise InvalidInputError(f"state: {name} must be {n} real numbers (Pinocchio coordinates), "
+                                        f"got shape {arr.shape} of {arr.dtype}")  # fmt: skip
+            arr = arr.astype(float)
+            if not np.all(np.isfinite(arr)):
+                raise InvalidInputError(f"state: {name} has non-finite entries: {arr}")
+            out.append(arr)
+        quat = out[0][3:7]
+        if abs(float(quat @ quat) - 1.0) > 1e-6:
+            raise InvalidInputError(f"state: q[3:7], the base quaternion, must have unit norm, got {quat}")
+        return out[0], out[1]
+
     def state(
         self,
         q: np.ndarray,
@@ -276,6 +293,8 @@ class LwhrModel:
         wheel ``i`` (what ``getJointJacobian`` selects; checked against it in the tests).
         """
         model, data = self.model, self.data
+        if out is None:  # a caller's (q, v); the control loop's own, with ``out``, are MuJoCo's and checked there
+            q, v = self._check_configuration(q, v)
         pin.forwardKinematics(model, data, q, v)
         pin.computeJointJacobians(model, data)  # from the placements just computed
         pin.crba(model, data, q)

@@ -89,5 +89,12 @@ class Gains:
     accel_feedback: float = 1.0  # Sec. IV-B: the "- a" term, literally (N per m/s^2)
     accel_filter_hz: float = 10.0  # CHOICE: low-pass on the CoM x-acceleration estimate
 
+    def __post_init__(self):
+        f = self.accel_filter_hz  # 0 would freeze the estimate (the Sec. IV-B "- a" term never updates)
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
+            from .errors import InvalidInputError
+
+            raise InvalidInputError(f"gain 'accel_filter_hz' = {f!r}: must be a finite cut-off > 0 Hz")
+
 
 PAPER_GAINS = Gains()

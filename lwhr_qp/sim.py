@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import math
+import numbers
 import signal
 import sys
 import threading
@@ -49,6 +50,8 @@ FALL_TILT_DEG = 45.0
 FRICTION_RATIO_CAP = 1000.0
 MAX_DURATION_S = 600.0  # longest --duration accepted
 MAX_SPEED_MPS = 20.0
+MUJOCO_STEP_S = 0.001  # the MuJoCo step of every scene (models/lwhr/lwhr.xml, <option timestep>)
+MAX_CONTROL_PERIOD_S = 0.02  # the slowest control loop accepted: 50 Hz
 # MuJoCo warnings that mean the integration blew up (MuJoCo resets the state after BADQACC)
 UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                      mujoco.mjtWarning.mjWARN_BADQACC)  # fmt: skip
@@ -110,9 +113,8 @@ class RunConfig:
     fast_path: bool = True
 
     def __post_init__(self):
-        check_run_options(self.speed_mps, self.duration_s)
-        if not (math.isfinite(self.control_dt_s) and 1e-4 <= self.control_dt_s <= 0.02):
-            raise InvalidInputError(f"control period {self.control_dt_s}: must be in [1e-4, 0.02] s")
+        check_control_period(self.control_dt_s, "control_dt_s")
+        check_run_options(self.speed_mps, self.duration_s, self.control_dt_s)
         if not (math.isfinite(self.spawn_height_m) and 0.0 <= self.spawn_height_m <= 1.0):
             raise InvalidInputError(f"spawn height {self.spawn_height_m}: must be in [0, 1] m")
         if not (math.isfinite(self.initial_wheel_speed_radps) and abs(self.initial_wheel_speed_radps) <= 200.0):
@@ -126,12 +128,65 @@ class RunConfig:
             self.gains = default_gains(self.task_layer)
 
 
-def check_run_options(speed_mps: float, duration_s: float) -> None:
-    """The limits on ``--speed`` and ``--duration`` (also checked up front by ``stress``)."""
-    if not (math.isfinite(speed_mps) and abs(speed_mps) <= MAX_SPEED_MPS):
-        raise InvalidInputError(f"--speed {speed_mps}: must be a finite speed with |v| <= {MAX_SPEED_MPS:g} m/s")
-    if not (math.isfinite(duration_s) and 0 < duration_s <= MAX_DURATION_S):
-        raise InvalidInputError(f"--duration {duration_s}: must be in (0, {MAX_DURATION_S:g}] s")
+def check_run_options(speed_mps, duration_s, control_dt_s: float = 1e-3, names=("--speed", "--duration")) -> None:
+    """The limits on ``--speed`` and ``--duration`` (also checked up front by ``stress``): the run
+    lasts at least one control period (``control_dt_s``), so that it logs a step.  ``names``: how the
+    messages call the two (the CLI's options, the API's arguments)."""
+    check_speed(speed_mps, names[0])
+    duration_s = check_number(names[1], duration_s)
+    if not (math.isfinite(duration_s) and control_dt_s * (1 - 1e-9) <= duration_s <= MAX_DURATION_S):
+        raise InvalidInputError(f"{names[1]} {duration_s}: must be in [{control_dt_s:g}, {MAX_DURATION_S:g}] s "
+                                "(at least one control period)")  # fmt: skip
+
+
+def check_speed(speed_mps, name: str = "--speed") -> float:
+    """A desired speed (m/s): finite, ``|v| <= MAX_SPEED_MPS``."""
+    v = check_number(name, speed_mps)
+    if not (math.isfinite(v) and abs(v) <= MAX_SPEED_MPS):
+        raise InvalidInputError(f"{name} {speed_mps}: must be a finite speed with |v| <= {MAX_SPEED_MPS:g} m/s")
+    return v
+
+
+def check_number(name: str, value) -> float:
+    """``value`` as a float if it is a real number (Python's or numpy's, not a bool), else the error naming it."""
+    if not isinstance(value, numbers.Real) or isinstance(value, (bool, np.bool_)):
+        raise InvalidInputError(f"{name} = {value!r}: must be a number")
+    return float(value)
+
+
+def control_substeps(control_dt_s: float) -> int | None:
+    """MuJoCo steps per control period when the MuJoCo step (``MUJOCO_STEP_S``) divides it exactly, else ``None``."""
+    ratio = control_dt_s / MUJOCO_STEP_S
+    k = round(ratio)
+    return k if k >= 1 and abs(ratio - k) <= 1e-9 * k else None
+
+
+def check_control_period(control_dt_s, name: str = "control_dt_s") -> float:
+    """A control period the simulator can keep: in [MUJOCO_STEP_S, 0.02] s and a whole number of MuJoCo steps
+    (a 700 Hz loop would run at 1 kHz with every per-step metric weighted by 1/700 s)."""
+    dt = check_number(name, control_dt_s)
+    if not (math.isfinite(dt) and MUJOCO_STEP_S * (1 - 1e-9) <= dt <= MAX_CONTROL_PERIOD_S):
+        raise InvalidInputError(f"{name} {control_dt_s}: the control period must be in "
+                                f"[{MUJOCO_STEP_S:g}, {MAX_CONTROL_PERIOD_S:g}] s")  # fmt: skip
+    if control_substeps(dt) is None:
+        raise InvalidInputError(f"{name} {control_dt_s}: the control period must be a whole number of MuJoCo "
+                                f"steps ({MUJOCO_STEP_S:g} s)")  # fmt: skip
+    return dt
+
+
+def check_control_rate(rate_hz, name: str = "--control-rate") -> float:
+    """The control period (s) of a control rate (Hz) the simulator can keep: ``1 / (k MUJOCO_STEP_S)``
+    for a whole k from 1 to 20 (1000, 500, 333.33..., 250, 200, ... 50 Hz)."""
+    rate = check_number(name, rate_hz)
+    rates = ", ".join(f"{1 / (k * MUJOCO_STEP_S):g}" for k in (1, 2, 3, 4, 5))
+    if not (math.isfinite(rate) and rate > 0):
+        raise InvalidInputError(f"{name} {rate_hz}: must be a positive rate (Hz)")
+    dt = 1.0 / rate
+    if not MUJOCO_STEP_S * (1 - 1e-9) <= dt <= MAX_CONTROL_PERIOD_S or control_substeps(dt) is None:
+        raise InvalidInputError(f"{name} {rate_hz}: the MuJoCo step ({MUJOCO_STEP_S:g} s) must divide the control "
+                                f"period exactly, at most {MAX_CONTROL_PERIOD_S:g} s: {rates}, ... "
+                                f"{1 / MAX_CONTROL_PERIOD_S:g} Hz")  # fmt: skip
+    return dt
 
 
 class SimulationError(LwhrError, RuntimeError):
@@ -306,10 +361,8 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     course = cfg.course
     robot = LwhrModel()
     m = course.build_model()
-    if cfg.control_dt_s < m.opt.timestep - 1e-12:
-        raise InvalidInputError(
-            f"control period {cfg.control_dt_s} s is shorter than the MuJoCo step {m.opt.timestep} s"
-        )
+    if m.opt.timestep != MUJOCO_STEP_S:  # check_control_period's premise
+        raise InvalidInputError(f"the scene's MuJoCo step {m.opt.timestep} s is not {MUJOCO_STEP_S} s")
     substeps = max(1, int(round(cfg.control_dt_s / m.opt.timestep)))
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)

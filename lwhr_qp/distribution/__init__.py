@@ -112,6 +112,7 @@ class ForceDistributor:
     def solve(self, wrench, p1, p2, n1, n2, mu: float | None = None) -> np.ndarray:
         """GRFs ``[f1; f2]`` (world frame, N) for the desired wrench ``[f_G; mu_G]``."""
         t0 = time.perf_counter()
+        _check_inputs(wrench, p1, p2, n1, n2)
         mu = self.formulation.mu if mu is None else _check_mu(mu)
         if self.record is not None:
             self.record.append(tuple(np.array(a, dtype=float) for a in (wrench, p1, p2, n1, n2)) + (mu,))
@@ -133,7 +134,8 @@ class ForceDistributor:
         The other wheel is airborne and gets zero force; see :mod:`.single` for what one
         contact can realise.  ``last`` and ``fallbacks`` behave as in :meth:`solve`.
         """
-        mu = self.formulation.mu if mu is None else float(mu)
+        _check_inputs(wrench, p1, p2, n1, n2)
+        mu = self.formulation.mu if mu is None else _check_mu(mu)
         F = self.formulation
         t0 = time.perf_counter()
         f = single_contact_forces(wrench, p1 if wheel == 0 else p2, wheel)
@@ -292,7 +294,23 @@ def _check_normal(n, name: str) -> None:
         raise InvalidInputError(f"{name} must be a finite non-zero 3-vector, got {n}")
 
 
+_INPUT_SHAPES = (("wrench", (6,)), ("p1", (3,)), ("p2", (3,)), ("n1", (3,)), ("n2", (3,)))
+
+
+def _check_inputs(*arrays) -> None:
+    """``solve``'s arrays are real numbers of their shapes (strings, complex numbers and objects are
+    refused, not cast); finiteness is checked where each is used."""
+    for (name, shape), a in zip(_INPUT_SHAPES, arrays):
+        if type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape:
+            continue  # the control loop's case, at no cost
+        arr = np.asarray(a)
+        if arr.dtype.kind not in "iuf" or arr.shape != shape:
+            raise InvalidInputError(f"{name} must be {shape[0]} real numbers, got {a!r}")
+
+
 def _check_mu(mu) -> float:
+    if isinstance(mu, (bool, np.bool_, complex, np.complexfloating, str, bytes)):
+        raise InvalidInputError(f"mu must be a number, got {mu!r}")
     try:
         mu = float(mu)
     except (TypeError, ValueError):
