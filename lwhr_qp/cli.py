@@ -621,6 +621,9 @@ def main(argv: list[str] | None = None) -> int:
         return _fail("interrupted")
     except MemoryError:
         return _fail("out of memory")
+    except ImportError as exc:  # a dependency that cannot load (missing, broken, or out of address space)
+        why = " ".join(str(exc).split())
+        return _fail(f"cannot import {exc.name or 'a dependency'}: {why[:160]} (is ulimit -v too low?)")
     except Exception as exc:
         line = _library_error(exc)
         if line is None:

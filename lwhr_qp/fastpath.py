@@ -40,8 +40,11 @@ costs: docs/PERFORMANCE.md, "Fourth pass" and "Fifth pass".
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import math
+import os
+import sys
 import time
 
 import numpy as np
@@ -127,8 +130,54 @@ def _load_kernels() -> None:
     from numba import njit
 
     for f in _KERNELS:  # leaves first, so that each kernel's callees are dispatchers when it compiles
-        globals()[f.__name__] = njit(cache=True)(f)
+        globals()[f.__name__] = tolerant_cache(njit(cache=True)(f))
     _loaded = True
+
+
+_warned_cache = False
+
+
+def tolerant_cache(dispatcher):
+    """``dispatcher`` (a ``numba.njit(cache=True)`` kernel), made to survive a corrupt cache file.
+
+    numba unpickles its on-disk index and data files (``__pycache__/*.nbi``, ``*.nbc``) without a
+    guard: a truncated or overwritten file raised ``UnpicklingError`` at the kernel's first call.
+    Here such a failure is a cache miss: one warning line on stderr (once per process), the kernel
+    compiles afresh, and its index is rewritten.  Returns ``dispatcher``.
+    """
+    cache = getattr(dispatcher, "_cache", None)
+    index = getattr(getattr(cache, "_cache_file", None), "_index_path", None)
+    if index is None or not hasattr(cache, "load_overload"):
+        return dispatcher  # a numba whose cache has another layout keeps its own behaviour
+    load, save = cache.load_overload, cache.save_overload
+
+    def load_overload(sig, target_context):
+        try:
+            return load(sig, target_context)
+        except Exception as exc:  # noqa: BLE001 - anything unpickling a bad file raises
+            _report_bad_cache(index, exc)
+            return None  # a miss: numba compiles, then save_overload writes the files again
+
+    def save_overload(sig, data):
+        try:
+            save(sig, data)
+        except Exception:  # noqa: BLE001 - the index itself is unreadable: start it afresh
+            with contextlib.suppress(OSError):
+                os.remove(index)
+            with contextlib.suppress(Exception):
+                save(sig, data)  # if this fails too, the kernel runs from memory and the next process compiles
+
+    cache.load_overload, cache.save_overload = load_overload, save_overload
+    return dispatcher
+
+
+def _report_bad_cache(index: str, exc: Exception) -> None:
+    global _warned_cache
+    if not _warned_cache:
+        _warned_cache = True
+        why = " ".join(str(exc).split())[:80]
+        print(f"warning: numba's cache {index} is unreadable ({type(exc).__name__}: {why}); "
+              "compiling the kernels afresh", file=sys.stderr)  # fmt: skip
 
 
 # ------------------------------------------------------------------ terrain (Course.height/slope/...)

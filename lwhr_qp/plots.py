@@ -5,13 +5,33 @@ Where the log has the contact columns, each wheel's airborne intervals (MuJoCo's
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+
+def _agg_pyplot():
+    """``matplotlib.pyplot`` on the Agg backend: the library only writes PNG files.  ``MPLBACKEND``,
+    which only picks a display backend, is set aside while matplotlib is first imported (a value it
+    does not know made ``import matplotlib`` raise)."""
+    if "matplotlib" not in sys.modules:
+        saved = os.environ.pop("MPLBACKEND", None)
+        try:
+            import matplotlib
+        finally:
+            if saved is not None:
+                os.environ["MPLBACKEND"] = saved
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    return matplotlib.pyplot
+
+
+plt = _agg_pyplot()  # every figure of the library draws with this one (studies included)
 
 # CHOICE: a line longer than this is drawn as its min/max envelope over MAX_LINE_POINTS / 2 buckets
 # of consecutive samples.  The figures are 960 to 1200 px wide, so a bucket is under a third of a

@@ -3,9 +3,9 @@
 The run ends when the CoM passes the course end (``completed``), at the time limit,
 or at a fall: base height above the ground below 60 % of nominal, |roll| or |pitch|
 above 45 deg, or any non-wheel robot geom touching the ground.  A simulation that
-becomes unstable (a MuJoCo bad-qpos/qvel/qacc warning, a non-finite state, or the
-time going backwards after MuJoCo's automatic reset) ends as a fall with an
-``unstable`` event; the step that blew up is not logged.  SIGINT or SIGTERM during the
+becomes unstable (a MuJoCo bad-qpos/qvel/qacc warning, a non-finite state, a non-finite
+torque command, which is never applied, or the time going backwards after MuJoCo's automatic
+reset) ends as a fall with an ``unstable`` event; the step that blew up is not logged.  SIGINT or SIGTERM during the
 run ends it after the current step with an ``interrupted`` event: what was simulated
 is returned, never ``completed``.
 
@@ -357,6 +357,12 @@ def _unstable(m, d, t_before: float, views=None) -> str:
     return ""
 
 
+def _bad_torques(tau: np.ndarray) -> str:
+    """Why a torque command is not a simulation input (it holds NaN or inf): the joints named."""
+    bad = [n for n, x in zip(P.JOINT_NAMES, tau.tolist()) if not math.isfinite(x)]
+    return f"non-finite torque command on {len(bad)} of {len(tau)} joints ({', '.join(bad[:2])}, ...), not applied"
+
+
 def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
     course = cfg.course
     robot = LwhrModel()
@@ -496,10 +502,12 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         t_control = perf()
-        for _ in range(substeps):
-            mujoco.mj_step(m, d)
+        why = "" if np.isfinite(ctrl_v).all() else _bad_torques(ctrl_v)
+        if not why:  # a non-finite command never reaches MuJoCo (it would zero it and go on)
+            for _ in range(substeps):
+                mujoco.mj_step(m, d)
+            why = _unstable(m, d, t, mj_views)
         t_mj = perf()
-        why = _unstable(m, d, t, mj_views)
         if why:
             unstable = True
             if finish_step is None:

@@ -1,13 +1,17 @@
 """Bad input and faults that once gave silently wrong results or a traceback: each ends in one line
 naming the option, file or key (CLI, exit 2) or in the library's own error naming the argument (API)."""
 
+import json
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
 import lwhr_qp
+from lwhr_qp import fastpath
 from lwhr_qp.cli import main
+from lwhr_qp.controller import Controller
 from lwhr_qp.errors import ConfigError, LwhrError
 from lwhr_qp.formulation import MAX_WEIGHT, ROBOT_WEIGHT_N, formulation_from_dict
 from lwhr_qp.sim import RunConfig, check_control_rate, simulate
@@ -203,3 +207,99 @@ def test_solve_single_refuses_a_bad_mu(mu):
     for call in (d.solve, lambda *a, mu: d.solve_single(*a, mu=mu, wheel=1)):
         with pytest.raises(LwhrError, match="mu"):
             call(W, P1, P2, N, N, mu=mu)
+
+
+# ---------------------------------------------------------------- non-finite torques: an instability, never applied
+def _inject_nan_torque(monkeypatch, fast: bool, at_step: int = 20) -> dict:
+    """From control step ``at_step`` on, one joint's torque command is NaN, on the compiled step
+    (lwhr_qp.fastpath writes d.ctrl) or on the Python path (Controller.step's torques)."""
+    seen = {"injected": 0}
+    if fast:
+        orig = fastpath.FastStep.control
+
+        def control(self, k, t):
+            took = orig(self, k, t)
+            if took and k >= at_step:
+                self.ctrl_v[3] = np.nan
+                seen["injected"] += 1
+            return took
+
+        monkeypatch.setattr(fastpath.FastStep, "control", control)
+    else:
+        orig_step = Controller.step
+        calls = {"n": 0}
+
+        def step(self, *a, **kw):
+            tau, diag = orig_step(self, *a, **kw)
+            calls["n"] += 1
+            if calls["n"] > at_step:
+                tau = tau.copy()
+                tau[3] = np.nan
+                seen["injected"] += 1
+            return tau, diag
+
+        monkeypatch.setattr(Controller, "step", step)
+    return seen
+
+
+@pytest.mark.parametrize("strategy", ["closed-form", "wbc"])
+@pytest.mark.parametrize("fast", [True, False])
+def test_a_non_finite_torque_midway_is_an_unstable_fall_and_never_reaches_mujoco(tmp_path, monkeypatch, strategy,
+                                                                                 fast):  # fmt: skip
+    seen = _inject_nan_torque(monkeypatch, fast)
+    applied = []
+    orig_mj_step = mujoco.mj_step
+    monkeypatch.setattr(mujoco, "mj_step", lambda m, d: (applied.append(np.isfinite(d.ctrl).all()),
+                                                         orig_mj_step(m, d))[1])  # fmt: skip
+    r = simulate(RunConfig(load_course("flat"), strategy=strategy, duration_s=0.1, fast_path=fast))
+    m = r.metrics
+    assert seen["injected"] == 1  # the run stopped at the first bad command
+    assert all(applied) and len(applied) == 20  # 20 good steps of 1 ms reached MuJoCo, the bad one did not
+    assert m["unstable"] and m["fell"] and not m["completed"]
+    assert "non-finite torque command on 1 of 8 joints" in m["events"][-1] and "reported as a fall" in m["events"][-1]
+    assert r.log["t_s"].size == 20  # the step that blew up is not logged
+    for name, col in r.log.items():
+        if col.dtype.kind == "f":
+            assert np.all(np.isfinite(col)), name
+    from lwhr_qp.outputs import write_run
+
+    write_run(tmp_path / "o", r, load_course("flat"))  # the figures draw (a NaN once raised in matplotlib)
+    assert json.loads((tmp_path / "o" / "metrics.json").read_text())["unstable"] is True
+
+
+@pytest.mark.parametrize("strategy, fast", [("closed-form", True), ("closed-form", False), ("wbc", True)])
+def test_a_gain_that_overflows_on_the_first_step_is_one_error_and_writes_nothing(tmp_path, strategy, fast):
+    """``kd_x = 1e308`` gives NaN torques from the first step (Sec. IV-B's k_D,x (v_d - v) overflows):
+    once applied silently with fell and unstable false.  Nothing was simulated, so nothing is written."""
+    from lwhr_qp.api import resolve_gains
+
+    with pytest.raises(LwhrError, match="non-finite torque command"):
+        simulate(RunConfig(load_course("flat"), strategy=strategy, gains=resolve_gains({"kd_x": 1e308}),
+                           duration_s=0.05, fast_path=fast))  # fmt: skip
+    with pytest.raises(LwhrError, match="non-finite torque command"):
+        lwhr_qp.run(course="flat", strategy=strategy, gains={"kd_x": 1e308}, duration=0.05, out=tmp_path / "o")
+    assert not (tmp_path / "o" / "metrics.json").exists()
+
+
+# ---------------------------------------------------------------- stress: strategies and frictions, each once
+@pytest.mark.parametrize(
+    "option, value, needle",
+    [
+        ("--strategies", "closed-form:nosuch", "closed-form:nosuch"),  # a solver on the closed form was ignored
+        ("--strategies", "closed-form,qp,closed-form", "'closed-form' is listed twice"),
+        ("--strategies", "qp,qp:proxqp-native", "'qp:proxqp-native' is listed twice"),  # qp alone is proxqp-native
+        ("--strategies", "wbc:nosuch", "nosuch"),
+        ("--friction", "0.8,1.0,0.80", "'0.80' is listed twice"),
+    ],
+)
+def test_stress_refuses_a_solver_on_the_closed_form_and_duplicates(tmp_path, capsys, option, value, needle):
+    out = tmp_path / "o"
+    args = {"--strategies": "closed-form", "--friction": "1.0", option: value}
+    _cli_refuses(capsys, ["stress", "--quiet", "--duration", "0.01", "--strategies", args["--strategies"],
+                          "--friction", args["--friction"], "--out", str(out)], option, needle)  # fmt: skip
+    assert not (out / "records.jsonl").exists()
+    from lwhr_qp.studies.stress import parse_frictions, parse_strategies
+
+    assert parse_strategies("closed-form,qp,qp:osqp,wbc") == [("closed-form", None), ("qp", "proxqp-native"),
+                                                              ("qp", "osqp"), ("wbc", None)]  # fmt: skip
+    assert parse_frictions("0.3,0.5,1") == [0.3, 0.5, 1.0]

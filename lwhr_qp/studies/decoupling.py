@@ -175,10 +175,7 @@ def cases(strategies=STRATEGIES, gains=GAIN_NAMES, hip_pitches=HIP_PITCHES, forc
 def figure(results: list[dict], path) -> None:
     """Top: the measured change of each wheel's vertical GRF and of f_G,x over the hold, near home
     posture, per gain set and strategy; bottom: the first step's change across postures."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..plots import plt
 
     fig, axes = plt.subplots(2, 3, figsize=(12, 6.5), layout="constrained")
     home = min({r["hip_pitch_rad"] for r in results}, key=lambda h: abs(h - P.HOME_LEG_Q[1]))

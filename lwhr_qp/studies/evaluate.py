@@ -266,10 +266,7 @@ def write_evaluate(out_dir: Path, records: list[dict], report: dict) -> dict[str
 
 
 def evaluate_figure(records: list[dict], report: dict, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..plots import plt
 
     by_gains = report["by_gains"]
     gains = list(by_gains)

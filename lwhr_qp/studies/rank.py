@@ -125,10 +125,7 @@ def rank_study(samples: int, seed: int = 0, progress: bool = False) -> tuple[dic
 
 
 def rank_figure(arrays: dict, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..plots import plt
 
     sig, dp, cond = arrays["sigma"], arrays["delta_p"], arrays["cond"]
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5), layout="constrained")

@@ -78,15 +78,20 @@ def parse_strategies(text: str) -> list[tuple[str, str | None]]:
 
     out = []
     for item in [t.strip() for t in text.split(",") if t.strip()]:
-        name, _, solver = item.partition(":")
+        name, colon, solver = item.partition(":")
         if name not in STRATEGIES:
             raise InvalidInputError(f"unknown strategy {name!r} in --strategies; choose from {', '.join(STRATEGIES)}")
         if name == "closed-form":
-            out.append((name, None))
+            if colon:
+                raise InvalidInputError(f"--strategies: {item!r}: the closed form (eqs. 19-21) takes no solver")
+            entry = (name, None)
         elif name == "wbc" and not solver:
-            out.append((name, None))  # the whole-body formulation's solver (formulations/wbc.toml)
+            entry = (name, None)  # the whole-body formulation's solver (formulations/wbc.toml)
         else:
-            out.append((name, check_solver_name(solver or "proxqp-native")))
+            entry = (name, check_solver_name(solver or "proxqp-native", source="--strategies", key=item))
+        if entry in out:  # CHOICE: refused, not run twice nor dropped silently
+            raise InvalidInputError(f"--strategies: {item!r} is listed twice (as {':'.join(filter(None, entry))})")
+        out.append(entry)
     if not out:
         raise InvalidInputError("--strategies is empty")
     return out
@@ -111,6 +116,8 @@ def parse_frictions(text: str) -> list[float]:
             raise InvalidInputError(f"--friction: {t!r} is not a number") from None
         if not (math.isfinite(v) and 0 < v <= MAX_FRICTION):
             raise InvalidInputError(f"--friction: {t!r} must be in (0, {MAX_FRICTION:g}]")
+        if v in vals:  # CHOICE: refused, not run twice nor dropped silently
+            raise InvalidInputError(f"--friction: {t!r} is listed twice (as {v:g})")
         vals.append(v)
     if not vals:
         raise InvalidInputError("--friction: the friction list is empty")
@@ -390,10 +397,7 @@ def write_stress(out_dir: Path, records: list[dict], summary: dict, meta: dict) 
 
 
 def stress_figure(records: list[dict], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..plots import plt
 
     fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(8, 9), sharex=True, layout="constrained")
     for key in sorted({_group(r) for r in records}):

@@ -38,7 +38,9 @@ def load():
     if _compiled is None:
         from numba import njit
 
-        _compiled = njit(cache=True)(constraint_rows)
+        from ..fastpath import tolerant_cache  # a corrupt cache file: a warning and a fresh compile
+
+        _compiled = tolerant_cache(njit(cache=True)(constraint_rows))
     return _compiled
 
 
