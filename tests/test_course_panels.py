@@ -66,7 +66,10 @@ def test_panels_overlapping_on_one_track_are_refused_naming_both(tmp_path, capsy
     path = tmp_path / "overlap.toml"
     path.write_text(_toml(doc))
     assert main(["run", "--quiet", "--course", str(path), "--out", str(tmp_path / "o")]) == 2
-    one_line_error(capsys.readouterr().err)
+    err = capsys.readouterr().err
+    one_line_error(err)
+    for needle in (str(path), f"course.panel[{later}].x", f"course.panel[{earlier}] (x "):
+        assert needle in err.strip().splitlines()[-1], err
     assert not (tmp_path / "o" / "metrics.json").exists()
 
 

@@ -86,9 +86,12 @@ def test_control_rate_the_mujoco_step_does_not_divide_is_refused(tmp_path, capsy
     """700 Hz once ran at 1 kHz (the nearest whole number of 1 ms steps) with every row weighted by
     1/700 s: airborne_time_s came out 43 % high."""
     out = tmp_path / "o"
+    out.mkdir()
+    (out / "metrics.json").write_text('{"earlier": true}')
     _cli_refuses(capsys, ["run", "--quiet", "--course", "flat", "--duration", "0.05", "--control-rate", rate,
                           "--out", str(out)], "--control-rate", rate)  # fmt: skip
-    assert not out.exists() or not any(out.iterdir())
+    assert [p.name for p in out.iterdir()] == ["metrics.json"]  # an earlier run's outputs are untouched
+    assert (out / "metrics.json").read_text() == '{"earlier": true}'
     with pytest.raises(LwhrError, match="control_rate"):
         lwhr_qp.run(course="flat", duration=0.05, control_rate=float(rate))
 
@@ -113,8 +116,11 @@ def test_a_duration_shorter_than_one_control_period_is_refused(tmp_path, capsys,
     out = tmp_path / "o"
     extra = {"stress": ["--friction", "1.0", "--strategies", "closed-form"], "evaluate": ["--random", "1"],
              "compare": ["--strategies", "closed-form"], "bench": ["--repeats", "1"]}.get(cmd, [])  # fmt: skip
+    out.mkdir()
+    (out / "records.jsonl").write_text("earlier\n")
     _cli_refuses(capsys, [cmd, "--quiet", "--duration", "1e-12", *extra, "--out", str(out)], "--duration", "1e-12")
-    assert not (out / "records.jsonl").exists() and not (out / "metrics.json").exists()
+    assert [p.name for p in out.iterdir()] == ["records.jsonl"]  # an earlier sweep's journal is untouched
+    assert (out / "records.jsonl").read_text() == "earlier\n"
     with pytest.raises(LwhrError, match="duration"):
         lwhr_qp.run(course="flat", duration=1e-12)
     assert lwhr_qp.run(course="flat", duration=0.001).log["t_s"].size == 1  # exactly one period: one row
