@@ -502,12 +502,12 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         t_control = perf()
-        why = "" if np.isfinite(ctrl_v).all() else _bad_torques(ctrl_v)
-        if not why:  # a non-finite command never reaches MuJoCo (it would zero it and go on)
+        bad_torques = not np.isfinite(ctrl_v).all()  # never passed to MuJoCo (it would zero them and go on)
+        if not bad_torques:
             for _ in range(substeps):
                 mujoco.mj_step(m, d)
-            why = _unstable(m, d, t, mj_views)
         t_mj = perf()
+        why = _bad_torques(ctrl_v) if bad_torques else _unstable(m, d, t, mj_views)
         if why:
             unstable = True
             if finish_step is None:
