@@ -502,7 +502,9 @@ def _simulate(cfg: RunConfig, stop: _StopRequest) -> RunResult:
         if course.pushes:
             d.xfrc_applied[base_id, :3] = _push_force(course, t)
         t_control = perf()
-        bad_torques = not np.isfinite(ctrl_v).all()  # never passed to MuJoCo (it would zero them and go on)
+        # NaN or inf in a torque makes the sum so (the torques are clipped to the motor limits: a finite
+        # command sums finite); such a command never reaches MuJoCo, which would zero it and go on
+        bad_torques = not math.isfinite(sum(ctrl_v.tolist()))
         if not bad_torques:
             for _ in range(substeps):
                 mujoco.mj_step(m, d)
