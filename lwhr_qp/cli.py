@@ -84,7 +84,7 @@ def _cmd_run(args) -> int:
 
     from .config import config_record
     from .outputs import _temp_in, output_folder, write_run
-    from .sim import RunConfig, simulate
+    from .sim import RunConfig, check_control_rate, simulate
     from .terrain import load_course
 
     if args.config:
@@ -94,6 +94,7 @@ def _cmd_run(args) -> int:
                                "a solver goes with qp, auto or wbc"))  # fmt: skip
     with _typed("--course"):
         course = load_course(args.course)
+    control_dt_s = check_control_rate(args.control_rate, "--control-rate")
     from .strategies import make_actuation
 
     with _typed("--formulation", "--solver"):  # validates names, files
@@ -106,7 +107,7 @@ def _cmd_run(args) -> int:
         gains=args.gains,
         speed_mps=args.speed,
         duration_s=args.duration,
-        control_dt_s=1.0 / args.control_rate,
+        control_dt_s=control_dt_s,
         friction=args.friction,
         quiet=args.quiet,
         viewer=args.viewer,
@@ -508,8 +509,10 @@ def _cmd_compare(args) -> int:
 def _cmd_bench(args) -> int:
     from .benchmarks import bench_report, loop_table, task_layer_table
     from .outputs import write_json_atomic
+    from .sim import check_run_options
     from .terrain import load_course
 
+    check_run_options(5.0, args.duration)
     if args.repeats < 1:
         raise SystemExit(_fail(f"--repeats {args.repeats}: must be >= 1"))
     with _typed("--course"):
@@ -886,6 +889,9 @@ def main(argv: list[str] | None = None) -> int:
         return _fail("interrupted")
     except MemoryError:
         return _fail("out of memory")
+    except ImportError as exc:  # a dependency that cannot load (missing, broken, or out of address space)
+        why = " ".join(str(exc).split())
+        return _fail(f"cannot import {exc.name or 'a dependency'}: {why[:160]} (is ulimit -v too low?)")
     except Exception as exc:
         line = _library_error(exc)
         if line is None:

@@ -10,6 +10,7 @@ documented in ``models/lwhr/README.md``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from .robot import DEFAULT_ROBOT_NAME, load_robot
@@ -110,6 +111,13 @@ class Gains:
     def tuned(cls) -> Gains:
         """The shipped default set (the gain scan's best; docs/REPRODUCTION.md, "The scan's best ships as `tuned`")."""
         return cls.named("tuned")
+
+    def __post_init__(self):
+        f = self.accel_filter_hz  # 0 would freeze the estimate (the Sec. IV-B "- a" term never updates)
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
+            from .errors import InvalidInputError
+
+            raise InvalidInputError(f"gain 'accel_filter_hz' = {f!r}: must be a finite cut-off > 0 Hz")
 
 
 PAPER_GAINS = Gains()

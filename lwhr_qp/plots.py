@@ -20,11 +20,42 @@ figures to a PNG file (the CLI's outputs).
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure  # not pyplot: no backend chosen here, none needed, none kept open
-from matplotlib.patches import Rectangle
+
+
+def _import_matplotlib() -> None:
+    """Import matplotlib with ``MPLBACKEND`` set aside: it only picks a display backend, and a value
+    matplotlib does not know made ``import matplotlib`` raise.  No backend is chosen here."""
+    if "matplotlib" not in sys.modules:
+        saved = os.environ.pop("MPLBACKEND", None)
+        try:
+            import matplotlib  # noqa: F401
+        finally:
+            if saved is not None:
+                os.environ["MPLBACKEND"] = saved
+
+
+_import_matplotlib()
+from matplotlib.figure import Figure  # noqa: E402 - not pyplot: no backend chosen here, none kept open
+from matplotlib.patches import Rectangle  # noqa: E402
+
+
+def __getattr__(name: str):
+    """``lwhr_qp.plots.plt``: the studies' ``matplotlib.pyplot``, on Agg (they only write PNG files)
+    unless pyplot was already in use (a notebook keeps its backend)."""
+    if name != "plt":
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import matplotlib
+
+    if "matplotlib.pyplot" not in sys.modules:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    return matplotlib.pyplot
 
 # CHOICE: a line longer than this is drawn as its min/max envelope over MAX_LINE_POINTS / 2 buckets
 # of consecutive samples.  The figures are 960 to 1200 px wide, so a bucket is under a third of a
