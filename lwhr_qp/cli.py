@@ -654,10 +654,8 @@ def _task_layer_option(parser) -> None:
                         help="the task layer: the paper's, or friction-aware (docs/TASK_LAYER.md)")  # fmt: skip
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="lwhr-qp", description="Balance control of a legged-wheel hybrid robot (LWHR).")
-    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def _add_demo_and_run(sub) -> None:
+    """The subcommands demo and run: one robot on one course."""
     demo = sub.add_parser("demo", help="model demo: the paper course under gravity-compensating torques")
     demo.add_argument("--course", default="paper", help=COURSE_HELP)
     demo.add_argument("--duration", type=float, default=3.0, help="simulated time (s)")
@@ -709,6 +707,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "on the command line override it; metrics.json's config is such a file")  # fmt: skip
     run.set_defaults(func=_cmd_run)
 
+
+def _add_rank_and_stress(sub) -> None:
+    """The subcommands rank and the friction sweep."""
     rank = sub.add_parser("rank", help="rank of G_C on sampled reachable configurations (rank.json, rank.png)")
     rank.add_argument("--samples", type=int, default=2000, help="configurations sampled, at most 1000000")
     rank.add_argument("--seed", type=int, default=0, help="random seed, >= 0")
@@ -741,6 +742,9 @@ def build_parser() -> argparse.ArgumentParser:
     stress.add_argument("--quiet", action="store_true", help="print nothing but errors")
     stress.set_defaults(func=_cmd_stress)
 
+
+def _add_evaluate_and_scan(sub) -> None:
+    """The subcommands the random-course sweeps: evaluate (held out) and scan (training)."""
     for name, helptext in (("evaluate", "every strategy on random held-out courses (evaluate.json, .csv, .png)"),
                            ("scan", "grid scan of the orientation and position gains on random training courses")):
         sp = sub.add_parser(name, help=helptext)
@@ -780,6 +784,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--quiet", action="store_true", help="print nothing but errors")
         sp.set_defaults(func=_cmd_evaluate if name == "evaluate" else _cmd_scan)
 
+
+def _add_solver_studies(sub) -> None:
+    """The subcommands the solver and loop-cost studies: timing, qpbenchmark, bench."""
     timing = sub.add_parser("timing", help="replay recorded paper-course problems through every solver")
     timing.add_argument("--steps", type=int, default=1000, help="control steps recorded (problems), at most 600000")
     timing.add_argument("--course", default="paper", help=COURSE_HELP)
@@ -809,6 +816,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress lines)")
     bench.set_defaults(func=_cmd_bench)
 
+
+def _add_compare_and_reproduce(sub) -> None:
+    """The subcommands compare on one course, and reproduce the docs' numbers."""
     compare = sub.add_parser("compare", help="closed form vs QP vs auto vs wbc on one course, and why their forces "
                              "differ (compare.md, compare.json, per-run log.csv)")  # fmt: skip
     compare.add_argument("--course", default="paper", help=COURSE_HELP)
@@ -830,6 +840,17 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--out", default=None, help="output folder; default runs/reproduce")
     reproduce.add_argument("--quiet", action="store_true", help="no progress lines")
     reproduce.set_defaults(func=_cmd_reproduce)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="lwhr-qp", description="Balance control of a legged-wheel hybrid robot (LWHR).")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_demo_and_run(sub)
+    _add_rank_and_stress(sub)
+    _add_evaluate_and_scan(sub)
+    _add_solver_studies(sub)
+    _add_compare_and_reproduce(sub)
     for choice in sub._choices_actions:  # each subcommand's --help opens with its one-line summary
         sub.choices[choice.dest].description = sub.choices[choice.dest].description or choice.help
     return p
