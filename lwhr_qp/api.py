@@ -167,6 +167,63 @@ def _with_config(fn):
     return wrapper
 
 
+def _run_config(*, course, strategy, solver, formulation, gains, friction, speed, duration, control_rate, out,
+                progress, task_layer, flight_handling, spawn_height, wheel_speed, robot) -> RunConfig:
+    """The :class:`RunConfig` of :func:`run`'s arguments, each checked and named as the argument."""
+    check_strategy(strategy)
+    check_task_layer(task_layer)
+    dt = check_control_rate(control_rate, "control_rate")
+    check_run_options(speed, duration, dt, names=("speed", "duration"))
+    if out is not None and not isinstance(out, (str, os.PathLike)):
+        raise InvalidInputError(f"out = {out!r}: must be a folder path (str or os.PathLike) or None")
+    c = load_course(course)
+    if gains is None:
+        gains = default_gains(task_layer)
+    g = resolve_gains(gains)
+    custom = not isinstance(gains, str) or is_gain_file(gains)
+    return RunConfig(
+        course=c,
+        strategy=strategy,
+        solver=solver,
+        formulation=None if formulation is None else str(formulation),
+        gains=g if custom else gains,
+        speed_mps=float(speed),
+        duration_s=float(duration),
+        control_dt_s=dt,
+        friction=friction,
+        quiet=True,
+        progress=progress,
+        task_layer=task_layer,
+        flight_handling=bool(flight_handling),
+        spawn_height_m=float(spawn_height),
+        initial_wheel_speed_radps=float(wheel_speed),
+        robot=None if robot is None else str(robot),
+    )
+
+
+def _simulate_run(cfg: RunConfig, options: dict) -> RunResult:
+    """Simulate ``cfg``; the :class:`RunResult` with ``metrics["config"]`` (the run file of ``options``,
+    :func:`run`'s arguments), its files written to ``options["out"]`` when given."""
+    from .outputs import write_run
+
+    r = simulate(cfg)
+    metrics = dict(r.metrics)
+    metrics["config"] = config_record({
+        "course": options["course"], "strategy": cfg.strategy, "solver": cfg.solver,
+        "formulation": options["formulation"], "gains": cfg.gains, "speed": cfg.speed_mps,
+        "duration": cfg.duration_s, "control_rate": float(options["control_rate"]), "friction": options["friction"],
+        "flight_handling": cfg.flight_handling, "task_layer": cfg.task_layer, "spawn_height": cfg.spawn_height_m,
+        "wheel_speed": cfg.initial_wheel_speed_radps, "robot": cfg.robot,
+    })  # fmt: skip
+    fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
+    fields["metrics"] = metrics
+    result = RunResult(**fields, course=cfg.course)
+    if options["out"] is not None:
+        result.out = Path(options["out"])
+        write_run(result.out, result, cfg.course)
+    return result
+
+
 @_with_config
 def run(
     course: str | Path | dict | Course = "paper",
@@ -233,54 +290,13 @@ def run(
         lwhr_qp.errors.LwhrError: a bad course, strategy, solver, formulation or gain
             (the message names it); ``lwhr_qp.outputs.OutputFolderBusy`` when a command holds ``out``.
     """
-    check_strategy(strategy)
-    check_task_layer(task_layer)
-    dt = check_control_rate(control_rate, "control_rate")
-    check_run_options(speed, duration, dt, names=("speed", "duration"))
-    if out is not None and not isinstance(out, (str, os.PathLike)):
-        raise InvalidInputError(f"out = {out!r}: must be a folder path (str or os.PathLike) or None")
-    c = load_course(course)
-    if gains is None:
-        gains = default_gains(task_layer)
-    g = resolve_gains(gains)
-    custom = not isinstance(gains, str) or is_gain_file(gains)
-    cfg = RunConfig(
-        course=c,
-        strategy=strategy,
-        solver=solver,
-        formulation=None if formulation is None else str(formulation),
-        gains=g if custom else gains,
-        speed_mps=float(speed),
-        duration_s=float(duration),
-        control_dt_s=dt,
-        friction=friction,
-        quiet=True,
-        progress=progress,
-        task_layer=task_layer,
-        flight_handling=bool(flight_handling),
-        spawn_height_m=float(spawn_height),
-        initial_wheel_speed_radps=float(wheel_speed),
-        robot=None if robot is None else str(robot),
-    )
-    from .outputs import output_folder, write_run
+    options = {k: v for k, v in locals().items() if k != "config"}  # the arguments by name (config is applied)
+    cfg = _run_config(**options)
+    from .outputs import output_folder
 
     # out: held like the CLI's --out for the whole run (OutputFolderBusy while a command holds it)
     with contextlib.nullcontext() if out is None else output_folder(Path(out)):
-        r = simulate(cfg)
-        metrics = dict(r.metrics)
-        metrics["config"] = config_record({
-            "course": course, "strategy": strategy, "solver": solver, "formulation": formulation, "gains": cfg.gains,
-            "speed": cfg.speed_mps, "duration": cfg.duration_s, "control_rate": float(control_rate),
-            "friction": friction, "flight_handling": cfg.flight_handling, "task_layer": task_layer,
-            "spawn_height": cfg.spawn_height_m, "wheel_speed": cfg.initial_wheel_speed_radps, "robot": cfg.robot,
-        })  # fmt: skip
-        fields = {f.name: getattr(r, f.name) for f in dataclasses.fields(_SimResult)}
-        fields["metrics"] = metrics
-        result = RunResult(**fields, course=cfg.course)
-        if out is not None:
-            result.out = Path(out)
-            write_run(result.out, result, cfg.course)
-    return result
+        return _simulate_run(cfg, options)
 
 
 def state_from_mujoco(
