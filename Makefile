@@ -4,7 +4,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-EXTRAS := solvers,dask,video,test,dev
+EXTRAS := solvers,dask,video,test,dev,qpbenchmark
 
 .PHONY: run test bench lint clean models reproduce
 
