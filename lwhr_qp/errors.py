@@ -37,3 +37,19 @@ class SolverError(LwhrError, RuntimeError):
 
 class UnknownSolverError(LwhrError, ValueError):
     """A solver name that is not installed (the message lists those that are)."""
+
+
+def check_tables(doc, source: str, schema: dict[str, set[str]]) -> None:
+    """``doc`` is a table of the tables in ``schema``, each holding only its allowed keys."""
+    if not isinstance(doc, dict):
+        raise ConfigError(source, "<top level>", doc, "must be a table")
+    for table, body in doc.items():
+        if table not in schema:
+            raise ConfigError(source, table, body, f"unknown table (allowed: {', '.join(schema)})")
+        if not isinstance(body, dict):
+            raise ConfigError(source, table, body, "must be a table")
+        for k in body:
+            if k not in schema[table]:
+                raise ConfigError(
+                    source, f"{table}.{k}", body[k], f"unknown key (allowed: {', '.join(sorted(schema[table]))})"
+                )

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import params as P
-from .errors import ConfigError
+from .errors import ConfigError, check_tables
 from .resources import formulations_dir
 
 if sys.version_info >= (3, 11):
@@ -132,22 +132,6 @@ def _short(v):
     if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 10**30:
         return f"<integer with {len(str(abs(v)))} digits>"
     return v
-
-
-def check_tables(doc, source: str, schema: dict[str, set[str]]) -> None:
-    """``doc`` is a table of the tables in ``schema``, each holding only its allowed keys."""
-    if not isinstance(doc, dict):
-        raise ConfigError(source, "<top level>", doc, "must be a table")
-    for table, body in doc.items():
-        if table not in schema:
-            raise ConfigError(source, table, body, f"unknown table (allowed: {', '.join(schema)})")
-        if not isinstance(body, dict):
-            raise ConfigError(source, table, body, "must be a table")
-        for k in body:
-            if k not in schema[table]:
-                raise ConfigError(
-                    source, f"{table}.{k}", body[k], f"unknown key (allowed: {', '.join(sorted(schema[table]))})"
-                )
 
 
 def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers=None) -> Formulation:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import ConfigError
+from .errors import ConfigError, check_tables
 from .resources import models_dir
 
 if sys.version_info >= (3, 11):
@@ -114,17 +114,9 @@ def _triple(source, key, v) -> tuple[float, float, float]:
 
 
 def _check_tables(doc, source: str) -> None:
-    if not isinstance(doc, dict):
-        raise ConfigError(source, "<top level>", doc, "must be a table")
-    for table, body in doc.items():
-        if table not in _SCHEMA:
-            raise ConfigError(source, table, body, f"unknown table (allowed: {', '.join(_SCHEMA)})")
-        if not isinstance(body, dict):
-            raise ConfigError(source, table, body, "must be a table")
-        for k in body:
-            if k not in _SCHEMA[table]:
-                allowed = ", ".join(_SCHEMA[table])
-                raise ConfigError(source, f"{table}.{k}", body[k], f"unknown key (allowed: {allowed})")
+    """Only the tables and keys of ``_SCHEMA`` (the check every TOML file of the library makes), and each
+    key but ``_OPTIONAL`` present."""
+    check_tables(doc, source, {table: set(keys) for table, keys in _SCHEMA.items()})
     for table, keys in _SCHEMA.items():
         for k in keys:
             if f"{table}.{k}" not in _OPTIONAL and k not in doc.get(table, {}):
