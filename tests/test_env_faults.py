@@ -60,7 +60,9 @@ def test_a_corrupt_numba_cache_is_one_warning_and_a_fresh_compile(tmp_path):
     r = _cli([*RUN, "--out", str(tmp_path / "o")], env={"PYTHONPATH": str(copy)}, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("warning: numba's cache") and "_bridge" in lines[0], r.stderr
+    # the warning, then the first-run notice of the recompile it causes (docs/OUTPUTS.md, "First run")
+    assert len(lines) == 2 and lines[0].startswith("warning: numba's cache") and "_bridge" in lines[0], r.stderr
+    assert lines[1].startswith("compiling (once per install"), r.stderr
     assert (tmp_path / "o" / "metrics.json").exists()
     import numba
 
