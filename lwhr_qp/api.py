@@ -23,11 +23,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .config import CLI_ONLY_KEYS, config_record, is_gain_file, load_run_config, run_options_from_dict
+from .config import CLI_ONLY_KEYS, check_gains, config_record, is_gain_file, load_run_config, run_options_from_dict
 from .controller import GAIN_SETS, Controller, gains_by_name
 from .distribution import make_distributor
 from .drop_preview import drop_preview_for
-from .errors import InvalidInputError, LwhrError
+from .errors import ConfigError, InvalidInputError, LwhrError
 from .model import SCENE_PATH, LwhrModel, RobotState, home_qpos
 from .params import Gains
 from .robot import load_robot, scale_gains
@@ -138,7 +138,12 @@ def resolve_gains(gains: str | Path | Gains | dict[str, Any] = "tuned") -> Gains
             if arr is None or arr.shape != shape or not np.all(np.isfinite(arr)):
                 raise InvalidInputError(f"gain {k!r} = {v!r}: must be {max(1, int(np.prod(shape)))} finite number(s)")
             norm[k] = tuple(arr.tolist()) if arr.ndim else float(arr)
-        return dataclasses.replace(base, **norm)
+        gains = dataclasses.replace(base, **norm)
+    if isinstance(gains, Gains):
+        try:
+            return check_gains(gains)
+        except ConfigError as exc:
+            raise InvalidInputError(f"gain {exc.key!r} = {exc.value!r}: {exc.why}") from None
     return gains_by_name(gains)
 
 
@@ -153,6 +158,8 @@ def _with_config(fn):
         config = bound.arguments.pop("config", None)
         if config is None:
             return fn(*args, **kwargs)
+        if not isinstance(config, (dict, str, Path)):
+            raise InvalidInputError(f"config {config!r}: must be a run file's path or a dict of its content")
         doc = run_options_from_dict(config, "config") if isinstance(config, dict) else load_run_config(config)
         options = {k: v for k, v in doc.items() if k not in CLI_ONLY_KEYS}
         return fn(**{**options, **bound.arguments})

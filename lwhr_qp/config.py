@@ -31,6 +31,7 @@ from .errors import ConfigError
 from .params import Gains
 
 GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(Gains))
+MAX_GAIN = 1e6  # CHOICE: 1000x the largest shipped gain (stiff-height's kp_z 800); 1e308 overflows the wrench
 GAIN_FILE_BASE = "tuned"  # the set a gain file (and a gains dict) overrides when it names no base
 
 
@@ -52,6 +53,8 @@ def _gain_value(source: str, key: str, v, default) -> float | tuple[float, ...]:
             raise ConfigError(source, name, x, "must be a finite number")
         if x < 0:
             raise ConfigError(source, name, x, "must be >= 0 (a negative gain destabilises its loop)")
+        if x > MAX_GAIN:
+            raise ConfigError(source, name, x, f"must be <= {MAX_GAIN:g}")
         if key == "accel_filter_hz" and x <= 0:
             raise ConfigError(source, name, x, "must be > 0 Hz")
     return tuple(float(x) for x in items) if n else float(items[0])
@@ -64,7 +67,7 @@ def gains_from_dict(doc: Any, source: str = "<dict>") -> Gains:
     if not isinstance(doc, dict):
         raise ConfigError(source, "<top level>", doc, "must be a table of gains")
     base_name = doc.get("base", GAIN_FILE_BASE)
-    if base_name not in GAIN_SETS:
+    if not isinstance(base_name, str) or base_name not in GAIN_SETS:
         raise ConfigError(source, "base", base_name, f"unknown gain set (choose one of: {', '.join(GAIN_SETS)})")
     base = GAIN_SETS[base_name]
     over = {}
@@ -75,6 +78,22 @@ def gains_from_dict(doc: Any, source: str = "<dict>") -> Gains:
             raise ConfigError(source, k, v, f"unknown key (allowed: base, {', '.join(GAIN_FIELDS)})")
         over[k] = _gain_value(source, k, v, getattr(base, k))
     return dataclasses.replace(base, **over)
+
+
+GAIN_SETS_DEFAULT = Gains()  # the shape of every field
+
+
+def check_gains(gains: Gains, source: str = "gains") -> Gains:
+    """``gains`` with every field as a gain file's (finite, >= 0, at most :data:`MAX_GAIN`), else a
+    :class:`ConfigError` naming the field."""
+    for k in GAIN_FIELDS:
+        v = getattr(gains, k)
+        try:
+            val = [float(x) for x in v] if isinstance(v, (tuple, list)) else float(v)
+        except (TypeError, ValueError):
+            raise ConfigError(source, k, v, "must be a number or a list of numbers") from None
+        _gain_value(source, k, val, getattr(GAIN_SETS_DEFAULT, k))
+    return gains
 
 
 def is_gain_file(gains: object) -> bool:
@@ -162,7 +181,49 @@ def run_options_from_dict(doc: Any, source: str = "<dict>", folder: Path | None 
         if k not in RUN_KEYS:
             raise ConfigError(source, k, v, f"unknown key (allowed: {', '.join(RUN_KEYS)})")
         out[k] = _run_value(source, k, v, folder)
+    for k, v in out.items():
+        _check_run_limit(source, k, v)
+    if out.get("strategy") == "closed-form" and out.get("solver") is not None:
+        raise ConfigError(source, "solver", out["solver"], "strategy 'closed-form' solves no QP; a solver goes "
+                          "with qp, auto or wbc")  # fmt: skip
     return out
+
+
+def _check_run_limit(source: str, key: str, v) -> None:
+    """What a run would refuse of a run file's value (a range, a missing file, an unknown solver),
+    refused on load naming the run file and the key; errors inside a named file name that file."""
+    from .distribution.solvers import check_solver_name
+    from .errors import InvalidInputError
+    from .robot import load_robot
+    from .sim import check_run_limits, check_run_options
+    from .terrain import _check_friction, load_course
+
+    checks = {
+        "speed": lambda: check_run_options(v, 1.0), "duration": lambda: check_run_options(0.0, v),
+        "control_rate": lambda: check_run_limits(control_dt_s=1.0 / v),
+        "spawn_height": lambda: check_run_limits(spawn_height_m=v),
+        "wheel_speed": lambda: check_run_limits(wheel_speed_radps=v),
+        "friction": lambda: _check_friction(source, key, v),
+        "course": lambda: load_course(v), "robot": lambda: load_robot(v),
+        "gains": lambda: load_gains_file(v) if is_gain_file(v) else None,
+        "formulation": lambda: _check_file(v, "no such formulation file"),
+        "solver": lambda: check_solver_name(v, source, key),
+    }  # fmt: skip
+    if key not in checks or isinstance(v, (dict, Gains)):
+        return
+    try:
+        checks[key]()
+    except ConfigError as exc:
+        if exc.key != "<file>" and exc.source != source:
+            raise  # an error inside the course, robot or gain file the run file names: that file's key
+        raise ConfigError(source, key, v, exc.why) from None
+    except InvalidInputError as exc:
+        raise ConfigError(source, key, v, str(exc).split(": ", 1)[-1]) from None
+
+
+def _check_file(v: str, why: str) -> None:
+    if v.lower().endswith(".toml") and not Path(v).is_file():
+        raise ConfigError(v, "<file>", v, why)
 
 
 def load_run_config(path: str | Path) -> dict:

@@ -91,7 +91,7 @@ def gains_by_name(name: str | Gains) -> Gains:
 
     if is_gain_file(name):
         return load_gains_file(name)
-    if name not in GAIN_SETS:
+    if not isinstance(name, str) or name not in GAIN_SETS:
         raise InvalidInputError(f"unknown gain set {name!r}; choose one of: {', '.join(GAIN_SETS)}")
     return GAIN_SETS[name]
 

@@ -14,6 +14,7 @@ import functools
 import hashlib
 import math
 import os
+import re
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -93,11 +94,26 @@ class Robot:
         return hashlib.sha256(repr(sorted(d.items())).encode()).hexdigest()[:16]
 
 
+# CHOICE: bounds far outside a robot of this kind, inside what MuJoCo and the controller's float
+# arithmetic survive (1e308 overflows the wrench; a mass under MuJoCo's mjMINVAL is refused by it)
+LIMITS: dict[str, tuple[float, float, str]] = {
+    "geometry": (1e-3, 10.0, "m"), "mass": (1e-9, 1e4, "kg"), "inertia": (1e-12, 1e4, "kg m^2"),
+    "torque_limits": (1e-3, 1e5, "N m"),
+}  # fmt: skip
+ANGLE_LIMIT = math.pi  # joint ranges and the home posture, rad
+BODY_BOX_MARGIN_M = 0.05  # model_files: the body box is W_B / 2 - this, each side of the hips
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # the generated models' cache folder's name
+
+
 def _number(source, key, v, *, positive=True) -> float:
     if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(float(v)):
         raise ConfigError(source, key, v, "must be a finite number")
     if positive and v <= 0:
         raise ConfigError(source, key, v, "must be > 0")
+    table = key.split(".")[0]
+    lo, hi, unit = LIMITS.get(table, (-ANGLE_LIMIT, ANGLE_LIMIT, "rad"))
+    if not lo <= v <= hi:
+        raise ConfigError(source, key, v, f"must be in [{lo:g}, {hi:g}] {unit}")
     return float(v)
 
 
@@ -136,9 +152,12 @@ def robot_from_dict(doc: Any, source: str = "<dict>") -> Robot:
     ``robot.description``); a bad value is a :class:`ConfigError` naming the key."""
     _check_tables(doc, source)
     r, g, m, i, j, t, h = (doc[k] for k in _SCHEMA)
-    if not isinstance(r["name"], str) or not r["name"]:
-        raise ConfigError(source, "robot.name", r["name"], "must be a non-empty string")
-    kw: dict = {"name": r["name"], "description": str(r.get("description", "")), "source": source}
+    if not isinstance(r["name"], str) or not NAME_PATTERN.fullmatch(r["name"]):
+        raise ConfigError(source, "robot.name", r["name"], "must be a name of letters, digits, '_', '.', '-' "
+                          "(at most 64, no path)")  # fmt: skip
+    if not isinstance(r.get("description", ""), str):
+        raise ConfigError(source, "robot.description", r["description"], "must be a string")
+    kw: dict = {"name": r["name"], "description": r.get("description", ""), "source": source}
     for k in _SCHEMA["geometry"]:
         kw[k] = _number(source, f"geometry.{k}", g[k])
     for k in _SCHEMA["mass"]:
@@ -167,9 +186,25 @@ def robot_from_dict(doc: Any, source: str = "<dict>") -> Robot:
         if not lo <= kw["home_leg_q"][n] <= hi:
             raise ConfigError(source, f"home.leg[{n}]", leg[n], f"outside joints.{kind} = [{lo:g}, {hi:g}]")
     robot = Robot(**kw)
+    _check_shape(robot, source, leg)
+    return robot
+
+
+def _check_shape(robot: Robot, source: str, leg) -> None:
+    """The body box and the wheels fit between the hips; at home the wheels are below the hips and
+    the knees above the ground."""
+    if robot.W_B <= 2 * BODY_BOX_MARGIN_M:
+        raise ConfigError(source, "geometry.W_B", robot.W_B, f"must be > {2 * BODY_BOX_MARGIN_M:g} m (the body "
+                          f"box is W_B - {2 * BODY_BOX_MARGIN_M:g} m wide, models/robots/README.md)")  # fmt: skip
+    if robot.W_w >= robot.W_B:
+        raise ConfigError(source, "geometry.W_w", robot.W_w, f"must be < geometry.W_B = {robot.W_B:g} m "
+                          "(the wheels would overlap)")  # fmt: skip
     if robot.home_wheel_centre_depth() <= robot.H_B / 2.0:
         raise ConfigError(source, "home.leg", leg, "puts the wheels above the hips: the body would touch the ground")
-    return robot
+    _, pitch, knee, _ = robot.home_leg_q
+    if robot.L * math.cos(pitch + knee) + robot.R <= 0.0:
+        raise ConfigError(source, "home.leg", leg, "puts the knees below the ground (the shank points up "
+                          "by more than the wheel radius)")  # fmt: skip
 
 
 def load_robot(name_or_path: str | Path | Robot | None = None) -> Robot:

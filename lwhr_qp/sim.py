@@ -118,14 +118,7 @@ class RunConfig:
 
     def __post_init__(self):
         check_run_options(self.speed_mps, self.duration_s)
-        if not (math.isfinite(self.control_dt_s) and 1e-4 <= self.control_dt_s <= 0.02):
-            raise InvalidInputError(f"control period {self.control_dt_s}: must be in [1e-4, 0.02] s")
-        if not (math.isfinite(self.spawn_height_m) and 0.0 <= self.spawn_height_m <= 1.0):
-            raise InvalidInputError(f"spawn height {self.spawn_height_m}: must be in [0, 1] m")
-        if not (math.isfinite(self.initial_wheel_speed_radps) and abs(self.initial_wheel_speed_radps) <= 200.0):
-            raise InvalidInputError(
-                f"initial wheel speed {self.initial_wheel_speed_radps}: must be finite with |w| <= 200 rad/s"
-            )
+        check_run_limits(self.control_dt_s, self.spawn_height_m, self.initial_wheel_speed_radps)
         if self.friction is not None:
             self.course = self.course.with_friction(self.friction)
         check_task_layer(self.task_layer)
@@ -135,6 +128,17 @@ class RunConfig:
             self.gains = load_gains_file(self.gains)
         if self.robot is not None:
             load_robot(self.robot)  # validated up front, naming the file and key
+
+
+def check_run_limits(control_dt_s: float = 1e-3, spawn_height_m: float = 0.0, wheel_speed_radps: float = 0.0) -> None:
+    """The limits on the control period, the spawn height and the initial wheel speed (a run file's
+    ``control_rate``, ``spawn_height`` and ``wheel_speed`` are checked against them on load)."""
+    if not (math.isfinite(control_dt_s) and 1e-4 <= control_dt_s <= 0.02):
+        raise InvalidInputError(f"control period {control_dt_s}: must be in [1e-4, 0.02] s")
+    if not (math.isfinite(spawn_height_m) and 0.0 <= spawn_height_m <= 1.0):
+        raise InvalidInputError(f"spawn height {spawn_height_m}: must be in [0, 1] m")
+    if not (math.isfinite(wheel_speed_radps) and abs(wheel_speed_radps) <= 200.0):
+        raise InvalidInputError(f"initial wheel speed {wheel_speed_radps}: must be finite with |w| <= 200 rad/s")
 
 
 def check_run_options(speed_mps: float, duration_s: float) -> None:
