@@ -59,6 +59,28 @@ def test_identical_runs_overlaid_stay_distinguishable(short_run):
         plot_orientation(short_run, labels=["a", "b"])
 
 
+def test_overlaid_runs_each_draw_their_own_data(short_run):
+    """Two different logs overlaid: each line is its own run's column (not the first run's twice)."""
+    log = short_run.log
+    other = {k: np.array(v, copy=True) for k, v in log.items()}
+    for col in ("phi_roll_rad", "phi_pitch_rad", "phi_yaw_rad", "grf_cmd_1z_n", "grf_cmd_2x_n", "p1x_m", "p2x_m"):
+        other[col] = other[col] + 0.01 * np.arange(len(other[col]))
+    runs, labels = (log, other), ["a", "b"]
+    fig = plot_orientation(*runs, labels=labels)
+    for ax, n in zip(fig.axes[:3], ("roll", "pitch", "yaw")):
+        for line, run in zip(ax.lines, runs):
+            np.testing.assert_array_equal(line.get_ydata(), np.degrees(run[f"phi_{n}_rad"]), err_msg=n)
+    grf = plot_grf(*runs, labels=labels).axes
+    for ax, col in ((grf[0], "grf_cmd_1z_n"), (grf[3], "grf_cmd_2x_n")):
+        for line, run in zip(ax.lines, runs):
+            np.testing.assert_array_equal(line.get_ydata(), run[col], err_msg=col)
+    contacts = plot_contacts(*runs, labels=labels).axes
+    for ax, i in zip(contacts[:2], (1, 2)):
+        ydata = [ln.get_ydata() for ln in ax.lines]
+        for run in runs:  # each run's actual contact x is drawn
+            assert any(np.array_equal(y, run[f"p{i}x_m"]) for y in ydata), i
+
+
 def test_each_run_has_its_own_airborne_artist(short_run):
     one = _airborne_log(short_run.log, 1, slice(10, 20))
     other = _airborne_log(short_run.log, 2, slice(40, 45))

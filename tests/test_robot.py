@@ -181,3 +181,53 @@ def test_every_simulating_command_takes_robot(command, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(f) in err and "'mass.m_B'" in err, err
     assert not out.exists() or not any(out.iterdir())
+
+
+def _mujoco_plant(model: LwhrModel) -> tuple[float, np.ndarray]:
+    """Total mass and the centroidal inertia diagonal at home, from MuJoCo's bodies (not Pinocchio's):
+    each body's principal inertia rotated to the world plus its mass at its distance from the CoM."""
+    m = mujoco.MjModel.from_xml_path(str(model.mjcf_path))
+    d = mujoco.MjData(m)
+    d.qpos[:] = model.neutral_home()
+    mujoco.mj_forward(m, d)
+    mass = m.body_mass[1:]
+    com = (mass[:, None] * d.xipos[1:]).sum(axis=0) / mass.sum()
+    inertia = np.zeros((3, 3))
+    for b in range(1, m.nbody):
+        rot = d.ximat[b].reshape(3, 3)
+        r = d.xipos[b] - com
+        inertia += rot @ np.diag(m.body_inertia[b]) @ rot.T + m.body_mass[b] * (r @ r * np.eye(3) - np.outer(r, r))
+    return float(mass.sum()), np.diag(inertia)
+
+
+def test_every_gain_follows_its_plant_from_mujoco(tmp_path):
+    """Each field by the rule of docs/ROBOTS.md against MuJoCo's plant, on a robot whose inertia ratio
+    differs by axis (a heavier, wider body): the height, position and forward gains by the mass ratio,
+    the orientation gains axis by axis by the centroidal inertia ratio, the filter unchanged; the
+    whole-body task mass by the mass ratio."""
+    from lwhr_qp.params import Gains
+    from lwhr_qp.robot import scale_formulation
+    from lwhr_qp.wbc import load_wbc_formulation
+
+    f = tmp_path / "wide.toml"
+    text = (ROBOT_DIR / "lwhr.toml").read_text()
+    f.write_text(text.replace("m_B = 15.0", "m_B = 30.0").replace("W_B = 0.6", "W_B = 0.9"))
+    robot = LwhrModel(robot=f)
+    m0, i0 = _mujoco_plant(LwhrModel())
+    m1, i1 = _mujoco_plant(robot)
+    r_m, r_i = m1 / m0, i1 / i0
+    assert np.ptp(r_i) > 0.1  # the axes differ: a permuted or a mass-ratio orientation rule would show
+    g = Gains(kp_z=100.0, kd_z=50.0, kp_o=(150.0, 140.0, 130.0), kd_o=(45.0, 44.0, 43.0), kp_i=(200.0, 20.0, 10.0),
+              kd_i=(60.0, 6.0, 3.0), kd_x=10.0, accel_feedback=1.5, accel_filter_hz=10.0)  # fmt: skip
+    s = scale_gains(g, robot)
+    for k in ("kp_z", "kd_z", "kd_x", "accel_feedback"):
+        assert getattr(s, k) == pytest.approx(getattr(g, k) * r_m, rel=1e-9), k
+    for k in ("kp_i", "kd_i"):
+        assert getattr(s, k) == pytest.approx(tuple(x * r_m for x in getattr(g, k)), rel=1e-9), k
+    for k in ("kp_o", "kd_o"):
+        assert getattr(s, k) == pytest.approx(tuple(x * r for x, r in zip(getattr(g, k), r_i)), rel=1e-6), k
+    assert s.accel_filter_hz == g.accel_filter_hz
+    wbc = load_wbc_formulation(None)
+    assert scale_formulation(wbc, robot).task_mass_kg == pytest.approx(wbc.task_mass_kg * r_m, rel=1e-9)
+    ctrl = lwhr_qp.make_controller(robot=f, strategy="wbc")
+    assert ctrl.wbc.formulation.task_mass_kg == pytest.approx(wbc.task_mass_kg * r_m, rel=1e-9)
