@@ -166,3 +166,20 @@ def test_run_file_tables_and_relative_paths(tmp_path, capsys):
     assert m1["course"] == "mine" and m1["friction"] == 0.9
     assert main(["run", "--quiet", "--config", str(o1 / "metrics.json"), "--out", str(o2)]) == 0
     assert _same_but_timing(m1, json.loads((o2 / "metrics.json").read_text())) == []
+
+
+def test_recorded_paths_are_absolute_and_names_stay_names(tmp_path, monkeypatch):
+    """A file typed relative to the working directory is recorded absolute (the run repeats from
+    elsewhere); a shipped name, and a path that names no file, as given."""
+    from lwhr_qp.config import config_record
+    from lwhr_qp.robot import ROBOT_DIR
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bot.toml").write_text((ROBOT_DIR / "lwhr_large.toml").read_text())
+    (tmp_path / "c.toml").write_text('[course]\nfriction = 1.0\nlength = 3.0\n')
+    (tmp_path / "f.toml").write_text("")
+    rec = config_record({"robot": "bot.toml", "course": "c.toml", "formulation": "f.toml", "strategy": "qp"})
+    assert rec == {"robot": str(tmp_path / "bot.toml"), "course": str(tmp_path / "c.toml"),
+                   "formulation": str(tmp_path / "f.toml"), "strategy": "qp"}  # fmt: skip
+    assert config_record({"robot": "lwhr_large", "course": "flat", "formulation": "free_fx"}) == {
+        "robot": "lwhr_large", "course": "flat", "formulation": "free_fx"}  # fmt: skip

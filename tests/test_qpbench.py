@@ -174,3 +174,30 @@ def test_qpbenchmark_cli_missing_problems_or_package(tmp_path, capsys, monkeypat
                  "--out", str(tmp_path / "o")]) == 2  # fmt: skip
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pip install 'lwhr_qp[qpbenchmark]'" in err[0], err
+
+
+def test_summary_numbers_by_hand():
+    """summarize: the median of the measured runtimes, the shifted geometric mean (shift 10 s) with a
+    failure counted at the settings' time limit, qpbenchmark's success rate, the problem count."""
+    pytest.importorskip("qpbenchmark")
+    import pandas as pd
+
+    from lwhr_qp.studies.qpbench import summarize
+
+    class Tol:
+        primal = dual = gap = 1e-9
+        runtime = 100.0
+
+    class Results:
+        test_set = type("TS", (), {"tolerances": {"high_accuracy": Tol()}})()
+        df = pd.DataFrame({"settings": ["high_accuracy"] * 3, "solver": ["daqp"] * 3,
+                           "found": [True, True, False], "runtime": [1.0, 4.0, 0.5]})  # fmt: skip
+
+        def build_success_rate_df(self, *tolerances):
+            return pd.DataFrame({"high_accuracy": {"daqp": 66.7}})
+
+    e = summarize(Results())["high_accuracy"]["daqp"]
+    t = np.array([1.0, 4.0, 100.0])  # the failure at the time limit
+    assert e["shgeom_runtime_us"] == pytest.approx((np.exp(np.mean(np.log(t + 10.0))) - 10.0) * 1e6, rel=1e-12)
+    assert e["median_runtime_us"] == pytest.approx(1.0e6) and e["problems"] == 3
+    assert e["success_rate_pct"] == 66.7

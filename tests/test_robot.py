@@ -231,3 +231,23 @@ def test_every_gain_follows_its_plant_from_mujoco(tmp_path):
     assert scale_formulation(wbc, robot).task_mass_kg == pytest.approx(wbc.task_mass_kg * r_m, rel=1e-9)
     ctrl = lwhr_qp.make_controller(robot=f, strategy="wbc")
     assert ctrl.wbc.formulation.task_mass_kg == pytest.approx(wbc.task_mass_kg * r_m, rel=1e-9)
+
+
+def test_each_robot_gets_its_own_generated_models(tmp_path, monkeypatch):
+    """Two files differing in one number get two model folders, each MJCF with its file's value
+    (a cache key that missed a field would hand the second robot the first one's models)."""
+    monkeypatch.setenv("LWHR_QP_CACHE", str(tmp_path / "cache"))
+    text = LARGE.read_text()
+    edits = {"R": ("R = 0.225", "R = 0.2"), "W_w": ("W_w = 0.06", "W_w = 0.05"), "m_w": ("m_w = 3.0", "m_w = 3.5")}
+    folders = {robot_model_dir(load_robot(LARGE))}
+    for key, (old, new) in edits.items():
+        f = tmp_path / f"{key}.toml"
+        f.write_text(text.replace(old, new))
+        folder = robot_model_dir(load_robot(f))
+        assert folder not in folders, key
+        folders.add(folder)
+        m = mujoco.MjModel.from_xml_path(str(folder / "lwhr.xml"))
+        wheel = m.geom("right_wheel_collision")
+        value = float(new.split("=")[1])
+        got = {"R": wheel.size[0], "W_w": 2 * wheel.size[1], "m_w": m.body_mass[m.geom_bodyid[wheel.id]]}[key]
+        assert got == pytest.approx(value, rel=1e-9), key
