@@ -90,8 +90,10 @@ def _cmd_run(args) -> int:
     if args.config:
         _apply_config(args)
     if args.strategy == "closed-form" and args.solver is not None:
-        raise SystemExit(_fail(f"--solver {args.solver}: --strategy closed-form solves no QP; "
-                               "a solver goes with qp, auto or wbc"))  # fmt: skip
+        src = getattr(args, "from_config", ())  # the keys the run file set: named after the file
+        solver = f"{args.config}: key 'solver' = {args.solver!r}" if "solver" in src else f"--solver {args.solver}"
+        strategy = f"{args.config}: key 'strategy' = 'closed-form'" if "strategy" in src else "--strategy closed-form"
+        raise SystemExit(_fail(f"{solver}: {strategy} solves no QP; a solver goes with qp, auto or wbc"))
     with _typed("--course"):
         course = load_course(args.course)
     from .strategies import make_actuation
@@ -159,9 +161,11 @@ def _apply_config(args) -> None:
     for action in run._actions:
         action.default = argparse.SUPPRESS
     explicit = vars(parser.parse_args(args.argv))  # only the options typed (and the subcommand's defaults)
+    args.from_config = set()
     for key, value in options.items():
         if key not in explicit:
             setattr(args, key, value)
+            args.from_config.add(key)
 
 
 def _out_dir(args, name: str):

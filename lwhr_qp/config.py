@@ -27,6 +27,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ._numbers import as_float
+from ._numbers import short as _short
 from .errors import ConfigError
 from .params import Gains
 
@@ -36,10 +38,7 @@ GAIN_FILE_BASE = "tuned"  # the set a gain file (and a gains dict) overrides whe
 
 
 def _finite(v) -> bool:
-    try:
-        return math.isfinite(float(v))
-    except OverflowError:
-        return False
+    return math.isfinite(as_float(v))
 
 
 def _gain_value(source: str, key: str, v, default) -> float | tuple[float, ...]:
@@ -50,7 +49,7 @@ def _gain_value(source: str, key: str, v, default) -> float | tuple[float, ...]:
     for i, x in enumerate(items):
         name = f"{key}[{i}]" if n else key
         if not isinstance(x, (int, float)) or isinstance(x, bool) or not _finite(x):
-            raise ConfigError(source, name, x, "must be a finite number")
+            raise ConfigError(source, name, _short(x), "must be a finite number")
         if x < 0:
             raise ConfigError(source, name, x, "must be >= 0 (a negative gain destabilises its loop)")
         if x > MAX_GAIN:
@@ -153,7 +152,7 @@ def _run_value(source: str, key: str, v, folder: Path):
             raise ConfigError(source, key, v, "must be true or false")
         return v
     if not isinstance(v, (int, float)) or isinstance(v, bool) or not _finite(v):
-        raise ConfigError(source, key, v, "must be a finite number")
+        raise ConfigError(source, key, _short(v), "must be a finite number")
     if kind == "positive" and v <= 0:
         raise ConfigError(source, key, v, "must be > 0")
     return float(v)

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import params as P
+from ._numbers import as_float, short
 from .errors import ConfigError
 from .resources import formulations_dir
 
@@ -96,18 +97,7 @@ def _num(src, key, v, *, positive=False, nonneg=False) -> float:
     return float(v)
 
 
-def _as_float(v) -> float:
-    try:
-        return float(v)
-    except OverflowError:  # an integer too large for a float
-        return math.inf
-
-
-def _short(v):
-    """An integer with thousands of digits, shortened for the message."""
-    if isinstance(v, int) and not isinstance(v, bool) and abs(v) > 10**30:
-        return f"<integer with {len(str(abs(v)))} digits>"
-    return v
+_as_float, _short = as_float, short  # lwhr_qp._numbers
 
 
 def check_tables(doc, source: str, schema: dict[str, set[str]]) -> None:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ._numbers import as_float, short
 from .errors import ConfigError
 from .resources import models_dir
 
@@ -106,8 +107,8 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # the generated m
 
 
 def _number(source, key, v, *, positive=True) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(float(v)):
-        raise ConfigError(source, key, v, "must be a finite number")
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(as_float(v)):
+        raise ConfigError(source, key, short(v), "must be a finite number")
     if positive and v <= 0:
         raise ConfigError(source, key, v, "must be > 0")
     table = key.split(".")[0]

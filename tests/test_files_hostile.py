@@ -45,6 +45,10 @@ ROBOTS = {  # case: (file content, key named)
     "wheels overlapping": (_robot("W_w = 0.06", "W_w = 1.0"), "geometry.W_w"),
     "not UTF-8": (b"\xff\xfe[robot]\n", "<file>"),
     "empty": ("", "robot.name"),
+    "integer too large for a float": (_robot("R = 0.225", "R = 1" + "0" * 400), "geometry.R"),
+    "huge integer in a triple": (_robot("I_B = [2.925, 2.25, 1.125]", f"I_B = [1{'0' * 400}, 2.25, 1.125]"),
+                                 "inertia.I_B[0]"),
+    "huge integer home angle": (_robot(HOME, f"leg = [0.0, 0.5, -0.92, 1{'0' * 400}]"), "home.leg[3]"),
 }
 
 GAINS = {
@@ -79,6 +83,7 @@ CONFIGS = {  # the key is the run file's
     "closed form with a solver": ('strategy = "closed-form"\nsolver = "osqp"\n', "solver"),
     "nested table for a number": ("[speed]\na = 1\n", "speed"),
     "not UTF-8": (b"speed = \xff\n", "<toml>"),
+    "integer too large for a float": ("speed = 1" + "0" * 400 + "\n", "speed"),
 }
 
 
@@ -178,3 +183,20 @@ def test_api_gains_checked_like_a_gain_file(gains, name):
 def test_api_config_of_the_wrong_kind(config):
     with pytest.raises(LwhrError, match=re.escape("config")):
         lwhr_qp.run(config=config)
+
+
+@pytest.mark.parametrize(
+    "typed, text, named",
+    [(["--strategy", "closed-form"], 'solver = "osqp"\n', "key 'solver' = 'osqp'"),
+     (["--solver", "osqp"], 'strategy = "closed-form"\n', "key 'strategy' = 'closed-form'")],
+)  # fmt: skip
+def test_closed_form_and_solver_split_between_file_and_command_line(typed, text, named, tmp_path, capsys):
+    f = _write(tmp_path, "run.toml", text)
+    err = _cli_refuses(capsys, tmp_path, [*typed, "--config", str(f)], f, named.split("'")[1])
+    assert f"{f}: {named}" in err and "solves no QP" in err and typed[0] in err, err
+
+
+def test_a_huge_integer_is_shortened_in_the_message(tmp_path, capsys):
+    f = _write(tmp_path, "robot.toml", ROBOTS["integer too large for a float"][0])
+    err = _cli_refuses(capsys, tmp_path, ["--robot", str(f)], f, "geometry.R")
+    assert "<integer with 401 digits>" in err and len(err) < 300, err
