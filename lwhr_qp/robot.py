@@ -233,6 +233,15 @@ def is_default(robot: Robot) -> bool:
     return robot == params.ROBOT or robot.content_key() == params.ROBOT.content_key()
 
 
+@functools.cache
+def generator_key() -> str:
+    """A short hash of the model generator's source (``lwhr_qp/model_files.py``): a cached model folder
+    written by another version of the generator is not reused."""
+    from . import model_files
+
+    return hashlib.sha256(Path(model_files.__file__).read_bytes()).hexdigest()[:8]
+
+
 def robot_model_dir(robot: Robot) -> Path:
     """The folder holding ``lwhr.urdf``, ``lwhr.xml`` and ``scene.xml`` of ``robot``: the shipped one for
     the paper's robot, else generated once into a cache folder (``$LWHR_QP_CACHE`` or the temp dir)."""
@@ -240,8 +249,10 @@ def robot_model_dir(robot: Robot) -> Path:
 
     if is_default(robot):
         return MODEL_DIR
+    if not NAME_PATTERN.fullmatch(robot.name):  # a Robot built in Python, not loaded from a file
+        raise ConfigError(robot.source, "robot.name", robot.name, "must be a plain name (it names a folder)")
     root = Path(os.environ.get("LWHR_QP_CACHE") or Path(tempfile.gettempdir()) / f"lwhr_qp-models-{os.getuid()}")
-    folder = root / f"{robot.name}-{robot.content_key()}"
+    folder = root / f"{robot.name}-{robot.content_key()}-{generator_key()}"
     if not (folder / "scene.xml").is_file():
         root.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=".gen-", dir=root))

@@ -251,3 +251,24 @@ def test_each_robot_gets_its_own_generated_models(tmp_path, monkeypatch):
         value = float(new.split("=")[1])
         got = {"R": wheel.size[0], "W_w": 2 * wheel.size[1], "m_w": m.body_mass[m.geom_bodyid[wheel.id]]}[key]
         assert got == pytest.approx(value, rel=1e-9), key
+
+
+def test_cached_models_are_keyed_by_the_generator_too(tmp_path, monkeypatch):
+    """A folder written by another version of model_files.py (same robot, other generator) is not reused."""
+    import dataclasses
+    import hashlib
+
+    from lwhr_qp import model_files
+
+    monkeypatch.setenv("LWHR_QP_CACHE", str(tmp_path / "cache"))
+    rb = load_robot(LARGE)
+    folder = robot_model_dir(rb)
+    with open(model_files.__file__, "rb") as fh:
+        gen = hashlib.sha256(fh.read()).hexdigest()[:8]
+    assert folder.name == f"lwhr_large-{rb.content_key()}-{gen}"
+    stale = folder.with_name(f"lwhr_large-{rb.content_key()}")  # the layout without the generator's hash
+    stale.mkdir()
+    (stale / "scene.xml").write_text("<mujoco/>")
+    assert robot_model_dir(rb) == folder
+    with pytest.raises(ConfigError, match="robot.name"):  # a Robot built in Python: its name too
+        robot_model_dir(dataclasses.replace(rb, name="../out"))
