@@ -115,6 +115,16 @@ def test_repr_is_one_short_line(short_run):
     assert "duration_s=0.080" in text
 
 
+def test_repr_reads_each_number_from_its_own_key(short_run):
+    """Every metric the repr shows set to a distinct value: each appears where its name says."""
+    import dataclasses
+
+    m = {**short_run.metrics, "completed": True, "distance_m": 12.345, "sim_time_s": 7.5, "avg_com_speed_mps": 3.21,
+         "strategy": "qp", "solver": "osqp"}  # fmt: skip
+    text = repr(dataclasses.replace(short_run, metrics=m))
+    assert text == "RunResult(course='flat', strategy='qp/osqp', completed=True, distance_m=12.35, duration_s=7.500)"
+
+
 def test_compare_writes_each_runs_log(tmp_path, capsys):
     out = tmp_path / "c"
     args = ["compare", "--course", "flat", "--strategies", "closed-form,qp,auto", "--duration", "0.05"]
