@@ -27,8 +27,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ._numbers import as_float
-from ._numbers import short as _short
+from ._fileio import as_float
+from ._fileio import short as _short
 from .errors import ConfigError
 from .params import Gains
 

@@ -36,19 +36,13 @@ wrench among the variables), so ``eps <= 0.005 w_z^2`` keeps at least 99.2 % of 
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from . import params as P
-from ._numbers import as_float, short
+from ._fileio import as_float, read_toml, short  # noqa: F401 (read_toml: its home is _fileio)
 from .errors import ConfigError
 from .resources import formulations_dir
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 FORMULATION_DIR = formulations_dir()
 SHIPPED_FORMULATIONS = ("wrench_tracking", "torque_limited", "free_fx")
@@ -193,17 +187,3 @@ def load_formulation(name_or_path: str | Path | Formulation | None) -> Formulati
     return formulation_from_dict(read_toml(path), str(path))
 
 
-def read_toml(path: Path) -> dict:
-    """A TOML file as a dict; an unreadable or pathological file is a :class:`ConfigError` naming it."""
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ConfigError(str(path), "<file>", None, f"cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
-    except RecursionError:
-        raise ConfigError(str(path), "<toml>", None, "nested too deeply to parse") from None

@@ -15,20 +15,14 @@ import hashlib
 import math
 import os
 import re
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ._numbers import as_float, short
+from ._fileio import as_float, read_toml, short
 from .errors import ConfigError
 from .resources import models_dir
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 ROBOT_DIR = models_dir() / "robots"
 SHIPPED_ROBOTS = ("lwhr", "lwhr_large")
@@ -217,13 +211,7 @@ def load_robot(name_or_path: str | Path | Robot | None = None) -> Robot:
     path = ROBOT_DIR / f"{s}.toml" if s in SHIPPED_ROBOTS else Path(s)
     if not path.is_file():
         raise ConfigError(str(path), "<file>", s, f"no such robot file (shipped robots: {', '.join(SHIPPED_ROBOTS)})")
-    try:
-        doc = tomllib.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(str(path), "<file>", None, f"cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), "<toml>", None, f"not valid TOML: {exc}") from None
-    return robot_from_dict(doc, str(path))
+    return robot_from_dict(read_toml(path), str(path))
 
 
 def is_default(robot: Robot) -> bool:

@@ -43,7 +43,8 @@ ROBOTS = {  # case: (file content, key named)
     "description not a string": (_robot('description = "', 'description = ["x"]\n#'), "robot.description"),
     "hips narrower than the body box": (_robot("W_B = 0.9", "W_B = 0.08"), "geometry.W_B"),
     "wheels overlapping": (_robot("W_w = 0.06", "W_w = 1.0"), "geometry.W_w"),
-    "not UTF-8": (b"\xff\xfe[robot]\n", "<file>"),
+    "not UTF-8": (b"\xff\xfe[robot]\n", "<toml>"),
+    "nested too deeply to parse": ("a = " + "[" * 100000 + "]" * 100000 + "\n", "<toml>"),
     "empty": ("", "robot.name"),
     "integer too large for a float": (_robot("R = 0.225", "R = 1" + "0" * 400), "geometry.R"),
     "huge integer in a triple": (_robot("I_B = [2.925, 2.25, 1.125]", f"I_B = [1{'0' * 400}, 2.25, 1.125]"),
@@ -61,6 +62,7 @@ GAINS = {
     "base a number": ("base = 3\n", "base"),
     "filter 1e300 Hz": ("accel_filter_hz = 1e300\n", "accel_filter_hz"),
     "not UTF-8": (b"kp_z = \xff\n", "<toml>"),
+    "nested too deeply to parse": ("a = " + "[" * 100000 + "]" * 100000 + "\n", "<toml>"),
 }
 
 CONFIGS = {  # the key is the run file's
@@ -83,6 +85,7 @@ CONFIGS = {  # the key is the run file's
     "closed form with a solver": ('strategy = "closed-form"\nsolver = "osqp"\n', "solver"),
     "nested table for a number": ("[speed]\na = 1\n", "speed"),
     "not UTF-8": (b"speed = \xff\n", "<toml>"),
+    "nested too deeply to parse": ("a = " + "[" * 100000 + "]" * 100000 + "\n", "<toml>"),
     "integer too large for a float": ("speed = 1" + "0" * 400 + "\n", "speed"),
 }
 
