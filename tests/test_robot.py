@@ -272,3 +272,26 @@ def test_cached_models_are_keyed_by_the_generator_too(tmp_path, monkeypatch):
     assert robot_model_dir(rb) == folder
     with pytest.raises(ConfigError, match="robot.name"):  # a Robot built in Python: its name too
         robot_model_dir(dataclasses.replace(rb, name="../out"))
+
+
+@pytest.mark.parametrize("study, recorder", [("timing_study", "record_problems"),
+                                             ("wbc_timing_study", "record_wbc_problems")])  # fmt: skip
+def test_timing_records_on_the_robot_for_the_default_duration(study, recorder, monkeypatch):
+    """``lwhr-qp timing --robot``: the recorder gets the robot as the robot and its own 10 s duration
+    (the robot passed positionally landed in ``duration_s``: a TypeError on every ``timing`` run)."""
+    import inspect
+
+    from lwhr_qp.studies import timing
+
+    seen = {}
+    real = inspect.signature(getattr(timing, recorder))
+
+    def fake(*args, **kwargs):
+        seen.update(real.bind(*args, **kwargs).arguments)
+        raise KeyboardInterrupt  # stop the study here
+
+    monkeypatch.setattr(timing, recorder, fake)
+    with pytest.raises(KeyboardInterrupt):
+        getattr(timing, study)(5, "flat", robot="lwhr_large")
+    assert seen == {"steps": 5, "course_name": "flat", "robot": "lwhr_large"}  # duration_s left at its default
+    assert real.parameters["duration_s"].default == 10.0

@@ -118,7 +118,7 @@ def timing_study(steps: int = 1000, course_name: str = "paper", robot=None):
     ``robot``: the robot the problems are recorded on (None: the paper's)."""
     warnings.simplefilter("ignore")
     form = load_formulation("wrench_tracking")
-    inputs = record_problems(steps, course_name, robot)
+    inputs = record_problems(steps, course_name, robot=robot)
     problems = [build(form, w, p1, p2, n1, n2, mu) for (w, p1, p2, n1, n2, mu) in inputs]
     cf = [closed_form_forces(w, p1, p2) for (w, p1, p2, n1, n2, mu) in inputs]
     inactive = [
@@ -245,7 +245,7 @@ def wbc_timing_study(steps: int = 1000, course_name: str = "paper", robot=None) 
     strictly convex, so every solver that succeeds must reproduce it up to its tolerance.
     """
     warnings.simplefilter("ignore")
-    recs = record_wbc_problems(steps, course_name, robot)
+    recs = record_wbc_problems(steps, course_name, robot=robot)
     problems = [p for p, _, _ in recs]
     ref = [x for _, _, x in recs]
     entries = []
