@@ -295,3 +295,35 @@ def test_timing_records_on_the_robot_for_the_default_duration(study, recorder, m
         getattr(timing, study)(5, "flat", robot="lwhr_large")
     assert seen == {"steps": 5, "course_name": "flat", "robot": "lwhr_large"}  # duration_s left at its default
     assert real.parameters["duration_s"].default == 10.0
+
+
+@pytest.mark.parametrize("command", ["stress", "evaluate", "scan"])
+def test_every_sweep_run_is_on_the_robot(command, tmp_path, monkeypatch, capsys):
+    """``--robot`` reaches each run of a sweep (its spec), not only the up-front check."""
+    from lwhr_qp.studies import stress
+
+    seen = []
+
+    def fake_sweep(specs, **kwargs):
+        seen.extend(specs)
+        raise KeyboardInterrupt  # stop before any run
+
+    monkeypatch.setattr(stress, "run_sweep", fake_sweep)
+    assert main([command, "--robot", "lwhr_large", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "interrupted" in capsys.readouterr().err
+    assert seen and {s.robot for s in seen} == {"lwhr_large"}
+
+
+def _first_com_z(result) -> dict:
+    return {"com_z0": float(result.log["com_z_m"][0])}
+
+
+def test_a_sweep_worker_runs_its_specs_robot():
+    """The worker builds its run on the spec's robot: the same posture 1.5x the lengths puts the CoM
+    1.5x as high at the first step (the spawn, before any dynamics to speak of)."""
+    from lwhr_qp.studies.stress import RunSpec, run_one
+
+    recs = [run_one(RunSpec("flat", 1.0, "closed-form", None, None, speed_mps=0.0, duration_s=0.003, robot=r),
+                    extra=_first_com_z) for r in (None, "lwhr_large")]  # fmt: skip
+    assert all(r["error"] == "" for r in recs), recs
+    assert recs[1]["com_z0"] == pytest.approx(1.5 * recs[0]["com_z0"], rel=2e-3)
