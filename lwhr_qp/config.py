@@ -255,6 +255,16 @@ def _source_record(value, shipped: tuple[str, ...]):
     return str(Path(s).resolve())
 
 
+def _course_file_is(course) -> bool:
+    """Whether ``course`` is what its source file holds (not changed in Python: pushes, friction)."""
+    from .terrain import load_course
+
+    try:
+        return load_course(course.source) == course
+    except ConfigError:  # the file changed since: record the content
+        return False
+
+
 def config_record(options: dict) -> dict:
     """The resolved configuration of a run, in the run-file schema (``metrics.json``'s ``config``).
 
@@ -270,8 +280,8 @@ def config_record(options: dict) -> dict:
         if v is None or k in CLI_ONLY_KEYS:
             continue
         if k == "course":
-            if isinstance(v, Course):
-                v = v.source if Path(v.source).is_file() else None
+            if isinstance(v, Course):  # its file when it is that file's course, else its content as a table
+                v = v.source if Path(v.source).is_file() and _course_file_is(v) else v.to_dict()
             v = v["course"] if isinstance(v, dict) else None if v is None else _source_record(v, SHIPPED_COURSES)
         elif k == "formulation":
             v = _source_record(v, SHIPPED_FORMULATIONS)

@@ -146,6 +146,18 @@ class Course:
         _check_friction(self.source, "course.friction", friction)
         return replace(self, friction=float(friction))
 
+    def to_dict(self) -> dict:
+        """The course as a course file holds it (``{"course": {...}}``; :func:`course_from_dict` reads it back)."""
+        c: dict = {"friction": self.friction, "length": self.length, "name": self.name}
+        if self.description:
+            c["description"] = self.description
+        if self.panels:
+            c["panel"] = [{"x": p.x, "slope_deg": p.slope_deg, "length": p.length, "wheels": p.wheels,
+                           "top_length": p.top_length} for p in self.panels]  # fmt: skip
+        if self.pushes:
+            c["push"] = [{"t": q.t, "force": list(q.force), "duration": q.duration} for q in self.pushes]
+        return {"course": c}
+
     def with_pushes(self, pushes: tuple[Push, ...]) -> Course:
         return replace(self, pushes=tuple(pushes))
 

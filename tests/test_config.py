@@ -183,3 +183,23 @@ def test_recorded_paths_are_absolute_and_names_stay_names(tmp_path, monkeypatch)
                    "formulation": str(tmp_path / "f.toml"), "strategy": "qp"}  # fmt: skip
     assert config_record({"robot": "lwhr_large", "course": "flat", "formulation": "free_fx"}) == {
         "robot": "lwhr_large", "course": "flat", "formulation": "free_fx"}  # fmt: skip
+
+
+def test_a_course_built_or_changed_in_python_is_recorded_by_content():
+    """run(course=Course) records the course's content when it is not its file's (pushes added, built
+    from a dict), so the recorded config repeats the run; a course as its file holds it, by the file."""
+    from lwhr_qp.terrain import Push, load_course
+
+    pushed = load_course("flat").with_pushes((Push(t=0.01, force=(80.0, 0.0, 0.0), duration=0.02),))
+    built = load_course({"course": {"friction": 0.9, "length": 3.0, "name": "mine"}})
+    for course in (pushed, built):
+        r = lwhr_qp.run(course=course, duration=0.05, speed=0.0)
+        rec = r.metrics["config"]["course"]
+        assert isinstance(rec, dict) and load_course({"course": rec}).pushes == course.pushes
+        again = lwhr_qp.run(config=r.metrics["config"])
+        assert _same_but_timing(dict(r.metrics), dict(again.metrics)) == []
+    plain = lwhr_qp.run(course=load_course("flat"), duration=0.01)
+    assert plain.metrics["config"]["course"] == str(load_course("flat").source)
+    # the push moved the robot: recording the file alone would not have repeated it
+    assert lwhr_qp.run(course="flat", duration=0.05, speed=0.0).metrics["distance_m"] != pytest.approx(
+        lwhr_qp.run(course=pushed, duration=0.05, speed=0.0).metrics["distance_m"], abs=1e-6)  # fmt: skip
