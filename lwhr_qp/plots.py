@@ -106,16 +106,33 @@ def _run_label(run) -> str:
     return m["strategy"] + (f" ({m['solver']})" if m.get("solver") else "")
 
 
-def _as_logs(runs, labels=None) -> dict[str, dict]:
-    """``{label: log}`` for runs given as RunResults or logs; a repeated label gets `` #k``."""
+ORIENTATION_COLUMNS = ("t_s", "phi_roll_rad", "phi_pitch_rad", "phi_yaw_rad")
+CONTACT_COLUMNS = ("t_s", "p1x_desired_m", "p1x_m", "p2x_desired_m", "p2x_m", "fGx_desired_n", "fGx_command_n",
+                   "fGx_measured_n")
+GRF_COLUMNS = ("t_s", "grf_cmd_1z_n", "grf_cmd_2z_n", "grf_cmd_1x_n", "grf_cmd_2x_n")
+
+
+def _as_logs(runs, labels=None, columns: tuple[str, ...] = ()) -> dict[str, dict]:
+    """``{label: log}`` for runs given as RunResults or logs; a repeated label gets `` #k``.  At least
+    one run, each holding ``columns``, else an :class:`~lwhr_qp.errors.InvalidInputError` naming it."""
+    from .errors import InvalidInputError
+
+    if not runs:
+        raise InvalidInputError("runs: give at least one RunResult or log")
     if labels is not None and len(labels) != len(runs):
-        raise ValueError(f"{len(labels)} labels for {len(runs)} runs")
+        raise InvalidInputError(f"labels: {len(labels)} labels for {len(runs)} runs")
     out: dict[str, dict] = {}
     for k, run in enumerate(runs):
+        log = _run_log(run)
+        if not hasattr(log, "keys"):
+            raise InvalidInputError(f"runs[{k}]: {type(run).__name__} is neither a RunResult nor a log (a dict)")
+        missing = [c for c in columns if c not in log]
+        if missing:
+            raise InvalidInputError(f"runs[{k}]: the log has no column {missing[0]!r} (docs/OUTPUTS.md, log.csv)")
         label = str(labels[k]) if labels is not None else _run_label(run)
         if label in out:
             label = f"{label} #{k + 1}"
-        out[label] = _run_log(run)
+        out[label] = log
     return out
 
 
@@ -195,7 +212,7 @@ def plot_orientation(*runs, labels: list[str] | None = None, course=None, title:
     run (default: strategy and solver); ``course``: marks its panels and finish (default: the first
     run's course).  Returns the ``Figure`` (three axes, top to bottom roll, pitch, yaw).
     """
-    return _orientation_figure(_as_logs(runs, labels), _course_of(runs, course), title)
+    return _orientation_figure(_as_logs(runs, labels, ORIENTATION_COLUMNS), _course_of(runs, course), title)
 
 
 def _orientation_figure(logs: dict[str, dict], course, title: str) -> Figure:
@@ -235,7 +252,7 @@ def plot_contacts(*runs, labels: list[str] | None = None, course=None, title: st
 
     Arguments as :func:`plot_orientation`.  Three axes: p_1x (right wheel), p_2x (left), f_G,x.
     """
-    return _contacts_figure(_as_logs(runs, labels), _course_of(runs, course), title)
+    return _contacts_figure(_as_logs(runs, labels, CONTACT_COLUMNS), _course_of(runs, course), title)
 
 
 def _contacts_figure(logs: dict[str, dict], course, title: str) -> Figure:
@@ -289,7 +306,7 @@ def plot_grf(*runs, labels: list[str] | None = None, course=None, title: str = "
 
     Arguments as :func:`plot_orientation`.  Axes ``[0, w - 1]``: f_z of wheel w; ``[1, w - 1]``: f_x.
     """
-    return _grf_figure(_as_logs(runs, labels), _course_of(runs, course), title)
+    return _grf_figure(_as_logs(runs, labels, GRF_COLUMNS), _course_of(runs, course), title)
 
 
 def _grf_figure(logs: dict[str, dict], course, title: str) -> Figure:

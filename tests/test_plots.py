@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -104,6 +105,17 @@ def test_each_run_has_its_own_airborne_artist(short_run):
     assert [len(c.get_paths()) for c in strips] == [1, 0]
     key = " (strips: wheel 1 lower half, 2 upper)"
     assert [c.get_label() for c in strips] == [f"qp: airborne{key}", "wbc: airborne (never)"]
+
+
+@pytest.mark.parametrize("plot", [plot_orientation, plot_contacts, plot_grf])
+def test_figures_refuse_what_is_not_a_run(plot, short_run):
+    """The library's error naming the argument: no run, a number, a string, a log missing a column."""
+    for runs, needle in (((), "at least one"), ((3,), "runs[0]"), ((short_run, "x"), "runs[1]"),
+                         (({"t_s": [0.0, 0.001]},), "no column")):  # fmt: skip
+        with pytest.raises(lwhr_qp.LwhrError, match=re.escape(needle)):
+            plot(*runs)
+    with pytest.raises(lwhr_qp.LwhrError, match="labels: 2 labels for 1 runs"):
+        plot(short_run, labels=["a", "b"])
 
 
 def test_repr_is_one_short_line(short_run):
