@@ -127,12 +127,7 @@ class RunConfig:
     def __post_init__(self):
         check_control_period(self.control_dt_s, "control_dt_s")
         check_run_options(self.speed_mps, self.duration_s, self.control_dt_s)
-        if not (math.isfinite(self.spawn_height_m) and 0.0 <= self.spawn_height_m <= 1.0):
-            raise InvalidInputError(f"spawn height {self.spawn_height_m}: must be in [0, 1] m")
-        if not (math.isfinite(self.initial_wheel_speed_radps) and abs(self.initial_wheel_speed_radps) <= 200.0):
-            raise InvalidInputError(
-                f"initial wheel speed {self.initial_wheel_speed_radps}: must be finite with |w| <= 200 rad/s"
-            )
+        check_run_limits(self.control_dt_s, self.spawn_height_m, self.initial_wheel_speed_radps)
         if self.friction is not None:
             self.course = self.course.with_friction(self.friction)
         check_task_layer(self.task_layer)
@@ -203,6 +198,16 @@ def check_control_rate(rate_hz, name: str = "--control-rate") -> float:
                                 f"period exactly, at most {MAX_CONTROL_PERIOD_S:g} s: {rates}, ... "
                                 f"{1 / MAX_CONTROL_PERIOD_S:g} Hz")  # fmt: skip
     return dt
+
+
+def check_run_limits(control_dt_s: float = 1e-3, spawn_height_m: float = 0.0, wheel_speed_radps: float = 0.0) -> None:
+    """The limits on the control period, the spawn height and the initial wheel speed (a run file's
+    ``control_rate``, ``spawn_height`` and ``wheel_speed`` are checked against them on load)."""
+    check_control_period(control_dt_s, "control period")
+    if not (math.isfinite(spawn_height_m) and 0.0 <= spawn_height_m <= 1.0):
+        raise InvalidInputError(f"spawn height {spawn_height_m}: must be in [0, 1] m")
+    if not (math.isfinite(wheel_speed_radps) and abs(wheel_speed_radps) <= 200.0):
+        raise InvalidInputError(f"initial wheel speed {wheel_speed_radps}: must be finite with |w| <= 200 rad/s")
 
 
 class SimulationError(LwhrError, RuntimeError):

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -59,6 +60,28 @@ def test_identical_runs_overlaid_stay_distinguishable(short_run):
         plot_orientation(short_run, labels=["a", "b"])
 
 
+def test_overlaid_runs_each_draw_their_own_data(short_run):
+    """Two different logs overlaid: each line is its own run's column (not the first run's twice)."""
+    log = short_run.log
+    other = {k: np.array(v, copy=True) for k, v in log.items()}
+    for col in ("phi_roll_rad", "phi_pitch_rad", "phi_yaw_rad", "grf_cmd_1z_n", "grf_cmd_2x_n", "p1x_m", "p2x_m"):
+        other[col] = other[col] + 0.01 * np.arange(len(other[col]))
+    runs, labels = (log, other), ["a", "b"]
+    fig = plot_orientation(*runs, labels=labels)
+    for ax, n in zip(fig.axes[:3], ("roll", "pitch", "yaw")):
+        for line, run in zip(ax.lines, runs):
+            np.testing.assert_array_equal(line.get_ydata(), np.degrees(run[f"phi_{n}_rad"]), err_msg=n)
+    grf = plot_grf(*runs, labels=labels).axes
+    for ax, col in ((grf[0], "grf_cmd_1z_n"), (grf[3], "grf_cmd_2x_n")):
+        for line, run in zip(ax.lines, runs):
+            np.testing.assert_array_equal(line.get_ydata(), run[col], err_msg=col)
+    contacts = plot_contacts(*runs, labels=labels).axes
+    for ax, i in zip(contacts[:2], (1, 2)):
+        ydata = [ln.get_ydata() for ln in ax.lines]
+        for run in runs:  # each run's actual contact x is drawn
+            assert any(np.array_equal(y, run[f"p{i}x_m"]) for y in ydata), i
+
+
 def test_each_run_has_its_own_airborne_artist(short_run):
     one = _airborne_log(short_run.log, 1, slice(10, 20))
     other = _airborne_log(short_run.log, 2, slice(40, 45))
@@ -84,6 +107,17 @@ def test_each_run_has_its_own_airborne_artist(short_run):
     assert [c.get_label() for c in strips] == [f"qp: airborne{key}", "wbc: airborne (never)"]
 
 
+@pytest.mark.parametrize("plot", [plot_orientation, plot_contacts, plot_grf])
+def test_figures_refuse_what_is_not_a_run(plot, short_run):
+    """The library's error naming the argument: no run, a number, a string, a log missing a column."""
+    for runs, needle in (((), "at least one"), ((3,), "runs[0]"), ((short_run, "x"), "runs[1]"),
+                         (({"t_s": [0.0, 0.001]},), "no column")):  # fmt: skip
+        with pytest.raises(lwhr_qp.LwhrError, match=re.escape(needle)):
+            plot(*runs)
+    with pytest.raises(lwhr_qp.LwhrError, match="labels: 2 labels for 1 runs"):
+        plot(short_run, labels=["a", "b"])
+
+
 def test_repr_is_one_short_line(short_run):
     text = repr(short_run)
     assert "\n" not in text and len(text) < 200, text
@@ -91,6 +125,16 @@ def test_repr_is_one_short_line(short_run):
     assert text == (f"RunResult(course='flat', strategy='closed-form', completed={m['completed']}, "
                     f"distance_m={m['distance_m']:.2f}, duration_s={m['sim_time_s']:.3f})")  # fmt: skip
     assert "duration_s=0.080" in text
+
+
+def test_repr_reads_each_number_from_its_own_key(short_run):
+    """Every metric the repr shows set to a distinct value: each appears where its name says."""
+    import dataclasses
+
+    m = {**short_run.metrics, "completed": True, "distance_m": 12.345, "sim_time_s": 7.5, "avg_com_speed_mps": 3.21,
+         "strategy": "qp", "solver": "osqp"}  # fmt: skip
+    text = repr(dataclasses.replace(short_run, metrics=m))
+    assert text == "RunResult(course='flat', strategy='qp/osqp', completed=True, distance_m=12.35, duration_s=7.500)"
 
 
 def test_compare_writes_each_runs_log(tmp_path, capsys):

@@ -181,3 +181,149 @@ def test_every_simulating_command_takes_robot(command, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(f) in err and "'mass.m_B'" in err, err
     assert not out.exists() or not any(out.iterdir())
+
+
+def _mujoco_plant(model: LwhrModel) -> tuple[float, np.ndarray]:
+    """Total mass and the centroidal inertia diagonal at home, from MuJoCo's bodies (not Pinocchio's):
+    each body's principal inertia rotated to the world plus its mass at its distance from the CoM."""
+    m = mujoco.MjModel.from_xml_path(str(model.mjcf_path))
+    d = mujoco.MjData(m)
+    d.qpos[:] = model.neutral_home()
+    mujoco.mj_forward(m, d)
+    mass = m.body_mass[1:]
+    com = (mass[:, None] * d.xipos[1:]).sum(axis=0) / mass.sum()
+    inertia = np.zeros((3, 3))
+    for b in range(1, m.nbody):
+        rot = d.ximat[b].reshape(3, 3)
+        r = d.xipos[b] - com
+        inertia += rot @ np.diag(m.body_inertia[b]) @ rot.T + m.body_mass[b] * (r @ r * np.eye(3) - np.outer(r, r))
+    return float(mass.sum()), np.diag(inertia)
+
+
+def test_every_gain_follows_its_plant_from_mujoco(tmp_path):
+    """Each field by the rule of docs/ROBOTS.md against MuJoCo's plant, on a robot whose inertia ratio
+    differs by axis (a heavier, wider body): the height, position and forward gains by the mass ratio,
+    the orientation gains axis by axis by the centroidal inertia ratio, the filter unchanged; the
+    whole-body task mass by the mass ratio."""
+    from lwhr_qp.params import Gains
+    from lwhr_qp.robot import scale_formulation
+    from lwhr_qp.wbc import load_wbc_formulation
+
+    f = tmp_path / "wide.toml"
+    text = (ROBOT_DIR / "lwhr.toml").read_text()
+    f.write_text(text.replace("m_B = 15.0", "m_B = 30.0").replace("W_B = 0.6", "W_B = 0.9"))
+    robot = LwhrModel(robot=f)
+    m0, i0 = _mujoco_plant(LwhrModel())
+    m1, i1 = _mujoco_plant(robot)
+    r_m, r_i = m1 / m0, i1 / i0
+    assert np.ptp(r_i) > 0.1  # the axes differ: a permuted or a mass-ratio orientation rule would show
+    g = Gains(kp_z=100.0, kd_z=50.0, kp_o=(150.0, 140.0, 130.0), kd_o=(45.0, 44.0, 43.0), kp_i=(200.0, 20.0, 10.0),
+              kd_i=(60.0, 6.0, 3.0), kd_x=10.0, accel_feedback=1.5, accel_filter_hz=10.0)  # fmt: skip
+    s = scale_gains(g, robot)
+    for k in ("kp_z", "kd_z", "kd_x", "accel_feedback"):
+        assert getattr(s, k) == pytest.approx(getattr(g, k) * r_m, rel=1e-9), k
+    for k in ("kp_i", "kd_i"):
+        assert getattr(s, k) == pytest.approx(tuple(x * r_m for x in getattr(g, k)), rel=1e-9), k
+    for k in ("kp_o", "kd_o"):
+        assert getattr(s, k) == pytest.approx(tuple(x * r for x, r in zip(getattr(g, k), r_i)), rel=1e-6), k
+    assert s.accel_filter_hz == g.accel_filter_hz
+    wbc = load_wbc_formulation(None)
+    assert scale_formulation(wbc, robot).task_mass_kg == pytest.approx(wbc.task_mass_kg * r_m, rel=1e-9)
+    ctrl = lwhr_qp.make_controller(robot=f, strategy="wbc")
+    assert ctrl.wbc.formulation.task_mass_kg == pytest.approx(wbc.task_mass_kg * r_m, rel=1e-9)
+
+
+def test_each_robot_gets_its_own_generated_models(tmp_path, monkeypatch):
+    """Two files differing in one number get two model folders, each MJCF with its file's value
+    (a cache key that missed a field would hand the second robot the first one's models)."""
+    monkeypatch.setenv("LWHR_QP_CACHE", str(tmp_path / "cache"))
+    text = LARGE.read_text()
+    edits = {"R": ("R = 0.225", "R = 0.2"), "W_w": ("W_w = 0.06", "W_w = 0.05"), "m_w": ("m_w = 3.0", "m_w = 3.5")}
+    folders = {robot_model_dir(load_robot(LARGE))}
+    for key, (old, new) in edits.items():
+        f = tmp_path / f"{key}.toml"
+        f.write_text(text.replace(old, new))
+        folder = robot_model_dir(load_robot(f))
+        assert folder not in folders, key
+        folders.add(folder)
+        m = mujoco.MjModel.from_xml_path(str(folder / "lwhr.xml"))
+        wheel = m.geom("right_wheel_collision")
+        value = float(new.split("=")[1])
+        got = {"R": wheel.size[0], "W_w": 2 * wheel.size[1], "m_w": m.body_mass[m.geom_bodyid[wheel.id]]}[key]
+        assert got == pytest.approx(value, rel=1e-9), key
+
+
+def test_cached_models_are_keyed_by_the_generator_too(tmp_path, monkeypatch):
+    """A folder written by another version of model_files.py (same robot, other generator) is not reused."""
+    import dataclasses
+    import hashlib
+
+    from lwhr_qp import model_files
+
+    monkeypatch.setenv("LWHR_QP_CACHE", str(tmp_path / "cache"))
+    rb = load_robot(LARGE)
+    folder = robot_model_dir(rb)
+    with open(model_files.__file__, "rb") as fh:
+        gen = hashlib.sha256(fh.read()).hexdigest()[:8]
+    assert folder.name == f"lwhr_large-{rb.content_key()}-{gen}"
+    stale = folder.with_name(f"lwhr_large-{rb.content_key()}")  # the layout without the generator's hash
+    stale.mkdir()
+    (stale / "scene.xml").write_text("<mujoco/>")
+    assert robot_model_dir(rb) == folder
+    with pytest.raises(ConfigError, match="robot.name"):  # a Robot built in Python: its name too
+        robot_model_dir(dataclasses.replace(rb, name="../out"))
+
+
+@pytest.mark.parametrize("study, recorder", [("timing_study", "record_problems"),
+                                             ("wbc_timing_study", "record_wbc_problems")])  # fmt: skip
+def test_timing_records_on_the_robot_for_the_default_duration(study, recorder, monkeypatch):
+    """``lwhr-qp timing --robot``: the recorder gets the robot as the robot and its own 10 s duration
+    (the robot passed positionally landed in ``duration_s``: a TypeError on every ``timing`` run)."""
+    import inspect
+
+    from lwhr_qp.studies import timing
+
+    seen = {}
+    real = inspect.signature(getattr(timing, recorder))
+
+    def fake(*args, **kwargs):
+        seen.update(real.bind(*args, **kwargs).arguments)
+        raise KeyboardInterrupt  # stop the study here
+
+    monkeypatch.setattr(timing, recorder, fake)
+    with pytest.raises(KeyboardInterrupt):
+        getattr(timing, study)(5, "flat", robot="lwhr_large")
+    assert seen == {"steps": 5, "course_name": "flat", "robot": "lwhr_large"}  # duration_s left at its default
+    assert real.parameters["duration_s"].default == 10.0
+
+
+@pytest.mark.parametrize("command", ["stress", "evaluate", "scan"])
+def test_every_sweep_run_is_on_the_robot(command, tmp_path, monkeypatch, capsys):
+    """``--robot`` reaches each run of a sweep (its spec), not only the up-front check."""
+    from lwhr_qp.studies import stress
+
+    seen = []
+
+    def fake_sweep(specs, **kwargs):
+        seen.extend(specs)
+        raise KeyboardInterrupt  # stop before any run
+
+    monkeypatch.setattr(stress, "run_sweep", fake_sweep)
+    assert main([command, "--robot", "lwhr_large", "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "interrupted" in capsys.readouterr().err
+    assert seen and {s.robot for s in seen} == {"lwhr_large"}
+
+
+def _first_com_z(result) -> dict:
+    return {"com_z0": float(result.log["com_z_m"][0])}
+
+
+def test_a_sweep_worker_runs_its_specs_robot():
+    """The worker builds its run on the spec's robot: the same posture 1.5x the lengths puts the CoM
+    1.5x as high at the first step (the spawn, before any dynamics to speak of)."""
+    from lwhr_qp.studies.stress import RunSpec, run_one
+
+    recs = [run_one(RunSpec("flat", 1.0, "closed-form", None, None, speed_mps=0.0, duration_s=0.003, robot=r),
+                    extra=_first_com_z) for r in (None, "lwhr_large")]  # fmt: skip
+    assert all(r["error"] == "" for r in recs), recs
+    assert recs[1]["com_z0"] == pytest.approx(1.5 * recs[0]["com_z0"], rel=2e-3)
