@@ -277,12 +277,16 @@ def test_a_non_finite_torque_midway_is_an_unstable_fall_and_never_reaches_mujoco
 def test_a_gain_that_overflows_on_the_first_step_is_one_error_and_writes_nothing(tmp_path, strategy, fast):
     """``kd_x = 1e308`` gives NaN torques from the first step (Sec. IV-B's k_D,x (v_d - v) overflows):
     once applied silently with fell and unstable false.  Nothing was simulated, so nothing is written."""
-    from lwhr_qp.api import resolve_gains
+    import dataclasses
 
+    from lwhr_qp.params import Gains
+
+    # a Gains built in Python skips the API's gain bounds and reaches the loop: its NaN torques are never applied
     with pytest.raises(LwhrError, match="non-finite torque command"):
-        simulate(RunConfig(load_course("flat"), strategy=strategy, gains=resolve_gains({"kd_x": 1e308}),
+        simulate(RunConfig(load_course("flat"), strategy=strategy, gains=dataclasses.replace(Gains.tuned(), kd_x=1e308),
                            duration_s=0.05, fast_path=fast))  # fmt: skip
-    with pytest.raises(LwhrError, match="non-finite torque command"):
+    # through the API the gain is refused before the run, naming it (docs/OUTPUTS.md, gain bounds)
+    with pytest.raises(LwhrError, match="kd_x"):
         lwhr_qp.run(course="flat", strategy=strategy, gains={"kd_x": 1e308}, duration=0.05, out=tmp_path / "o")
     assert not (tmp_path / "o" / "metrics.json").exists()
 
