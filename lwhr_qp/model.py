@@ -186,7 +186,10 @@ class LwhrModel:
         q, v = (np.empty(self.nq), np.empty(self.nv)) if out is None else out
         src = qpos.tolist()  # then cos and sin of the wheel angles: the sources of q, by self._q_src
         w, x, y, z = src[3:7]
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        norm2 = w * w + x * x + y * y + z * z
+        if norm2 == 0.0:  # NaN passes on: a diverged simulation is reported as unstable downstream
+            raise InvalidInputError(f"qpos[3:7] = {src[3:7]}: the base quaternion (w, x, y, z) must not be zero")
+        n = 1.0 / math.sqrt(norm2)
         w, x, y, z = w * n, x * n, y * n, z * n
         vel = qvel.tolist()
         vx, vy, vz = vel[0:3]

@@ -180,6 +180,10 @@ def test_controller_step_and_state_refuse_what_is_not_a_state(lwhr):
         lwhr.state(bad_quat, v)
     with pytest.raises(LwhrError, match="q must be"):
         lwhr.state(q[:10], v)
+    qpos = lwhr.neutral_home().copy()
+    qpos[3:7] = 0.0  # the same through MuJoCo's coordinates (state_from_mujoco): once a ZeroDivisionError
+    with pytest.raises(LwhrError, match=r"qpos\[3:7\]"):
+        lwhr_qp.state_from_mujoco(ctrl, qpos, np.zeros(lwhr.nv))
     with pytest.raises(LwhrError, match="v must be"):
         lwhr.state(q, v[:3])
     with pytest.raises(LwhrError, match="v has non-finite"):
