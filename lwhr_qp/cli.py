@@ -860,6 +860,8 @@ def _os_error(exc: OSError) -> str:
     """One line naming the file and the cause of an OS error."""
     cause = exc.strerror or str(exc) or type(exc).__name__
     names = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
+    if not names and "shared object" in cause:  # llvmlite (numba) that cannot map its library
+        return f"cannot load a shared library: {' '.join(cause.split())[:160]} (is ulimit -v too low?)"
     return f"{' -> '.join(names)}: {cause}" if names else f"{type(exc).__name__}: {cause}"
 
 

@@ -92,6 +92,28 @@ def test_a_memory_limit_that_stops_a_dependency_loading_is_one_line(tmp_path, mb
     assert not (tmp_path / "o" / "metrics.json").exists()
 
 
+def test_a_shared_library_that_cannot_load_says_so_in_one_line(monkeypatch, capsys):
+    """llvmlite under a low ``ulimit -v`` raises a plain OSError ("Could not find/load shared object
+    file 'libllvmlite.so' ...", about 300 characters, no file name): one line that says a library could
+    not load and points at the memory limit."""
+    from lwhr_qp import cli
+
+    why = ("Could not find/load shared object file 'libllvmlite.so' from resource location: "
+           "'llvmlite.binding'. This could mean that the library literally cannot be found, " * 3)  # fmt: skip
+
+    def broken(args):
+        raise OSError(why)
+
+    parser = cli.build_parser()
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    parser._subparsers._group_actions[0].choices["rank"].set_defaults(func=broken)
+    assert cli.main(["rank"]) == 2
+    err = capsys.readouterr().err
+    one_line_error(err)
+    assert "cannot load a shared library" in err and "ulimit -v" in err and "libllvmlite.so" in err, err
+    assert len(err) < 260, err
+
+
 def test_a_dependency_that_cannot_import_is_one_line_naming_it(tmp_path):
     """The same handler, deterministic: MuJoCo made unimportable (``sys.modules['mujoco'] = None``)."""
     code = ("import sys; sys.modules['mujoco'] = None; from lwhr_qp.cli import main; "
