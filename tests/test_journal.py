@@ -228,3 +228,32 @@ def test_evaluate_records_resume_only_with_their_extra_fields(tmp_path):
         journal.write_bytes(line(specs[0], rec))
         problems = []
         assert bool(read_journal(journal, specs, ev.EXTRA_FIELDS, problems)) is kept and len(problems) == int(not kept)
+
+
+EVALUATE = ["evaluate", "--quiet", "--random", "1", "--strategies", "closed-form", "--duration", "0.3",
+            "--workers", "1"]  # fmt: skip
+
+
+def test_evaluate_shares_the_journal_checks(tmp_path, capsys):
+    """evaluate's journal is the sweep's: an unreachable --dask leaves a finished evaluate folder byte for
+    byte as it was (evaluate.json once went first), and a FIFO journal is one line, not a hang."""
+    pytest.importorskip("distributed")
+    out = tmp_path / "e"
+    out.mkdir()
+    files = {JOURNAL_NAME: b"finished\n", "evaluate.json": b"{}\n", "evaluate.csv": b"old\n", "evaluate.png": b"old"}
+    for name, data in files.items():
+        (out / name).write_bytes(data)
+    for resume in ([], ["--resume"]):
+        assert main([*EVALUATE, "--dask", "tcp://127.0.0.1:1", "--out", str(out), *resume]) == 2
+        one_line_error(capsys.readouterr().err, "--dask tcp://127.0.0.1:1")
+        assert {p.name: p.read_bytes() for p in out.iterdir()} == files
+    fifo_out = tmp_path / "f"
+    fifo_out.mkdir()
+    os.mkfifo(fifo_out / JOURNAL_NAME)
+    stop = _unblock_later(fifo_out / JOURNAL_NAME)
+    try:
+        assert main([*EVALUATE, "--out", str(fifo_out), "--resume"]) == 2
+    finally:
+        stop.set()
+    one_line_error(capsys.readouterr().err, "FIFO")
+    assert sorted(p.name for p in fifo_out.iterdir()) == [JOURNAL_NAME]
