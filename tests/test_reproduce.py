@@ -90,3 +90,35 @@ def test_reproduce_quick_regenerates_and_checks_the_docs(tmp_path, capsys):
     assert data["stamp"]["quick"] is True and data["stamp"]["command"].startswith("lwhr-qp reproduce")
     assert (tmp_path / "r" / "figures" / "paper_wbc_fig7.png").stat().st_size > 1000
     assert not list((tmp_path / "r").rglob(".*.tmp*"))  # no temporary file left
+
+
+def _fake_study(fail):
+    def study(ctx):
+        ctx.figure("fake.png", lambda p: Path(p).write_bytes(b"png"))
+        if fail is not None:
+            raise fail
+        return {"value": 1.0}
+
+    return study
+
+
+@pytest.mark.parametrize("fail", [None, ValueError("boom"), KeyboardInterrupt()])
+def test_a_study_publishes_its_figures_with_its_json(fail, tmp_path, monkeypatch):
+    """A study's figures land with its JSON: a failed or interrupted one (SIGINT/SIGTERM) publishes none
+    (its figure once landed before its JSON), and an interrupted one leaves no folder in a new --out."""
+    monkeypatch.setattr(rp, "STUDIES", {"fake": (_fake_study(fail), True, "lwhr-qp fake")})
+    out = tmp_path / "new" / "r"
+    if isinstance(fail, KeyboardInterrupt):
+        with pytest.raises(KeyboardInterrupt):
+            rp.reproduce(out, progress=False)
+        assert not (tmp_path / "new").exists()
+        return
+    if fail is None:
+        rp.reproduce(out, progress=False)
+        assert (out / "figures" / "fake.png").read_bytes() == b"png"
+        assert json.loads((out / "results" / "fake.json").read_text())["value"] == 1.0
+    else:
+        with pytest.raises(rp.ReproduceError, match="boom"):
+            rp.reproduce(out, progress=False)
+        assert sorted(p.name for p in out.iterdir()) == []  # no figure, no JSON, no empty sub-folder
+    assert not list(out.rglob(".*.tmp*"))

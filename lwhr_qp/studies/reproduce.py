@@ -107,6 +107,7 @@ class _Context:
         self.commit = git_commit()  # the code this run imported; HEAD may move while it runs
         self.signal: int | None = None
         self.wakeup: int | None = None  # the read end of the signal pipe (:func:`_interrupts`)
+        self.staged = None  # the running study's outputs (:class:`lwhr_qp.outputs.Staged`), published with its JSON
 
     def check(self) -> None:
         """Raise the interrupt a run swallowed (``simulate`` ends an interrupted run as a result)."""
@@ -125,9 +126,13 @@ class _Context:
         _say(self.progress, self.t0, text)
 
     def figure(self, name: str, draw) -> None:
-        """``draw(path)`` writes a figure; it lands as ``figures/name`` only when complete."""
+        """``draw(path)`` writes a figure; it lands as ``figures/name`` with its study's JSON (outside a
+        study: at once), so an interrupted or failed study publishes none of its figures."""
         from ..outputs import atomic_path
 
+        if self.staged is not None:
+            draw(self.staged.path(f"figures/{name}"))
+            return
         with atomic_path(self.out / "figures" / name) as tmp:
             draw(tmp)
 
@@ -369,23 +374,28 @@ def parse_only(text: str | None) -> list[str]:
 def _run_studies(ctx: _Context, names: list[str], command: str, results: dict, failed: list[str]) -> None:
     """Each study in turn; its JSON written (atomically) as soon as it finishes; a failing study is noted in
     ``failed`` and the others go on."""
-    from ..outputs import write_json_atomic
+    from ..outputs import Staged, _write_json
 
     for name in names:
         ctx.say(f"{name}: start")
         t = time.perf_counter()
+        marker = f"results/{name}.json"
         try:
-            data = STUDIES[name][0](ctx)
+            with Staged(ctx.out, marker) as ctx.staged:  # figures and JSON land together, the JSON last
+                data = STUDIES[name][0](ctx)
+                ctx.check()
+                info = {**stamp(command, ctx.quick, ctx.commit), "study": STUDIES[name][2],
+                        "wall_s": round(time.perf_counter() - t, 1)}  # fmt: skip
+                _write_json(ctx.staged.path(marker), {"stamp": info, **data})
+                ctx.staged.publish()
         except (LwhrError, OSError, ArithmeticError, LookupError, TypeError, ValueError, RuntimeError) as exc:
             failed.append(f"{name} ({type(exc).__name__}: {' '.join(str(exc).split())})")
             ctx.say(f"{name}: failed: {failed[-1]}; going on with the other studies")
             continue
-        ctx.check()
+        finally:
+            ctx.staged = None
         results[name] = data
-        info = {**stamp(command, ctx.quick, ctx.commit), "study": STUDIES[name][2],
-                "wall_s": round(time.perf_counter() - t, 1)}
-        write_json_atomic(ctx.out / "results" / f"{name}.json", {"stamp": info, **data})
-        ctx.say(f"{name}: wrote results/{name}.json")
+        ctx.say(f"{name}: wrote {marker}")
 
 
 def _refuse_to_replace_a_full_run(out: Path, names: list[str]) -> None:
@@ -413,9 +423,7 @@ def reproduce(out, quick: bool = False, only: str | None = None, progress: bool 
     if quick:
         _refuse_to_replace_a_full_run(Path(out), names)
     results = {}
-    with output_folder(Path(out)) as folder:
-        (folder / "results").mkdir(exist_ok=True)
-        (folder / "figures").mkdir(exist_ok=True)
+    with output_folder(Path(out)) as folder:  # results/ and figures/ made with the first study's outputs
         ctx = _Context(folder, quick, progress)
         failed = []
         with _interrupts(ctx):
