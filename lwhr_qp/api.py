@@ -167,10 +167,23 @@ def _with_config(fn):
     return wrapper
 
 
+def _check_friction(friction) -> float:
+    """``friction`` as a coefficient in (0, MAX_FRICTION], or the library's error naming the argument."""
+    mu = check_number("friction", friction)
+    if not (math.isfinite(mu) and 0 < mu <= MAX_FRICTION):
+        raise InvalidInputError(f"friction {friction}: must be in (0, {MAX_FRICTION:g}] (a friction coefficient)")
+    return mu
+
+
 def _run_config(*, course, strategy, solver, formulation, gains, friction, speed, duration, control_rate, out,
                 progress, task_layer, flight_handling, spawn_height, wheel_speed, robot) -> RunConfig:
     """The :class:`RunConfig` of :func:`run`'s arguments, each checked and named as the argument."""
     check_strategy(strategy)
+    if strategy == "closed-form" and solver is not None:  # as run --solver: refused, not silently unused
+        raise InvalidInputError(f"solver {solver!r}: strategy 'closed-form' solves no QP; a solver goes with qp, "
+                                "auto or wbc")  # fmt: skip
+    if friction is not None:  # named as the argument, not as the course file's key it replaces
+        _check_friction(friction)
     check_task_layer(task_layer)
     dt = check_control_rate(control_rate, "control_rate")
     check_run_options(speed, duration, dt, names=("speed", "duration"))
@@ -379,9 +392,7 @@ def make_controller(
     )
     dt = _check_rate_hz(control_rate)
     check_speed(speed, "speed")
-    mu = check_number("friction", friction)
-    if not (math.isfinite(mu) and 0 < mu <= MAX_FRICTION):
-        raise InvalidInputError(f"friction {friction}: must be in (0, {MAX_FRICTION:g}] (a friction coefficient)")
+    mu = _check_friction(friction)
     if com_height is not None:
         h = check_number("com_height", com_height)
         if not (math.isfinite(h) and 0 < h <= MAX_COM_HEIGHT_M):

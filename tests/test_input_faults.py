@@ -141,6 +141,9 @@ def test_a_duration_shorter_than_one_control_period_is_refused(tmp_path, capsys,
         ({"out": 3.5}, "out"),
         ({"gains": {"accel_filter_hz": 0}}, "accel_filter_hz"),
         ({"gains": {"accel_filter_hz": -5.0}}, "accel_filter_hz"),
+        ({"friction": 20}, r"^friction 20"),  # once blamed the course file's key (course.friction)
+        ({"friction": "abc"}, r"^friction"),
+        ({"strategy": "closed-form", "solver": "osqp"}, r"^solver 'osqp'"),  # once silently unused, as --solver
     ],
 )
 def test_run_arguments_are_refused_naming_the_argument(tmp_path, monkeypatch, kwargs, name):
