@@ -631,6 +631,26 @@ def _friction(text: str) -> float:
     if v > MAX_FRICTION:
         raise argparse.ArgumentTypeError(f"{text!r} must be in (0, {MAX_FRICTION:g}] (a friction coefficient)")
     return v
+def _spawn_height(text: str) -> float:
+    """``--spawn-height`` (m), in [0, MAX_SPAWN_HEIGHT_M]: refused naming the option, not in the simulator's words."""
+    from .sim import MAX_SPAWN_HEIGHT_M
+
+    v = _finite_float(text)
+    if not 0.0 <= v <= MAX_SPAWN_HEIGHT_M:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, {MAX_SPAWN_HEIGHT_M:g}] m")
+    return v
+
+
+def _wheel_speed(text: str) -> float:
+    """``--wheel-speed`` (rad/s), at most MAX_WHEEL_SPEED_RADPS in magnitude."""
+    from .sim import MAX_WHEEL_SPEED_RADPS
+
+    v = _finite_float(text)
+    if abs(v) > MAX_WHEEL_SPEED_RADPS:
+        raise argparse.ArgumentTypeError(f"{text!r} must be within +-{MAX_WHEEL_SPEED_RADPS:g} rad/s")
+    return v
+
+
 def _gains_option(text: str) -> str:
     """``--gains``: a gain-set name, or a gain file (checked when the run is assembled, naming the key)."""
     from .config import is_gain_file
@@ -695,8 +715,8 @@ def _add_demo_and_run(sub) -> None:
         "(--no-flight-handling: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
     )
     _task_layer_option(run)
-    run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
-    run.add_argument("--wheel-speed", type=_finite_float, default=0.0, help="initial wheel rate of both wheels (rad/s)")
+    run.add_argument("--spawn-height", type=_spawn_height, default=0.0, help="spawn this far above the ground (m)")
+    run.add_argument("--wheel-speed", type=_wheel_speed, default=0.0, help="initial wheel rate of both wheels (rad/s)")
     run.add_argument("--out", default=None, help="output folder; default runs/<timestamp>")
     run.add_argument("--video", action="store_true", help="write video.mp4 (offscreen, MUJOCO_GL=egl)")
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")

@@ -88,6 +88,8 @@ LOG_FLOATS = (
 )  # fmt: skip
 METRICS_CHUNK = 4096  # steps per chunk of compute_metrics' per-step arithmetic
 LANDING_WINDOW_S = 0.1  # landing_slip_mps: the worst slip within this time after a touchdown
+MAX_SPAWN_HEIGHT_M = 1.0  # --spawn-height, spawn_height: at most this far above the ground
+MAX_WHEEL_SPEED_RADPS = 200.0  # --wheel-speed, wheel_speed: the initial wheel rate's magnitude
 
 
 @dataclass
@@ -127,11 +129,12 @@ class RunConfig:
     def __post_init__(self):
         check_control_period(self.control_dt_s, "control_dt_s")
         check_run_options(self.speed_mps, self.duration_s, self.control_dt_s)
-        if not (math.isfinite(self.spawn_height_m) and 0.0 <= self.spawn_height_m <= 1.0):
-            raise InvalidInputError(f"spawn height {self.spawn_height_m}: must be in [0, 1] m")
-        if not (math.isfinite(self.initial_wheel_speed_radps) and abs(self.initial_wheel_speed_radps) <= 200.0):
+        if not (math.isfinite(self.spawn_height_m) and 0.0 <= self.spawn_height_m <= MAX_SPAWN_HEIGHT_M):
+            raise InvalidInputError(f"spawn height {self.spawn_height_m}: must be in [0, {MAX_SPAWN_HEIGHT_M:g}] m")
+        w0 = self.initial_wheel_speed_radps
+        if not (math.isfinite(w0) and abs(w0) <= MAX_WHEEL_SPEED_RADPS):
             raise InvalidInputError(
-                f"initial wheel speed {self.initial_wheel_speed_radps}: must be finite with |w| <= 200 rad/s"
+                f"initial wheel speed {w0}: must be finite with |w| <= {MAX_WHEEL_SPEED_RADPS:g} rad/s"
             )
         if self.friction is not None:
             self.course = self.course.with_friction(self.friction)

@@ -132,6 +132,10 @@ def test_bench_tables_name_every_column_whole():
         (["compare", "--course", "nosuch"], "error: --course nosuch: no such course file"),
         (["timing", "--course", "nosuch"], "error: --course nosuch: no such course file"),
         (["bench", "--course", "nosuch"], "error: --course nosuch: no such course file"),
+        # the three below once answered in other words: "spawn height", "initial wheel speed", "unknown task layer"
+        (["run", "--spawn-height", "-1"], "error: lwhr-qp run: argument --spawn-height: '-1' must be in [0, 1] m"),
+        (["run", "--wheel-speed", "300"], "error: lwhr-qp run: argument --wheel-speed: '300' must be within"),
+        (["stress", "--task-layer", "paper,nosuch"], "error: --task-layer 'paper,nosuch': unknown task layer"),
     ],
     ids=lambda v: " ".join(v) if isinstance(v, list) else None,
 )

@@ -112,7 +112,10 @@ def parse_task_layers(text: str) -> list[str]:
     """``"paper,friction-aware"`` -> the task layers, each checked (:func:`lwhr_qp.task_layer.check_task_layer`)."""
     from ..task_layer import check_task_layer
 
-    out = [check_task_layer(t.strip()) for t in text.split(",") if t.strip()]
+    try:
+        out = [check_task_layer(t.strip()) for t in text.split(",") if t.strip()]
+    except InvalidInputError as exc:  # named as the option the user typed
+        raise InvalidInputError(f"--task-layer {text!r}: {exc}") from None
     if not out:
         raise InvalidInputError("--task-layer is empty")
     return list(dict.fromkeys(out))
