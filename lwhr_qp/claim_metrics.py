@@ -44,7 +44,14 @@ def on_panel_mask(log, course) -> np.ndarray:
 
 
 def _rms(values: np.ndarray) -> float | None:
-    return float(math.sqrt(np.mean(values * values))) if values.size else None
+    if not values.size:
+        return None
+    with np.errstate(over="ignore"):
+        mean_square = np.mean(values * values)
+    if math.isinf(mean_square) and np.all(np.isfinite(values)):  # finite values whose squares overflow
+        scale = float(np.max(np.abs(values)))  # (a gain of 1e200): scaled first, no warning on stderr
+        return scale * math.sqrt(np.mean((values / scale) ** 2))
+    return float(math.sqrt(mean_square))
 
 
 def _split(err: np.ndarray, on: np.ndarray) -> dict:

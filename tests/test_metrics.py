@@ -264,3 +264,19 @@ def test_vertical_load_margin_recomputed(mixed_run):
     assert got["min_in_contact"] == pytest.approx(fz[both].min(), rel=1e-4)
     # the contacts stay about a track width apart: |p1y - p2y| within 0.3-0.7 m (track 0.6 m)
     assert 0.3 < m["singular_margins"]["lateral_separation_m"]["min"] < 0.7
+
+
+def test_rms_of_values_whose_squares_overflow_is_their_rms_without_a_warning():
+    """A gain of 1e200 commands forces near 1e200 N: their squares overflow.  The RMS is still the RMS
+    (a numpy overflow warning once went to the console and the metric became null); small values are
+    computed as before, bit for bit."""
+    import warnings
+
+    from lwhr_qp.claim_metrics import _rms as rms
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert rms(np.array([3e200, -4e200, 0.0, 0.0])) == pytest.approx(2.5e200, rel=1e-12)
+        assert rms(np.array([3.0, -4.0, 0.0, 0.0])) == math.sqrt(np.mean(np.array([9.0, 16.0, 0.0, 0.0])))
+    assert rms(np.array([])) is None
+    assert math.isinf(rms(np.array([np.inf, 1.0])))
