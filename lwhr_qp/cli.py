@@ -184,8 +184,10 @@ def _cmd_rank(args) -> int:
         raise SystemExit(_fail(f"--samples {args.samples}: must be in [1, {MAX_SAMPLES}]"))
     if args.seed < 0:
         raise SystemExit(_fail(f"--seed {args.seed}: must be >= 0"))
+    _check_robot(args.robot)
     with _out_dir(args, "rank") as out:
-        report, arrays = rank_study(args.samples, seed=args.seed, progress=not args.quiet)
+        report, arrays = rank_study(args.samples, seed=args.seed, progress=not args.quiet, robot=args.robot)
+        report["robot"] = args.robot or "lwhr"
         report["machine"] = machine_info()
         with Staged(out, marker="rank.json") as st:
             rank_figure(arrays, st.path("rank.png"))
@@ -734,6 +736,7 @@ def _add_rank_and_stress(sub) -> None:
     rank.add_argument("--samples", type=int, default=2000, help="configurations sampled, at most 1000000")
     rank.add_argument("--seed", type=int, default=0, help="random seed, >= 0")
     rank.add_argument("--out", default=None, help="output folder; default runs/rank-<timestamp>")
+    _robot_option(rank)
     rank.add_argument("--quiet", action="store_true", help="print nothing but errors")
     rank.set_defaults(func=_cmd_rank)
 

@@ -169,7 +169,7 @@ def test_make_controller_takes_the_robot(large):
         lwhr_qp.make_controller(robot="lwhr_large", model=LwhrModel())
 
 
-@pytest.mark.parametrize("command", ["run", "stress", "evaluate", "scan", "compare", "bench", "timing", "demo"])
+@pytest.mark.parametrize("command", ["run", "stress", "evaluate", "scan", "compare", "bench", "timing", "demo", "rank"])
 def test_every_simulating_command_takes_robot(command, tmp_path, capsys):
     """``--robot`` on every command that simulates; a bad file is one line naming it and its key, before
     any run or output."""
@@ -181,3 +181,24 @@ def test_every_simulating_command_takes_robot(command, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(f) in err and "'mass.m_B'" in err, err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_rank_samples_the_robot_it_is_given(tmp_path):
+    """``rank --robot``: the sampled configurations are the given robot's (its home height, its legs), so
+    the wheel spacing scales with its body (1.5 x W_B for lwhr_large); the paper robot's samples are
+    those of the defaults, number for number."""
+    from lwhr_qp.studies.rank import rank_study, sample_configuration
+
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    qa, sa = sample_configuration(rng_a)
+    qb, sb = sample_configuration(rng_b, P.ROBOT)
+    assert np.array_equal(qa, qb) and sa == sb and qa[2] == P.HOME_BASE_HEIGHT
+    assert main(["rank", "--quiet", "--samples", "20", "--robot", "lwhr_large", "--out", str(tmp_path / "l")]) == 0
+    assert main(["rank", "--quiet", "--samples", "20", "--out", str(tmp_path / "p")]) == 0
+    large, paper = (json.loads((tmp_path / f / "rank.json").read_text()) for f in ("l", "p"))
+    assert large["robot"] == "lwhr_large" and paper["robot"] == "lwhr"
+    assert large["min_rank"] == large["max_rank"] == 5  # the axle's deficiency is the kind's, not the size's
+    for k in ("min", "max"):
+        assert large["wheel_spacing_m"][k] > 1.2 * paper["wheel_spacing_m"][k]
+    report, _ = rank_study(20, seed=0)
+    assert report["wheel_spacing_m"] == paper["wheel_spacing_m"]

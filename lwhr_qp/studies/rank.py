@@ -38,16 +38,18 @@ MAX_SLOPE_DEG = 30.0
 MAX_ATTITUDE_DEG = 30.0
 
 
-def sample_configuration(rng: np.random.Generator) -> tuple[np.ndarray, tuple[float, float]]:
-    """A MuJoCo qpos inside the joint ranges with a random base attitude, and slopes per wheel."""
+def sample_configuration(rng: np.random.Generator, robot=None) -> tuple[np.ndarray, tuple[float, float]]:
+    """A MuJoCo qpos inside the joint ranges of ``robot`` (a :class:`lwhr_qp.robot.Robot`; default the
+    paper's) with a random base attitude, and slopes per wheel."""
+    robot = P.ROBOT if robot is None else robot
     qpos = np.zeros(15)
-    qpos[2] = P.HOME_BASE_HEIGHT
+    qpos[2] = robot.home_base_height
     rpy = np.radians(rng.uniform(-MAX_ATTITUDE_DEG, MAX_ATTITUDE_DEG, 3))
     quat = np.zeros(4)
     mujoco.mju_euler2Quat(quat, rpy, "xyz")
     qpos[3:7] = quat
     for k, name in enumerate(P.JOINT_NAMES):
-        rng_ = P.JOINT_RANGE_RAD[name.split("_", 1)[1]]
+        rng_ = robot.joint_range_rad[name.split("_", 1)[1]]
         qpos[7 + k] = rng.uniform(-math.pi, math.pi) if rng_ is None else rng.uniform(*rng_)
     slopes = tuple(np.radians(rng.uniform(-MAX_SLOPE_DEG, MAX_SLOPE_DEG, 2)))
     return qpos, slopes
@@ -71,11 +73,11 @@ def analyse(p1: np.ndarray, p2: np.ndarray) -> dict:
     return {"sigma": s, "rank": rank, "null_axle_angle_deg": angle, "delta_p_m": dp, "reformed_cond": conds}
 
 
-def rank_study(samples: int, seed: int = 0, progress: bool = False) -> tuple[dict, dict]:
-    """Returns (report, arrays for the figures)."""
+def rank_study(samples: int, seed: int = 0, progress: bool = False, robot=None) -> tuple[dict, dict]:
+    """Returns (report, arrays for the figures).  ``robot``: a robot name or file (``--robot``), default the paper's."""
     if samples < 1:
         raise ValueError("samples must be >= 1")
-    robot = LwhrModel()
+    robot = LwhrModel(robot=robot)
     rng = np.random.default_rng(seed)
     sig, ranks, angles, dps, conds = [], [], [], [], []
     bar = None
@@ -84,7 +86,7 @@ def rank_study(samples: int, seed: int = 0, progress: bool = False) -> tuple[dic
 
         bar = tqdm(total=samples, unit="sample", leave=False)
     for _ in range(samples):
-        qpos, slopes = sample_configuration(rng)
+        qpos, slopes = sample_configuration(rng, robot.robot)
         q, v = robot.mj_to_pin(qpos, np.zeros(14))
         st = robot.state(q, v, slopes)
         p1, p2 = st.contact_relative_to_com
