@@ -188,8 +188,10 @@ def _cmd_rank(args) -> int:
         raise SystemExit(_fail(f"--samples {args.samples}: must be in [1, {MAX_SAMPLES}]"))
     if args.seed < 0:
         raise SystemExit(_fail(f"--seed {args.seed}: must be >= 0"))
+    _check_robot(args.robot)
     with _out_dir(args, "rank") as out:
-        report, arrays = rank_study(args.samples, seed=args.seed, progress=not args.quiet)
+        report, arrays = rank_study(args.samples, seed=args.seed, progress=not args.quiet, robot=args.robot)
+        report["robot"] = args.robot or "lwhr"
         report["machine"] = machine_info()
         with Staged(out, marker="rank.json") as st:
             rank_figure(arrays, st.path("rank.png"))
@@ -635,6 +637,26 @@ def _friction(text: str) -> float:
     if v > MAX_FRICTION:
         raise argparse.ArgumentTypeError(f"{text!r} must be in (0, {MAX_FRICTION:g}] (a friction coefficient)")
     return v
+def _spawn_height(text: str) -> float:
+    """``--spawn-height`` (m), in [0, MAX_SPAWN_HEIGHT_M]: refused naming the option, not in the simulator's words."""
+    from .sim import MAX_SPAWN_HEIGHT_M
+
+    v = _finite_float(text)
+    if not 0.0 <= v <= MAX_SPAWN_HEIGHT_M:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, {MAX_SPAWN_HEIGHT_M:g}] m")
+    return v
+
+
+def _wheel_speed(text: str) -> float:
+    """``--wheel-speed`` (rad/s), at most MAX_WHEEL_SPEED_RADPS in magnitude."""
+    from .sim import MAX_WHEEL_SPEED_RADPS
+
+    v = _finite_float(text)
+    if abs(v) > MAX_WHEEL_SPEED_RADPS:
+        raise argparse.ArgumentTypeError(f"{text!r} must be within +-{MAX_WHEEL_SPEED_RADPS:g} rad/s")
+    return v
+
+
 def _gains_option(text: str) -> str:
     """``--gains``: a gain-set name, or a gain file (checked when the run is assembled, naming the key)."""
     from .config import is_gain_file
@@ -699,8 +721,8 @@ def _add_demo_and_run(sub) -> None:
         "(--no-flight-handling: the paper's two contacts at every step; see docs/REPRODUCTION.md)",
     )
     _task_layer_option(run)
-    run.add_argument("--spawn-height", type=_finite_float, default=0.0, help="spawn this far above the ground (m)")
-    run.add_argument("--wheel-speed", type=_finite_float, default=0.0, help="initial wheel rate of both wheels (rad/s)")
+    run.add_argument("--spawn-height", type=_spawn_height, default=0.0, help="spawn this far above the ground (m)")
+    run.add_argument("--wheel-speed", type=_wheel_speed, default=0.0, help="initial wheel rate of both wheels (rad/s)")
     run.add_argument("--out", default=None, help="output folder; default runs/<timestamp>")
     run.add_argument("--video", action="store_true", help="write video.mp4 (offscreen, MUJOCO_GL=egl)")
     run.add_argument("--viewer", action="store_true", help="open MuJoCo's interactive viewer")
@@ -718,6 +740,7 @@ def _add_rank_and_stress(sub) -> None:
     rank.add_argument("--samples", type=int, default=2000, help="configurations sampled, at most 1000000")
     rank.add_argument("--seed", type=int, default=0, help="random seed, >= 0")
     rank.add_argument("--out", default=None, help="output folder; default runs/rank-<timestamp>")
+    _robot_option(rank)
     rank.add_argument("--quiet", action="store_true", help="print nothing but errors")
     rank.set_defaults(func=_cmd_rank)
 
@@ -864,6 +887,8 @@ def _os_error(exc: OSError) -> str:
     """One line naming the file and the cause of an OS error."""
     cause = exc.strerror or str(exc) or type(exc).__name__
     names = [str(f) for f in (exc.filename, exc.filename2) if f is not None]
+    if not names and "shared object" in cause:  # llvmlite (numba) that cannot map its library
+        return f"cannot load a shared library: {' '.join(cause.split())[:160]} (is ulimit -v too low?)"
     return f"{' -> '.join(names)}: {cause}" if names else f"{type(exc).__name__}: {cause}"
 
 

@@ -88,6 +88,8 @@ LOG_FLOATS = (
 )  # fmt: skip
 METRICS_CHUNK = 4096  # steps per chunk of compute_metrics' per-step arithmetic
 LANDING_WINDOW_S = 0.1  # landing_slip_mps: the worst slip within this time after a touchdown
+MAX_SPAWN_HEIGHT_M = 1.0  # --spawn-height, spawn_height: at most this far above the ground
+MAX_WHEEL_SPEED_RADPS = 200.0  # --wheel-speed, wheel_speed: the initial wheel rate's magnitude
 
 
 @dataclass
@@ -204,10 +206,12 @@ def check_run_limits(control_dt_s: float = 1e-3, spawn_height_m: float = 0.0, wh
     """The limits on the control period, the spawn height and the initial wheel speed (a run file's
     ``control_rate``, ``spawn_height`` and ``wheel_speed`` are checked against them on load)."""
     check_control_period(control_dt_s, "control period")
-    if not (math.isfinite(spawn_height_m) and 0.0 <= spawn_height_m <= 1.0):
-        raise InvalidInputError(f"spawn height {spawn_height_m}: must be in [0, 1] m")
-    if not (math.isfinite(wheel_speed_radps) and abs(wheel_speed_radps) <= 200.0):
-        raise InvalidInputError(f"initial wheel speed {wheel_speed_radps}: must be finite with |w| <= 200 rad/s")
+    if not (math.isfinite(spawn_height_m) and 0.0 <= spawn_height_m <= MAX_SPAWN_HEIGHT_M):
+        raise InvalidInputError(f"spawn height {spawn_height_m}: must be in [0, {MAX_SPAWN_HEIGHT_M:g}] m")
+    if not (math.isfinite(wheel_speed_radps) and abs(wheel_speed_radps) <= MAX_WHEEL_SPEED_RADPS):
+        raise InvalidInputError(
+            f"initial wheel speed {wheel_speed_radps}: must be finite with |w| <= {MAX_WHEEL_SPEED_RADPS:g} rad/s"
+        )
 
 
 class SimulationError(LwhrError, RuntimeError):

@@ -141,6 +141,9 @@ def test_a_duration_shorter_than_one_control_period_is_refused(tmp_path, capsys,
         ({"out": 3.5}, "out"),
         ({"gains": {"accel_filter_hz": 0}}, "accel_filter_hz"),
         ({"gains": {"accel_filter_hz": -5.0}}, "accel_filter_hz"),
+        ({"friction": 20}, r"^friction 20"),  # once blamed the course file's key (course.friction)
+        ({"friction": "abc"}, r"^friction"),
+        ({"strategy": "closed-form", "solver": "osqp"}, r"^solver 'osqp'"),  # once silently unused, as --solver
     ],
 )
 def test_run_arguments_are_refused_naming_the_argument(tmp_path, monkeypatch, kwargs, name):
@@ -180,6 +183,10 @@ def test_controller_step_and_state_refuse_what_is_not_a_state(lwhr):
         lwhr.state(bad_quat, v)
     with pytest.raises(LwhrError, match="q must be"):
         lwhr.state(q[:10], v)
+    qpos = lwhr.neutral_home().copy()
+    qpos[3:7] = 0.0  # the same through MuJoCo's coordinates (state_from_mujoco): once a ZeroDivisionError
+    with pytest.raises(LwhrError, match=r"qpos\[3:7\]"):
+        lwhr_qp.state_from_mujoco(ctrl, qpos, np.zeros(lwhr.nv))
     with pytest.raises(LwhrError, match="v must be"):
         lwhr.state(q, v[:3])
     with pytest.raises(LwhrError, match="v has non-finite"):
