@@ -407,6 +407,9 @@ def test_interrupted_sweep_with_queued_runs_kills_workers_without_a_thread_trace
     monkeypatch.setenv(STARTED_DIR_ENV, str(started))
     thread_errors = []
     monkeypatch.setattr(threading, "excepthook", thread_errors.append)
+    # Python's Ctrl-C handler, even where the suite was started with SIGINT ignored (a background job of
+    # a shell without job control inherits SIG_IGN, and the interrupt below would then never arrive)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def interrupt_once_both_run():
         deadline = time.time() + 120  # the workers' fork and first call, on a loaded machine
@@ -416,8 +419,11 @@ def test_interrupted_sweep_with_queued_runs_kills_workers_without_a_thread_trace
 
     specs = build_specs("flat", [0.5, 0.6, 0.7, 0.8, 0.9, 1.0], [("closed-form", None)], [None])
     threading.Thread(target=interrupt_once_both_run, daemon=True).start()
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(specs, workers=2, progress=False, runner=announce_and_wait)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_sweep(specs, workers=2, progress=False, runner=announce_and_wait)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     pids = [int(p.name) for p in started.iterdir()]
     assert len(pids) == 2
     alive = [k for k in pids if psutil.pid_exists(k) and psutil.Process(k).status() != psutil.STATUS_ZOMBIE]
