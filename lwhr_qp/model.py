@@ -365,44 +365,14 @@ class LwhrModel:
         # the material point at the contact of each wheel: J_p = [I  -[p]x] J restricted to the
         # columns of the joints that support the wheel (docstring); both wheels in one product
         (x1, y1, z1), (x2, y2, z2) = p1, p2
-        self._A_flat[:] = [
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            z1,
-            -y1,
-            0.0,
-            1.0,
-            0.0,
-            -z1,
-            0.0,
-            x1,
-            0.0,
-            0.0,
-            1.0,
-            y1,
-            -x1,
-            0.0,
-            1.0,
-            0.0,
-            0.0,
-            0.0,
-            z2,
-            -y2,
-            0.0,
-            1.0,
-            0.0,
-            -z2,
-            0.0,
-            x2,
-            0.0,
-            0.0,
-            1.0,
-            y2,
-            -x2,
-            0.0,
-        ]
+        self._A_flat[:] = [  # [I  -[p]x] per wheel, row by row
+            1.0, 0.0, 0.0, 0.0, z1, -y1,
+            0.0, 1.0, 0.0, -z1, 0.0, x1,
+            0.0, 0.0, 1.0, y1, -x1, 0.0,
+            1.0, 0.0, 0.0, 0.0, z2, -y2,
+            0.0, 1.0, 0.0, -z2, 0.0, x2,
+            0.0, 0.0, 1.0, y2, -x2, 0.0,
+        ]  # fmt: skip
         J_mat = st.J_contact_material
         J6 = J_mat.reshape(6, -1)  # a view
         np.dot(self._A, self._J, out=J6)
