@@ -30,6 +30,14 @@ def short(v):
     return v
 
 
+def finite_number(source: str, key: str, v) -> float:
+    """``v`` as a float when it is a finite int or float of a file (not a bool), else the
+    :class:`ConfigError` naming the file and key (every loader's "must be a finite number")."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(as_float(v)):
+        raise ConfigError(source, key, short(v), "must be a finite number")
+    return float(v)
+
+
 def read_toml(path: Path) -> dict:
     """A TOML file as a dict; an unreadable or pathological file is a :class:`ConfigError` naming it."""
     try:

@@ -23,22 +23,16 @@ inline table of a course file.  Paths in a run file are relative to the file's f
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 from typing import Any
 
-from ._fileio import as_float
-from ._fileio import short as _short
+from ._fileio import finite_number
 from .errors import ConfigError
 from .params import Gains
 
 GAIN_FIELDS = tuple(f.name for f in dataclasses.fields(Gains))
 MAX_GAIN = 1e6  # CHOICE: 1000x the largest shipped gain (stiff-height's kp_z 800); 1e308 overflows the wrench
 GAIN_FILE_BASE = "tuned"  # the set a gain file (and a gains dict) overrides when it names no base
-
-
-def _finite(v) -> bool:
-    return math.isfinite(as_float(v))
 
 
 def _gain_value(source: str, key: str, v, default) -> float | tuple[float, ...]:
@@ -48,8 +42,7 @@ def _gain_value(source: str, key: str, v, default) -> float | tuple[float, ...]:
         raise ConfigError(source, key, v, f"must be {'a list of ' + str(n) + ' numbers' if n else 'a number'}")
     for i, x in enumerate(items):
         name = f"{key}[{i}]" if n else key
-        if not isinstance(x, (int, float)) or isinstance(x, bool) or not _finite(x):
-            raise ConfigError(source, name, _short(x), "must be a finite number")
+        finite_number(source, name, x)
         if x < 0:
             raise ConfigError(source, name, x, "must be >= 0 (a negative gain destabilises its loop)")
         if x > MAX_GAIN:
@@ -151,8 +144,7 @@ def _run_value(source: str, key: str, v, folder: Path):
         if not isinstance(v, bool):
             raise ConfigError(source, key, v, "must be true or false")
         return v
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not _finite(v):
-        raise ConfigError(source, key, _short(v), "must be a finite number")
+    finite_number(source, key, v)
     if kind == "positive" and v <= 0:
         raise ConfigError(source, key, v, "must be > 0")
     return float(v)

@@ -35,12 +35,11 @@ wrench among the variables), so ``eps <= 0.005 w_z^2`` keeps at least 99.2 % of 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
 from . import params as P
-from ._fileio import as_float, read_toml, short  # noqa: F401 (read_toml: its home is _fileio)
+from ._fileio import finite_number, read_toml, short  # noqa: F401 (read_toml: its home is _fileio)
 from .errors import ConfigError, check_tables
 from .resources import formulations_dir
 
@@ -83,8 +82,7 @@ class Formulation:
 
 
 def _num(src, key, v, *, positive=False, nonneg=False) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(_as_float(v)):
-        raise ConfigError(src, key, v if isinstance(v, float) else _short(v), "must be a finite number")
+    finite_number(src, key, v)
     if positive and v <= 0:
         raise ConfigError(src, key, v, "must be > 0")
     if nonneg and v < 0:
@@ -115,7 +113,6 @@ def check_normal_force_bounds(src, fmin: float, fmax: float) -> None:
                           f"the robot's weight {ROBOT_WEIGHT_N:.0f} N: no supporting force")  # fmt: skip
 
 
-_as_float, _short = as_float, short  # lwhr_qp._fileio
 
 
 def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers=None) -> Formulation:
@@ -151,7 +148,7 @@ def formulation_from_dict(doc: dict, source: str = "<memory>", installed_solvers
     if "facets" in fr:
         n = fr["facets"]
         if not isinstance(n, int) or isinstance(n, bool) or not 3 <= n <= MAX_FACETS:
-            raise ConfigError(source, "friction.facets", _short(n), f"must be an integer in [3, {MAX_FACETS}]")
+            raise ConfigError(source, "friction.facets", short(n), f"must be an integer in [3, {MAX_FACETS}]")
         kw["facets"] = n
     for key in ("f_min", "f_max"):
         if key in fr:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ._fileio import as_float, read_toml, short
+from ._fileio import finite_number, read_toml
 from .errors import ConfigError, check_tables
 from .resources import models_dir
 
@@ -101,8 +101,7 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # the generated m
 
 
 def _number(source, key, v, *, positive=True) -> float:
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(as_float(v)):
-        raise ConfigError(source, key, short(v), "must be a finite number")
+    finite_number(source, key, v)
     if positive and v <= 0:
         raise ConfigError(source, key, v, "must be > 0")
     table = key.split(".")[0]

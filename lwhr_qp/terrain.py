@@ -250,17 +250,17 @@ _PUSH_KEYS = {"t", "force", "duration"}
 
 def _is_number(value) -> bool:
     """A finite real number: Python's or numpy's (``np.float32``, ``np.int64``), never a bool."""
-    from .formulation import _as_float
+    from ._fileio import as_float
 
     real = isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-    return real and math.isfinite(_as_float(value))
+    return real and math.isfinite(as_float(value))
 
 
 def _number(source: str, key: str, value) -> float:
     if not _is_number(value):
-        from .formulation import _short
+        from ._fileio import short
 
-        raise ConfigError(source, key, _short(value), "must be a finite number")
+        raise ConfigError(source, key, short(value), "must be a finite number")
     return float(value)
 
 
