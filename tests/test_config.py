@@ -83,7 +83,8 @@ def test_evaluate_takes_a_gain_file(tmp_path):
         parse_gain_sets(f"tuned,{tmp_path / 'bad.toml'}")
 
 
-TIMING_KEYS = ("real_time_factor", "controller_step_us")  # wall-clock measurements: differ between two runs
+# wall-clock measurements: differ between two runs (startup_s: the kernels load in the first run of a process)
+TIMING_KEYS = ("real_time_factor", "controller_step_us", "startup_s", "compile_s")
 
 
 def _same_but_timing(a: dict, b: dict) -> list:
