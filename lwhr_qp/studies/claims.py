@@ -147,7 +147,7 @@ def actuation(samples: int = 200, seed: int = 0) -> dict:
 def realized_friction(result, friction: float) -> dict:
     """The commanded GRFs' friction ratio (``max_friction_ratio``) against that of MuJoCo's measured GRFs
     (where a wheel carries more than 1 N), and the steps whose command leaves the cone, per wheel."""
-    from ..friction import normal_tangential
+    from ..friction import FN_EPS_N, normal_tangential
 
     m = result.metrics
     upto = m["settle_run"]["steps_to_finish"]
@@ -160,7 +160,7 @@ def realized_friction(result, friction: float) -> dict:
         fn_m, ft_m = normal_tangential(log, "meas", w)
         loaded = fn_m > 1.0
         r_m = np.where(loaded, ft_m / np.maximum(fn_m, 1e-9), 0.0) / friction
-        outside = (fn_c > 1e-6) & (ft_c > friction * fn_c)
+        outside = (fn_c > FN_EPS_N) & (ft_c > friction * fn_c)
         out[f"wheel{w}"] = {"realized_max_ratio": float(r_m.max()), "steps_outside_cone": int(outside.sum()),
                             "realized_ratio_where_outside": float(r_m[outside].max()) if outside.any() else None}
     return out
