@@ -26,7 +26,7 @@ run: $(STAMP)
 	@echo "figures: runs/paper/fig_orientation.png (Fig. 7), runs/paper/fig_contacts.png (Fig. 8)" 
 
 test: $(STAMP)
-	MUJOCO_GL=egl $(BIN)/python -m pytest -q
+	MUJOCO_GL=egl $(BIN)/python -m pytest -q -n auto --maxprocesses 8
 
 bench: $(STAMP)
 	$(BIN)/lwhr-qp bench --out runs/bench
