@@ -372,3 +372,80 @@ def test_each_task_layer_runs_its_own_default_gains(tmp_path, capsys):
     spec = build_specs("flat", [1.0], [("closed-form", None)], [None], task_layers=["friction-aware"])[0]
     assert spec.gains is None  # the sweep leaves the choice to the layer
     capsys.readouterr()
+
+
+# ---------------------------------------------------------------- the stages (lwhr_qp.control.stages.shaping)
+@pytest.fixture(params=["compiled", "python"])
+def stages(request):
+    """The shaping stages compiled (where numba is installed) and as Python (jit.uncompiled)."""
+    from lwhr_qp.control.stages import jit
+    from lwhr_qp.control.stages import shaping as SH
+    from lwhr_qp.control.stages import terrain as T
+
+    if request.param == "compiled":
+        if not jit.ensure():
+            pytest.skip("numba is not installed")
+        yield SH, T
+    else:
+        with jit.uncompiled():
+            yield SH, T
+
+
+def test_shaping_stages_are_the_hand_computation_of_the_cone(stages):
+    """(C2): per wheel the largest world-x force is (mu cos t - sin t) f_n, with f_n from the wheel's
+    vertical load at the cone's uphill edge, f_z = (cos t + mu sin t) f_n; the equal split doubles the
+    smaller wheel cap; the shaped wrench's f_G,x sits on that cap and keeps the output constraint (17)."""
+    SH, _ = stages
+    mu, c, s = 0.35, math.cos(D20), math.sin(D20)
+    f_n = 100.0 / (c + mu * s)  # a 100 N vertical load at the uphill edge of the cone
+    lo, hi = SH.wheel_x_bounds(D20, 100.0, mu)
+    assert hi == pytest.approx((mu * c - s) * f_n, rel=1e-12)
+    assert hi / f_n == pytest.approx(-0.0131, abs=5e-5)  # the module docstring's -0.013 f_n
+    assert lo == pytest.approx(-(mu * c + s) * 100.0 / (c - mu * s), rel=1e-12)
+    assert SH.wheel_x_bounds(D20, -3.0, mu) == (0.0, 0.0)  # no load, no force
+    # equal split, ramp wheel 100 N and flat wheel 140 N: twice the ramp wheel's (negative) cap
+    assert SH.force_x_bounds(D20, 0.0, 100.0, 140.0, mu)[1] == pytest.approx(2 * (mu * c - s) * f_n, rel=1e-12)
+    assert SH.slope_of_normal(*terrain_normal(D20)[[0, 2]]) == pytest.approx(D20, rel=1e-14)
+    # the shaped wrench, on the 20 deg ramp: contacts 0.25 m to either side, 0.05 m behind and 0.8 m below the CoM
+    p = np.array([-0.05, -0.25, -0.8, -0.05, 0.25, -0.8])
+    normals = np.concatenate([terrain_normal(D20), terrain_normal(D20)])
+    wset = np.array([0.0, 0.0, 240.0, 0.0, -30.0, 0.0])
+    wrench = reset_wrench(wset, p[:3], p[3:])
+    assert wrench[0] > 0.0  # the re-set asks for forward force, which no cone at 0.35 holds
+    ls, out = np.zeros(4), np.zeros(6)
+    assert SH.shape_wrench(wset, wrench, p, normals, mu, ls, out) == 1
+    loads = closed_form_forces(wrench, p[:3], p[3:])[[2, 5]]
+    assert ls == pytest.approx([loads[0], loads[1], D20, D20], rel=1e-12)
+    cap = 2.0 * min(loads) * (mu * c - s) / (c + mu * s)
+    assert out[0] == pytest.approx(cap, rel=1e-12) and out[2] == wrench[2]
+    assert abs(_output_constraint(out, p[:3], p[3:])) < 1e-9
+    inside = np.array([0.0, 0.0, 240.0, 0.0, 60.0, 0.0])  # braking: inside the cap, returned as it came
+    w_in = reset_wrench(inside, p[:3], p[3:])
+    assert SH.shape_wrench(inside, w_in, p, normals, mu, ls, out) == 0 and np.array_equal(out, w_in)
+
+
+def test_shaping_stages_read_the_map_by_hand(stages):
+    """The ramp preview, the forward command's range and the height rate on a hand-made map: a 10 deg
+    ramp of 5 m run from x = 1 (a long ramp), and a 20 deg one from x = 12 on the left track only."""
+    SH, T = stages
+    t10, t20 = math.radians(10.0), D20
+    spans = np.array([[1.0, 8.0, -1.0, 1.0, 5.0, math.tan(t10), t10], [12.0, 13.0, 0.0, 1.0, 0.5, math.tan(t20), t20]])
+    assert T.steepest_ramp_ahead(spans, 0.5, 0.0, 0.4) == 0.0  # the ramp starts beyond x + 0.4
+    assert T.steepest_ramp_ahead(spans, 0.7, 0.0, 0.4) == t10
+    assert T.steepest_ramp_ahead(spans, 6.1, 0.0, 0.4) == 0.0  # on its top: not a ramp face
+    assert T.steepest_ramp_ahead(spans, 11.8, 0.3, 0.4) == t20 and T.steepest_ramp_ahead(spans, 11.8, -0.3, 0.4) == 0.0
+    n10, flat = terrain_normal(t10), np.array([0.0, 0.0, 1.0])
+    on_ramp = np.array([2.0, -0.25, 0.0, 2.0, 0.25, 0.0])
+    assert SH.height_rate(spans, on_ramp, np.concatenate([n10, n10]), 3.0, 1.0) == pytest.approx(3.0 * math.tan(t10))
+    near_top = np.array([5.5, -0.25, 0.0, 5.5, 0.25, 0.0])  # 0.5 m of rise left in the 1 m window
+    assert SH.height_rate(spans, near_top, np.concatenate([n10, n10]), 3.0, 1.0) == pytest.approx(1.5 * math.tan(t10))
+    assert SH.height_rate(spans, on_ramp, np.concatenate([flat, n10]), 3.0, 1.0) == pytest.approx(1.5 * math.tan(t10))
+    # f*_G,x: the flat cones now (0.26), the ramp's cone ahead (0.175) within max(0.3, 0.4 v_x) = 0.4 m
+    ls = np.array([100.0, 120.0, 0.0, 0.0])
+    before = np.array([0.65, -0.25, 0.0, 0.65, 0.25, 0.0])
+    lo, hi = SH.forward_bounds(spans, True, before, 1.0, ls, 0.26, 0.175, 0.4, 0.3)
+    r = math.tan(-t10 + math.atan(0.175))  # < 0: the heavier wheel's share binds
+    assert (lo, hi) == pytest.approx((-2 * 100.0 * 0.26, 2 * 120.0 * r), rel=1e-12)
+    assert SH.forward_bounds(spans, False, before, 1.0, ls, 0.26, 0.175, 0.4, 0.3) == pytest.approx((-52.0, 52.0))
+    # standing: the preview's 0.3 m from x = 0.65 ends before the ramp
+    assert SH.forward_bounds(spans, True, before, 0.0, ls, 0.26, 0.175, 0.4, 0.3) == pytest.approx((-52.0, 52.0))

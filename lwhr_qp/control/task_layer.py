@@ -22,6 +22,10 @@ within ``alpha = atan(mu)`` of the normal, so its world-x to world-z ratio lies 
 ``[tan(-theta_g - alpha), tan(-theta_g + alpha)]``.  With ``f_n`` the normal component the
 largest world-x force is ``(mu cos theta_g - sin theta_g) f_n``: on 20 deg at mu = 0.35,
 ``-0.013 f_n``.
+
+Each per-step formula is a stage of :mod:`lwhr_qp.control.stages.shaping` (one home): the functions
+and :class:`FrictionAwareTaskLayer`'s methods here call them, and the compiled loop
+(:mod:`lwhr_qp.control.loop`) applies them for a run with this layer (:func:`compiles`).
 """
 
 from __future__ import annotations
@@ -32,8 +36,10 @@ from typing import Protocol
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError, InvalidInputError
-from .contact_map import closed_form_forces, reset_wrench
+from ..errors import InvalidInputError
+from .stages import distribution as SD
+from .stages import shaping as SH
+from .terrain_map import TerrainMap, as_terrain_map
 
 PAPER, FRICTION_AWARE = "paper", "friction-aware"
 TASK_LAYERS = (PAPER, FRICTION_AWARE)
@@ -47,7 +53,7 @@ PREVIEW_S = 0.4  # CHOICE: look this far ahead in time (at the current speed) fo
 PREVIEW_MIN_M = 0.3  # CHOICE: and at least this far (m), so a slow robot still leans before a ramp
 PREVIEW_MARGIN = 0.5  # CHOICE: before a panel, plan with 0.5 mu: lean back further than the cone's edge
 RAMP_WINDOW_M = 1.0  # CHOICE: a ramp that rises over the next 1 m is followed by the height PD (29)
-MIN_LOAD_N = 0.0  # a wheel's load is clipped at 0 before it scales its cone
+MIN_LOAD_N = SH.MIN_LOAD_N  # a wheel's load is clipped at 0 before it scales its cone
 
 
 def check_task_layer(name: str) -> str:
@@ -59,19 +65,22 @@ def check_task_layer(name: str) -> str:
 
 def slope_of_normal(n) -> float:
     """``theta_g`` (rad) of a terrain normal ``(-sin theta_g, 0, cos theta_g)`` (the inverse of
-    :func:`lwhr_qp.control.model.terrain_normal`)."""
-    return math.atan2(-float(n[0]), float(n[2]))
+    :func:`lwhr_qp.control.model.terrain_normal`; :func:`lwhr_qp.control.stages.shaping.slope_of_normal`)."""
+    return float(SH.slope_of_normal(float(n[0]), float(n[2])))
+
+
+def _check_mu(mu: float) -> float:
+    if not (mu > 0.0 and math.isfinite(mu)):
+        raise InvalidInputError(f"friction coefficient {mu}: must be > 0")
+    return float(mu)
 
 
 def cone_x_ratio_bounds(theta_g: float, mu: float) -> tuple[float, float]:
     """``(lo, hi)``: the world ``f_x / f_z`` ratios a force inside the cone ``|f_t| <= mu f_n`` can
-    have on a slope rising at ``theta_g`` (rad) along +x: ``tan(-theta_g -/+ atan(mu))``."""
-    if not (mu > 0.0 and math.isfinite(mu)):
-        raise InvalidInputError(f"friction coefficient {mu}: must be > 0")
-    alpha = math.atan(mu)
-    lo, hi = -theta_g - alpha, -theta_g + alpha
-    half = 0.5 * math.pi - 1e-6  # a cone that reaches the horizontal: the ratio is unbounded that side
-    return (math.tan(lo) if lo > -half else -math.inf), (math.tan(hi) if hi < half else math.inf)
+    have on a slope rising at ``theta_g`` (rad) along +x: ``tan(-theta_g -/+ atan(mu))``
+    (:func:`lwhr_qp.control.stages.shaping.cone_x_ratio_bounds`)."""
+    lo, hi = SH.cone_x_ratio_bounds(float(theta_g), _check_mu(mu))
+    return float(lo), float(hi)
 
 
 def force_x_bounds(slopes, loads_n, mu: float, split: str = "equal") -> tuple[float, float]:
@@ -81,25 +90,33 @@ def force_x_bounds(slopes, loads_n, mu: float, split: str = "equal") -> tuple[fl
     ``split="free"``: any split between the wheels, ``sum_i [r_lo,i f_iz, r_hi,i f_iz]``.
     ``split="equal"``: the two wheels carry equal shares ``f_x / 2`` (the split of eqs. (19)-(21)
     with no yaw moment, and of the QPs when the yaw moment is tracked), ``2 [max_i r_lo,i f_iz,
-    min_i r_hi,i f_iz]``: one wheel on an uphill caps the total at twice its own share.
+    min_i r_hi,i f_iz]``: one wheel on an uphill caps the total at twice its own share
+    (:func:`lwhr_qp.control.stages.shaping.force_x_bounds`, the layer's).
     """
-    per = []
-    for theta, fz in zip(slopes, loads_n):
-        fz = max(float(fz), MIN_LOAD_N)
-        r_lo, r_hi = cone_x_ratio_bounds(float(theta), mu)
-        per.append((r_lo * fz, r_hi * fz) if fz > 0.0 else (0.0, 0.0))
+    (t1, t2), (f1, f2), mu = (float(t) for t in slopes), (float(f) for f in loads_n), _check_mu(mu)
     if split == "free":
-        return sum(a for a, _ in per), sum(b for _, b in per)
+        (a1, b1), (a2, b2) = SH.wheel_x_bounds(t1, f1, mu), SH.wheel_x_bounds(t2, f2, mu)
+        return float(a1 + a2), float(b1 + b2)
     if split != "equal":
         raise InvalidInputError(f"split {split!r}: choose 'equal' or 'free'")
-    lo, hi = 2.0 * max(a for a, _ in per), 2.0 * min(b for _, b in per)
-    return (lo, hi) if lo <= hi else (0.5 * (lo + hi),) * 2
+    lo, hi = SH.force_x_bounds(t1, t2, f1, f2, mu)
+    return float(lo), float(hi)
 
 
 def steepest_ramp_ahead(terrain, x: float, y: float, dist_m: float) -> float:
     """The steepest ramp face (rad) of the map's panels that covers the track ``y`` and overlaps
     ``(x, x + dist_m]`` along +x; 0 when there is none (:meth:`TerrainMap.steepest_ramp_ahead`)."""
     return terrain.steepest_ramp_ahead(x, y, dist_m)
+
+
+def compiles(layer) -> bool:
+    """Whether the compiled step (:mod:`lwhr_qp.control.loop`) computes a run with task layer ``layer``:
+    the paper's (``None``) or exactly the shipped :class:`FrictionAwareTaskLayer` on a
+    :class:`TerrainMap` or none, whose formulas are the stages of :mod:`lwhr_qp.control.stages.shaping`.
+    Any other :class:`TaskShaper` (a user's object, a subclass) runs on the Python path."""
+    if layer is None:
+        return True
+    return type(layer) is FrictionAwareTaskLayer and (layer.terrain is None or isinstance(layer.terrain, TerrainMap))
 
 
 class TaskShaper(Protocol):
@@ -139,19 +156,10 @@ class FrictionAwareTaskLayer:
     def __post_init__(self):
         if not (0.0 < self.margin <= 1.0):
             raise InvalidInputError(f"cone margin {self.margin}: must be in (0, 1]")
-        self._loads = (0.0, 0.0)
-        self.last_bounds = (-math.inf, math.inf)  # the f*_G,x range of the last step (N), for logs and tests
-
-    def _loads_and_slopes(self, st, wrench) -> tuple[tuple[float, float], tuple[float, float]]:
-        """Each wheel's vertical load (eqs. (19)-(21) on the wrench) and its current slope."""
-        p1, p2 = st.contact_relative_to_com
-        try:
-            f = closed_form_forces(wrench, p1, p2).tolist()
-            loads = (f[2], f[5])
-        except DegenerateGeometryError:
-            loads = (0.5 * float(wrench[2]), 0.5 * float(wrench[2]))
-        n1, n2 = st.contact_normal_in_world
-        return loads, (slope_of_normal(n1), slope_of_normal(n2))
+        self._loads, self._slopes, self._ls = (0.0, 0.0), (0.0, 0.0), np.zeros(4)
+        # the f*_G,x range of the last step (N) on the Python path, for logs and tests (the compiled step's:
+        # its back record's fx_lo, fx_hi)
+        self.last_bounds = (-math.inf, math.inf)
 
     def shape_wrench(self, st, wrench_set: np.ndarray, wrench: np.ndarray, mu: float) -> np.ndarray:
         """The re-set wrench (18) with its horizontal force (world x) clipped to what the cones allow now.
@@ -159,23 +167,25 @@ class FrictionAwareTaskLayer:
         The re-set ties ``f^O_G,x`` to the moment about the axle, ``mu^O_G,y`` (the output constraint
         (17), ``mu^O_O,y = 0``), so the clip is made on that moment: the set wrench's moment along
         ``o_y`` changes by ``delta`` and the re-set is linear in it, ``wrench(delta) = wrench +
-        delta (probe - wrench)`` with ``probe`` the re-set of the set wrench plus a unit moment on ``o_y``.
+        delta (probe - wrench)`` with ``probe`` the re-set of the set wrench plus a unit moment on ``o_y``
+        (:func:`lwhr_qp.control.stages.shaping.shape_wrench`).  The wheels' loads are the closed form
+        (19)-(21) on the wrench, their slopes the state's contact normals.
         """
-        loads, slopes = self._loads_and_slopes(st, wrench)
-        self._loads, self._slopes = loads, slopes
-        lo, hi = force_x_bounds(slopes, loads, self.margin * mu)
-        fx = float(wrench[0])
-        if lo <= fx <= hi:
-            return wrench
-        p1, p2 = st.contact_relative_to_com
-        o_y = p2 - p1
-        o_y = o_y / math.sqrt(float(o_y @ o_y))
-        probe = wrench_set.copy()
-        probe[3:] += o_y
-        d = reset_wrench(probe, p1, p2) - wrench  # the change of the re-set wrench per N m on o_y
-        if abs(float(d[0])) < 1e-12:
-            return wrench
-        return wrench + ((min(max(fx, lo), hi) - fx) / float(d[0])) * d
+        c, mu = np.ascontiguousarray, _check_mu(mu)
+        wrench = c(wrench, dtype=float)
+        p = c(st.contact_relative_to_com, dtype=float).reshape(-1)
+        normals = c(st.contact_normal_in_world, dtype=float).reshape(-1)
+        ls, out = np.zeros(4), np.empty(6)
+        code = SH.shape_wrench(c(wrench_set, dtype=float), wrench, p, normals, float(self.margin * mu), ls, out)
+        if code < 0:
+            SD.raise_for(code, " (the friction-aware layer's wrench)")
+        self._ls = ls
+        self._loads, self._slopes = (float(ls[0]), float(ls[1])), (float(ls[2]), float(ls[3]))
+        return out if code == 1 else wrench
+
+    def _rows(self):
+        """The map's spans as the stages take them (:meth:`TerrainMap._rows`)."""
+        return as_terrain_map(self.terrain)._rows()
 
     def height_rate(self, st) -> float:
         """The desired vertical CoM velocity (m/s) of the height PD (29) on a long ramp.
@@ -188,39 +198,39 @@ class FrictionAwareTaskLayer:
         max(0, (h(x + L) - h(x)) / L))`` with ``h`` the course's height on the wheel's track and
         ``L = RAMP_WINDOW_M``: the rise of a ramp that goes on at least ``L`` ahead, tapering to 0
         towards its top, and 0 on a short ramp that ends in a drop within ``L`` (the paper's panels),
-        where the target's rise is not followed.  0 without a terrain map."""
+        where the target's rise is not followed (:func:`lwhr_qp.control.stages.shaping.height_rate`).
+        0 without a terrain map."""
         if self.terrain is None:
             return 0.0
-        n1, n2 = st.contact_normal_in_world
-        L = self.ramp_window_m
-        rise = 0.0
-        for n, (x, y, _) in zip((n1, n2), st.contact_in_world.tolist()):
-            tan_now = math.tan(slope_of_normal(n))
-            if tan_now > 0.0:
-                ahead = (self.terrain.height(x + L, y) - self.terrain.height(x, y)) / L
-                rise += min(tan_now, max(0.0, ahead))
-        return float(st.com_velocity_in_world[0]) * 0.5 * rise
+        c = np.ascontiguousarray
+        return float(SH.height_rate(self._rows(), c(st.contact_in_world, dtype=float).reshape(-1),
+                                    c(st.contact_normal_in_world, dtype=float).reshape(-1),
+                                    float(st.com_velocity_in_world[0]), float(self.ramp_window_m)))  # fmt: skip
 
     def preview_slopes(self, st) -> tuple[float, float]:
-        """The steepest slope under each wheel's track within the preview distance ahead (rad)."""
+        """The steepest slope under each wheel's track within the preview distance ahead (rad)
+        (:func:`lwhr_qp.control.stages.shaping.preview_slopes`; after :meth:`shape_wrench`)."""
         if self.terrain is None:
             return self._slopes
-        dist = max(self.preview_min_m, max(0.0, float(st.com_velocity_in_world[0])) * self.preview_s)
-        (x1, y1, _), (x2, y2, _) = st.contact_in_world.tolist()
-        return (max(self._slopes[0], steepest_ramp_ahead(self.terrain, x1, y1, dist)),
-                max(self._slopes[1], steepest_ramp_ahead(self.terrain, x2, y2, dist)))  # fmt: skip
+        a1, a2 = SH.preview_slopes(self._rows(), np.ascontiguousarray(st.contact_in_world, dtype=float).reshape(-1),
+                                   float(st.com_velocity_in_world[0]), self._slopes[0], self._slopes[1],
+                                   float(self.preview_s), float(self.preview_min_m))  # fmt: skip
+        return float(a1), float(a2)
 
     def shape_forward_command(self, st, f_star: float, mu: float) -> float:
-        """Clip ``f*_G,x`` to the cones now and, ahead of a steeper panel, to that panel's cone."""
-        mu_eff = self.margin * mu
-        lo, hi = force_x_bounds(self._slopes, self._loads, mu_eff)
-        ahead = self.preview_slopes(st)
-        if ahead != self._slopes:
-            _, hi_ahead = force_x_bounds(ahead, self._loads, self.preview_margin * mu)
-            hi = min(hi, hi_ahead)
-        lo = min(lo, hi)
-        self.last_bounds = (lo, hi)
+        """Clip ``f*_G,x`` to the cones now and, ahead of a steeper panel, to that panel's cone
+        (:func:`lwhr_qp.control.stages.shaping.forward_bounds`; after :meth:`shape_wrench`)."""
+        has_map = self.terrain is not None
+        rows = self._rows() if has_map else _NO_SPANS
+        contacts = np.ascontiguousarray(st.contact_in_world, dtype=float).reshape(-1)
+        lo, hi = SH.forward_bounds(rows, has_map, contacts, float(st.com_velocity_in_world[0]), self._ls,
+                                   float(self.margin * mu), float(self.preview_margin * mu), float(self.preview_s),
+                                   float(self.preview_min_m))  # fmt: skip
+        self.last_bounds = (float(lo), float(hi))
         return min(max(f_star, lo), hi)
+
+
+_NO_SPANS = np.zeros((0, 7))
 
 
 def default_gains(name: str) -> str:

@@ -78,12 +78,9 @@ class TerrainMap:
 
     def steepest_ramp_ahead(self, x: float, y: float, dist_m: float) -> float:
         """The steepest ramp face (rad) of the panels that cover the track ``y`` and overlap
-        ``(x, x + dist_m]`` along +x; 0 when there is none (the friction-aware layer's preview)."""
-        worst = 0.0
-        for x0, _, y0, y1, run, _, slope in self._spans:
-            if y0 <= y <= y1 and x0 <= x + dist_m and x < x0 + run:
-                worst = max(worst, slope)
-        return worst
+        ``(x, x + dist_m]`` along +x; 0 when there is none (the friction-aware layer's preview,
+        :func:`lwhr_qp.control.stages.terrain.steepest_ramp_ahead`)."""
+        return float(T.steepest_ramp_ahead(self._rows(), float(x), float(y), float(dist_m)))
 
 
 def as_terrain_map(terrain) -> TerrainMap | None:

@@ -6,13 +6,16 @@ compiled loop (:mod:`lwhr_qp.control.loop`) is their composition, and the Python
 same functions.
 
 * :mod:`.jit`: the one marker (``@stage``), compilation, cache stamp and :func:`~.jit.uncompiled`;
-* :mod:`.terrain`: the map's height, slope and level test, the rim clearance, the drop-ahead test;
+* :mod:`.terrain`: the map's height, slope, steepest ramp ahead and level test, the rim clearance, the
+  drop-ahead test;
 * :mod:`.state`: MuJoCo -> Pinocchio, and the state assembly (M, CoM, contacts, contact Jacobians);
 * :mod:`.contact`: the contact estimate (rim clearance, hysteresis, landing weights and window);
 * :mod:`.ground`: without a map, the ground sensed under each wheel (its height, slope and the
   clearance the contact estimate reads).
 * :mod:`.task`: the task layer, eqs. (29)-(31), the set / re-set (18), the forward command
   (Sec. IV-B), eq. (23) and the position task (32);
+* :mod:`.shaping`: the friction-aware task layer (the cone caps, the shaped re-set wrench, the capped
+  forward command with the ramp preview, the height rate on a long ramp);
 * :mod:`.distribution`: the closed form (19)-(21), the terrain frames, the cone test, the force
   QP's rows and answer, the projection into the cones;
 * :mod:`.maps`: the actuation maps (22), (26)-(27) and the motor limits;

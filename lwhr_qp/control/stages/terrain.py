@@ -1,4 +1,5 @@
-"""Terrain look-ups on a map's spans: height, slope, the level test, the rim clearance, the drop ahead.
+"""Terrain look-ups on a map's spans: height, slope, the steepest ramp ahead, the level test, the rim
+clearance, the drop ahead.
 
 ``spans``: the rows ``(x, x_end, y0, y1, run, tan_slope, slope_rad)`` of a
 :class:`~lwhr_qp.control.terrain_map.TerrainMap` (a (k, 7) array; as Python, any sequence of rows).
@@ -36,6 +37,18 @@ def slope(spans, x, y):
         if r[0] <= x <= r[1] and r[2] <= y <= r[3] and x < r[0] + r[4]:
             return r[6]
     return 0.0
+
+
+@stage(inline=False)
+def steepest_ramp_ahead(spans, x, y, dist):
+    """The steepest ramp face (rad) of the panels that cover the track ``y`` and whose ramp face overlaps
+    ``(x, x + dist]`` along +x (the friction-aware layer's preview); 0 when there is none."""
+    worst = 0.0
+    for i in range(len(spans)):
+        r = spans[i]
+        if r[2] <= y <= r[3] and r[0] <= x + dist and x < r[0] + r[4]:
+            worst = max(worst, r[6])
+    return worst
 
 
 @stage(inline=False)
