@@ -260,8 +260,8 @@ def task_layer_benchmarks(
     """The controller step (``Controller.step``: task layer and actuation, median over the steps of a run)
     of each configuration as a ratio to the closed form's with the paper's task layer, in the same
     repeat: the configurations run interleaved, after one warm-up run each.  Every configuration
-    runs on the Python path (``fast_path=False``): the friction-aware layer has no compiled step
-    (lwhr_qp.control.loop), so the layers are compared on the same code path."""
+    runs on the Python path (``fast_path=False``), so that the layers are compared on the same code path
+    (both run on the compiled loop by default, lwhr_qp.control.loop)."""
     from .sim import RunConfig, simulate_whole
     from .terrain import load_course
 

@@ -22,13 +22,16 @@ from lwhr_qp.control import loop as FP
 from lwhr_qp.control.balance import StepLog
 from lwhr_qp.control.contact_state import ContactEstimator, ContactState, ContactWeights
 from lwhr_qp.control.controller import Controller, gains_by_name
-from lwhr_qp.control.drop_preview import DropPreview
+from lwhr_qp.control.drop_preview import drop_preview_for
 from lwhr_qp.control.model import LwhrModel
 from lwhr_qp.control.stages import back_record as BR
 from lwhr_qp.control.stages import compose as SC
 from lwhr_qp.control.stages import distribution as SD
 from lwhr_qp.control.stages import logrow as LR
 from lwhr_qp.control.strategies import make_actuation
+from lwhr_qp.control.task_layer import FrictionAwareTaskLayer, default_gains, make_task_layer
+from lwhr_qp.control.terrain_map import TerrainMap
+from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.estimation import EstimatedState
 from lwhr_qp.plant.mujoco_robot import scan_contacts as _scan_contacts
 from lwhr_qp.runlog import ColumnLog
@@ -46,7 +49,7 @@ class Lockstep:
     """The sim loop's set-up (sim._simulate), twice: a Python-path controller and a compiled one."""
 
     def __init__(self, course, strategy, solver=None, flight=False, spawn_height_m=0.0, wheel_speed_radps=0.0,
-                 heading_rad=0.0):  # fmt: skip
+                 heading_rad=0.0, task_layer="paper"):  # fmt: skip
         self.course, self.flight = course, flight
         self.m = m = course.build_model()
         self.d = d = mujoco.MjData(m)
@@ -65,14 +68,16 @@ class Lockstep:
         for _ in range(2):
             robot = LwhrModel()
             distributor, wbc = make_actuation(robot, strategy, solver=solver)  # wbc: the whole-body QP or None
-            ctrl = Controller(robot, distributor=distributor, gains=gains_by_name("tuned"), v_desired_mps=5.0,
-                              mu=course.friction, dt=m.opt.timestep, wbc=wbc, heading_rad=heading_rad)  # fmt: skip
+            layer = make_task_layer(task_layer, terrain=course.terrain_map())  # as assemble_controller
+            ctrl = Controller(robot, distributor=distributor, gains=gains_by_name(default_gains(task_layer)),
+                              v_desired_mps=5.0, mu=course.friction, dt=m.opt.timestep, wbc=wbc,
+                              heading_rad=heading_rad, task_layer=layer)  # fmt: skip
             q0, v0 = robot.mj_to_pin(home, np.zeros(m.nv))
             ctrl.com_height_desired_m = float(robot.state(q0, v0).com_in_world[2] - course.height(0.0, 0.0))
             q, v = robot.mj_to_pin(d.qpos, d.qvel)
             st = robot.state(q, v)
-            if flight:  # the default loop's drop preview (sim._simulate)
-                ctrl.drop_preview = DropPreview(course.heights, course.level_height, heading_rad=ctrl.heading_rad)
+            if flight:  # the default loop's drop preview (sim._simulate, drop_preview_for)
+                ctrl.drop_preview = drop_preview_for(ctrl, course)
             est = ContactEstimator(course.heights, level_height=course.level_height)
             w = ContactWeights(ctrl.dt)
             w.reset(est.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
@@ -162,6 +167,21 @@ def _worst(errors: dict, name: str, fast, ref, scale: float = 1.0) -> None:
     errors[name] = max(errors.get(name, 0.0), e)
 
 
+def _count_shaping(run, errors, counts, contact) -> None:
+    """On a compiled step of a run with the friction-aware layer: the steps where its wrench was clipped
+    (the shaped re-set's f_G,x differs from the re-set's) and where f*_G,x sits on a bound of its range;
+    the range against the Python layer's (``last_bounds``, set by this step's Python contact task)."""
+    b, layer = run.fast.back, run.ctrl.task_layer
+    w1, w2 = contact.weights
+    if layer is None or not (contact.full or (w1 < 1.0) != (w2 < 1.0)):  # Controller._contact_task's steps only
+        return
+    counts["wrench_clipped"] = counts.get("wrench_clipped", 0) + int(b.wshaped[0] != b.wrench[0])
+    lo, hi = float(b.fx_lo[0]), float(b.fx_hi[0])
+    counts["fstar_clipped"] = counts.get("fstar_clipped", 0) + int(b.fstar[0] in (lo, hi))
+    assert math.isfinite(lo) and math.isfinite(hi), (lo, hi)
+    _worst(errors, "fGx range", (lo, hi), layer.last_bounds)
+
+
 def _compare(errors, counts):
     def check(run, k, tau, diag, slopes, est, contact, handed=None):
         st, ctrl = run.st, run.ctrl
@@ -207,8 +227,9 @@ def _compare(errors, counts):
         _worst(errors, "grf", run.fast.back.grf, diag.grf)
         _worst(errors, "phi", run.fast.back.phi, diag.phi)
         _worst(errors, "wrench_set", run.fast.back.wset, diag.wrench_set)
-        _worst(errors, "wrench", run.fast.back.wrench, diag.wrench)
+        _worst(errors, "wrench", run.fast.back.wshaped, diag.wrench)  # the distribution's (the layer's shaped)
         _worst(errors, "fGx_desired", run.fast.back.fstar, diag.fGx_desired)
+        _count_shaping(run, errors, counts, contact)
         _worst(errors, "p_x_desired", run.fast.back.pxd, diag.p_x_desired)
         _worst(errors, "p_rel", run.fast.back.qloc, diag.p_rel)
         _worst(errors, "contacts", fs.contact, st.contact_in_world)
@@ -279,8 +300,9 @@ def _compare_wbc(errors, counts):
             return
         counts["compiled_steps"] = counts.get("compiled_steps", 0) + 1
         assert contact.full, k  # the compiled step covers both wheels at weight 1, no landing
+        _count_shaping(run, errors, counts, contact)
         for name, a, b in (
-            ("wrench", run.fast.back.wrench, diag.wrench),
+            ("wrench", run.fast.back.wshaped, diag.wrench),
             ("wrench_set", run.fast.back.wset, diag.wrench_set),
             ("phi", run.fast.back.phi, diag.phi),
             ("fGx_desired", run.fast.back.fstar, diag.fGx_desired),
@@ -421,6 +443,62 @@ def test_fast_step_equals_python_step_on_a_drop(strategy, solver):
     assert counts["compiled_landing_steps"] > 50 and counts["none"] > 5, counts  # (measured: 290 and 66)
 
 
+FRICTION_AWARE_CASES = [  # the default loop on the paper course at mu = 0.35, the friction-aware layer
+    ("closed-form", None, 4600),
+    ("qp", "daqp-native", 4600),
+    ("wbc", "daqp-native", 4600),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy, solver, steps", FRICTION_AWARE_CASES)
+def test_fast_step_equals_python_step_with_the_friction_aware_layer(strategy, solver, steps):
+    """task_layer="friction-aware" at mu = 0.35, where its caps bind: the kernels' shaping
+    (stages.shaping, through stages.compose) against the Python path's FrictionAwareTaskLayer, step by
+    step over the paper course's ramps, one-wheel panels and drops; the shaping clipped the wrench and
+    f*_G,x on some compiled steps, and the kernels' range of f*_G,x is the Python layer's."""
+    pytest.importorskip("daqp")
+    errors, counts = {}, {}
+    run = Lockstep(load_course("paper").with_friction(0.35), strategy, solver, flight=True,
+                   task_layer="friction-aware")  # fmt: skip
+    assert FP.eligible(True, run.f_ctrl)
+    n = run.run(steps, (_compare_wbc if strategy == "wbc" else _compare)(errors, counts))
+    assert n > 2000
+    _assert_agree(run, n, errors, counts, f"paper mu 0.35 friction-aware {strategy}")
+    assert counts["wrench_clipped"] > 50 and counts["fstar_clipped"] > 50, counts  # not vacuous
+    if strategy != "wbc":  # every step compiled (wbc: a wheel below weight 1 is Controller.step's)
+        assert counts["compiled_steps"] == n and "python_steps" not in counts, counts
+
+
+def test_only_the_shipped_friction_aware_layer_is_compiled():
+    """The compiled step runs the shipped FrictionAwareTaskLayer (its stages); a subclass or a TaskShaper of
+    one's own takes the Python path; the layer must read the loop's own map."""
+    run = Lockstep(load_course("paper"), "closed-form", task_layer="friction-aware")
+    ctrl = run.f_ctrl
+    assert isinstance(ctrl.task_layer, FrictionAwareTaskLayer) and FP.eligible(True, ctrl)
+    with pytest.raises(InvalidInputError, match="terrain map"):
+        run.fast.use_map(TerrainMap.none(), None)  # the layer still holds the course's map
+
+    class Gentler(FrictionAwareTaskLayer):  # a variant: its methods may differ from the stages
+        pass
+
+    class Passthrough:  # a TaskShaper of one's own
+        name = "passthrough"
+
+        def shape_wrench(self, st, wrench_set, wrench, mu):
+            return wrench
+
+        def shape_forward_command(self, st, f_star, mu):
+            return f_star
+
+        def height_rate(self, st):
+            return 0.0
+
+    for layer in (Gentler(terrain=ctrl.task_layer.terrain), Passthrough()):
+        ctrl.task_layer = layer
+        assert not FP.eligible(True, ctrl), layer
+
+
 def test_log_layout_matches_the_kernel():
     """The kernel writes the log row by fixed offsets: they are sim.LOG_FLOATS' columns."""
     cols, c = {}, 0
@@ -456,14 +534,14 @@ def _step_count(monkeypatch):
         ({"strategy": "auto"}, True),
         ({"strategy": "closed-form", "fast_path": False}, False),
         ({"strategy": "closed-form", "flight_handling": False}, True),  # the two-contact loop too
-        ({"strategy": "closed-form", "task_layer": "friction-aware"}, False),
+        ({"strategy": "closed-form", "task_layer": "friction-aware"}, True),  # the shipped layer compiled
         ({"strategy": "qp", "formulation": "torque_limited"}, False),
         ({"strategy": "qp", "formulation": "free_fx"}, False),
         ({"strategy": "wbc"}, True),  # the kernels' state and task layer, the whole-body QP on them
         ({"strategy": "wbc", "solver": "proxqp-native"}, True),
         ({"strategy": "wbc", "fast_path": False}, False),
         ({"strategy": "wbc", "record_distribution": True}, False),  # the compare study's recording
-        ({"strategy": "wbc", "task_layer": "friction-aware"}, False),
+        ({"strategy": "wbc", "task_layer": "friction-aware"}, True),
     ],
 )
 def test_dispatch(monkeypatch, options, fast):

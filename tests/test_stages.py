@@ -252,11 +252,15 @@ LOST_CONTACT = {  # state index mod 7 -> a lost-contact step's (weights, clearan
 }
 
 
-def _run(run, states, heading, mode, compiled):
-    """The composition over ``states``; returns every step's outputs as flat arrays."""
+def _run(run, states, heading, mode, compiled, layer=False):
+    """The composition over ``states``; returns every step's outputs as flat arrays.  ``layer``: with the
+    friction-aware layer's shaping (its parameters at mu = 0.1, where it clips, on the course's map)."""
     fast = run.fast
     w = fast.bk.copy()
     b = BR.views(w)
+    if layer:
+        b.fa[0], b.fa_map[0], b.fa_mu_now[0], b.fa_mu_ahead[0] = 1.0, 1.0, 0.75 * 0.1, 0.5 * 0.1
+        b.fa_preview_s[0], b.fa_preview_min[0], b.fa_window[0] = 0.4, 0.3, 1.0
     b.cos_psi[0], b.sin_psi[0] = math.cos(heading), math.sin(heading)
     b.accel[0] = b.prev_vx[0] = b.has_prev[0] = 0.0
     b.bias[0], b.shift[0] = 2.0, 0.05  # the drop preview's lean and shift, on the steps flagged
@@ -271,15 +275,16 @@ def _run(run, states, heading, mode, compiled):
         assert hasattr(BR.record_of(w), "phi")
         for i, s in enumerate(states):
             landing = 0.3 if i % 4 == 1 else 0.0
+            one = ONE_WHEEL.get(i % 5)  # (airborne wheel, its weight, clearance): the flight stages' one-wheel step
+            lost = LOST_CONTACT.get(i % 7)  # (weights, clearances): both wheels below weight 1
             code = SC.distribute(w, s["ground"], s["com"], s["vcom"], 0.0, s["RB"], s["omega"], s["contacts"],
-                                 s["normals"], s["drop"], landing, mode, fast.dirs, A, G, Pm, qv)  # fmt: skip
+                                 s["normals"], s["drop"], landing, lost is None, fast.spans, mode, fast.dirs, A, G, Pm,
+                                 qv)  # fmt: skip
             assert code >= 0, code
             if code == SC.NEED_QP:  # an answer inside the cones, one outside, and a failed solve
                 x = b.fclosed * (1.0 + 0.01 * (i % 3))
                 SC.answer(w, G, h, x, i % 3 != 2, fast.dirs)
                 outputs.append(np.concatenate([A.ravel(), G.ravel(), Pm.ravel(), qv]))
-            one = ONE_WHEEL.get(i % 5)  # (airborne wheel, its weight, clearance): the flight stages' one-wheel step
-            lost = LOST_CONTACT.get(i % 7)  # (weights, clearances): both wheels below weight 1
             if lost is not None:
                 mode_l = SC.actuate_lost_contact(w, s["jac"], s["v"], s["vcom"], s["M"], v_col, lim, s["RB"], s["base"],
                                                  s["contacts"], s["normals"], *lost, False)  # fmt: skip
@@ -299,20 +304,31 @@ def _run(run, states, heading, mode, compiled):
     return outputs, codes
 
 
-@pytest.mark.parametrize("heading", [0.0, 0.4])
+def _rel_error(a, c) -> float:
+    """The largest ``|a - c| / (|c| + 1)``; equal entries (the unbounded range of f*_G,x without the layer) 0."""
+    same = a == c
+    a, c = np.where(same, 0.0, a), np.where(same, 0.0, c)
+    return float(np.max(np.abs(a - c) / (np.abs(c) + 1.0)))
+
+
+@pytest.mark.parametrize("heading, layer", [(0.0, False), (0.4, False), (0.0, True), (0.4, True)])
 @pytest.mark.parametrize("mode", [0, 1, 2])  # closed form, qp, auto
-def test_compiled_and_uncompiled_compositions_agree(recorded, heading, mode):
+def test_compiled_and_uncompiled_compositions_agree(recorded, heading, mode, layer):
+    """... with the paper's task layer and the friction-aware one (stages.shaping, ``layer``)."""
     run, states = recorded
-    fast_out, fast_codes = _run(run, states, heading, mode, compiled=True)
-    py_out, py_codes = _run(run, states, heading, mode, compiled=False)
+    fast_out, fast_codes = _run(run, states, heading, mode, compiled=True, layer=layer)
+    py_out, py_codes = _run(run, states, heading, mode, compiled=False, layer=layer)
     assert fast_codes == py_codes
     if mode == 1:
         assert set(fast_codes) == {SC.NEED_QP}
     if mode == 2:  # (at heading 0.4 the states' yaw error of 0.4 rad leaves the cones on every state)
         assert set(fast_codes) == ({SC.DONE, SC.NEED_QP} if heading == 0.0 else {SC.NEED_QP}), fast_codes
     assert len(fast_out) == len(py_out)
-    worst = max(float(np.max(np.abs(a - c) / (np.abs(c) + 1.0))) for a, c in zip(fast_out, py_out))
+    worst = max(_rel_error(a, c) for a, c in zip(fast_out, py_out))
     assert worst <= RTOL, worst
+    if layer:  # the shaping ran and clipped: the shaped wrench's f_G,x is not the re-set's on some states
+        k = BR.BACK.fields["wshaped"][1] // 8, BR.BACK.fields["wrench"][1] // 8
+        assert sum(o[k[0]] != o[k[1]] for o in py_out if o.size == BR.N_BACK + LR.WIDTH) > 3
     c = BR.N_BACK + LR.C_TAU
     taus = np.array([o[c : c + 8] for o in py_out if o.size == BR.N_BACK + LR.WIDTH])
     assert np.abs(taus).max() > 1.0  # the maps ran: torques, not zeros
@@ -329,8 +345,8 @@ def test_one_wheel_stage_equals_the_matrix_form(recorded):
         w = fast.bk.copy()
         b = BR.views(w)
         code = SC.distribute(w, s["ground"], s["com"], s["vcom"], 0.0, s["RB"], s["omega"], s["contacts"],
-                             s["normals"], False, 0.0, 0, fast.dirs, fast.A.copy(), fast.G.copy(), fast.Pm.copy(),
-                             fast.qv.copy())  # fmt: skip
+                             s["normals"], False, 0.0, True, fast.spans, 0, fast.dirs, fast.A.copy(), fast.G.copy(),
+                             fast.Pm.copy(), fast.qv.copy())  # fmt: skip
         assert code == SC.DONE
         SC.actuate(w, s["jac"], s["v"], s["vcom"], s["M"], v_col, lim)  # (23), (32) and the maps on grf
         a, w_a, clearance = i % 2, (0.0, 0.4, 0.9)[i % 3], 0.03 * (i % 4) - 0.01
@@ -378,8 +394,8 @@ def test_heading_rotates_the_task_layer(recorded):
         b = BR.views(w)
         b.cos_psi[0], b.sin_psi[0] = math.cos(heading), math.sin(heading)
         code = SC.distribute(w, state["ground"], state["com"], state["vcom"], 0.0, state["RB"], state["omega"],
-                             state["contacts"], state["normals"], False, 0.0, 0, run.fast.dirs, run.fast.A.copy(),
-                             run.fast.G.copy(), run.fast.Pm.copy(), run.fast.qv.copy())  # fmt: skip
+                             state["contacts"], state["normals"], False, 0.0, True, run.fast.spans, 0, run.fast.dirs,
+                             run.fast.A.copy(), run.fast.G.copy(), run.fast.Pm.copy(), run.fast.qv.copy())  # fmt: skip
         assert code == SC.DONE
         outs.append(b)
     b0, b1 = outs
@@ -413,8 +429,8 @@ def test_lost_contact_stage_equals_the_matrix_form(recorded, weights):
         w = fast.bk.copy()
         b = BR.views(w)
         code = SC.distribute(w, s["ground"], s["com"], s["vcom"], 0.0, s["RB"], s["omega"], s["contacts"],
-                             s["normals"], False, 0.0, 0, fast.dirs, fast.A.copy(), fast.G.copy(), fast.Pm.copy(),
-                             fast.qv.copy())  # fmt: skip
+                             s["normals"], False, 0.0, True, fast.spans, 0, fast.dirs, fast.A.copy(), fast.G.copy(),
+                             fast.Pm.copy(), fast.qv.copy())  # fmt: skip
         assert code == SC.DONE
         b.has_leg_x[:] = 0.0
         p = b.prel.reshape(2, 3)

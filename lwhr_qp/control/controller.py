@@ -238,13 +238,15 @@ class Controller:
         b = BR.record_of(self._bk)
         BR.fill_task(b, self)
         BR.fill_distribution(b, self.distributor, self.mu)
+        BR.fill_layer(b, self)
         self._key = self._params_key()
         return self._bk
 
     def _params_key(self) -> tuple:
         d = self.distributor
         return (id(self.gains), self.v_desired_mps, self.heading_rad, self.com_height_desired_m, self.dt,
-                id(self.drop_preview), id(d), d.theta_o, id(d.formulation), self.mu)  # fmt: skip
+                id(self.drop_preview), id(d), d.theta_o, id(d.formulation), self.mu,
+                BR.layer_key(self.task_layer))  # fmt: skip
 
     def _record(self):
         """:meth:`_back_record`'s storage, refilled when a parameter changed; the stages compiled

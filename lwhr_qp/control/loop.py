@@ -26,7 +26,9 @@ called from Python.  One step:
 
 After ``mj_step`` the measured GRFs are scanned in Python (``mj_contactForce``) and written into
 the row.  ``tests/test_loop.py`` checks every per-step output against the Python path at
-recorded states.  The path covers the paper's task layer at any heading (the drop preview's
+recorded states.  The path covers the paper's task layer and the shipped friction-aware one
+(:mod:`lwhr_qp.control.stages.shaping`, on the steps where ``Controller._contact_task`` shapes)
+at any heading (the drop preview's
 look-ahead too) with the closed form, ``auto`` or ``qp`` on a formulation without torque limits or a
 free ``f_G,x``; every other run takes the Python path (:func:`eligible`).  In the two-contact loop
 (``flight_handling=False``) the kernels compute every step.  In the default loop (flight handling)
@@ -76,6 +78,7 @@ from .stages import logrow as LR
 from .stages import state as S
 from .stages import terrain as T
 from .stages.jit import numba_available, tolerant_cache  # noqa: F401 - the loop's and the tests' names
+from .task_layer import compiles
 from .wbc import TaskReferences as WbcReferences
 
 # ------------------------------------------------------------------ parameter layout (par)
@@ -145,10 +148,14 @@ def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vc
         drop = T.drop_ahead(spans, p[0, 0], p[0, 1], hc, hs, ahead, samples, dm) or T.drop_ahead(
             spans, p[1, 0], p[1, 1], hc, hs, ahead, samples, dm
         )
-    # the task layer (29)-(31), (18) and the distribution (19)-(21) or the QP's rows (stages.compose)
+    # the task layer (29)-(31), (18), the friction-aware shaping on the steps of Controller._contact_task (no
+    # flight handling, both wheels at weight 1 and no landing, or one wheel below 1), the distribution (19)-(21)
+    # or the QP's rows (stages.compose)
     ground = 0.5 * (st.height[0] + st.height[1])
+    w1, w2 = w.weights[0], w.weights[1]
+    shape = par[PAR_FLIGHT] == 0.0 or (w1 < 1.0) != (w2 < 1.0) or (w1 >= 1.0 and w2 >= 1.0 and landing <= 0.0)
     return SC.distribute(bk, ground, st.com, st.vcom, 0.0, RB, st.omega, st.contact.reshape(6),
-                         st.normal.reshape(6), drop, landing, mode, dirs, A, G, Pm, qv)  # fmt: skip
+                         st.normal.reshape(6), drop, landing, shape, spans, mode, dirs, A, G, Pm, qv)  # fmt: skip
 
 
 @_jit
@@ -199,17 +206,20 @@ ROW_POSE, ROW_RATES = LR.C_POSE, LR.C_RATES  # the log row's MuJoCo qpos[3:15] a
 
 # ------------------------------------------------------------------ eligibility and the loop's object
 def eligible(enabled: bool, ctrl) -> bool:
-    """Whether a run takes the compiled path: the paper's task layer at any heading, and the closed
-    form, ``auto`` or ``qp`` on a formulation without torque limits or a free ``f_G,x``, with or
-    without flight handling (module docstring), or ``wbc`` (its task layer and state assembly
-    compiled, :meth:`FastStep._wbc_step`).  Every other run takes the Python path.  ``enabled``:
-    the run asks for the compiled step (``RunConfig.fast_path``, and no per-step record)."""
+    """Whether a run takes the compiled path: the paper's task layer or the shipped friction-aware one
+    (:class:`~lwhr_qp.control.task_layer.FrictionAwareTaskLayer`, its formulas the stages of
+    :mod:`lwhr_qp.control.stages.shaping`) at any heading, and the closed form, ``auto`` or ``qp`` on a
+    formulation without torque limits or a free ``f_G,x``, with or without flight handling (module
+    docstring), or ``wbc`` (its task layer and state assembly compiled, :meth:`FastStep._wbc_step`).
+    Every other run takes the Python path, among them a run with a task layer of the user's (any other
+    :class:`~lwhr_qp.control.task_layer.TaskShaper`, a subclass too: :func:`~lwhr_qp.control.task_layer.compiles`).
+    ``enabled``: the run asks for the compiled step (``RunConfig.fast_path``, and no per-step record)."""
     dist = ctrl.distributor
     F = dist.formulation
     return (
         numba_available()
         and (ctrl.wbc is None or ctrl.wbc.record is None)
-        and ctrl.task_layer is None
+        and compiles(ctrl.task_layer)
         and ctrl.position_task_offset_n is None
         and dist.strategy in ("closed-form", "qp", "auto")
         and not F.torque_limits
@@ -290,6 +300,9 @@ class FastStep:
         """The terrain map the kernels read (``terrain.spans``) and the drop preview on it (or ``None``;
         its pitch bias and shift are the back record's, refilled from the controller)."""
         self.spans = terrain.spans
+        layer = getattr(self.ctrl.task_layer, "terrain", None)  # the friction-aware layer reads the same map
+        if layer is not None and layer is not terrain and not np.array_equal(layer.spans, terrain.spans):
+            raise InvalidInputError("the friction-aware layer's terrain map is not the map the loop reads")
         par = self.par
         par[PAR_PREVIEW] = 0.0
         self.samples = np.zeros(1)
@@ -369,7 +382,7 @@ class FastStep:
         strings and times into the row, over the paper maps' that ``_back`` wrote."""
         ctrl, st, b = self.ctrl, self.st, self.back
         refs = WbcReferences(
-            wrench=b.wrench.copy(),
+            wrench=b.wshaped.copy(),  # the friction-aware layer's shaped wrench (else the re-set)
             contact_force_task_in_world=b.fp.reshape(2, 3).copy(),
             contact_active=(True, True),
             ground_height_m=tuple(self.fs.height.tolist()),

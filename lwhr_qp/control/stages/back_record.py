@@ -42,12 +42,20 @@ BACK = np.dtype(
         # the distribution: theta_o of (20), the pyramid, the normal bounds, the QP's weights
         ("theta_o", _F), ("cone", _F), ("f_min", _F), ("f_max", _F), ("sqw", _F), ("w", _F, (6,)),
         ("otol", _F), ("sqeps", _F), ("h_scale", _F),
+        # the friction-aware layer (lwhr_qp.control.task_layer, stages.shaping): on (1) or off, the frictions it
+        # plans with now and before a panel (margin x mu, preview margin x mu), its preview (s, m), its ramp
+        # window (m) and whether it reads the map (1) or only the current slopes (0)
+        ("fa", _F), ("fa_mu_now", _F), ("fa_mu_ahead", _F), ("fa_preview_s", _F), ("fa_preview_min", _F),
+        ("fa_window", _F), ("fa_map", _F),
         # -- the state between steps: the forward command's acceleration filter
         ("accel", _F), ("prev_vx", _F), ("has_prev", _F),
         ("z_int", _F), ("x_int", _F),  # the height error's integral (m s, ki_z), the velocity error's (m, ki_x)
         ("leg_x", _F, (2,)), ("has_leg_x", _F, (2,)),  # each airborne leg's fore-aft place at takeoff (if set: 1)
         # -- outputs (world frame unless named)
         ("z_target", _F), ("phi", _F, (3,)), ("wset", _F, (6,)), ("wrench", _F, (6,)),
+        # the wrench the distribution receives (the friction-aware layer's shaped one, else the re-set), the
+        # wheels' loads and slopes it shaped on, and the range of f*_G,x (unbounded without the layer)
+        ("wshaped", _F, (6,)), ("loads_slopes", _F, (4,)), ("fx_lo", _F), ("fx_hi", _F),
         ("prel", _F, (6,)),  # contacts relative to the CoM, [p1; p2]
         ("qloc", _F, (6,)),  # the same in the local frame
         ("fclosed", _F, (6,)), ("grf", _F, (6,)), ("frames", _F, (2, 3, 3)), ("resid", _F),
@@ -80,6 +88,7 @@ def new_back() -> np.ndarray:
     v = views(w)
     v.cos_psi[0] = 1.0
     v.theta_o[0] = math.pi / 2
+    v.fx_lo[0], v.fx_hi[0] = -math.inf, math.inf
     return w
 
 
@@ -113,6 +122,32 @@ def fill_task(b, ctrl) -> None:
     b.bias = b.shift = 0.0
     if preview is not None:
         b.bias, b.shift = preview.pitch_bias_nm(float(g.kp_o[1])), preview.shift_m
+
+
+def fill_layer(b, ctrl) -> None:
+    """The friction-aware layer's parameters of ``ctrl.task_layer`` into ``b`` (the record): ``b.fa`` 1
+    where the compiled step computes the layer (:func:`lwhr_qp.control.task_layer.compiles`), else 0 (the
+    paper's layer, or a shaper of the user's, which the compiled step does not run)."""
+    from ..task_layer import compiles
+
+    layer = ctrl.task_layer
+    b.fa = b.fa_mu_now = b.fa_mu_ahead = b.fa_preview_s = b.fa_preview_min = b.fa_window = b.fa_map = 0.0
+    if layer is None or not compiles(layer):
+        return
+    b.fa = 1.0
+    b.fa_mu_now, b.fa_mu_ahead = float(layer.margin * ctrl.mu), float(layer.preview_margin * ctrl.mu)
+    b.fa_preview_s, b.fa_preview_min = layer.preview_s, layer.preview_min_m
+    b.fa_window = layer.ramp_window_m
+    b.fa_map = 0.0 if layer.terrain is None else 1.0
+
+
+def layer_key(layer) -> tuple | None:
+    """What :func:`fill_layer` reads of ``layer`` (the controller refills the record when it changes)."""
+    if layer is None:
+        return None
+    get = getattr
+    return (id(layer), get(layer, "margin", None), get(layer, "preview_margin", None), get(layer, "preview_s", None),
+            get(layer, "preview_min_m", None), get(layer, "ramp_window_m", None), get(layer, "terrain", None) is None)
 
 
 def fill_distribution(b, dist, mu: float) -> None:

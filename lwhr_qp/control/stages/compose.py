@@ -20,6 +20,7 @@ import numpy as np
 from . import distribution as SD
 from . import flight as SF
 from . import maps as SM
+from . import shaping as SH
 from . import task as ST
 from .back_record import record_of
 from .jit import stage
@@ -28,15 +29,23 @@ DONE, NEED_QP = 0, 1  # distribute's answers (>= 0); an error code is < 0
 
 
 @stage
-def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, landing, mode, dirs, A, G, Pm, qv):
-    """Eqs. (29)-(31), the drop preview, (18), (19)-(21) into ``grf``; ``mode`` 0 closed form,
-    1 qp, 2 auto: the terrain frames and, for the QP (auto: outside a cone), its rows in ``A``,
-    ``G``, ``P``, ``q``.  Returns DONE, NEED_QP or an error code (< 0)."""
+def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, landing, shape, spans, mode, dirs, A, G,
+               Pm, qv):  # fmt: skip
+    """Eqs. (29)-(31), the drop preview, (18), the friction-aware layer's shaping (``b.fa``; ``shape``:
+    the step runs the contact task, ``Controller._contact_task``), (19)-(21) into ``grf``; ``mode`` 0
+    closed form, 1 qp, 2 auto: the terrain frames and, for the QP (auto: outside a cone), its rows in
+    ``A``, ``G``, ``P``, ``q``.  ``vz_d``: the desired vertical velocity of (29) (the paper's 0), plus
+    the layer's rate on a long ramp of the map ``spans``.  Returns DONE, NEED_QP or an error code (< 0)."""
     b = record_of(w)
+    if b.fa != 0.0 and b.fa_map != 0.0:  # the friction-aware layer's rising height target (29)
+        vz_d += SH.height_rate(spans, contacts, normals, vcom[0], b.fa_window)
     code = ST.task_wrench(b, ground, com, vcom, vz_d, RB, omega, contacts, drop, landing)
     if code < 0:
         return code
-    code = SD.closed_form(b.wrench, b.prel, b.theta_o, b.fclosed)
+    code = shaped_wrench(b, shape and b.fa != 0.0, spans, contacts, normals, vcom[0])
+    if code < 0:
+        return code
+    code = SD.closed_form(b.wshaped, b.prel, b.theta_o, b.fclosed)
     if code < 0:
         return code
     grf, fclosed = b.grf, b.fclosed
@@ -49,8 +58,38 @@ def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, l
         return code
     if mode == 2 and SD.inside(b.fclosed, b.frames, dirs, b.cone, b.f_min, b.f_max):
         return DONE  # auto: the closed form lies inside every cone and bound
-    code = SD.qp_rows(b, b.wrench, b.prel, dirs, A, G, Pm, qv)
+    code = SD.qp_rows(b, b.wshaped, b.prel, dirs, A, G, Pm, qv)
     return code if code < 0 else NEED_QP
+
+
+@stage
+def shaped_wrench(b, shape, spans, contacts, normals, vx):
+    """The wrench the distribution receives into ``b.wshaped`` and the range of ``f*_G,x`` into ``b.fx_lo``,
+    ``b.fx_hi``: with ``shape``, the friction-aware layer's (:func:`lwhr_qp.control.stages.shaping.shape_wrench`
+    on the record's loads and slopes, :func:`~lwhr_qp.control.stages.shaping.forward_bounds` on the map
+    ``spans`` if ``b.fa_map``), else the re-set wrench and no bounds.  Returns 0 or an error code (< 0)."""
+    ws, wr = b.wshaped, b.wrench
+    for k in range(6):
+        ws[k] = wr[k]
+    b.fx_lo, b.fx_hi = -math.inf, math.inf
+    if not shape:
+        return 0
+    code = SH.shape_wrench(b.wset, wr, b.prel, normals, b.fa_mu_now, b.loads_slopes, ws)
+    if code < 0:
+        return code
+    lo, hi = SH.forward_bounds(spans, b.fa_map != 0.0, contacts, vx, b.loads_slopes, b.fa_mu_now, b.fa_mu_ahead,
+                               b.fa_preview_s, b.fa_preview_min)  # fmt: skip
+    b.fx_lo, b.fx_hi = lo, hi
+    return 0
+
+
+@stage
+def forward_shaped(b, vx):
+    """The forward command (Sec. IV-B) clipped to ``[b.fx_lo, b.fx_hi]`` (the friction-aware layer's range,
+    :func:`shaped_wrench`; unbounded without it) into ``b.fstar``."""
+    f = min(max(ST.forward_command(b, vx), b.fx_lo), b.fx_hi)
+    b.fstar = f
+    return f
 
 
 @stage
@@ -61,10 +100,10 @@ def answer(w, G, h, x, found, dirs):
 
 @stage
 def actuate(w, jac, v, vcom, M, v_col, lim):
-    """The forward command (Sec. IV-B), eq. (23) on ``grf``, eq. (32) and eqs. (22), (26)-(27):
-    the clipped torques in ``tau`` (actuator order)."""
+    """The forward command (Sec. IV-B, clipped to the friction-aware layer's range), eq. (23) on ``grf``,
+    eq. (32) and eqs. (22), (26)-(27): the clipped torques in ``tau`` (actuator order)."""
     b = record_of(w)
-    f_star = ST.forward_command(b, vcom[0])
+    f_star = forward_shaped(b, vcom[0])
     ST.contact_targets(b, b.grf, f_star)
     ST.position_task(b, jac, v, vcom)
     SM.paper_maps(b.grf, b.fp, jac, M, v_col, lim, b.tau)
@@ -77,7 +116,7 @@ def actuate_one_wheel(w, jac, v, vcom, M, v_col, lim, RB, base, contacts, normal
     torques in ``tau``, and wheel ``a``'s commanded force scaled by ``w_a`` in ``grf`` (zero in the air,
     ramped in after the touchdown).  Returns 0 or an error code (< 0)."""
     b = record_of(w)
-    f_star = ST.forward_command(b, vcom[0])
+    f_star = forward_shaped(b, vcom[0])
     ST.contact_targets(b, b.grf, f_star)
     ST.position_task(b, jac, v, vcom)
     code = SF.one_wheel(b, b.grf, b.fp, jac, v, M, RB, base, contacts, normals, v_col, lim, a, w_a, clearance, b.tau)

@@ -50,7 +50,7 @@ def write_row(row, t, b, com, vcom, slopes, est, clear, weights):
         row[C_COM + i] = com[i]
         row[C_VCOM + i] = vcom[i]
         row[C_PHI + i] = phi[i]
-    row[C_FSTAR], row[C_FCMD] = b.fstar, b.wrench[0]
+    row[C_FSTAR], row[C_FCMD] = b.fstar, b.wshaped[0]  # the distribution's f_G,x
     row[C_PXD], row[C_PXD + 1], row[C_PX], row[C_PX + 1] = pxd[0], pxd[1], q[0], q[3]
     for i in range(6):
         row[C_GRF + i] = grf[i]
