@@ -29,6 +29,7 @@ from lwhr_qp.control.stages import compose as SC
 from lwhr_qp.control.stages import distribution as SD
 from lwhr_qp.control.stages import logrow as LR
 from lwhr_qp.control.strategies import make_actuation
+from lwhr_qp.control.wbc.build import LANDING_SINK_M
 from lwhr_qp.estimation import EstimatedState
 from lwhr_qp.plant.mujoco_robot import scan_contacts as _scan_contacts
 from lwhr_qp.runlog import ColumnLog
@@ -78,8 +79,8 @@ class Lockstep:
             w.reset(est.update(st.wheel_centre_in_world, st.wheel_axis_in_world))
             sides.append((robot, ctrl, st, est, w))
         (self.robot, self.ctrl, self.st, self.est, self.w), (robot, ctrl, st, est, w) = sides
-        # the compiled side's own Python step (the steps its kernel leaves to it, as sim runs them)
-        self.f_robot, self.f_ctrl, self.f_st, self.f_est, self.f_w = robot, ctrl, st, est, w
+        # the compiled side's controller, estimator and weights (its kernels compute every step)
+        self.f_robot, self.f_ctrl, self.f_est, self.f_w = robot, ctrl, est, w
         self.centres = self.st.wheel_centre_in_world.tolist()
         n = 6000
         self.log = ColumnLog(n)
@@ -113,20 +114,6 @@ class Lockstep:
         tau, diag = ctrl.step(st, 0.5 * (h1 + h2), contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
         return tau, diag, slopes, est, contact
 
-    def handed_over_step(self):
-        """The compiled side's Python step on a step its kernel left (sim._simulate's branch)."""
-        robot, fast, course, d = self.f_robot, self.fast, self.course, self.d
-        q, v = robot.mj_to_pin(d.qpos, d.qvel, out=(self.f_st.q, self.f_st.v))
-        slopes = fast.slopes()
-        st = self.f_st = robot.state(q, v, slopes, with_nle=False, out=self.f_st)
-        (c1x, c1y, _), (c2x, c2y, _) = st.contact_in_world.tolist()
-        h1, h2 = course.height(c1x, c1y), course.height(c2x, c2y)
-        est, contact = fast.hand_over(self.f_est, self.f_w)
-        tau, diag = self.f_ctrl.step(st, 0.5 * (h1 + h2), contact, wheel_ground_heights_m=(h1, h2))
-        self.ctrl_fast[:] = tau
-        fast.take_back()
-        return diag, slopes, est, contact
-
     def run(self, steps, check):
         m, d = self.m, self.d
         for k in range(steps):
@@ -134,22 +121,15 @@ class Lockstep:
             mj_state = d.qpos[3:15].tolist() + d.qvel[6:14].tolist()  # the log's pose and rates, before mj_step
             tau, diag, slopes, est, contact = self.python_step(k)
             self.f_robot.mj_to_pin(d.qpos, d.qvel, out=(self.f_state.q, self.f_state.v))  # the ideal estimator
-            handed = None if self.fast.control(k, t) else self.handed_over_step()
-            check(self, k, tau, diag, slopes, est, contact, handed)
+            self.fast.control(k, t)
+            check(self, k, tau, diag, slopes, est, contact)
             d.ctrl[:] = tau
             mujoco.mj_step(m, d)
             truth, _ = _scan_contacts(m, d, self.wheel_geoms, self.meas, None)
             _log_python_row(self.log, k, t, self.st, diag, self.meas, slopes, est, truth, contact, mj_state)
-            if handed is None:  # the runner's columns of the row: MuJoCo's pose and rates, the GRFs, the truth
-                self.rows[k, FP.ROW_POSE : FP.ROW_POSE + 20] = mj_state
-                self.fast.log_measured(k, self.meas, truth)
-            else:  # the rows sim._simulate writes on a Python step
-                f_diag, f_slopes, f_est, f_contact = handed
-                _log_python_row(self.f_log, k, t, self.f_st, f_diag, self.meas, f_slopes, f_est, truth, f_contact,
-                                mj_state)
-                self.vcontact[k] = self.f_st.J_contact_material.reshape(6, -1) @ self.f_st.v
-                self.prel[k] = f_diag.p_rel.reshape(-1)
-                self.axes[k] = self.f_st.wheel_axis_in_world.reshape(-1)
+            # the runner's columns of the row: MuJoCo's pose and rates, the GRFs, the truth
+            self.rows[k, FP.ROW_POSE : FP.ROW_POSE + 20] = mj_state
+            self.fast.log_measured(k, self.meas, truth)
             if self.st.com_in_world[0] > self.course.length:
                 return k + 1
         return steps
@@ -163,9 +143,9 @@ def _worst(errors: dict, name: str, fast, ref, scale: float = 1.0) -> None:
 
 
 def _compare(errors, counts):
-    def check(run, k, tau, diag, slopes, est, contact, handed=None):
+    def check(run, k, tau, diag, slopes, est, contact):
         st, ctrl = run.st, run.ctrl
-        # every step, whichever side computed it: the estimate, and the state the next step reads
+        # the estimate, and the state the next step reads
         fs, es, ws = run.fast.fs, run.fast.fe, run.fast.fw  # the named records' fields (lwhr_qp.control.stages)
         _worst(errors, "clearance", es.clearance, contact.clearance_m)
         _worst(errors, "weights", ws.weights, contact.weights)
@@ -185,18 +165,6 @@ def _compare(errors, counts):
         counts["one_wheel_steps"] = counts.get("one_wheel_steps", 0) + (not all(est))
         counts["no_wheel_steps"] = counts.get("no_wheel_steps", 0) + (not any(est))
         counts["slope_steps"] = counts.get("slope_steps", 0) + (slopes[0] != 0.0 or slopes[1] != 0.0)
-        if handed is not None:  # the compiled side's Python step, from the state the kernel handed over
-            counts["python_steps"] = counts.get("python_steps", 0) + 1
-            f_diag, f_slopes, f_est, f_contact = handed
-            assert f_est == est and f_contact.weights == contact.weights, k
-            _worst(errors, "landing factor", f_contact.landing, contact.landing)
-            _worst(errors, "tau", run.ctrl_fast, tau)
-            for name in ("grf", "phi", "wrench_set", "wrench", "fGx_desired", "p_x_desired", "p_rel"):
-                _worst(errors, name, getattr(f_diag, name), getattr(diag, name))
-            _worst(errors, "slopes", f_slopes, slopes)
-            _worst(errors, "M", run.f_st.M, st.M)
-            assert (f_diag.strategy, f_diag.solver, f_diag.status) == (diag.strategy, diag.solver, diag.status), k
-            return
         counts["compiled_steps"] = counts.get("compiled_steps", 0) + 1
         counts["preview_steps"] = counts.get("preview_steps", 0) + (run.fast.back.shift_now != 0.0)
         counts["compiled_landing_steps"] = counts.get("compiled_landing_steps", 0) + (contact.landing > 0.0)
@@ -253,32 +221,35 @@ def _assert_agree(run, n, errors, counts, label, rtol=RTOL) -> None:
         assert np.any(rows[:n] != 0.0), name
 
 
-# the whole-body QP's stated tolerance: the kernels' task layer differs from the Python one at
-# RTOL's level, and the QP's solution moves with its data by up to its condition (measured in
-# docs/WBC.md, "Speed")
-RTOL_WBC = 1e-9
+# the whole-body QP's stated tolerance, RTOL's: the kernels' task layer and the Python one call the same
+# stages, and the QP's solution moves with its data by up to its condition (measured: DAQP bit for bit,
+# ProxSuite 3e-13 on the drop; tests/test_loop.py -k wbc -s)
+RTOL_WBC = RTOL
+DROP_SPAWN_M = 0.3  # the wbc drop's spawn height above the ground (m)
 
 
 def _compare_wbc(errors, counts):
     """Per step of a wbc lockstep: the compiled step's task layer (the kernels) and its whole-body
     QP's solution, torques and log row against the Python path's ``Controller.step``."""
 
-    def check(run, k, tau, diag, slopes, est, contact, handed=None):
+    def check(run, k, tau, diag, slopes, est, contact):
         _worst(errors, "weights", run.fast.fw.weights, contact.weights)
+        _worst(errors, "clearance", run.fast.fe.clearance, contact.clearance_m)
+        _worst(errors, "landing", run.fast.fw.landing_left, run.w.landing_left_s)
         _worst(errors, "accel filter", run.fast.back.accel, run.ctrl._accel)
-        counts["one_wheel_steps"] = counts.get("one_wheel_steps", 0) + (not all(est))
-        counts["landing_steps"] = counts.get("landing_steps", 0) + (contact.landing > 0.0)
         mine, ref = run.f_ctrl.wbc.last, run.ctrl.wbc.last
         _worst(errors, "tau", run.ctrl_fast, tau)
         _worst(errors, "v_dot", mine.v_dot, ref.v_dot)
         _worst(errors, "forces", mine.forces, ref.forces)
-        if handed is not None:
-            counts["python_steps"] = counts.get("python_steps", 0) + 1
-            f_diag = handed[0]
-            assert (f_diag.strategy, f_diag.solver, f_diag.status) == (diag.strategy, diag.solver, diag.status), k
-            return
-        counts["compiled_steps"] = counts.get("compiled_steps", 0) + 1
-        assert contact.full, k  # the compiled step covers both wheels at weight 1, no landing
+        assert mine.found == ref.found, k
+        # the steps covered (every one compiled): a wheel below weight 1, no wheel down, a landing, and a landing
+        # whose sink passes LANDING_SINK_M (Controller.step's support on f_G,z), by the Python side's numbers
+        below = min(contact.weights) < 1.0
+        sunk = run.ctrl._v.z_target[0] - run.st.com_in_world[2] - LANDING_SINK_M
+        for name, seen in (("compiled_steps", True), ("below_one_steps", below), ("no_wheel_steps", not any(est)),
+                           ("landing_steps", contact.landing > 0.0), ("landing_below_one_steps", below and
+                           contact.landing > 0.0), ("sink_steps", contact.landing > 0.0 and sunk > 0.0)):  # fmt: skip
+            counts[name] = counts.get(name, 0) + bool(seen)
         for name, a, b in (
             ("wrench", run.fast.back.wrench, diag.wrench),
             ("wrench_set", run.fast.back.wset, diag.wrench_set),
@@ -301,15 +272,32 @@ def test_fast_wbc_step_equals_python_step(solver):
     """strategy wbc: the compiled step (the state assembly and the paper's task layer in the kernels,
     the whole-body QP on their outputs, its constraint rows compiled) against the Python path's
     Controller.step, step by step over the first panel and its drop (one wheel down, both airborne,
-    the landings: those steps are handed to the Python step), within RTOL_WBC."""
+    the landings: every step compiled), within RTOL_WBC."""
     pytest.importorskip("daqp" if solver == "daqp-native" else "proxsuite")
     errors, counts = {}, {}
     run = Lockstep(load_course("paper"), "wbc", solver, flight=True)
     n = run.run(3000, _compare_wbc(errors, counts))
     assert n == 3000
     _assert_agree(run, n, errors, counts, f"paper wbc {solver}", rtol=RTOL_WBC)
-    assert counts["compiled_steps"] > 2000 and counts["python_steps"] > 100, counts
-    assert counts["one_wheel_steps"] > 10 and counts["landing_steps"] > 10, counts
+    assert counts["compiled_steps"] == n, counts
+    assert counts["below_one_steps"] > 10 and counts["landing_below_one_steps"] > 5, counts
+
+
+@pytest.mark.parametrize("solver", ["daqp-native", "proxqp-native"])
+def test_fast_wbc_step_equals_python_step_on_a_drop(solver):
+    """strategy wbc spawned SPAWN above the flat course with spinning wheels: both wheels airborne, the
+    touchdown with the weights ramping in and the landing window, where the CoM sinks past
+    LANDING_SINK_M and Controller.step's landing support acts (the kernels' task layer, the back
+    record's land_sink): every step compiled, against the Python path, within RTOL_WBC."""
+    pytest.importorskip("daqp" if solver == "daqp-native" else "proxsuite")
+    errors, counts = {}, {}
+    run = Lockstep(load_course("flat"), "wbc", solver, flight=True, spawn_height_m=DROP_SPAWN_M,
+                   wheel_speed_radps=20.0)  # fmt: skip
+    n = run.run(800, _compare_wbc(errors, counts))
+    assert n == 800
+    _assert_agree(run, n, errors, counts, f"flat drop wbc {solver}", rtol=RTOL_WBC)
+    assert counts["compiled_steps"] == n and counts["no_wheel_steps"] > 5, counts
+    assert counts["landing_below_one_steps"] > 5 and counts["sink_steps"] > 5, counts
 
 
 CASES = [  # course, friction (None: the course's), strategy, solver, steps
@@ -363,7 +351,7 @@ def test_fast_step_equals_python_step_with_flight_handling(strategy, solver, ste
     assert n > 2000
     _assert_agree(run, n, errors, counts, f"paper {strategy} {solver} flight handling")
     # every step compiled, the drop with both wheels airborne too (a QP strategy's solves in Python)
-    assert counts["compiled_steps"] == n and "python_steps" not in counts, counts
+    assert counts["compiled_steps"] == n, counts
     assert counts["est_changes"] >= 2 and counts["one_wheel_steps"] > 10, counts  # ... over the drops,
     assert counts["landing_steps"] > 50 and counts["preview_steps"] > 50, counts  # landings and previews
     assert counts["compiled_landing_steps"] > 50, counts  # the landing support at weights 1 in the kernel
@@ -398,7 +386,7 @@ def test_fast_step_equals_python_step_with_the_drop_preview_at_a_heading():
     _assert_agree(run, n, errors, counts, "paper flight heading 0.3")
     assert counts["preview_steps"] > 50, counts  # measured: 130
     # the one-wheel panel's steps, compiled too (measured: all 4000 steps compiled, 156 of them one-wheel)
-    assert counts["compiled_one_wheel_steps"] > 100 and "python_steps" not in counts, counts
+    assert counts["compiled_one_wheel_steps"] > 100 and counts["compiled_steps"] == 4000, counts
 
 
 DROP_CASES = [("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native")]
@@ -417,7 +405,7 @@ def test_fast_step_equals_python_step_on_a_drop(strategy, solver):
     assert n == 800
     _assert_agree(run, n, errors, counts, f"flat drop {strategy}")
     assert counts["no_wheel_steps"] > 5 and counts["landing_steps"] > 50, counts
-    assert counts["compiled_steps"] == 800 and "python_steps" not in counts, counts  # the drop compiled too
+    assert counts["compiled_steps"] == 800, counts  # the drop compiled too
     assert counts["compiled_landing_steps"] > 50 and counts["none"] > 5, counts  # (measured: 290 and 66)
 
 

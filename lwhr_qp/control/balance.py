@@ -116,30 +116,25 @@ class BalanceController:
             self.estimator.give(given)
             self._given = given is not None
         fast = self.fast
-        self.compiled = fast is not None and fast.control(k, state.t)
-        if self.compiled:
+        self.compiled = fast is not None
+        if fast is not None:  # every step of the run compiled (lwhr_qp.control.loop)
+            fast.control(k, state.t)
             self.t_state = fast.t_state
             return self.tau
         self._python_step(state)
-        if fast is not None:
-            fast.take_back()
         return self.tau
 
     def _python_step(self, state) -> None:
         """The Python path's period: the state's terms, the contact estimate, :meth:`Controller.step`."""
-        fast, c = self.fast, self._centres
         # slope feed-forward under each wheel centre (Sec. IV: theta_g given by feedforward), looked up
         # at the centres of the previous control step (one step old, <= 5 mm at 5 m/s)
         # (without a map: the ground sensed under each wheel up to the previous step)
-        self.slopes = self.ground.slopes(c) if fast is None else fast.slopes()  # else the compiled step's
+        self.slopes = self.ground.slopes(self._centres)
         st = self.model.state(state.q, state.v, self.slopes, with_nle=False, out=self.st)
         self._centres = st.wheel_centre_in_world.tolist()
-        h1, h2 = self.ground.heights(st.contact_in_world.tolist()) if fast is None else fast.heights()
-        if fast is None:
-            est = self.estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
-            contact = ContactState(self.weights.update(est), tuple(self.estimator.clearance_m), self.weights.landing)
-        else:
-            est, contact = fast.hand_over(self.estimator, self.weights)
+        h1, h2 = self.ground.heights(st.contact_in_world.tolist())
+        est = self.estimator.update(st.wheel_centre_in_world, st.wheel_axis_in_world)
+        contact = ContactState(self.weights.update(est), tuple(self.estimator.clearance_m), self.weights.landing)
         self.estimate, self.contact = est, contact
         self.t_state = time.perf_counter()
         tau, self.diag = self.ctrl.step(st, 0.5 * (h1 + h2), contact if self.sees_contact else None,

@@ -40,15 +40,13 @@ places), and every step with exactly one wheel below weight 1 (the one-wheel ste
 landing support faded by the smaller weight), and every step with both wheels below weight 1 (the
 lost-contact step, :func:`lwhr_qp.control.stages.compose.actuate_lost_contact`,
 ``flight.lost_contact_torques``'s stages; a QP strategy's two- and single-contact solves in Python
-between the kernels, :meth:`FastStep._lost_contact_forces`).  With ``wbc`` and a wheel below weight 1
-``_front`` stops after the estimate and the loop runs ``Controller.step`` on it
-(:meth:`FastStep.hand_over`: the estimate is the estimator's own records, the forward command's
-state the back record both paths share). With strategy ``wbc`` the kernels compute the state
-assembly, the estimate and the paper's task layer as for the closed form, and on every step with
-both wheels at weight 1 and no landing the whole-body QP (:mod:`lwhr_qp.control.wbc`) takes the
-kernels' state (a :class:`RobotState` of views) and references and replaces the maps' torques
-(:meth:`FastStep._wbc_step`); every other step is ``Controller.step``'s.  Why numba, and what it
-costs: docs/design/007-compiled-step.md.
+between the kernels, :meth:`FastStep._lost_contact_forces`).  With strategy ``wbc`` the kernels compute
+the state assembly, the estimate and the paper's two-contact task layer on every step, whatever the
+weights (``Controller.step``'s for ``wbc``: on a landing the support on ``f_G,z`` beyond
+``LANDING_SINK_M`` of sink, the back record's ``land_sink``), and the whole-body QP
+(:mod:`lwhr_qp.control.wbc`) takes the kernels' state (a :class:`RobotState` of views), references and
+contact weights and replaces the maps' torques (:meth:`FastStep._wbc_step`).  No step leaves the
+kernels for the Python path.  Why numba, and what it costs: docs/design/007-compiled-step.md.
 """
 
 from __future__ import annotations
@@ -63,7 +61,6 @@ from ..errors import DegenerateGeometryError, InvalidInputError
 from . import contact_state as CS
 from . import drop_preview as DP
 from .contact_map import closed_form_forces
-from .contact_state import ContactState
 from .distribution import solve_with
 from .distribution.qp import _facet_dirs
 from .flight import one_wheel_wrench
@@ -82,19 +79,19 @@ from .wbc import TaskReferences as WbcReferences
 # the state assembly's and the contact estimate's fields are named: stages.state.state_dtype (ss),
 # stages.contact.ESTIMATE (es, the estimator's record) and WEIGHTS (ws, the weights' record); the task
 # layer's, the distribution's and the maps' are the back record's (stages.back_record, bk)
-# the flight handling: the Python step on every step but the full two-contact ones (PAR_FLIGHT), and
+# the flight handling: the contact estimate's weights and landing factor (PAR_FLIGHT), and
 # the drop preview (lwhr_qp.control.drop_preview: on/off, DROP_M, the look-ahead, its heading's cos, sin)
 PAR_FLIGHT, PAR_PREVIEW, PAR_DROP, PAR_AHEAD, PAR_HEADING_C, PAR_HEADING_S = 0, 1, 2, 3, 4, 5
-# ... and whether the kernels compute the steps with a wheel below weight 1 (the paper's maps: stages.flight)
-PAR_ONE_WHEEL = 6
+# ... and whether a step with a wheel below weight 1 is the paper maps' one-wheel or lost-contact step
+# (stages.flight); off for wbc, whose whole-body QP takes contact loss in its rows (the two-contact task layer)
+PAR_FLIGHT_MAPS = 6
 N_PAR = 7
 # the step's outputs (out): the slip rows' contact velocities (the rest are the records')
 OUT_VCONTACT = 0
 OUT_MODE = 6  # the lost-contact step's mode (stages.compose.AIRBORNE ...), -1 on any other step
 N_OUT = 7
-# kernel return codes: >= 0 fine, < 0 an error (_ERRORS); PYTHON_STEP: wbc with a wheel below weight 1 (flight
-# handling): the estimate is updated, the Python step computes it
-DONE, NEED_QP, PYTHON_STEP = SC.DONE, SC.NEED_QP, 2
+# kernel return codes: >= 0 fine, < 0 an error (_ERRORS)
+DONE, NEED_QP = SC.DONE, SC.NEED_QP
 _ERRORS = {
     code: (DegenerateGeometryError if kind == "degenerate" else InvalidInputError, msg)
     for code, (kind, msg) in SD.ERRORS.items()
@@ -117,9 +114,9 @@ def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vc
     ``ss``, ``es``, ``ws``: the state's, the estimator's and the weights' records, ``bk`` the back
     record's storage (lwhr_qp.control.stages); ``mode``: 0 closed form, 1 qp, 2 auto; ``samples``:
     the drop preview's map samples ahead.
-    Returns DONE (the closed form answered), NEED_QP, PYTHON_STEP (flight handling, a wheel below
-    weight 1 and ``PAR_ONE_WHEEL`` off, i.e. ``wbc``: only the state and the estimate are updated) or
-    an error code (< 0)."""
+    With flight handling the landing support on ``f_G,z`` is faded by the smaller weight
+    (``flight.with_landing_damping``'s fade; for ``wbc`` on the sink beyond ``LANDING_SINK_M`` only, the
+    back record's ``land_sink``).  Returns DONE (the closed form answered), NEED_QP or an error code (< 0)."""
     code = S.assemble(ss, es, spans, Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2, v)
     if code == 0:
         code = C.estimate(es, spans, ss[0].centre, ss[0].axis, coarse, fine)
@@ -128,16 +125,8 @@ def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vc
     C.landing_weights(ws, es[0].in_contact)
     st, w = ss[0], ws[0]
     landing = 0.0  # ContactWeights.landing, with flight handling
-    if par[PAR_FLIGHT] != 0.0:  # both wheels at weight 1, one (PAR_ONE_WHEEL), or the Python step
-        w1, w2 = w.weights[0], w.weights[1]
-        if w1 >= 1.0 and w2 >= 1.0:
-            landing = C.landing(ws)
-        elif par[PAR_ONE_WHEEL] != 0.0 and (w1 < 1.0) != (w2 < 1.0):  # Controller._step_one_wheel
-            landing = C.landing(ws) * min(w1, w2)  # flight.with_landing_damping's fade
-        elif par[PAR_ONE_WHEEL] != 0.0:  # both below 1: flight.lost_contact_torques (a QP's solves in Python)
-            landing = C.landing(ws) * min(w1, w2)
-        else:  # wbc: Controller.step
-            return PYTHON_STEP
+    if par[PAR_FLIGHT] != 0.0:  # at weights 1 the fade is the landing factor itself (min(w1, w2) = 1)
+        landing = C.landing(ws) * min(w.weights[0], w.weights[1])  # flight.with_landing_damping's fade
     drop = False
     if par[PAR_PREVIEW] != 0.0:  # lwhr_qp.control.drop_preview: a drop ahead of either contact point
         ahead, dm, hc, hs = par[PAR_AHEAD], par[PAR_DROP], par[PAR_HEADING_C], par[PAR_HEADING_S]
@@ -154,8 +143,9 @@ def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vc
 @_jit
 def _back(par, ss, es, ws, bk, v, v_idx, lim, RB, base, out, ctrl, rows, k, t, vcontact, prel, axes, mode):
     """The forward command (Sec. IV-B), eq. (23), eq. (32), eqs. (22), (26)-(27) (lwhr_qp.control.stages),
-    or with flight handling and one wheel below weight 1 the one-wheel step
-    (:func:`lwhr_qp.control.stages.compose.actuate_one_wheel`): torques into ``ctrl``; then the log
+    or with the paper maps' flight handling (``PAR_FLIGHT_MAPS``) and one wheel below weight 1 the one-wheel
+    step (:func:`lwhr_qp.control.stages.compose.actuate_one_wheel`), both below 1 the lost-contact step
+    (``wbc``: the two-contact stages at any weights, its QP replaces their torques): torques into ``ctrl``; then the log
     row's floats (:func:`lwhr_qp.control.stages.logrow.write_row`; the measured GRFs, the contact truth,
     MuJoCo's pose and the two times are written by the loop) and the slip / singular-margin rows.
     Returns 0 or an error code (< 0)."""
@@ -165,18 +155,19 @@ def _back(par, ss, es, ws, bk, v, v_idx, lim, RB, base, out, ctrl, rows, k, t, v
     w1, w2 = ws[0].weights[0], ws[0].weights[1]
     code = 0
     out[OUT_MODE] = -1.0  # the two-contact or one-wheel step
-    if par[PAR_FLIGHT] != 0.0 and w1 < 1.0 and w2 < 1.0:  # the closed form's lost-contact step (_front)
+    maps = par[PAR_FLIGHT_MAPS] != 0.0
+    if maps and w1 < 1.0 and w2 < 1.0:  # the lost-contact step (a QP strategy's forces from Python)
         code = SC.actuate_lost_contact(bk, jac, v, st.vcom, st.M, v_idx, lim, RB, base, st.contact.reshape(6),
                                        st.normal.reshape(6), ws[0].weights, es[0].clearance, mode != 0)  # fmt: skip
         if code >= 0:
             out[OUT_MODE], code = code, 0
-    elif par[PAR_FLIGHT] != 0.0 and (w1 < 1.0 or w2 < 1.0):  # one wheel below 1
+    elif maps and (w1 < 1.0 or w2 < 1.0):  # one wheel below 1
         a = 0 if w1 < 1.0 else 1
         code = SC.actuate_one_wheel(bk, jac, v, st.vcom, st.M, v_idx, lim, RB, base, st.contact.reshape(6),
                                     st.normal.reshape(6), a, ws[0].weights[a], es[0].clearance[a])  # fmt: skip
     else:
         SC.actuate(bk, jac, v, st.vcom, st.M, v_idx, lim)
-        if par[PAR_FLIGHT] != 0.0 and ws[0].landing_left > 0.0:  # a landing at weights 1 clears the take-off
+        if maps and ws[0].landing_left > 0.0:  # a landing at weights 1 clears the take-off
             b.has_leg_x[0] = b.has_leg_x[1] = 0.0  # places (flight.lost_contact_torques)
     tau, qloc = b.tau, b.qloc
     for a in range(v_idx.shape[0]):
@@ -243,8 +234,8 @@ class FastStep:
         self.wbc = ctrl.wbc
         if self.wbc is not None:  # the whole-body QP always sees the contact estimate (as in sim._simulate)
             par[PAR_FLIGHT] = 1.0
-        else:  # the paper's maps: the kernels compute the one-wheel step too
-            par[PAR_ONE_WHEEL] = 1.0
+        else:  # the paper's maps: with flight handling, their one-wheel and lost-contact steps
+            par[PAR_FLIGHT_MAPS] = par[PAR_FLIGHT]
         self.par = par
         self.use_map(terrain, ctrl.drop_preview)
         self.mode = {"closed-form": 0, "qp": 1, "auto": 2}[dist.strategy]
@@ -306,12 +297,9 @@ class FastStep:
         if estimator.rec is not self.es:  # the estimate's records are the estimator's own: nothing to copy
             self.es[:], self.ws[:] = estimator.rec, weights.rec
 
-    def control(self, k: int, t: float) -> bool:
-        """Step ``k`` at time ``t``: the torques into ``d.ctrl``, the row's floats into ``rows[k]``.
-
-        Returns False, having updated only the contact estimate, on a ``wbc`` step with a wheel below
-        weight 1 or a landing: the loop then runs the Python step on it
-        (:meth:`hand_over`, ``Controller.step``, :meth:`take_back`)."""
+    def control(self, k: int, t: float) -> None:
+        """Step ``k`` at time ``t``: the torques into ``d.ctrl``, the row's floats into ``rows[k]``
+        (every step of the run, whatever the contact estimate)."""
         q, v, eps = self.q, self.v, self._eps  # the kernels' entry points, bound on the first step (_bind)
         q[:], v[:] = self.state.q, self.state.v  # the estimator's state, into the state record
         model, data = self._model, self._data
@@ -326,17 +314,12 @@ class FastStep:
         a = (self.par, self.ss, self.es, self.ws, self.bk, self.spans, self.coarse, self.fine, self.dirs, Mp, J, Jcom,
              com0, vcom0, RB, t1, R1, t2, R2, v, self.A, self.G, self.Pm, self.qv, self.mode, self.samples)  # fmt: skip
         code = (eps[2] or self._bind(2, _front, a))(*a)
-        if code == PYTHON_STEP:
-            return False
-        landing = self.fw.landing_left[0] > 0.0
-        if self.wbc is not None and code == DONE and landing:
-            return False  # a landing: Controller.step's landing support for wbc (flight.with_landing_damping)
         w = self.fw.weights
         if code < 0:
             cls, msg = _ERRORS[code]
             raise cls(f"{msg} (at t = {t:.4f} s)")
-        if self.mode != 0 and self.par[PAR_FLIGHT] != 0.0 and w[0] < 1.0 and w[1] < 1.0:
-            self._lost_contact_forces(code)  # both wheels below weight 1, a QP strategy (wbc never gets here)
+        if self.mode != 0 and self.par[PAR_FLIGHT_MAPS] != 0.0 and w[0] < 1.0 and w[1] < 1.0:
+            self._lost_contact_forces(code)  # both wheels below weight 1, a QP strategy
         elif code == NEED_QP:
             self._solve_qp()
         else:
@@ -355,7 +338,6 @@ class FastStep:
             self._wbc_step(row)
         row[LR.C_SOLVE] = self.times[1]
         row[LR.C_STEP] = (time.perf_counter() - t0) * 1e6
-        return True
 
     def _bind(self, i: int, kernel, args):
         """Kernel ``i``'s entry point for ``args``' types (:func:`lwhr_qp.control.stages.jit.entry`: no
@@ -364,14 +346,15 @@ class FastStep:
         return self._eps[i]
 
     def _wbc_step(self, row) -> None:
-        """The whole-body QP on the kernels' task layer (Controller._actuate_wbc, both wheels at
-        weight 1 and no landing): its clipped torques into ``d.ctrl`` and its forces, torques,
-        strings and times into the row, over the paper maps' that ``_back`` wrote."""
+        """The whole-body QP on the kernels' task layer (Controller._actuate_wbc; a wheel counts as
+        in contact for the QP's rows where its weight is above 0): its clipped torques into ``d.ctrl``
+        and its forces, torques, strings and times into the row, over the paper maps' that ``_back`` wrote."""
         ctrl, st, b = self.ctrl, self.st, self.back
+        w1, w2 = self.fw.weights.tolist()
         refs = WbcReferences(
             wrench=b.wrench.copy(),
             contact_force_task_in_world=b.fp.reshape(2, 3).copy(),
-            contact_active=(True, True),
+            contact_active=(w1 > 0.0, w2 > 0.0),
             ground_height_m=tuple(self.fs.height.tolist()),
             heading_in_world=ctrl._heading_in_world,
             clearance_m=tuple(self.fe.clearance.tolist()),
@@ -383,29 +366,6 @@ class FastStep:
         row[LR.C_TAU : LR.C_TAU + 8] = tau
         self.strings = {"strategy": "wbc", "solver": res.solver, "status": res.status}
         self.times = (res.build_time_us, res.solve_time_us, res.build_time_us + res.solve_time_us)
-
-    def hand_over(self, estimator, weights) -> tuple[tuple[bool, bool], ContactState]:
-        """A step ``control`` left to the Python path (the kernel updated the contact estimate in
-        ``estimator``'s and ``weights``' own records; the forward command's state is the controller's
-        back record).  Returns the estimate and the :class:`ContactState` the Python step takes."""
-        if estimator.rec is not self.es:  # the kernel updated its own records: the estimate into the objects
-            estimator.rec[:], weights.rec[:] = self.es, self.ws
-        est = tuple(estimator.in_contact)
-        return est, ContactState(tuple(weights.weights), tuple(estimator.clearance_m), weights.landing)
-
-    def take_back(self) -> None:
-        """After the Python step: nothing to copy (the forward command's state is the controller's
-        back record, which both paths share; the estimate the estimator's records)."""
-
-    def slopes(self) -> tuple[float, float]:
-        """The slope feed-forward this step looked up (at the previous step's wheel centres)."""
-        s = self.fs.slope
-        return float(s[0]), float(s[1])
-
-    def heights(self) -> tuple[float, float]:
-        """The ground heights under this step's contact points (the map's, or the sensed ground's before this step)."""
-        h = self.fs.height
-        return float(h[0]), float(h[1])
 
     def log_measured(self, k: int, grf_meas: np.ndarray, truth) -> None:
         """The row's columns known after ``mj_step``: the measured GRFs (2, 3) and the contact truth."""

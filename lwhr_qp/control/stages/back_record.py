@@ -34,6 +34,7 @@ BACK = np.dtype(
         ("cos_psi", _F), ("sin_psi", _F),  # the local frame R_L = Rz(psi)
         ("bias", _F), ("shift", _F),  # the drop preview's pitch bias on (31) (N m) and shift of (23) (m)
         ("kp_land", _F), ("kd_land", _F),  # the landing support on f_G,z
+        ("land_sink", _F),  # the whole-body QP's: the support on the sink beyond it only (< 0: the paper maps')
         # the flight handling (lwhr_qp.control.stages.flight): the spin servo, the touchdown task with the other
         # wheel down (its stiffness, damping and bound), the fore-aft hold, the press depth, the hips (base frame)
         ("k_spin", _F), ("kp_ext", _F), ("kd_ext", _F), ("ext_max", _F), ("kp_swing", _F), ("kd_swing", _F),
@@ -75,11 +76,13 @@ def views(w) -> SimpleNamespace:
 
 
 def new_back() -> np.ndarray:
-    """A zeroed back record's storage (R_L = I, theta_o = 90 deg), a flat float64 array."""
+    """A zeroed back record's storage (R_L = I, theta_o = 90 deg, the paper maps' landing support), a flat
+    float64 array."""
     w = np.zeros(N_BACK)
     v = views(w)
     v.cos_psi[0] = 1.0
     v.theta_o[0] = math.pi / 2
+    v.land_sink[0] = -1.0
     return w
 
 
@@ -87,6 +90,7 @@ def fill_task(b, ctrl) -> None:
     """The task layer's parameters of the :class:`~lwhr_qp.control.controller.Controller` ``ctrl``
     into ``b`` (the record, :func:`record_of`)."""
     from .. import flight as FL
+    from ..wbc.build import LANDING_SINK_M
 
     g = ctrl.gains
     b.mass = ctrl.model.mass_kg
@@ -103,6 +107,7 @@ def fill_task(b, ctrl) -> None:
     if ctrl.heading_rad == 0.0:
         b.cos_psi, b.sin_psi = 1.0, 0.0
     b.kp_land, b.kd_land = FL.KP_LANDING_NPM, FL.KD_LANDING_NSPM
+    b.land_sink = LANDING_SINK_M if ctrl.wbc is not None else -1.0  # (Controller.step's sink test)
     b.k_spin, b.press = FL.K_SPIN_NMS, FL.TOUCHDOWN_PRESS_M
     b.kp_ext, b.kd_ext, b.ext_max = FL.KP_EXTEND_NPM, FL.KD_EXTEND_NSPM, FL.EXTEND_FORCE_MAX_N
     b.kp_swing, b.kd_swing = FL.KP_SWING_NPM, FL.KD_SWING_NSPM

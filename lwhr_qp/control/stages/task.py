@@ -140,11 +140,17 @@ def reset_wrench(w, p, out):
 def task_wrench(b, ground, com, vcom, vz_d, RB, omega, contacts, drop_ahead, landing):
     """Eqs. (29)-(31), the drop preview and (18): ``b.wset``, ``b.wrench``, ``b.phi``, ``b.prel``.
 
-    ``landing``: the landing support's fade (0: none), added to ``f_G,z``.  Returns
+    ``landing``: the landing support's fade (0: none), added to ``f_G,z`` on the height error
+    ``z_d - z``; with ``b.land_sink`` >= 0 (the whole-body QP's ``LANDING_SINK_M``) only once the CoM
+    has sunk more than that below ``z_d``, on the sink beyond it (``Controller.step``).  Returns
     :func:`reset_wrench`'s code."""
     f_gz = height_pd(b, ground, com[2], vcom[2], vz_d)
     if landing > 0.0:
-        f_gz += landing_support(landing, b.z_target - com[2], vcom[2], b.kp_land, b.kd_land)
+        e, sink = b.z_target - com[2], b.land_sink
+        if sink >= 0.0:
+            e -= sink
+        if sink < 0.0 or e > 0.0:
+            f_gz += landing_support(landing, e, vcom[2], b.kp_land, b.kd_land)
     orientation_pd(b, RB, omega)
     preview_bias(b, drop_ahead)
     ws = b.wset
