@@ -231,11 +231,10 @@ def _inject_nan_torque(monkeypatch, fast: bool, at_step: int = 20) -> dict:
         orig = loop.FastStep.control
 
         def control(self, k, t):
-            took = orig(self, k, t)
-            if took and k >= at_step:
+            orig(self, k, t)
+            if k >= at_step:
                 self.ctrl_v[3] = np.nan
                 seen["injected"] += 1
-            return took
 
         monkeypatch.setattr(loop.FastStep, "control", control)
     else:
