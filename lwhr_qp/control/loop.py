@@ -230,6 +230,7 @@ class FastStep:
         par = np.zeros(N_PAR)
         self.bk = ctrl._back_record()  # the task layer's and the distribution's fields (stages.back_record)
         self.back = ctrl._v  # their views, for Python
+        self._fp23, self._wbc_strings = self.back.fp.reshape(2, 3), {}  # (the whole-body QP's: _wbc_step)
         par[PAR_FLIGHT] = 1.0 if flight_handling else 0.0
         self.wbc = ctrl.wbc
         if self.wbc is not None:  # the whole-body QP always sees the contact estimate (as in sim._simulate)
@@ -351,20 +352,27 @@ class FastStep:
         and its forces, torques, strings and times into the row, over the paper maps' that ``_back`` wrote."""
         ctrl, st, b = self.ctrl, self.st, self.back
         w1, w2 = self.fw.weights.tolist()
+        h1, h2 = self.fs.height.tolist()
+        c1, c2 = self.fe.clearance.tolist()
+        # the back record's own views, not copies: the builder copies them into its references' record, and
+        # the fallback (project_into_cones, the paper maps) only reads them, all within this step
         refs = WbcReferences(
-            wrench=b.wrench.copy(),
-            contact_force_task_in_world=b.fp.reshape(2, 3).copy(),
+            wrench=b.wrench,
+            contact_force_task_in_world=self._fp23,
             contact_active=(w1 > 0.0, w2 > 0.0),
-            ground_height_m=tuple(self.fs.height.tolist()),
+            ground_height_m=(h1, h2),
             heading_in_world=ctrl._heading_in_world,
-            clearance_m=tuple(self.fe.clearance.tolist()),
+            clearance_m=(c1, c2),
         )
         # the QP, or on a failed solve the paper maps on the closed form's forces projected into the cones
-        tau, grf, res = ctrl._solve_wbc(st, refs, b.grf.copy(), b.fp.copy())
+        tau, grf, res = ctrl._solve_wbc(st, refs, b.grf, b.fp)
         self.ctrl_v[:] = tau
         row[LR.C_GRF : LR.C_GRF + 6] = grf
         row[LR.C_TAU : LR.C_TAU + 8] = tau
-        self.strings = {"strategy": "wbc", "solver": res.solver, "status": res.status}
+        strings = self._wbc_strings.get(res.status)  # one dict per status (the log interns the strings)
+        if strings is None or strings["solver"] != res.solver:
+            strings = self._wbc_strings[res.status] = {"strategy": "wbc", "solver": res.solver, "status": res.status}
+        self.strings = strings
         self.times = (res.build_time_us, res.solve_time_us, res.build_time_us + res.solve_time_us)
 
     def log_measured(self, k: int, grf_meas: np.ndarray, truth) -> None:

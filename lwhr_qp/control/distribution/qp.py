@@ -55,11 +55,6 @@ def _frames(p1, p2, n1, n2) -> np.ndarray:
     return fr
 
 
-def _frames_of_floats(a, b, n1, n2) -> list[tuple[tuple[float, float, float], ...]]:
-    """:func:`_frames` as float tuples, the contacts given as float lists."""
-    return [tuple(map(tuple, f)) for f in _frames(a, b, n1, n2).tolist()]
-
-
 def terrain_frames(p1, p2, n1, n2) -> np.ndarray:
     """Per wheel ``(t, s, n)`` as rows: rolling direction, lateral, normal.  Shape (2, 3, 3)."""
     return _frames(p1, p2, n1, n2)

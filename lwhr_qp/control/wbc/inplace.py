@@ -25,7 +25,9 @@ import qpsolvers
 from ... import params as P
 from ...errors import InvalidInputError
 from ..contact_map import closed_form_forces
-from ..distribution.qp import _facet_dirs, _frames_of_floats, pyramid_apothem
+from ..distribution.qp import _facet_dirs, _frames, pyramid_apothem
+from ..stages import distribution as SD
+from ..stages import jit as SJ
 from . import jit
 from .constraints import constraint_rows
 from .costs import cost_terms
@@ -76,6 +78,7 @@ class InPlaceBuilder:
         self.q = np.zeros(NX)
         self.problem = qpsolvers.Problem(self.P, self.q, self.G, self.h, self.A, self.b)
         self.D = np.zeros((NV, NX))
+        self._D_act = self.D[6:]  # the actuated rows (a view)
         self.h_a = np.zeros(NV - 6)
         self.At = np.zeros((probe.n_task, NX))
         self.bt = np.zeros(probe.n_task)
@@ -88,6 +91,7 @@ class InPlaceBuilder:
         self._ground, self._clearance, self._takeoff = R.ground, R.clearance, R.takeoff
         self._dirs = np.array(_facet_dirs(F.facets))
         self._mu = None
+        self._write = None  # the compiled write_problem's entry point (build)
 
     def layout(self, active, capped: bool) -> RowLayout:
         """The named rows of contact pattern ``active`` (made once per pattern)."""
@@ -109,13 +113,19 @@ class InPlaceBuilder:
             raise InvalidInputError(f"mu must be > 0, got {mu}")
         active = (bool(refs.contact_active[0]), bool(refs.contact_active[1]))
         # the terrain frames (distribution.qp's, raising on a degenerate geometry), then the references
-        _terrain_frames(t.st.contact_in_world.tolist(), t.st.contact_normal_in_world, t.frames_flat)
+        _terrain_frames(t.st.contact_in_world, t.st.contact_normal_in_world, t.frames)
         capped = self._fill_refs(t, refs, mu, active)
         layout = self.layout(active, capped)
         k = jit.current() if kernels is None else kernels
         c = k.compiled  # the records as the functions take them (lwhr_qp.control.wbc.jit.records)
-        k.write_problem(t.as_records[c], *self._records[c], layout.as_records[c], self._dirs, self.C, self.u,
-                        self.D, self.h_a, self.At, self.bt, self.wt, self.P, self.q)  # fmt: skip
+        args = (t.as_records[c], *self._records[c], layout.as_records[c], self._dirs, self.C, self.u, self.D,
+                self.h_a, self.At, self.bt, self.wt, self.P, self.q)  # fmt: skip
+        if c:  # compiled: the entry point for these arrays' types, bound once (no per-call type dispatch)
+            if self._write is None:
+                self._write = SJ.entry(k.write_problem, *args)
+            self._write(*args)
+        else:
+            k.write_problem(*args)
         return layout.labels
 
     def _fill_refs(self, t: StackedTerms, refs, mu: float, active) -> bool:
@@ -142,7 +152,7 @@ class InPlaceBuilder:
 
     def tau(self, x: np.ndarray) -> np.ndarray:
         """Joint torques ``T x + h_a`` (Pinocchio's joint order) of a solution of the current problem."""
-        return self.D[6:] @ x + self.h_a
+        return self._D_act @ x + self.h_a
 
 
 def _params(F, inertia_diag, posture_joints, limited_joints, tau_limit, radius) -> np.recarray:
@@ -175,12 +185,15 @@ def write_problem(ts, rs, ps, ls, dirs, C, u, D, h_a, At, bt, wt, P, q):
 
 
 def _terrain_frames(points, normals, out: np.ndarray) -> None:
-    """:func:`lwhr_qp.control.distribution.qp._frames_of_floats` (per wheel the rows ``t, s, n``: rolling
-    direction ``u x n`` with ``u`` the axle ``p2 - p1``, lateral ``n x t``, normal) written into
-    ``out``, the (18,) flat view of a (2, 3, 3) array, in one assignment."""
-    a, b = points
-    (t1, s1, n1), (t2, s2, n2) = _frames_of_floats(a, b, normals[0], normals[1])
-    out[:] = (*t1, *s1, *n1, *t2, *s2, *n2)
+    """The terrain frames of the contacts ``points`` (2, 3) on the normals ``normals`` (2, 3) into ``out``
+    (2, 3, 3): :func:`lwhr_qp.control.stages.distribution.terrain_frames` (per wheel the rows ``t, s, n``:
+    rolling direction ``u x n`` with ``u`` the axle ``p2 - p1``, lateral ``n x t``, normal), the stage
+    :func:`lwhr_qp.control.distribution.qp._frames` calls; on a degenerate geometry ``_frames`` raises
+    its error."""
+    p = np.ascontiguousarray(points, dtype=float).reshape(-1)
+    n = np.ascontiguousarray(normals, dtype=float).reshape(-1)
+    if SD.terrain_frames(p, n, out) < 0:
+        _frames(p[:3], p[3:], n[:3], n[3:])  # raises (distribution.qp's messages)
 
 
 def copy_problem(problem: qpsolvers.Problem) -> qpsolvers.Problem:

@@ -91,8 +91,8 @@ class StackedTerms:
         self.h, self.J_centre, self.drift_com = T.h, T.J_centre, T.drift_com  # views of the record's fields
         self.drift_centre, self.drift_material, self.w = T.drift_centre, T.drift_material, T.w
         self.centre_velocity, self.rolling_acceleration = T.centre_velocity, T.rolling
-        self.frames_flat = T.frames.reshape(-1)  # a view: InPlaceBuilder.build writes the terrain frames
-        assert np.shares_memory(self.frames_flat, self.ws)
+        self.frames = T.frames  # (2, 3, 3), a view: InPlaceBuilder.build writes the terrain frames
+        assert np.shares_memory(self.frames, self.ws) and self.frames.flags.c_contiguous
         # the per-wheel vectors are one contiguous run of the record: update() writes them in one assignment
         names = ("drift_material", "drift_centre", "drift_com", "rolling", "w", "centre_velocity")
         offs = [TERMS.fields[n][1] for n in names]
