@@ -283,6 +283,7 @@ def test_fast_wbc_step_equals_python_step(solver):
     assert counts["below_one_steps"] > 10 and counts["landing_below_one_steps"] > 5, counts
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver", ["daqp-native", "proxqp-native"])
 def test_fast_wbc_step_equals_python_step_on_a_drop(solver):
     """strategy wbc spawned SPAWN above the flat course with spinning wheels: both wheels airborne, the
