@@ -31,8 +31,8 @@ from lwhr_qp.control.stages import logrow as LR
 from lwhr_qp.control.strategies import make_actuation
 from lwhr_qp.control.task_layer import FrictionAwareTaskLayer, default_gains, make_task_layer
 from lwhr_qp.control.terrain_map import TerrainMap
-from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.control.wbc.build import LANDING_SINK_M
+from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.estimation import EstimatedState
 from lwhr_qp.plant.mujoco_robot import scan_contacts as _scan_contacts
 from lwhr_qp.runlog import ColumnLog

@@ -286,12 +286,14 @@ class FastStep:
         self.strings = _CLOSED_FORM  # the last step's strategy, solver, status (log.row's keywords)
         self.times = (0.0, 0.0, 0.0)  # (build, solve, distribution) us, as sim._solver_times
         self.t_state = 0.0
-        self._eps = [None, None, None, None]  # (-, -, _front, _back: control, _bind)
+        self._eps = [None, None, None, None]  # (-, qp answer, _front, _back: control, _bind)
+        self._qp_strings: dict = {}
 
     def use_map(self, terrain, preview) -> None:
         """The terrain map the kernels read (``terrain.spans``) and the drop preview on it (or ``None``;
         its pitch bias and shift are the back record's, refilled from the controller)."""
         self.spans = terrain.spans
+        self._args = None  # the kernels' arguments hold the map's arrays (_kernel_args)
         layer = getattr(self.ctrl.task_layer, "terrain", None)  # the friction-aware layer reads the same map
         if layer is not None and layer is not terrain and not np.array_equal(layer.spans, terrain.spans):
             raise InvalidInputError("the friction-aware layer's terrain map is not the map the loop reads")
@@ -323,35 +325,44 @@ class FastStep:
         pin.centerOfMass(model, data, pin.VELOCITY, False)
         pin.jacobianCenterOfMass(model, data, False)
         t0 = self.t_state = time.perf_counter()
-        Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2 = self._pin
-        out = self.out
-        a = (self.par, self.ss, self.es, self.ws, self.bk, self.spans, self.coarse, self.fine, self.dirs, Mp, J, Jcom,
-             com0, vcom0, RB, t1, R1, t2, R2, v, self.A, self.G, self.Pm, self.qv, self.mode, self.samples)  # fmt: skip
-        code = (eps[2] or self._bind(2, _front, a))(*a)
-        w = self.fw.weights
+        a = self._args or self._kernel_args()
+        code = (eps[2] or self._bind(2, _front, a[0]))(*a[0])
         if code < 0:
             cls, msg = _ERRORS[code]
             raise cls(f"{msg} (at t = {t:.4f} s)")
-        if self.mode != 0 and self.par[PAR_FLIGHT_MAPS] != 0.0 and w[0] < 1.0 and w[1] < 1.0:
+        mode = self.mode
+        if mode == 0:
+            self.strings, self.times = _CLOSED_FORM, _NO_TIMES
+        elif self.par[PAR_FLIGHT_MAPS] != 0.0 and max(self.fw.weights.tolist()) < 1.0:
             self._lost_contact_forces(code)  # both wheels below weight 1, a QP strategy
         elif code == NEED_QP:
             self._solve_qp()
         else:
-            self.strings = _CLOSED_FORM
-            self.times = (0.0, 0.0, 0.0)
-        a = (self.par, self.ss, self.es, self.ws, self.bk, v, self.v_idx, self.lim, RB, self._base, out, self.ctrl_v,
-             self.rows, int(k), float(t), self.vcontact, self.prel, self.axes, self.mode)  # fmt: skip
-        code = (eps[3] or self._bind(3, _back, a))(*a)
+            self.strings, self.times = _CLOSED_FORM, _NO_TIMES
+        b = (*a[1], int(k), float(t), *a[2])
+        code = (eps[3] or self._bind(3, _back, b))(*b)
         if code < 0:
             cls, msg = _ERRORS[code]
             raise cls(f"{msg} (at t = {t:.4f} s)")
-        if out[OUT_MODE] >= 0.0 and self.mode == 0:  # the closed form's lost-contact step: the largest weight's
-            self.strings = _LOST_CONTACT[int(out[OUT_MODE])]
+        if mode == 0 and self.out[OUT_MODE] >= 0.0:  # the closed form's lost-contact step: the largest weight's
+            self.strings = _LOST_CONTACT[int(self.out[OUT_MODE])]
         row = self.rows[k]
         if self.wbc is not None:
             self._wbc_step(row)
-        row[LR.C_SOLVE] = self.times[1]
-        row[LR.C_STEP] = (time.perf_counter() - t0) * 1e6
+        row[C_SOLVE] = self.times[1]
+        row[C_STEP] = (time.perf_counter() - t0) * 1e6
+
+    def _kernel_args(self) -> tuple:
+        """The kernels' arguments, all this run's own arrays (built once, and again after :meth:`use_map`):
+        ``_front``'s, and ``_back``'s before and after the step's ``k`` and ``t``."""
+        Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2 = self._pin
+        front = (self.par, self.ss, self.es, self.ws, self.bk, self.spans, self.coarse, self.fine, self.dirs, Mp, J,
+                 Jcom, com0, vcom0, RB, t1, R1, t2, R2, self.v, self.A, self.G, self.Pm, self.qv, self.mode,
+                 self.samples)  # fmt: skip
+        back = (self.par, self.ss, self.es, self.ws, self.bk, self.v, self.v_idx, self.lim, RB, self._base, self.out,
+                self.ctrl_v, self.rows)  # fmt: skip
+        self._args = (front, back, (self.vcontact, self.prel, self.axes, self.mode))
+        return self._args
 
     def _bind(self, i: int, kernel, args):
         """Kernel ``i``'s entry point for ``args``' types (:func:`lwhr_qp.control.stages.jit.entry`: no
@@ -448,19 +459,25 @@ class FastStep:
         except Exception:  # noqa: BLE001 - answered by the fallback, as ForceDistributor._qp does
             x = None
         t1 = time.perf_counter()
-        xa = _NAN6 if x is None else np.asarray(x, dtype=float)
-        ok = SC.answer(self.bk, self.G, self.h, xa, bool(found), self.dirs)
+        xa = _NAN6 if x is None else np.ascontiguousarray(x, dtype=float)
+        a = (self.bk, self.G, self.h, xa, bool(found), self.dirs)
+        ok = (self._eps[1] or self._bind(1, SC.answer, a))(*a)
         if not ok:
             self.dist.fallbacks += 1
             if not found and status in ("solved", "exception"):
                 status = "failed"
             status = f"{status} (fallback)"
-        self.strings = {"strategy": "qp", "solver": self._solver, "status": status}
+        strings = self._qp_strings.get(status)  # one dict per status (the log interns the strings)
+        if strings is None:
+            strings = self._qp_strings[status] = {"strategy": "qp", "solver": self._solver, "status": status}
+        self.strings = strings
         solve = (t1 - t0) * 1e6
         self.times = (0.0, solve, solve)
 
 
 _NAN6 = np.full(6, np.nan)
+_NO_TIMES = (0.0, 0.0, 0.0)  # a step without a solver call: its (build, solve, total) times
+C_SOLVE, C_STEP = LR.C_SOLVE, LR.C_STEP  # the row's solver and step times (us)
 
 
 _CLOSED_FORM = {"strategy": "closed-form", "solver": None, "status": "closed-form"}
