@@ -160,23 +160,33 @@ def project_into_cones(f, fr, dirs, cone, f_min, f_max, out):
 
 
 @stage
-def cone_rows(fr, dirs, cone, G):
-    """The facet rows ``(c_k t + s_k s) - c n`` per wheel, then ``n_i . f_i <= f_max`` and
-    ``-n_i . f_i <= -f_min``: ``G``'s first ``2 N + 4`` rows."""
-    nf = dirs.shape[0]
-    for i in range(2):
-        for kf in range(nf):
-            ck, sk = dirs[kf, 0], dirs[kf, 1]
-            row = i * nf + kf
-            for k in range(3):
-                G[row, 3 * i + k] = ck * fr[i, 0, k] + sk * fr[i, 1, k] - cone * fr[i, 2, k]
-                G[row, 3 * (1 - i) + k] = 0.0
-    b0 = 2 * nf
+def wheel_cone(fr, i, dirs, cone, G, r_facet, r_max, r_min, col):
+    """Wheel ``i``'s linearised pyramid over its force's columns ``col .. col + 2`` of ``G``: the
+    facet rows ``(c_k t + s_k s) - c n`` from row ``r_facet`` (``dirs`` the facets' ``(c_k, s_k)``,
+    ``c`` = ``cone`` the apothem, ``t, s, n`` = ``fr[i]``), ``n`` at row ``r_max`` (``n . f_i <= f_max``)
+    and ``-n`` at ``r_min`` (``-n . f_i <= -f_min``).  The force QP's and the whole-body QP's cone rows."""
+    for kf in range(dirs.shape[0]):
+        ck, sk = dirs[kf, 0], dirs[kf, 1]
+        for k in range(3):
+            G[r_facet + kf, col + k] = ck * fr[i, 0, k] + sk * fr[i, 1, k] - cone * fr[i, 2, k]
     for k in range(3):
-        G[b0, k], G[b0, 3 + k] = fr[0, 2, k], 0.0
-        G[b0 + 1, k], G[b0 + 1, 3 + k] = 0.0, fr[1, 2, k]
-        G[b0 + 2, k], G[b0 + 2, 3 + k] = -fr[0, 2, k], 0.0
-        G[b0 + 3, k], G[b0 + 3, 3 + k] = 0.0, -fr[1, 2, k]
+        G[r_max, col + k] = fr[i, 2, k]
+        G[r_min, col + k] = -fr[i, 2, k]
+
+
+@stage
+def cone_rows(fr, dirs, cone, G):
+    """Per wheel its facet rows (:func:`wheel_cone`), then ``n_i . f_i <= f_max`` and
+    ``-n_i . f_i <= -f_min``: ``G``'s first ``2 N + 4`` rows over ``[f1; f2]``."""
+    nf = dirs.shape[0]
+    b0 = 2 * nf
+    for i in range(2):
+        wheel_cone(fr, i, dirs, cone, G, i * nf, b0 + i, b0 + 2 + i, 3 * i)
+        other = 3 * (1 - i)  # the other wheel's columns of wheel i's rows
+        for row in range(i * nf, (i + 1) * nf):
+            G[row, other], G[row, other + 1], G[row, other + 2] = 0.0, 0.0, 0.0
+        for row in (b0 + i, b0 + 2 + i):
+            G[row, other], G[row, other + 1], G[row, other + 2] = 0.0, 0.0, 0.0
 
 
 @stage

@@ -10,6 +10,7 @@ row left over from another contact pattern cannot survive.
 
 from __future__ import annotations
 
+from ..stages.distribution import wheel_cone
 from .jit import kernel
 from .layout import NV, Block
 
@@ -90,14 +91,8 @@ def friction_and_normal_bounds(T, R, Pa, dirs, C, u, o, i, capped):
     ``f_min <= n . f_i <= f_max`` (``f_max`` lowered to :func:`support_cap` when ``capped``), at row ``o``."""
     N = dirs.shape[0]
     C[o : o + N + 2, :] = 0.0
-    t, s, n = T.frames[i, 0], T.frames[i, 1], T.frames[i, 2]
-    c = R.apothem
-    col = NV + 3 * i
-    for k in range(N):
-        C[o + k, col : col + 3] = dirs[k, 0] * t + dirs[k, 1] * s - c * n
+    wheel_cone(T.frames, i, dirs, R.apothem, C, o, o + N, o + N + 1, NV + 3 * i)  # the force QP's rows
     u[o : o + N] = 0.0
-    C[o + N, col : col + 3] = n
-    C[o + N + 1, col : col + 3] = -n
     upper = Pa.f_max
     if capped:
         upper = max(Pa.f_min, min(Pa.f_max, support_cap(T, R, Pa, i)))

@@ -55,8 +55,13 @@ def load() -> SimpleNamespace:
     if _compiled is None:
         from numba import njit
 
+        from ..stages import jit as stages
         from ..stages.jit import tolerant_cache  # a corrupt cache file: a warning and a fresh compile
 
+        if not stages.ensure():  # the rows call stages (the cone rows): their globals must be dispatchers
+            raise RuntimeError(
+                "the whole-body QP's rows compile only with the stages compiled (numba, outside uncompiled())"
+            )
         _drop_stale_cache(sorted({f.__module__ for f in _KERNELS}))
         spaces = {}  # module name -> a copy of its globals, where the compiled functions live
         for f in _KERNELS:
@@ -84,10 +89,13 @@ def records(ws: np.recarray, compiled: bool) -> np.ndarray:
 def _drop_stale_cache(modules: list[str]) -> None:
     """Remove numba's cache files of ``modules`` unless their sources are the ones the cache was made from.
 
-    The sources' digest is kept beside the cache files (``__pycache__/wbc_rows.sha256``); a cache
-    elsewhere (``NUMBA_CACHE_DIR``, or numba's user-wide one for a read-only install) is left alone."""
+    The sources' digest (with the stages' stamp: the rows call stages) is kept beside the cache files
+    (``__pycache__/wbc_rows.sha256``); a cache elsewhere (``NUMBA_CACHE_DIR``, or numba's user-wide
+    one for a read-only install) is left alone."""
+    from ..stages.jit import _source_stamp  # the stages the rows call: their code is in the rows' cache
+
     files = [Path(sys.modules[m].__file__) for m in modules]
-    digest = hashlib.sha256(b"".join(f.read_bytes() for f in files)).hexdigest()
+    digest = hashlib.sha256(b"".join(f.read_bytes() for f in files) + _source_stamp().encode()).hexdigest()
     cache = files[0].parent / "__pycache__"
     stamp = cache / "wbc_rows.sha256"
     with contextlib.suppress(OSError):
@@ -108,7 +116,7 @@ def loaded() -> bool:
 
 def current() -> SimpleNamespace:
     """The compiled row functions (loaded on the first call) where numba is installed, else the Python ones."""
-    if _compiled is None and _numba_installed():
+    if _compiled is None and _numba_installed() and _stages_compiled():
         load()
     return _compiled if _compiled is not None else python()
 
@@ -116,3 +124,9 @@ def current() -> SimpleNamespace:
 @functools.lru_cache(maxsize=1)
 def _numba_installed() -> bool:
     return importlib.util.find_spec("numba") is not None
+
+
+def _stages_compiled() -> bool:
+    from ..stages import jit as stages
+
+    return stages.ensure()  # False within stages.jit.uncompiled(): the rows run as Python
