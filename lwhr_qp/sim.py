@@ -39,6 +39,7 @@ from .control.balance import BalanceController, StepLog, assemble_controller
 from .control.contact_state import airborne_time, touchdowns
 from .control.controller import gains_by_name
 from .control.model import LwhrModel
+from .control.stages import logrow as LR
 from .control.stages.logrow import LOG_FLOATS  # the log row's layout (re-exported)
 from .control.strategies import solver_name
 from .control.task_layer import check_task_layer, default_gains
@@ -513,9 +514,6 @@ def _blew_up(run: _Run, t: float, why: str) -> None:
         run.events.append(f"unstable at t = {t:.3f} s, after the finish: {why}")
 
 
-_POSE = sum(int(np.prod(s)) for _, s in LOG_FLOATS[: [n for n, _ in LOG_FLOATS].index("mj_pose")])
-
-
 def _record(run: _Run, k: int, t: float, meas, stamps) -> None:
     """Step ``k``'s log row: the controller's outputs, the measured GRFs and contact truth, MuJoCo's pose."""
     controller, log, perf = run.controller, run.log, time.perf_counter
@@ -523,15 +521,13 @@ def _record(run: _Run, k: int, t: float, meas, stamps) -> None:
     t_scan = perf()
     if controller.compiled:  # the rest of the row (loop.FastStep wrote its floats)
         row = run.buffers.rows[k]
-        row[_POSE : _POSE + 12] = meas.truth_qpos[3:15]  # MuJoCo's base quaternion and joints, and joint rates
-        row[_POSE + 12 : _POSE + 20] = meas.truth_qvel[6:14]
+        LR.write_mujoco(row, meas.truth_qpos, meas.truth_qvel)  # MuJoCo's base quaternion, joints, joint rates
         log.tags(k, controller.fast.strings)
         run.times[k] = (*stamps, t_scan, perf(), *controller.fast.times)
         return
     st, diag = controller.st, controller.diag
-    mj_state = meas.truth_qpos[3:15].tolist() + meas.truth_qvel[6:14].tolist()  # MuJoCo's pose and rates
     _log_python_row(log, k, t, st, diag, run.scan.grf(k), controller.slopes, controller.estimate, run.scan.truth(k),
-                    controller.contact, mj_state)  # fmt: skip
+                    controller.contact, meas.truth_qpos, meas.truth_qvel)  # fmt: skip
     np.dot(st.J_contact_material.reshape(6, -1), st.v, out=run.buffers.v_contact[k])
     run.buffers.p_rel[k] = diag.p_rel.reshape(-1)
     run.buffers.axes[k] = st.wheel_axis_in_world.reshape(-1)
@@ -690,22 +686,21 @@ def _singular_margins_chunked(log, p_rel, wheel_axis, chunk: int = METRICS_CHUNK
     return out
 
 
-def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact, mj_state) -> None:
-    """One row of the log on the Python path: the floats in one slice assignment (LOG_FLOATS), then the strings.
+def _log_python_row(log, k, t, st, diag, grf_meas, slopes, est, truth, contact, qpos, qvel) -> None:
+    """One row of the log on the Python path, by named column (the compiled step's functions,
+    :mod:`lwhr_qp.control.stages.logrow`, as Python), then the strings.
 
-    ``mj_state``: MuJoCo's ``qpos[3:15] + qvel[6:14]`` before the step (a list of 20 floats)."""
-    ph0, ph1, ph2 = diag.phi.tolist()
-    com0, com1, com2 = st.com_in_world.tolist()
-    cv0, cv1, cv2 = st.com_velocity_in_world.tolist()
-    (px1, _, _), (px2, _, _) = diag.p_rel.tolist()
-    pd1, pd2 = diag.p_x_desired.tolist()
-    w0 = float(diag.wrench[0])
-    log.floats(k, [
-        t, com0, com1, com2, cv0, cv1, cv2, ph0, ph1, ph2, diag.fGx_desired, w0, pd1, pd2, px1, px2,
-        *diag.grf.tolist(), *grf_meas.reshape(-1).tolist(), *diag.tau.tolist(),
-        *slopes,  # also gives the contact normals, terrain_normal(theta_g)
-        diag.solve_time_us, diag.step_time_us, *est, *truth, *contact.clearance_m, *contact.weights, *mj_state,
-    ])  # fmt: skip
+    ``qpos``, ``qvel``: MuJoCo's state before the step (the row keeps ``qpos[3:15]`` and ``qvel[6:14]``)."""
+    row = [0.0] * LR.WIDTH  # Python floats in a list: the stage's Python function, no numba dispatch
+    # (slopes: also the contact normals, terrain_normal(theta_g))
+    write = getattr(LR.write_floats, "py_func", LR.write_floats)
+    write(row, t, st.com_in_world.tolist(), st.com_velocity_in_world.tolist(), diag.phi.tolist(), diag.fGx_desired,
+          float(diag.wrench[0]), diag.p_x_desired.tolist(), diag.p_rel.reshape(-1).tolist(), diag.grf.tolist(),
+          diag.tau.tolist(), slopes, est, contact.clearance_m, contact.weights)  # fmt: skip
+    LR.write_measured(row, grf_meas.reshape(-1).tolist(), truth)
+    LR.write_times(row, diag.solve_time_us, diag.step_time_us)
+    LR.write_mujoco(row, qpos.tolist(), qvel.tolist())
+    log.floats(k, row)
     log.tags(k, {"strategy": diag.strategy, "solver": diag.solver, "status": diag.status})
 
 

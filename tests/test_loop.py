@@ -131,7 +131,8 @@ class Lockstep:
         m, d = self.m, self.d
         for k in range(steps):
             t = d.time
-            mj_state = d.qpos[3:15].tolist() + d.qvel[6:14].tolist()  # the log's pose and rates, before mj_step
+            qpos0, qvel0 = d.qpos.copy(), d.qvel.copy()  # the log's pose and rates, before mj_step
+            mj_state = qpos0[3:15].tolist() + qvel0[6:14].tolist()
             tau, diag, slopes, est, contact = self.python_step(k)
             self.f_robot.mj_to_pin(d.qpos, d.qvel, out=(self.f_state.q, self.f_state.v))  # the ideal estimator
             handed = None if self.fast.control(k, t) else self.handed_over_step()
@@ -139,14 +140,14 @@ class Lockstep:
             d.ctrl[:] = tau
             mujoco.mj_step(m, d)
             truth, _ = _scan_contacts(m, d, self.wheel_geoms, self.meas, None)
-            _log_python_row(self.log, k, t, self.st, diag, self.meas, slopes, est, truth, contact, mj_state)
+            _log_python_row(self.log, k, t, self.st, diag, self.meas, slopes, est, truth, contact, qpos0, qvel0)
             if handed is None:  # the runner's columns of the row: MuJoCo's pose and rates, the GRFs, the truth
                 self.rows[k, FP.ROW_POSE : FP.ROW_POSE + 20] = mj_state
                 self.fast.log_measured(k, self.meas, truth)
             else:  # the rows sim._simulate writes on a Python step
                 f_diag, f_slopes, f_est, f_contact = handed
                 _log_python_row(self.f_log, k, t, self.f_st, f_diag, self.meas, f_slopes, f_est, truth, f_contact,
-                                mj_state)
+                                qpos0, qvel0)
                 self.vcontact[k] = self.f_st.J_contact_material.reshape(6, -1) @ self.f_st.v
                 self.prel[k] = f_diag.p_rel.reshape(-1)
                 self.axes[k] = self.f_st.wheel_axis_in_world.reshape(-1)

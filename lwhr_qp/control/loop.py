@@ -353,8 +353,7 @@ class FastStep:
         row = self.rows[k]
         if self.wbc is not None:
             self._wbc_step(row)
-        row[LR.C_SOLVE] = self.times[1]
-        row[LR.C_STEP] = (time.perf_counter() - t0) * 1e6
+        LR.write_times(row, self.times[1], (time.perf_counter() - t0) * 1e6)
         return True
 
     def _bind(self, i: int, kernel, args):
@@ -409,9 +408,7 @@ class FastStep:
 
     def log_measured(self, k: int, grf_meas: np.ndarray, truth) -> None:
         """The row's columns known after ``mj_step``: the measured GRFs (2, 3) and the contact truth."""
-        row = self.rows[k]
-        row[LR.C_GRF_MEAS : LR.C_GRF_MEAS + 6] = grf_meas.reshape(-1)
-        row[LR.C_TRUE], row[LR.C_TRUE + 1] = truth
+        LR.write_measured(self.rows[k], grf_meas.reshape(-1), truth)
 
     def com_x_phi(self) -> tuple[float, np.ndarray]:
         """The step's CoM x (m) and orientation error (rad), for the loop's termination checks."""

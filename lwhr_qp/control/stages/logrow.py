@@ -41,17 +41,18 @@ WIDTH = COLUMNS["width"]
 
 
 @stage
-def write_row(row, t, b, com, vcom, slopes, est, clear, weights):
-    """The step's floats of the back record ``b`` and the state into ``row``: all but the measured
-    GRFs, the contact truth, the two times (the loop's) and MuJoCo's pose and rates (the loop's)."""
-    phi, grf, tau, pxd, q = b.phi, b.grf, b.tau, b.pxd, b.qloc
+def write_floats(row, t, com, vcom, phi, fstar, fcmd, pxd, p, grf, tau, slopes, est, clear, weights):
+    """The controller's floats of one step into ``row`` (an array, or a list), by named column: all but the measured
+    GRFs, the contact truth, the two times and MuJoCo's pose and rates (:func:`write_measured`,
+    :func:`write_times`, :func:`write_mujoco`).  ``p``: the contacts relative to the CoM, local
+    frame, flat (6,) (its x per wheel); the compiled step's (:func:`write_row`) and the Python path's."""
     row[C_T] = t
     for i in range(3):
         row[C_COM + i] = com[i]
         row[C_VCOM + i] = vcom[i]
         row[C_PHI + i] = phi[i]
-    row[C_FSTAR], row[C_FCMD] = b.fstar, b.wrench[0]
-    row[C_PXD], row[C_PXD + 1], row[C_PX], row[C_PX + 1] = pxd[0], pxd[1], q[0], q[3]
+    row[C_FSTAR], row[C_FCMD] = fstar, fcmd
+    row[C_PXD], row[C_PXD + 1], row[C_PX], row[C_PX + 1] = pxd[0], pxd[1], p[0], p[3]
     for i in range(6):
         row[C_GRF + i] = grf[i]
     for i in range(8):
@@ -61,3 +62,27 @@ def write_row(row, t, b, com, vcom, slopes, est, clear, weights):
         row[C_EST + i] = est[i]
         row[C_CLEAR + i] = clear[i]
         row[C_WEIGHT + i] = weights[i]
+
+
+@stage
+def write_row(row, t, b, com, vcom, slopes, est, clear, weights):
+    """:func:`write_floats` from the back record ``b`` and the state (the compiled step's)."""
+    fcmd = b.wrench[0]
+    write_floats(row, t, com, vcom, b.phi, b.fstar, fcmd, b.pxd, b.qloc, b.grf, b.tau, slopes, est, clear, weights)
+
+
+def write_measured(row, grf_meas, truth) -> None:
+    """The columns known after ``mj_step``: the measured GRFs ``[f1; f2]`` (6,) and the contact truth (two flags)."""
+    row[C_GRF_MEAS : C_GRF_MEAS + 6] = grf_meas
+    row[C_TRUE], row[C_TRUE + 1] = truth
+
+
+def write_times(row, solve_us, step_us) -> None:
+    """The solver's and the controller step's times (us)."""
+    row[C_SOLVE], row[C_STEP] = solve_us, step_us
+
+
+def write_mujoco(row, qpos, qvel) -> None:
+    """MuJoCo's base quaternion and joints ``qpos[3:15]`` and joint rates ``qvel[6:14]`` (before the step)."""
+    row[C_POSE : C_POSE + 12] = qpos[3:15]
+    row[C_RATES : C_RATES + 8] = qvel[6:14]
