@@ -40,6 +40,7 @@ from .control.contact_state import airborne_time, touchdowns
 from .control.controller import gains_by_name
 from .control.model import LwhrModel
 from .control.stages import logrow as LR
+from .control.stages import state as SS
 from .control.stages.logrow import LOG_FLOATS  # the log row's layout (re-exported)
 from .control.strategies import solver_name
 from .control.task_layer import check_task_layer, default_gains
@@ -528,7 +529,7 @@ def _record(run: _Run, k: int, t: float, meas, stamps) -> None:
     st, diag = controller.st, controller.diag
     _log_python_row(log, k, t, st, diag, run.scan.grf(k), controller.slopes, controller.estimate, run.scan.truth(k),
                     controller.contact, meas.truth_qpos, meas.truth_qvel)  # fmt: skip
-    np.dot(st.J_contact_material.reshape(6, -1), st.v, out=run.buffers.v_contact[k])
+    SS.contact_velocities(st.J_contact_material.reshape(6, -1), st.v, run.buffers.v_contact[k])  # the slip's
     run.buffers.p_rel[k] = diag.p_rel.reshape(-1)
     run.buffers.axes[k] = st.wheel_axis_in_world.reshape(-1)
     ctrl = controller.ctrl

@@ -182,13 +182,9 @@ def _back(par, ss, es, ws, bk, v, v_idx, lim, RB, base, out, ctrl, rows, k, t, v
     for a in range(v_idx.shape[0]):
         ctrl[a] = tau[a]
     LR.write_row(rows[k], t, b, st.com, st.vcom, st.slope, es[0].in_contact, es[0].clearance, ws[0].weights)
-    nv = v.shape[0]
-    for r in range(6):  # the material points' velocities (slip), the CoM-relative contacts and the axles
-        s = 0.0
-        for j in range(nv):
-            s += jac[3 + r, j] * v[j]
-        vcontact[k, r] = s
-        out[OUT_VCONTACT + r] = s
+    S.contact_velocities(jac[3:9], v, vcontact[k])  # the material points' velocities (slip)
+    for r in range(6):  # ... and the CoM-relative contacts and the axles
+        out[OUT_VCONTACT + r] = vcontact[k, r]
         prel[k, r] = qloc[r]  # local frame, as StepDiagnostics.p_rel
         axes[k, r] = st.axis[r // 3, r % 3]
     return code

@@ -173,3 +173,16 @@ def assemble(ss, es, spans, Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2, v):
         return code
     ground(ss, es, spans)
     return 0
+
+
+@stage
+def contact_velocities(Jm, v, out):
+    """The wheels' material points' velocities at the contacts, ``J_m v`` (the slip, :mod:`lwhr_qp.friction`):
+    ``Jm`` the material contact Jacobians stacked (6, nv), into ``out`` (6,); the compiled step's and the
+    Python path's."""
+    nv = v.shape[0]
+    for r in range(6):
+        s = 0.0
+        for j in range(nv):
+            s += Jm[r, j] * v[j]
+        out[r] = s
