@@ -28,6 +28,7 @@ from ..resources import models_dir
 from ..robot import Robot, load_robot, robot_model_dir
 from .stages import jit as J
 from .stages import state as S
+from .stages import task as TK
 
 MODEL_DIR = models_dir() / "lwhr"
 URDF_PATH = MODEL_DIR / "lwhr.urdf"
@@ -96,8 +97,11 @@ class RobotState:
 
     @property
     def contact_relative_to_com(self) -> np.ndarray:
-        """``p_i = p_GCi`` of eq. (13), shape (2, 3)."""
-        return self.contact_in_world - self.com_in_world
+        """``p_i = p_GCi`` of eq. (13), shape (2, 3) (:func:`lwhr_qp.control.stages.task.relative_to_com`)."""
+        out = np.empty((2, 3))
+        contacts = np.ascontiguousarray(self.contact_in_world, dtype=float).reshape(6)
+        TK.relative_to_com(np.ascontiguousarray(self.com_in_world, dtype=float), contacts, out.reshape(6))
+        return out
 
 
 class LwhrModel:

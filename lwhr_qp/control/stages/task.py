@@ -79,13 +79,22 @@ def preview_bias(b, drop_ahead):
 
 
 @stage
+def relative_to_com(com, contacts, prel):
+    """``p_i = p_GCi`` of eq. (13): the contacts ``contacts`` (6,, world) relative to the CoM, into ``prel`` (6,)."""
+    for i in range(2):
+        for k in range(3):
+            prel[3 * i + k] = contacts[3 * i + k] - com[k]
+
+
+@stage
 def relative_contacts(b, com, contacts):
-    """``p_i = p_GCi`` (world, ``b.prel``) and in the local frame (``b.qloc``); ``contacts`` (6,)."""
+    """``p_i = p_GCi`` (world, ``b.prel``: :func:`relative_to_com`) and in the local frame (``b.qloc``);
+    ``contacts`` (6,)."""
     c, s = b.cos_psi, b.sin_psi
     prel, qloc = b.prel, b.qloc
+    relative_to_com(com, contacts, prel)
     for i in range(2):
-        x, y, z = contacts[3 * i] - com[0], contacts[3 * i + 1] - com[1], contacts[3 * i + 2] - com[2]
-        prel[3 * i], prel[3 * i + 1], prel[3 * i + 2] = x, y, z
+        x, y, z = prel[3 * i], prel[3 * i + 1], prel[3 * i + 2]
         qloc[3 * i], qloc[3 * i + 1], qloc[3 * i + 2] = c * x + s * y, -s * x + c * y, z
 
 
