@@ -21,7 +21,6 @@ with 1 deg of RMS error worth 10 N m of RMS torque.
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
@@ -188,21 +187,18 @@ def paired_against_each(specs: list[RunSpec], records: list[dict], row: dict | N
 
 
 def write_scan(out_dir: Path, rows: list[dict], orientation, position, report: dict) -> dict[str, Path]:
-    """``scan.csv``, ``scan.png`` and ``scan.json``, published together (``scan.json`` last)."""
-    from ..outputs import Staged, _write_json
+    """``scan.csv``, ``scan.png`` and ``scan.json``, published together (``scan.json`` last:
+    :func:`lwhr_qp.outputs.write_study`); the CSV's ``completed_by_strategy`` is ``strategy=n`` pairs."""
+    from ..outputs import write_study
 
-    out_dir = Path(out_dir)
-    with Staged(out_dir, marker="scan.json") as st:
-        with open(st.path("scan.csv"), "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=SCAN_FIELDS)
-            w.writeheader()
-            for r in rows:
-                by_strategy = " ".join(f"{k}={v}" for k, v in r["completed_by_strategy"].items())
-                w.writerow({**r, "completed_by_strategy": by_strategy})
-        scan_heatmap(rows, orientation, position, st.path("scan.png"))
-        _write_json(st.path("scan.json"), report)
-        st.publish()
-    return {"json": out_dir / "scan.json", "csv": out_dir / "scan.csv", "figure": out_dir / "scan.png"}
+    def by_strategy(r):
+        return " ".join(f"{k}={v}" for k, v in r["completed_by_strategy"].items())
+
+    def draw(path):
+        scan_heatmap(rows, orientation, position, path)
+
+    csv_rows = [{**r, "completed_by_strategy": by_strategy(r)} for r in rows]
+    return write_study(out_dir, "scan", SCAN_FIELDS, csv_rows, draw, report)
 
 
 def scan_heatmap(rows: list[dict], orientation, position, path: Path) -> Path:
