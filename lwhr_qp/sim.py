@@ -121,7 +121,7 @@ class RunConfig:
     # True: a completed run goes on past the finish until the errors settle (module docstring)
     settle: bool = True
     # True: the compiled step (lwhr_qp.control.loop) where it covers the run; False: the Python path (the
-    # reference; wbc's rows are compiled on both, lwhr_qp.control.wbc.jit, the same problem bit for bit)
+    # reference; wbc's rows are compiled stages on both, lwhr_qp.control.wbc.inplace, the same problem bit for bit)
     fast_path: bool = True
     # what the controller knows of the terrain (lwhr_qp.control.terrain_map): "map", the course's panels
     # (the map ahead: slope feed-forward, contact estimate, drop and ramp previews); "none", no map (flat

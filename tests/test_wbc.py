@@ -9,7 +9,8 @@ import pytest
 
 from lwhr_qp import params as P
 from lwhr_qp.control.contact_map import closed_form_forces, reset_wrench
-from lwhr_qp.control.wbc import LAYOUT, TaskReferences, WholeBodyQP, dynamics_terms, jit, wbc_formulation_from_dict
+from lwhr_qp.control.stages import jit
+from lwhr_qp.control.wbc import LAYOUT, TaskReferences, WholeBodyQP, dynamics_terms, wbc_formulation_from_dict
 from lwhr_qp.control.wbc.inplace import StackedTerms
 from lwhr_qp.errors import ConfigError
 from lwhr_qp.plant.mujoco_robot import wheel_grfs_measured
@@ -168,12 +169,11 @@ def test_in_place_problem_is_the_slow_matrix_form(lwhr, active, compiled):
     in-place airborne blocks are zero rows with h = 1), and both solve to the same x.  Random states,
     references, contact patterns and friction; the same builder is reused across them, so a row left
     over from the previous pattern fails.  ``compiled``: the row functions compiled by numba
-    (lwhr_qp.control.wbc.jit), the loop's; else the same functions as Python."""
+    (stages, lwhr_qp.control.stages.jit), the loop's; else the same functions as Python."""
     import daqp
 
     rng = np.random.default_rng(11)
     wbc = WholeBodyQP(lwhr)
-    kernels = jit.load() if compiled else jit.python()
     q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
     patterns = [active, (True, True), active, (not active[0], active[1]), active]
     for k, act in enumerate(patterns):
@@ -191,7 +191,7 @@ def test_in_place_problem_is_the_slow_matrix_form(lwhr, active, compiled):
         )
         mu = float(rng.uniform(0.3, 1.2))
         terms, ref, ref_labels = _oracle(wbc, st, refs, mu)
-        labels = wbc.builder.build(wbc._terms.update(st), refs, mu, kernels=kernels)
+        labels = _build(wbc.builder, wbc._terms.update(st), refs, mu, compiled)
         fast = wbc.builder.problem
         for name in ("P", "q", "A", "b"):
             np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=1e-12, atol=1e-9, err_msg=name)
@@ -213,6 +213,15 @@ def test_in_place_problem_is_the_slow_matrix_form(lwhr, active, compiled):
         np.testing.assert_allclose(wbc.builder.tau(x_fast), tau_rnea[6:], atol=1e-6)
 
 
+def _build(builder, terms, refs, mu, compiled):
+    """``builder.build`` with the row functions compiled (the loop's), or as Python (stages.jit.uncompiled)."""
+    if compiled:
+        assert jit.ensure()
+        return builder.build(terms, refs, mu)
+    with jit.uncompiled():
+        return builder.build(terms, refs, mu)
+
+
 def _close(got, want, what):
     """Equal to 1e-12 of the larger entry (and of 1)."""
     scale = max(1.0, float(np.abs(want).max(initial=0.0)))
@@ -231,7 +240,6 @@ def test_each_block_is_its_oracle(lwhr, compiled):
     rng = np.random.default_rng(4)
     wbc = WholeBodyQP(lwhr)
     F, B = wbc.formulation, wbc.builder
-    kernels = jit.load() if compiled else jit.python()
     q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
     for k, act in enumerate([(True, True), (True, False), (False, True), (False, False)] * 2):
         st = lwhr.state(pin.integrate(lwhr.model, q_home, rng.normal(size=14) * 0.2), rng.normal(size=14),
@@ -243,7 +251,7 @@ def test_each_block_is_its_oracle(lwhr, compiled):
             clearance_m=tuple(rng.uniform(0.0, 0.08, size=2)), takeoff_x_m=tuple(rng.uniform(-0.1, 0.1, size=2)),
         )  # fmt: skip
         mu = float(rng.uniform(0.3, 1.2))
-        labels = B.build(wbc._terms.update(st), refs, mu, kernels=kernels)
+        labels = _build(B, wbc._terms.update(st), refs, mu, compiled)
         t = dynamics_terms(lwhr, st)
         cap = O.one_wheel_cap(t, refs, F, act)
         L = B.layout(act, cap is not None).offsets
@@ -667,12 +675,13 @@ def test_wbc_runs_with_the_drop_preview_of_the_flight_handling(monkeypatch, flig
 
 def test_compiled_rows_in_lockstep_with_python(lwhr, monkeypatch):
     """A paper-course run on the loop's path (the row functions compiled): at every 8th step the same
-    functions run again as Python (lwhr_qp.control.wbc.jit) on the same terms and references into a
+    functions run again as Python (lwhr_qp.control.stages.jit.uncompiled) on the same terms and references into a
     second builder: every row, bound, P and q bit for bit (the same operations in the same order),
     so DAQP's solutions of the two problems and the torques are equal too.  The run covers both
     wheels down, each wheel alone down and both airborne (the first panel and its drop)."""
     import daqp
 
+    from lwhr_qp.control.wbc import inplace
     from lwhr_qp.control.wbc.inplace import InPlaceBuilder
     from lwhr_qp.sim import RunConfig, simulate
 
@@ -680,13 +689,14 @@ def test_compiled_rows_in_lockstep_with_python(lwhr, monkeypatch):
     orig = InPlaceBuilder.build
     seen, steps = set(), [0, 0]
 
-    def lockstep(self, t, refs, mu, kernels=None):
-        labels = orig(self, t, refs, mu, kernels)
+    def lockstep(self, t, refs, mu):
+        labels = orig(self, t, refs, mu)
         steps[0] += 1
         if self is twin or steps[0] % 8:
             return labels
-        assert jit.current() is jit.load()  # the run loaded the compiled functions
-        assert orig(twin, t, refs, mu, jit.python()) == labels
+        assert jit.loaded() and hasattr(inplace.write_problem, "py_func")  # the run's rows are compiled
+        with jit.uncompiled():
+            assert orig(twin, t, refs, mu) == labels
         seen.add(tuple(bool(a) for a in refs.contact_active))
         for name in ("P", "q", "C", "u", "l", "D", "h_a", "At", "bt", "wt"):
             assert np.array_equal(getattr(self, name), getattr(twin, name)), name
@@ -725,40 +735,27 @@ def test_compiled_rows_raise_as_the_python_ones(lwhr, fault):
             axle = st.contact_in_world[1] - st.contact_in_world[0]
             st.contact_normal_in_world[0] = axle / np.linalg.norm(axle) if fault == "normal_along_axle" else np.nan
         with pytest.raises((DegenerateGeometryError, InvalidInputError)) as e:
-            wbc.builder.build(wbc._terms.update(st), refs, 1.0, kernels=jit.load() if compiled else jit.python())
+            _build(wbc.builder, wbc._terms.update(st), refs, 1.0, compiled)
         raised.append(type(e.value))
     assert raised[0] is raised[1]
     assert raised[0] is (InvalidInputError if fault == "normal_nan" else DegenerateGeometryError)
 
 
-def test_stale_compiled_rows_are_dropped_when_a_row_file_changes(tmp_path, monkeypatch):
-    """numba checks a cached function against its own file only, so a cached composition would keep
-    a changed block's old code: jit's cache guard removes the row modules' cache files when any of
-    their sources changed, and keeps them while none did."""
-    import importlib.util
-    import sys
+def test_an_edit_of_a_row_file_recompiles_the_rows(monkeypatch):
+    """numba checks a cached function against its own file only, and a compiled caller holds its
+    callees' code (write_problem holds every block's, the cone rows hold the force QP's wheel_cone):
+    the stages' one cache stamp (lwhr_qp.control.stages.jit) covers the whole-body QP's row files,
+    so an edit of any of them, or of a stage they call, gives every row function a new stamp."""
+    from pathlib import Path
 
-    from lwhr_qp.control.wbc.jit import _drop_stale_cache
+    from lwhr_qp.control.stages import distribution
+    from lwhr_qp.control.wbc import constraints, costs, inplace
 
-    src = tmp_path / "rows_mod.py"
-    src.write_text("def f(x):\n    return x\n")
-    spec = importlib.util.spec_from_file_location("rows_mod", src)
-    monkeypatch.setitem(sys.modules, "rows_mod", importlib.util.module_from_spec(spec))
-    cache = tmp_path / "__pycache__"
-    cache.mkdir()
-
-    def cached():
-        for name in ("rows_mod.f-1.py311.nbi", "rows_mod.f-1.py311.1.nbc"):
-            (cache / name).write_bytes(b"x")
-
-    keep = cache / "other.g-1.py311.nbi"  # another module's file: never touched
-    keep.write_bytes(b"x")
-    cached()
-    _drop_stale_cache(["rows_mod"])  # no digest yet: the cache is of unknown sources
-    assert sorted(p.name for p in cache.iterdir()) == ["other.g-1.py311.nbi", "wbc_rows.sha256"]
-    cached()
-    _drop_stale_cache(["rows_mod"])  # the same sources: kept
-    assert len(list(cache.glob("rows_mod.*"))) == 2
-    src.write_text("def f(x):\n    return -x\n")
-    _drop_stale_cache(["rows_mod"])  # a changed source: dropped
-    assert not list(cache.glob("rows_mod.*")) and keep.exists()
+    read = Path.read_bytes
+    stamps = []
+    for edited in (None, constraints, costs, inplace, distribution):
+        target = None if edited is None else Path(edited.__file__).resolve()
+        monkeypatch.setattr(Path, "read_bytes", lambda p, t=target: read(p) + (b"#" if p == t else b""))
+        monkeypatch.setattr(jit, "_stamp", None)
+        stamps.append(jit._source_stamp())
+    assert len(set(stamps)) == 5

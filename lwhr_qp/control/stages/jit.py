@@ -12,7 +12,8 @@ for a loop median of 3.79 against 3.87 x ``mj_step`` (``lwhr-qp bench --repeats 
 
 numba's on-disk cache checks only the caller's own source file, but a compiled caller holds its
 callees' code.  :func:`load` therefore stamps every stage's cache with one hash over this package's
-sources, the composition's (:mod:`lwhr_qp.control.loop`) and any file given to
+sources, the whole-body QP's (:mod:`lwhr_qp.control.wbc`, whose row functions are stages), the
+composition's (:mod:`lwhr_qp.control.loop`) and any file given to
 :func:`register_file` (each by its path inside ``lwhr_qp``: a copy of the tree keeps its caches), so
 an edit of any of them recompiles them all.
 
@@ -36,7 +37,8 @@ import numpy as np
 _STAGES: list = []  # (the stages' Python functions, inline), in definition order
 _COMPILED: dict[int, object] = {}  # id(python function) -> its dispatcher
 _HERE = Path(__file__).resolve().parent
-_FILES: set[str] = {str(_HERE.parent / "loop.py")}  # and every .py of this package (_source_stamp)
+_FILES: set[str] = {str(_HERE.parent / "loop.py")}  # and every .py of _DIRS (_source_stamp)
+_DIRS = (_HERE, _HERE.parent / "wbc")  # this package's and the whole-body QP's rows (stages too)
 _VIEWS: list = []  # (function, dtype) of record_view, their numba implementations registered by load
 _registered: set[int] = set()
 _loaded = False
@@ -155,12 +157,12 @@ def register_file(path: str) -> None:
 
 
 def _source_stamp() -> str:
-    """One hash over this package's sources, the composition's and the registered files, each
+    """One hash over this package's and the whole-body QP's sources, the composition's and the registered files, each
     named by its path inside ``lwhr_qp`` (a copy of the tree elsewhere keeps its stamps)."""
     global _stamp
     if _stamp is None:
         root = _HERE.parents[1]
-        files = {str(_HERE / n) for n in os.listdir(_HERE) if n.endswith(".py")} | _FILES
+        files = {str(d / n) for d in _DIRS for n in os.listdir(d) if n.endswith(".py")} | _FILES
         h = hashlib.sha256()
         for p in sorted(files):
             path = Path(p).resolve()

@@ -2,8 +2,9 @@
 
 ``terms.py`` reads the rigid-body terms from Pinocchio, ``build.py`` names the variables
 ``x = [v_dot; f1; f2]`` and the task references, ``constraints.py`` and ``costs.py`` write one
-block of rows each at the rows ``layout.py`` names, ``inplace.py`` assembles them (compiled by
-``jit.py`` or as Python), ``solve.py`` solves them (qpsolvers or a native workspace) and returns torques.
+block of rows each at the rows ``layout.py`` names, ``inplace.py`` assembles them (stages: compiled,
+or as Python, :mod:`lwhr_qp.control.stages.jit`), ``solve.py`` solves them (qpsolvers or a native
+workspace) and returns torques.
 """
 
 from .build import LAYOUT, Layout, TaskReferences

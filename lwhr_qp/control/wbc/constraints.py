@@ -3,15 +3,15 @@
 Each function writes its block of ``C = [G; A]`` and of its upper bounds ``u`` at the first row
 the :class:`lwhr_qp.control.wbc.layout.RowLayout` gives it (``G x <= u`` on the inequality
 rows, ``A x = u`` on the equality rows).  ``T``, ``R``, ``Pa`` are the records of the terms, the
-references and the parameters (:mod:`lwhr_qp.control.wbc.layout`).  The functions are plain
-Python that numba compiles (:mod:`lwhr_qp.control.wbc.jit`); each writes all of its rows, so a
-row left over from another contact pattern cannot survive.
+references and the parameters (:mod:`lwhr_qp.control.wbc.layout`).  The functions are stages
+(:mod:`lwhr_qp.control.stages.jit`: plain Python that numba compiles); each writes all of its rows,
+so a row left over from another contact pattern cannot survive.
 """
 
 from __future__ import annotations
 
 from ..stages.distribution import wheel_cone
-from .jit import kernel
+from ..stages.jit import stage
 from .layout import NV, Block
 
 
@@ -36,7 +36,7 @@ EQUALITY_BLOCKS = (
 )  # fmt: skip
 
 
-@kernel
+@stage
 def dynamics_rows(T, C, u, r, D, h_a):
     """The rows ``[M | -J_m^T]`` of ``M v_dot + h = S^T tau + J_m^T f`` (eq. 14 with the GRFs of
     eq. 13) into ``D``: the 6 unactuated ones are equalities at row ``r`` (``= -h[:6]``), the
@@ -52,7 +52,7 @@ def dynamics_rows(T, C, u, r, D, h_a):
     h_a[:] = T.h[6:]
 
 
-@kernel
+@stage
 def rolling_rows(T, C, u, r, i):
     """Wheel ``i`` rolls without slip: ``J_m v_dot + J_m_dot v = -w x g_dot`` (3 equalities at ``r``)."""
     C[r : r + 3, :] = 0.0
@@ -61,7 +61,7 @@ def rolling_rows(T, C, u, r, i):
         u[r + k] = T.rolling[i, k] - T.drift_material[i, k]
 
 
-@kernel
+@stage
 def no_force_rows(C, u, r, i):
     """An airborne wheel carries no force: ``f_i = 0`` (3 equalities at ``r``)."""
     C[r : r + 3, :] = 0.0
@@ -70,7 +70,7 @@ def no_force_rows(C, u, r, i):
         u[r + k] = 0.0
 
 
-@kernel
+@stage
 def support_cap(T, R, Pa, i):
     """With one wheel airborne, the grounded wheel's normal force at most its two-contact share.
 
@@ -84,7 +84,7 @@ def support_cap(T, R, Pa, i):
     return Pa.one_wheel_support * max(0.0, fn)
 
 
-@kernel
+@stage
 def friction_and_normal_bounds(T, R, Pa, dirs, C, u, o, i, capped):
     """Wheel ``i`` in contact: the inscribed friction pyramid ``(c_k t + s_k s - a n) . f_i <= 0``
     (``dirs`` the facets' ``(c_k, s_k)``, ``a`` the apothem, ``t, s, n`` the terrain frame) and
@@ -100,14 +100,14 @@ def friction_and_normal_bounds(T, R, Pa, dirs, C, u, o, i, capped):
     u[o + N + 1] = -Pa.f_min
 
 
-@kernel
+@stage
 def airborne_cone_rows(C, u, o, n):
     """An airborne wheel's cone block: ``0 <= 1``, never active (its force is zero through the equalities)."""
     C[o : o + n, :] = 0.0
     u[o : o + n] = 1.0
 
 
-@kernel
+@stage
 def torque_limits(C, u, o_max, o_min, n, D, h_a, Pa):
     """``-tau_max <= D[6:] x + h_a <= tau_max``: ``n`` rows at ``o_max`` and ``n`` at ``o_min`` (0 without limits)."""
     if n:
@@ -117,7 +117,7 @@ def torque_limits(C, u, o_max, o_min, n, D, h_a, Pa):
         u[o_min : o_min + n] = Pa.tau_limit + h_a
 
 
-@kernel
+@stage
 def joint_position_limits(T, Pa, C, u, o):
     """``lo <= q + v T_h + a T_h^2 / 2 <= hi`` for each limited joint: 2 rows each at ``o``, ``T_h`` the horizon."""
     T_h = Pa.joint_horizon_s
@@ -133,7 +133,7 @@ def joint_position_limits(T, Pa, C, u, o):
         u[o + 2 * r + 1] = (pred - lo[r]) * k
 
 
-@kernel
+@stage
 def constraint_rows(T, R, Pa, L, dirs, C, u, D, h_a):
     """Every constraint block of one step, each at its layout row (``L``, :class:`RowLayout`)."""
     dynamics_rows(T, C, u, L.dynamics, D, h_a)

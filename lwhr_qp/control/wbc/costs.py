@@ -3,8 +3,8 @@
 Each function writes its rows of ``At``, ``bt`` and their weights ``wt`` at the first row the
 :class:`lwhr_qp.control.wbc.layout.RowLayout` gives it; :func:`normal_equations` turns the
 rows into the QP's ``P = A_t^T W A_t + reg I`` and ``q = -A_t^T W b_t``.  ``T``, ``R``, ``Pa``
-are the records of the terms, the references and the parameters.  Plain Python that numba
-compiles (:mod:`lwhr_qp.control.wbc.jit`).  A new cost term is a function here, one entry in
+are the records of the terms, the references and the parameters.  Stages: plain Python that
+numba compiles (:mod:`lwhr_qp.control.stages.jit`).  A new cost term is a function here, one entry in
 :data:`TASK_BLOCKS` and one call in :func:`cost_terms` (its weights: ``formulations/wbc.toml``).
 """
 
@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .jit import kernel
+from ..stages.jit import stage
 from .layout import NV, Block
 
 LATERAL_SERVO_CLEARANCE_M = 0.05  # CHOICE: an airborne rim's sideways servo fades in below 5 cm
@@ -30,12 +30,12 @@ TASK_BLOCKS = (
 )
 
 
-@kernel
+@stage
 def _dot3(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@kernel
+@stage
 def _dot3v(row, v):
     """``row . v`` over the generalized velocity, summed in index order."""
     s = 0.0
@@ -44,7 +44,7 @@ def _dot3v(row, v):
     return s
 
 
-@kernel
+@stage
 def wrench_tracking(T, R, Pa, At, bt, wt, r):
     """``G_C f = lambda`` (eq. 13) with the re-set wrench (18), weighted per force and moment (6 rows)."""
     At[r : r + 6, :] = 0.0
@@ -63,7 +63,7 @@ def wrench_tracking(T, R, Pa, At, bt, wt, r):
     wt[r + 3 : r + 6] = Pa.wrench_moment
 
 
-@kernel
+@stage
 def internal_force(T, Pa, At, bt, wt, r):
     """The internal force along the axle spans null(G_C): regularised on its own (docs/WBC.md), 1 row."""
     pts, com = T.points, T.com
@@ -78,7 +78,7 @@ def internal_force(T, Pa, At, bt, wt, r):
     wt[r] = Pa.w_int
 
 
-@kernel
+@stage
 def base_orientation(T, R, Pa, both_down, At, bt, wt, r):
     """Base angular acceleration ``R_B v_dot[3:6] = mu_G / diag(I_G)`` (eqs. 30-31), as rows along
     the heading frame ``E``: the heading ``d``, its left ``(-d_y, d_x, 0)`` and world z (3 rows).
@@ -103,7 +103,7 @@ def base_orientation(T, R, Pa, both_down, At, bt, wt, r):
         wt[r] = Pa.orientation_roll_two_wheels
 
 
-@kernel
+@stage
 def posture_weight(Pa, a0, a1, leg, roll):
     """The posture row's weight for a joint of ``leg`` (``roll``: its hip roll; docs/WBC.md).
 
@@ -123,7 +123,7 @@ def posture_weight(Pa, a0, a1, leg, roll):
     return Pa.posture
 
 
-@kernel
+@stage
 def leg_posture(T, Pa, a0, a1, At, bt, wt, r):
     """Each leg joint PD towards home (one row per joint), weighted by :func:`posture_weight`."""
     kp, kd, q, v = Pa.posture_kp, Pa.posture_kd, T.q, T.v
@@ -136,7 +136,7 @@ def leg_posture(T, Pa, a0, a1, At, bt, wt, r):
         wt[r + k] = posture_weight(Pa, a0, a1, legs[k], rolls[k])
 
 
-@kernel
+@stage
 def _relative_row(T, At, r, i, e):
     """``At[r] = e . (J_c,i - J_com)``: wheel ``i``'s centre relative to the CoM along ``e``; returns its drift."""
     Jc, Jcom, dc, dcom = T.J_centre[i], T.J_com, T.drift_centre[i], T.drift_com
@@ -145,7 +145,7 @@ def _relative_row(T, At, r, i, e):
     return e[0] * (dc[0] - dcom[0]) + e[1] * (dc[1] - dcom[1]) + e[2] * (dc[2] - dcom[2])
 
 
-@kernel
+@stage
 def contact_x_acceleration(T, R, Pa, At, bt, wt, r, i):
     """Eq. (32) as an acceleration: ``d . (a_c,i - a_com) = d . f_p,i / m_task`` along the heading
     ``d`` (row ``r``; the block's airborne rows ``r + 1 .. r + 3`` at weight 0)."""
@@ -159,7 +159,7 @@ def contact_x_acceleration(T, R, Pa, At, bt, wt, r, i):
         wt[r + k] = 0.0
 
 
-@kernel
+@stage
 def airborne_wheel(T, R, Pa, At, bt, wt, r, i):
     """An airborne wheel: rim speed servo to the ground it lands on, and a touchdown PD on its height.
 
@@ -209,7 +209,7 @@ def airborne_wheel(T, R, Pa, At, bt, wt, r, i):
     wt[r + 1], wt[r + 2], wt[r + 3] = Pa.wheel_spin, Pa.wheel_spin * near, Pa.touchdown
 
 
-@kernel
+@stage
 def normal_equations(At, bt, wt, reg, P, q):
     """``P = A_t^T W A_t + reg I`` and ``q = -A_t^T W b_t``, summed over the rows in order (each
     row's non-zero entries only: the same sums), ``P`` mirrored from its upper triangle."""
@@ -238,7 +238,7 @@ def normal_equations(At, bt, wt, reg, P, q):
             P[j, i] = P[i, j]
 
 
-@kernel
+@stage
 def cost_terms(T, R, Pa, L, At, bt, wt, P, q):
     """Every task block of one step, each at its layout row (``L``), then ``P`` and ``q``."""
     a0, a1 = L.active[0] != 0, L.active[1] != 0

@@ -10,9 +10,10 @@ the composition of the block functions of :mod:`lwhr_qp.control.wbc.constraints`
   equality rows), which DAQP takes as it is; the ``qpsolvers.Problem`` holds views of it;
 * the task rows ``A_t, b_t`` and their weights, and ``P``, ``q`` from them.
 
-The block functions run compiled once the process has loaded them (:mod:`lwhr_qp.control.wbc.jit`),
-as Python otherwise (the reference); ``tests/test_wbc.py`` checks the problem against the readable
-matrix forms of ``tests/wbc_oracle.py`` row by row, and the compiled functions against the Python ones.
+The block functions are stages (:mod:`lwhr_qp.control.stages.jit`): compiled where numba is installed,
+as Python within :func:`~lwhr_qp.control.stages.jit.uncompiled` (the reference) or without numba;
+``tests/test_wbc.py`` checks the problem against the readable matrix forms of ``tests/wbc_oracle.py``
+row by row, and the compiled functions against the Python ones.
 """
 
 from __future__ import annotations
@@ -26,12 +27,12 @@ from ... import params as P
 from ...errors import InvalidInputError
 from ..contact_map import closed_form_forces
 from ..distribution.qp import _facet_dirs, _frames_of_floats, pyramid_apothem
-from . import jit
+from ..stages import jit as J
+from ..stages.jit import stage
 from .constraints import constraint_rows
 from .costs import cost_terms
 from .formulation import WbcFormulation
-from .jit import kernel
-from .layout import MAX_JOINTS, NV, NX, PARAMS, REFS, RowLayout, Sizes, workspace
+from .layout import MAX_JOINTS, NV, NX, PARAMS, REFS, RowLayout, Sizes, records, workspace
 from .terms import StackedTerms
 
 _BIG = 1e20  # "no lower bound" on an inequality row (the native workspaces' convention)
@@ -82,7 +83,7 @@ class InPlaceBuilder:
         self.wt = np.zeros(probe.n_task)
         self.params = _params(F, inertia_diag, posture_joints, limited_joints, torque_limit_in_v_order, wheel_radius)
         self.refs = workspace(REFS)
-        self._records = {c: (jit.records(self.refs, c), jit.records(self.params, c)) for c in (False, True)}
+        self._records = {c: (records(self.refs, c), records(self.params, c)) for c in (False, True)}
         R = self.refs[0]  # the references' fields, fetched once (a record's attribute costs a microsecond)
         self._wrench, self._fp, self._heading, self._share = R.wrench, R.fp, R.heading, R.share
         self._ground, self._clearance, self._takeoff = R.ground, R.clearance, R.takeoff
@@ -101,10 +102,9 @@ class InPlaceBuilder:
         """One label per equality row, then per inequality row (the oracle's, plus ``airborne_i``)."""
         return self.layout(active, capped).labels
 
-    def build(self, t: StackedTerms, refs, mu: float, kernels=None) -> list[str]:
-        """Overwrite the problem with step ``t``'s; returns the row labels (:meth:`labels`).
-
-        ``kernels``: the row functions to run (:func:`lwhr_qp.control.wbc.jit.current` unless given)."""
+    def build(self, t: StackedTerms, refs, mu: float) -> list[str]:
+        """Overwrite the problem with step ``t``'s; returns the row labels (:meth:`labels`).  The row
+        functions run compiled where the stages do (:func:`lwhr_qp.control.stages.jit.ensure`)."""
         if not (math.isfinite(mu) and mu > 0):
             raise InvalidInputError(f"mu must be > 0, got {mu}")
         active = (bool(refs.contact_active[0]), bool(refs.contact_active[1]))
@@ -112,10 +112,9 @@ class InPlaceBuilder:
         _terrain_frames(t.st.contact_in_world.tolist(), t.st.contact_normal_in_world, t.frames_flat)
         capped = self._fill_refs(t, refs, mu, active)
         layout = self.layout(active, capped)
-        k = jit.current() if kernels is None else kernels
-        c = k.compiled  # the records as the functions take them (lwhr_qp.control.wbc.jit.records)
-        k.write_problem(t.as_records[c], *self._records[c], layout.as_records[c], self._dirs, self.C, self.u,
-                        self.D, self.h_a, self.At, self.bt, self.wt, self.P, self.q)  # fmt: skip
+        c = J.ensure()  # the records as the functions take them (lwhr_qp.control.wbc.layout.records)
+        write_problem(t.as_records[c], *self._records[c], layout.as_records[c], self._dirs, self.C, self.u,
+                      self.D, self.h_a, self.At, self.bt, self.wt, self.P, self.q)  # fmt: skip
         return layout.labels
 
     def _fill_refs(self, t: StackedTerms, refs, mu: float, active) -> bool:
@@ -165,7 +164,7 @@ def _params(F, inertia_diag, posture_joints, limited_joints, tau_limit, radius) 
     return ws
 
 
-@kernel
+@stage
 def write_problem(ts, rs, ps, ls, dirs, C, u, D, h_a, At, bt, wt, P, q):
     """One step's whole-body QP: the constraint blocks, then the task blocks and ``P``, ``q``
     (records ``ts``, ``rs``, ``ps``, ``ls``: terms, references, parameters, layout; length 1)."""

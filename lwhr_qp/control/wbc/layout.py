@@ -74,6 +74,12 @@ def workspace(dtype: np.dtype) -> np.recarray:
     return np.zeros(1, dtype=dtype).view(np.recarray)
 
 
+def records(ws: np.recarray, compiled: bool) -> np.ndarray:
+    """The record workspace ``ws`` as the row functions take it: a recarray for Python (``ws[0].name``),
+    a plain array for numba (the same type; a recarray costs numba about 5 us a call to type)."""
+    return ws.view(np.ndarray) if compiled else ws
+
+
 class Sizes(NamedTuple):
     """What a block's row count depends on."""
 
@@ -130,7 +136,7 @@ class RowLayout:
         L.active[:] = active
         L.capped = int(capped)
         self.offsets = offsets
-        self.as_records = {False: self.record, True: self.record.view(np.ndarray)}  # Python's, numba's
+        self.as_records = {c: records(self.record, c) for c in (False, True)}  # Python's, numba's
         self.labels = self._labels(EQUALITY_BLOCKS, sizes, active, capped)
         self.labels += self._labels(INEQUALITY_BLOCKS, sizes, active, capped)
 

@@ -29,8 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..model import LwhrModel, RobotState
-from . import jit
-from .layout import TERMS, workspace
+from .layout import TERMS, records, workspace
 
 
 @dataclass(frozen=True)
@@ -86,7 +85,7 @@ class StackedTerms:
     def __init__(self, robot):
         self.robot = robot
         self.ws = workspace(TERMS)  # the record the row functions read
-        self.as_records = {c: jit.records(self.ws, c) for c in (False, True)}
+        self.as_records = {c: records(self.ws, c) for c in (False, True)}
         T = self.record = self.ws[0]
         self.h, self.J_centre, self.drift_com = T.h, T.J_centre, T.drift_com  # views of the record's fields
         self.drift_centre, self.drift_material, self.w = T.drift_centre, T.drift_material, T.w
