@@ -123,7 +123,8 @@ class Lockstep:
         m, d = self.m, self.d
         for k in range(steps):
             t = d.time
-            mj_state = d.qpos[3:15].tolist() + d.qvel[6:14].tolist()  # the log's pose and rates, before mj_step
+            qpos0, qvel0 = d.qpos.copy(), d.qvel.copy()  # the log's pose and rates, before mj_step
+            mj_state = qpos0[3:15].tolist() + qvel0[6:14].tolist()
             tau, diag, slopes, est, contact = self.python_step(k)
             self.f_robot.mj_to_pin(d.qpos, d.qvel, out=(self.f_state.q, self.f_state.v))  # the ideal estimator
             self.fast.control(k, t)
@@ -131,7 +132,7 @@ class Lockstep:
             d.ctrl[:] = tau
             mujoco.mj_step(m, d)
             truth, _ = _scan_contacts(m, d, self.wheel_geoms, self.meas, None)
-            _log_python_row(self.log, k, t, self.st, diag, self.meas, slopes, est, truth, contact, mj_state)
+            _log_python_row(self.log, k, t, self.st, diag, self.meas, slopes, est, truth, contact, qpos0, qvel0)
             # the runner's columns of the row: MuJoCo's pose and rates, the GRFs, the truth
             self.rows[k, FP.ROW_POSE : FP.ROW_POSE + 20] = mj_state
             self.fast.log_measured(k, self.meas, truth)

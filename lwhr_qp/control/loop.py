@@ -180,13 +180,9 @@ def _back(par, ss, es, ws, bk, v, v_idx, lim, RB, base, out, ctrl, rows, k, t, v
     for a in range(v_idx.shape[0]):
         ctrl[a] = tau[a]
     LR.write_row(rows[k], t, b, st.com, st.vcom, st.slope, es[0].in_contact, es[0].clearance, ws[0].weights)
-    nv = v.shape[0]
-    for r in range(6):  # the material points' velocities (slip), the CoM-relative contacts and the axles
-        s = 0.0
-        for j in range(nv):
-            s += jac[3 + r, j] * v[j]
-        vcontact[k, r] = s
-        out[OUT_VCONTACT + r] = s
+    S.contact_velocities(jac[3:9], v, vcontact[k])  # the material points' velocities (slip)
+    for r in range(6):  # ... and the CoM-relative contacts and the axles
+        out[OUT_VCONTACT + r] = vcontact[k, r]
         prel[k, r] = qloc[r]  # local frame, as StepDiagnostics.p_rel
         axes[k, r] = st.axis[r // 3, r % 3]
     return code
@@ -349,8 +345,7 @@ class FastStep:
         row = self.rows[k]
         if self.wbc is not None:
             self._wbc_step(row)
-        row[C_SOLVE] = self.times[1]
-        row[C_STEP] = (time.perf_counter() - t0) * 1e6
+        LR.write_times(row, self.times[1], (time.perf_counter() - t0) * 1e6)
 
     def _kernel_args(self) -> tuple:
         """The kernels' arguments, all this run's own arrays (built once, and again after :meth:`use_map`):
@@ -401,9 +396,7 @@ class FastStep:
 
     def log_measured(self, k: int, grf_meas: np.ndarray, truth) -> None:
         """The row's columns known after ``mj_step``: the measured GRFs (2, 3) and the contact truth."""
-        row = self.rows[k]
-        row[LR.C_GRF_MEAS : LR.C_GRF_MEAS + 6] = grf_meas.reshape(-1)
-        row[LR.C_TRUE], row[LR.C_TRUE + 1] = truth
+        LR.write_measured(self.rows[k], grf_meas.reshape(-1), truth)
 
     def com_x_phi(self) -> tuple[float, np.ndarray]:
         """The step's CoM x (m) and orientation error (rad), for the loop's termination checks."""
@@ -477,7 +470,6 @@ class FastStep:
 
 _NAN6 = np.full(6, np.nan)
 _NO_TIMES = (0.0, 0.0, 0.0)  # a step without a solver call: its (build, solve, total) times
-C_SOLVE, C_STEP = LR.C_SOLVE, LR.C_STEP  # the row's solver and step times (us)
 
 
 _CLOSED_FORM = {"strategy": "closed-form", "solver": None, "status": "closed-form"}
