@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..params import GRAVITY_MPS2
+from . import kernels as K
 
 
 def quat_to_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
@@ -58,36 +59,17 @@ class MahonyFilter:
 
     def reset(self, quat: np.ndarray, bias: np.ndarray | None = None) -> None:
         q = np.asarray(quat, dtype=float)
-        self.quat = q / np.linalg.norm(q)
-        self.bias = np.zeros(3) if bias is None else np.asarray(bias, dtype=float).copy()
+        self.quat[:] = q / np.linalg.norm(q)
+        self.bias[:] = 0.0 if bias is None else np.asarray(bias, dtype=float)
 
     def rotation(self) -> np.ndarray:
         """The current base-to-world rotation matrix."""
         return quat_to_matrix(*self.quat.tolist())
 
     def update(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> np.ndarray:
-        """One step of ``dt`` seconds with a gyro and an accelerometer sample; returns the quaternion."""
-        w, x, y, z = self.quat.tolist()
-        gx, gy, gz = (float(g) - float(b) for g, b in zip(gyro, self.bias))
-        self.rate[:] = gx, gy, gz
-        ax, ay, az = (float(a) for a in accel)
-        norm = math.sqrt(ax * ax + ay * ay + az * az)
-        gate = 1.0 - abs(norm - GRAVITY_MPS2) / (self.accel_band * GRAVITY_MPS2) if self.accel_band > 0 else 0.0
-        if gate > 0.0 and norm > 0.0:
-            ax, ay, az = ax / norm, ay / norm, az / norm
-            # the estimated "up" in the base frame: the third row of R (R^T e_z)
-            ux, uy, uz = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-            ex, ey, ez = ay * uz - az * uy, az * ux - ax * uz, ax * uy - ay * ux  # measured x estimated
-            self.bias -= (self.ki * gate * dt) * np.array([ex, ey, ez])
-            k = self.kp * gate
-            gx, gy, gz = gx + k * ex, gy + k * ey, gz + k * ez
-        # q <- q * exp(omega dt / 2): the rate integrated exactly over the step
-        angle = math.sqrt(gx * gx + gy * gy + gz * gz) * dt
-        if angle > 0.0:
-            s = math.sin(angle / 2) / (angle / dt)
-            dw, dx, dy, dz = math.cos(angle / 2), gx * s, gy * s, gz * s
-            w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
-                          w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
-            n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-            self.quat[:] = w * n, x * n, y * n, z * n
+        """One step of ``dt`` seconds with a gyro and an accelerometer sample; returns the quaternion
+        (the step: :func:`lwhr_qp.estimation.kernels.mahony_step`)."""
+        gyro, accel = np.ascontiguousarray(gyro, dtype=float), np.ascontiguousarray(accel, dtype=float)
+        K.mahony_step(self.quat, self.bias, self.rate, gyro, accel, float(dt), self.kp, self.ki, self.accel_band,
+                      GRAVITY_MPS2)  # fmt: skip
         return self.quat

@@ -15,6 +15,8 @@ One period (:meth:`FilterEstimator.update`):
 5. the Kalman filter's updates, from each wheel estimated in contact: its odometry velocity, the base's
    height above that wheel's ground, and, with a map, that ground's height from the map.
 
+The arithmetic of each step is :mod:`lwhr_qp.estimation.kernels`' (compiled with the controller's
+stages); Pinocchio's two algorithms run between the kernels (:class:`~lwhr_qp.estimation.legs.LegSensor`).
 The output is :class:`~lwhr_qp.estimation.ideal.EstimatedState` in Pinocchio's convention, as the
 ideal estimator's; :attr:`contact` and :attr:`height_m` are logged beside the truth
 (:mod:`lwhr_qp.estimation.metrics`).
@@ -26,9 +28,10 @@ import math
 
 import numpy as np
 
-from ..control.model import terrain_normal
+from ..control.stages import jit as J
 from ..errors import InvalidInputError
 from ..params import GRAVITY_MPS2
+from . import kernels as K
 from .attitude import MahonyFilter, quat_from_gravity
 from .ideal import EstimatedState
 from .legs import LegSensor
@@ -86,110 +89,56 @@ class FilterEstimator:
         self._xy0 = tuple(float(v) for v in initial_xy)
         self._t = None
         self._normals = np.tile((0.0, 0.0, 1.0), (2, 1))
-        self._g_vec = np.array([0.0, 0.0, -GRAVITY_MPS2])
         self._accel_est = np.zeros(3)  # the base's acceleration (world), for the attitude filter's "up"
         self._v_prev = np.zeros(3)
         self._joint_acc, self._ang_acc = np.zeros(8), np.zeros(3)
-        self._jv_prev = self._w_prev = None
+        self._jv_prev, self._w_prev = np.zeros(8), np.zeros(3)
+        self._R, self._a_body = np.eye(3), np.zeros(3)  # the period's rotation; the base's acceleration (base frame)
+        self._meas = np.zeros((5, 8))  # the period's gyro, accel (3 each), joint_pos, joint_vel, joint_torque (8 each)
+        self._spans = np.ascontiguousarray(self.map.spans if self.map is not None else np.zeros((0, 7)), dtype=float)
+        self._prm = self._settings_array(model)
+        self._call = J.Entries()
+        J.ensure()
+
+    def _settings_array(self, model) -> np.ndarray:
+        """The kernels' settings (:data:`lwhr_qp.estimation.kernels.KP` and on)."""
+        s, kf, prm = self.settings, self.kf, np.zeros(K.N_PRM)
+        for slot, val in (
+            (K.KP, s["kp"]), (K.KI, s["ki"]), (K.BAND, s["accel_band"]), (K.RATE_TAU, s["rate_tau_s"]),
+            (K.ACCEL_TAU, s["accel_tau_s"]), (K.GATE, s["gate"]), (K.CLEARANCE, s["clearance_m"]),
+            (K.QA, kf.accel_noise**2), (K.PW2, kf.position_walk**2), (K.GW2, kf.ground_walk**2),
+            (K.VEL_R, s["velocity_noise"] ** 2), (K.HEIGHT_R, s["height_noise"] ** 2), (K.MAP_R, s["map_noise"] ** 2),
+            (K.F_ON, self._on), (K.F_OFF, self._off), (K.RADIUS, model._radius), (K.G, GRAVITY_MPS2),
+            (K.HAS_MAP, float(self.map is not None)), (K.X0, self._xy0[0]), (K.Y0, self._xy0[1]),
+        ):  # fmt: skip
+            prm[slot] = val
+        return prm
 
     def update(self, meas) -> EstimatedState:
         """One period's estimate from ``meas`` (its ``t``, ``gyro``, ``accel``, ``joint_pos``,
         ``joint_vel`` and ``joint_torque``)."""
-        gyro, accel = np.asarray(meas.gyro, dtype=float), np.asarray(meas.accel, dtype=float)
+        m = self._meas
+        m[0, 0:3], m[1, 0:3] = meas.gyro, meas.accel
+        m[2], m[3], m[4] = meas.joint_pos, meas.joint_vel, meas.joint_torque
+        gyro, accel, jp, jv, tau = m[0, 0:3], m[1, 0:3], m[2], m[3], m[4]
         first = self._t is None
-        dt = 0.0 if first else meas.t - self._t
+        dt = 0.0 if first else float(meas.t - self._t)
         self._t = meas.t
-        att, kf, legs = self.attitude, self.kf, self.legs
+        att, kf, legs, call, prm, spans = self.attitude, self.kf, self.legs, self._call, self._prm, self._spans
         if first:  # level unless the accelerometer reads a base at rest (a spawn on its legs but unpowered falls)
             at_rest = abs(float(np.linalg.norm(accel)) - GRAVITY_MPS2) < 0.05 * GRAVITY_MPS2
             att.reset(quat_from_gravity(accel) if at_rest else np.array([1.0, 0.0, 0.0, 0.0]))
-        elif dt > 0.0:  # "up" is the specific force less the base's own acceleration (estimated last period)
-            att.update(gyro, accel - att.rotation().T @ self._accel_est, dt)
-        att.rate[:] = gyro - att.bias
-        R = att.rotation()
-        a_world = R @ accel + self._g_vec
-        kf.predict(a_world, dt)
-        legs.set_state(att.quat, att.rate, meas.joint_pos, meas.joint_vel)
-        if self.map is not None and not first:
-            self._map_normals()
+        call("filter_front", K, first, dt, prm, gyro, accel, att.quat, att.bias, att.rate, self._R, self._accel_est,
+             kf.x, kf.P, self._a_body)  # fmt: skip
+        legs.set_state(att.quat, att.rate, jp, jv)
+        call("filter_rates", K, first, dt, prm, spans, kf.x, legs.centre_rel, self._normals, jv, att.rate,
+             self._joint_acc, self._ang_acc, self._jv_prev, self._w_prev)  # fmt: skip
         legs.kinematics(self._normals)
-        self._rates(dt, meas.joint_vel, att.rate)
-        legs.contact_forces(R.T @ a_world, meas.joint_torque, self._joint_acc, self._ang_acc)
-        if first:
-            self._initialise()
-        self._detect_contact()
-        self._correct()
-        if dt > 0.0:  # the base's acceleration: the filtered velocity's rate, low-passed
-            alpha = dt / (dt + self.settings["accel_tau_s"])
-            self._accel_est += alpha * ((kf.x[3:6] - self._v_prev) / dt - self._accel_est)
-        self._v_prev[:] = kf.x[3:6]
-        return self._output(R, meas)
-
-    def _rates(self, dt: float, joint_vel, rate) -> None:
-        """The joints' and the base rate's accelerations: differenced, low-passed over ``rate_tau_s``."""
-        jv = np.asarray(joint_vel, dtype=float)
-        if dt > 0.0 and self._jv_prev is not None:
-            alpha = dt / (dt + self.settings["rate_tau_s"])
-            self._joint_acc += alpha * ((jv - self._jv_prev) / dt - self._joint_acc)
-            self._ang_acc += alpha * ((rate - self._w_prev) / dt - self._ang_acc)
-        self._jv_prev, self._w_prev = jv.copy(), rate.copy()
-
-    def _map_normals(self) -> None:
-        """The map's normal under each wheel's last centre (not its contact point, which moves with the
-        normal: at a panel's edge the two would alternate)."""
-        px, py = self.kf.x[0:2].tolist()
-        for i in range(2):
-            cx, cy = self.legs.centre_rel[i, 0:2].tolist()
-            self._normals[i] = terrain_normal(self.map.slope(px + cx, py + cy))
-
-    def _initialise(self) -> None:
-        """The first period: at rest at ``initial_xy``, on the map's ground (or at height 0)."""
-        x0, y0 = self._xy0
-        rel = self.legs.contact_rel
-        g = [self.map.height(x0 + rel[i, 0], y0 + rel[i, 1]) if self.map is not None else 0.0 for i in range(2)]
-        z0 = float(np.mean([g[i] - rel[i, 2] for i in range(2)]))
-        self.kf.reset(np.array([x0, y0, z0, 0.0, 0.0, 0.0, g[0], g[1]]),
-                      np.array([1e-6, 1e-6, 1e-4, 1e-2, 1e-2, 1e-2, 1e-4, 1e-4]))  # fmt: skip
-
-    def _detect_contact(self) -> None:
-        """The hysteresis on each leg's normal force, and the map's clearance where there is a map."""
-        legs, px, py, pz = self.legs, *self.kf.x[0:3].tolist()
-        for i in range(2):
-            fn = self.normal_force[i] = float(legs.force[i] @ self._normals[i])
-            on = fn > (self._off if self.contact[i] else self._on)
-            if on and self.map is not None:
-                cx, cy, cz = legs.contact_rel[i].tolist()
-                on = pz + cz - self.map.height(px + cx, py + cy) < self.settings["clearance_m"]
-            self.contact[i] = 1.0 if on else 0.0
-
-    def _correct(self) -> None:
-        """The Kalman filter's measurement updates from the wheels in contact (module docstring)."""
-        s, kf, legs = self.settings, self.kf, self.legs
-        for i in range(2):
-            if not self.contact[i]:
-                continue
-            H = np.zeros((4, 8))
-            H[0:3, 3:6] = np.eye(3)
-            H[3, 2], H[3, 6 + i] = 1.0, -1.0
-            y = np.array([*legs.base_velocity[i].tolist(), -float(legs.contact_rel[i, 2])])
-            Rm = np.diag([s["velocity_noise"] ** 2] * 3 + [s["height_noise"] ** 2])
-            if not kf.update(H, y, Rm, gate=s["gate"]):
-                continue  # an outlier (a wheel slipping, or on an edge): nor its map height
-            if self.map is not None:
-                px, py = kf.x[0:2].tolist()
-                cx, cy = legs.contact_rel[i, 0:2].tolist()
-                Hg = np.zeros((1, 8))
-                Hg[0, 6 + i] = 1.0
-                kf.update(Hg, np.array([self.map.height(px + cx, py + cy)]), np.array([[s["map_noise"] ** 2]]))
-
-    def _output(self, R: np.ndarray, meas) -> EstimatedState:
-        """The estimate in Pinocchio's convention, written in place."""
-        st, x = self.state, self.kf.x
-        np.copyto(st.q, self.legs.q)
-        st.q[0:3] = x[0:3]
-        np.copyto(st.v, self.legs.v)
-        st.v[0:3] = R.T @ x[3:6]
+        legs.contact_forces(self._a_body, tau, self._joint_acc, self._ang_acc)
+        st = self.state
+        self.height_m = float(call("filter_back", K, first, dt, prm, spans, kf.x, kf.P, kf._skipped, legs.force,
+                                   self._normals, legs.contact_rel, legs.base_velocity, self.contact,
+                                   self.normal_force, self._accel_est, self._v_prev, self._R, legs.q, legs.v, st.q,
+                                   st.v))  # fmt: skip
         st.t = meas.t
-        ground = self.map.height(x[0], x[1]) if self.map is not None else min(x[6], x[7])
-        self.height_m = float(x[2] - ground)
         return st

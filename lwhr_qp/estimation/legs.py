@@ -14,6 +14,10 @@ velocity enters no joint's dynamics (nor any relative velocity), so it is set to
   ``J_leg^T f = rnea(q, v, a) - tau`` over that leg's four joints; with the base acceleration from the
   IMU and the joints' (and the base rate's) from differenced, low-passed encoder and gyro rates, ``f``
   is their least-squares solution (3 unknowns, 4 rows).
+
+Pinocchio's algorithms run here, once each per period on one configuration (the joint Jacobians,
+whose forward pass places the wheels, then ``rnea``); the arithmetic on their results is
+:mod:`lwhr_qp.estimation.kernels`' (the wheel's velocity is its joint Jacobian times ``v``).
 """
 
 from __future__ import annotations
@@ -22,6 +26,10 @@ import numpy as np
 import pinocchio as pin
 
 from .. import params as P
+from ..control.model import _PARALLEL
+from ..control.stages import jit as J
+from ..errors import DegenerateGeometryError
+from . import kernels as K
 
 
 class LegSensor:
@@ -34,9 +42,9 @@ class LegSensor:
         self.q = np.zeros(model.nq)
         self.v = np.zeros(model.nv)
         self.a = np.zeros(model.nv)
-        self.leg_cols = [[int(model.v_index[k]) for k, n in enumerate(P.JOINT_NAMES) if n.startswith(s + "_")]
-                         for s in P.SIDES]  # fmt: skip
-        self.leg_joints = [[k for k, n in enumerate(P.JOINT_NAMES) if n.startswith(s + "_")] for s in P.SIDES]
+        self.leg_cols = np.array([[int(model.v_index[k]) for k, n in enumerate(P.JOINT_NAMES) if n.startswith(s + "_")]
+                                  for s in P.SIDES])  # fmt: skip
+        self.leg_joints = np.array([[k for k, n in enumerate(P.JOINT_NAMES) if n.startswith(s + "_")] for s in P.SIDES])
         self.contact_rel = np.zeros((2, 3))  # each wheel's contact point minus the base, world axes (m)
         self.centre_rel = np.zeros((2, 3))  # each wheel's centre minus the base, world axes (m)
         self.base_velocity = np.zeros((2, 3))  # the base's world velocity each wheel's rolling implies (m/s)
@@ -46,57 +54,47 @@ class LegSensor:
         cont = [k for k in range(8) if model.q_nq[k] == 2]
         self._k_rev, self._q_rev = np.array(rev), np.array([model.q_index[k] for k in rev])
         self._k_cont, self._q_cont = np.array(cont), np.array([model.q_index[k] for k in cont])
-        self._v_joint = np.asarray(model.v_index)
+        self._v_joint = np.ascontiguousarray(model.v_index, dtype=np.int64)
+        self._J = self.data.J  # (6, nv) world frame, every joint's column (Pinocchio's own array)
+        self._oMi = [self.data.oMi[j] for j in model.wheel_joint_id]  # Pinocchio's placements, by reference
+        self._oM = np.zeros((2, 4, 4))
+        self._Jl = np.zeros((2, 6, model.nv))  # each wheel joint's local world-aligned Jacobian
+        self._cols = np.ascontiguousarray(model._supporting_cols)
+        self._jp, self._jv = np.zeros(8), np.zeros(8)
+        self._call = J.Entries()
 
     def set_state(self, quat_wxyz, rate, joint_pos, joint_vel) -> None:
         """The configuration and velocity (base at the origin, linear velocity zero) from the
         estimated attitude ``(w, x, y, z)``, the base rate (base frame) and the joints' encoders
         (``params.JOINT_NAMES`` order)."""
-        q, v = self.q, self.v
-        w, x, y, z = quat_wxyz
-        q[3:7] = x, y, z, w
-        v[3:6] = rate
-        jp = np.asarray(joint_pos, dtype=float)
-        q[self._q_rev] = jp[self._k_rev]
-        wheel = jp[self._k_cont]
-        q[self._q_cont], q[self._q_cont + 1] = np.cos(wheel), np.sin(wheel)
-        v[self._v_joint] = joint_vel
+        self._jp[:], self._jv[:] = joint_pos, joint_vel
+        quat, rate = np.ascontiguousarray(quat_wxyz, dtype=float), np.ascontiguousarray(rate, dtype=float)
+        self._call("leg_state", K, quat, rate, self._jp, self._jv, self._k_rev, self._q_rev, self._k_cont,
+                   self._q_cont, self._v_joint, self.q, self.v)  # fmt: skip
 
     def kinematics(self, normals: np.ndarray) -> None:
         """Contact points and the odometry's base velocity (module docstring); ``normals`` (2, 3):
         the ground's normal at each wheel (world)."""
-        m, pm, d = self.model, self.pin_model, self.data
-        pin.forwardKinematics(pm, d, self.q, self.v)
-        for i, j in enumerate(m.wheel_joint_id):
-            oMi = d.oMi[j]
-            c, axis = oMi.translation, oMi.rotation[:, 1]
-            p = m.contact_point(c, axis, normals[i])
-            self.contact_rel[i], self.centre_rel[i] = p, c
-            vel = pin.getVelocity(pm, d, j, pin.LOCAL_WORLD_ALIGNED)
-            (vx, vy, vz), (wx, wy, wz) = vel.linear.tolist(), vel.angular.tolist()
-            rx, ry, rz = (p - c).tolist()
-            self.base_velocity[i] = (-(vx + wy * rz - wz * ry), -(vy + wz * rx - wx * rz), -(vz + wx * ry - wy * rx))
+        pin.computeJointJacobians(self.pin_model, self.data, self.q)  # its forward pass places the wheels
+        self._oM[0], self._oM[1] = self._oMi[0].homogeneous, self._oMi[1].homogeneous
+        normals = np.ascontiguousarray(normals, dtype=float)
+        if not self._call("leg_kinematics", K, self._J, self._oM, self.v, normals, self.model._radius, self._cols,
+                          self.contact_rel, self.centre_rel, self.base_velocity, self._Jl):  # fmt: skip
+            raise DegenerateGeometryError(_PARALLEL)
 
     def contact_forces(self, base_accel_body, joint_torque, joint_acc=None, base_ang_acc=None) -> np.ndarray:
         """Each wheel's ground force (module docstring); call after :meth:`kinematics`.
         ``base_accel_body``: the base's acceleration in its own frame (m/s^2); ``joint_torque``:
         the joints' torques (N m, ``params.JOINT_NAMES`` order); ``joint_acc`` (8,), ``base_ang_acc`` (3,
         base frame): accelerations (zero if ``None``)."""
-        m, pm, d = self.model, self.pin_model, self.data
         self.a[0:3] = base_accel_body
         if base_ang_acc is not None:
             self.a[3:6] = base_ang_acc
         if joint_acc is not None:
-            self.a[m.v_index] = joint_acc
-        tau_full = pin.rnea(pm, d, self.q, self.v, self.a)
-        pin.computeJointJacobians(pm, d, self.q)
-        for i, j in enumerate(m.wheel_joint_id):
-            J = pin.getJointJacobian(pm, d, j, pin.LOCAL_WORLD_ALIGNED)
-            r = self.contact_rel[i] - d.oMi[j].translation
-            cols = self.leg_cols[i]
-            (rx, ry, rz), (ax, ay, az) = r.tolist(), J[3:6, cols]
-            # J_lin - [r]x J_ang
-            Jp = J[0:3, cols] - np.array([ry * az - rz * ay, rz * ax - rx * az, rx * ay - ry * ax])
-            resid = tau_full[cols] - np.asarray(joint_torque)[self.leg_joints[i]]
-            self.force[i] = np.linalg.solve(Jp @ Jp.T, Jp @ resid)  # least squares: the normal equations
+            self.a[self._v_joint] = joint_acc
+        tau_full = pin.rnea(self.pin_model, self.data, self.q, self.v, self.a)  # the Jacobians stay kinematics'
+        tau = np.ascontiguousarray(joint_torque, dtype=float)
+        if not self._call("leg_forces", K, self._Jl, self.contact_rel, self.centre_rel, tau_full, tau, self.leg_cols,
+                          self.leg_joints, self.force):  # fmt: skip
+            raise DegenerateGeometryError("leg force: the contact Jacobian's normal equations are singular")
         return self.force

@@ -19,8 +19,9 @@ import math
 import numpy as np
 
 from ..errors import InvalidInputError
+from . import kernels as K
 
-MAX_SKIPPED = 50  # gated updates skipped in a row before one is taken anyway
+MAX_SKIPPED = K.MAX_SKIPPED  # gated updates skipped in a row before one is taken anyway
 N_STATES = 8  # p (3), v (3), the ground height under each wheel (2)
 
 
@@ -37,49 +38,31 @@ class LinearKF:
         self.position_walk = float(position_walk)
         self.x = np.zeros(N_STATES)
         self.P = np.eye(N_STATES)
-        self._F = np.eye(N_STATES)
-        self._Q = np.zeros((N_STATES, N_STATES))
-        self._I = np.eye(N_STATES)
-        self.skipped = 0  # gated updates skipped in a row (update's gate)
+        self._skipped = np.zeros(1, dtype=np.int64)  # gated updates skipped in a row (update's gate)
+
+    @property
+    def skipped(self) -> int:
+        return int(self._skipped[0])
 
     def reset(self, x: np.ndarray, P_diag: np.ndarray) -> None:
         self.x[:] = x
         self.P[:] = np.diag(P_diag)
 
     def predict(self, accel_world: np.ndarray, dt: float) -> None:
-        """The state and covariance ``dt`` seconds on, under the world acceleration ``accel_world``."""
-        if dt <= 0.0:
-            return
-        x, F, Q = self.x, self._F, self._Q
-        a = np.asarray(accel_world, dtype=float)
-        x[0:3] += dt * x[3:6] + (0.5 * dt * dt) * a
-        x[3:6] += dt * a
-        for i in range(3):
-            F[i, 3 + i] = dt
-        qa = self.accel_noise**2
-        qpp = qa * dt**3 / 3.0 + self.position_walk**2 * dt
-        qpv, qvv = qa * dt * dt / 2.0, qa * dt
-        for i in range(3):
-            Q[i, i], Q[i, 3 + i], Q[3 + i, i], Q[3 + i, 3 + i] = qpp, qpv, qpv, qvv
-        Q[6, 6] = Q[7, 7] = self.ground_walk**2 * dt
-        self.P = F @ self.P @ F.T + Q
+        """The state and covariance ``dt`` seconds on, under the world acceleration ``accel_world``
+        (:func:`lwhr_qp.estimation.kernels.kf_predict`, in place)."""
+        a = np.ascontiguousarray(accel_world, dtype=float)
+        K.kf_predict(self.x, self.P, a, float(dt), self.accel_noise**2, self.position_walk**2, self.ground_walk**2)
 
     def update(self, H: np.ndarray, y: np.ndarray, R: np.ndarray, gate: float = 0.0) -> bool:
-        """The measurement ``y = H x + e``, ``e ~ N(0, R)``.  ``gate`` > 0: skipped (returns False)
-        while the innovation's squared Mahalanobis norm exceeds it, unless it was skipped for
-        :data:`MAX_SKIPPED` consecutive calls (a diverged estimate must not lock itself out)."""
-        H = np.atleast_2d(H)
-        P = self.P
-        innovation = np.asarray(y, dtype=float) - H @ self.x
-        PHt = P @ H.T
-        S = H @ PHt + R
-        if gate > 0.0:
-            if float(innovation @ np.linalg.solve(S, innovation)) > gate and self.skipped < MAX_SKIPPED:
-                self.skipped += 1
-                return False
-            self.skipped = 0
-        K = np.linalg.solve(S, PHt.T).T  # S symmetric: K = P H^T S^-1
-        self.x += K @ innovation
-        A = self._I - K @ H
-        self.P = A @ P @ A.T + K @ R @ K.T  # Joseph form
-        return True
+        """The measurement ``y = H x + e``, ``e ~ N(0, R)`` (at most 4 rows).  ``gate`` > 0: skipped
+        (returns False) while the innovation's squared Mahalanobis norm exceeds it, unless it was skipped
+        for :data:`MAX_SKIPPED` consecutive calls (a diverged estimate must not lock itself out)
+        (:func:`lwhr_qp.estimation.kernels.kf_update`, in place)."""
+        H = np.ascontiguousarray(np.atleast_2d(H), dtype=float)
+        y = np.ascontiguousarray(np.atleast_1d(y), dtype=float)
+        R = np.ascontiguousarray(np.atleast_2d(R), dtype=float)
+        if H.shape[0] > 4 or H.shape[1] != N_STATES or y.shape != (H.shape[0],) or R.shape != (H.shape[0],) * 2:
+            raise InvalidInputError(f"Kalman filter: H {H.shape}, y {y.shape}, R {R.shape}: expected m x "
+                                    f"{N_STATES}, m and m x m with m <= 4")  # fmt: skip
+        return bool(K.kf_update(self.x, self.P, self._skipped, H, y, R, float(gate)))

@@ -1,0 +1,98 @@
+"""What the filter estimator costs per control period, alone and in the loop.
+
+1. A ``robot``-realism run of ``--duration`` seconds on the paper course (closed form, gains
+   ``stiff-height``) records every period's measurements; a fresh :class:`FilterEstimator` (with the
+   run's map) replays them: the mean and median of ``update``'s wall time per period (``--record PATH``
+   also saves the measurements and the estimates to an ``.npz``).
+2. ``simulate_whole`` over the same run under ``robot`` and ``ideal``, interleaved ``--repeats`` times in
+   this process: each one's mean loop cost per period (the mean of ``timings['loop']``), its wall, the ratio.
+
+    python scripts/estimator_cost.py [--duration 5] [--repeats 3] [--record PATH]
+"""
+
+import argparse
+import json
+import os
+import statistics
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from lwhr_qp.estimation import filter as F
+from lwhr_qp.sim import RunConfig, simulate, simulate_whole
+from lwhr_qp.terrain import load_course
+
+FIELDS = ("gyro", "accel", "joint_pos", "joint_vel", "joint_torque")
+
+
+def record_run(duration: float):
+    """The run's estimator and every period's measurements (copies)."""
+    seen, orig = [], F.FilterEstimator.update
+    built = []
+
+    def spy(self, meas):
+        if not built or built[-1] is not self:
+            built.append(self)
+        seen.append(SimpleNamespace(t=float(meas.t), **{k: np.array(getattr(meas, k), dtype=float) for k in FIELDS}))
+        return orig(self, meas)
+
+    F.FilterEstimator.update = spy
+    try:
+        result = simulate(_config("robot", duration))
+    finally:
+        F.FilterEstimator.update = orig
+    return built[-1], seen, result
+
+
+def _config(realism: str, duration: float) -> RunConfig:
+    return RunConfig(load_course("paper"), strategy="closed-form", gains="stiff-height", duration_s=duration,
+                     realism=realism)  # fmt: skip
+
+
+def replay(template, meas):
+    """A fresh estimator like ``template`` over ``meas``: per-period times (s) and the estimates."""
+    est = F.FilterEstimator(template.model, template.dt, terrain=template.map, initial_xy=template._xy0,
+                            **template.settings)  # fmt: skip
+    perf, times, out = time.perf_counter, [], []
+    for m in meas:
+        t0 = perf()
+        st = est.update(m)
+        times.append(perf() - t0)
+        out.append(np.concatenate([st.q, st.v, est.contact, est.normal_force, [est.height_m]]))
+    return np.array(times), np.array(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--record", default=None)
+    ap.add_argument("--metrics", default=None, help="write the recorded run's metrics (JSON) here")
+    a = ap.parse_args()
+    template, meas, result = record_run(a.duration)
+    if a.metrics:
+        with open(a.metrics, "w") as f:
+            json.dump(result.metrics, f, indent=1, sort_keys=True, default=str)
+    replay(template, meas[:50])  # warm-up
+    times, out = replay(template, meas)
+    print(f"FilterEstimator.update over {len(meas)} periods: mean {1e6 * times.mean():.1f} us, "
+          f"median {1e6 * np.median(times):.1f} us")  # fmt: skip
+    if a.record:
+        arrays = {k: np.array([getattr(m, k) for m in meas]) for k in FIELDS}
+        np.savez_compressed(a.record, t=np.array([m.t for m in meas]), estimate=out, **arrays)
+    per = {"robot": [], "ideal": []}
+    for _ in range(a.repeats):
+        for name in per:
+            t0 = time.perf_counter()
+            r = simulate_whole(_config(name, a.duration))
+            per[name].append((1e-6 * float(np.mean(r.timings["loop"])), time.perf_counter() - t0))
+    mean = {k: statistics.mean(x for x, _ in v) for k, v in per.items()}
+    for name, v in per.items():
+        print(f"{name}: mean loop per period {1e6 * mean[name]:.1f} us (runs {[round(1e6 * x, 1) for x, _ in v]}), "
+              f"simulate wall {[round(w, 2) for _, w in v]} s")  # fmt: skip
+    print(f"robot / ideal (mean loop per period): {mean['robot'] / mean['ideal']:.3f}; load {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
