@@ -181,7 +181,7 @@ LOGGING_TARGET_US = 5.0  # the log row's cost per step (docs/PERFORMANCE.md)
 
 def loop_benchmarks(
     configs=LOOP_CONFIGS, course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None,
-    robot=None,
+    robot=None, realism=None,
 ) -> dict:
     """The closed loop's cost per simulated step as a multiple of ``mj_step``, measured in the same run.
 
@@ -190,56 +190,117 @@ def loop_benchmarks(
     and the report gives, per configuration, the median over runs of each figure (and the
     per-run ratios, to show the spread).  On a shared machine absolute times move with the
     load; the ratio to ``mj_step`` is measured on the same steps, so it moves much less.
+
+    ``realism`` (a name of :data:`lwhr_qp.realism.PRESETS`, a realism file, or None): where it is not
+    ideal, each ideal run is followed by the same run under it, and each configuration gains the keys of
+    :func:`realism_keys` (its mean loop cost beside ideal's, their ratio and :data:`REALISM_TARGET`).
     """
+    from .realism import resolve_realism
     from .sim import RunConfig, simulate_whole
     from .terrain import load_course
 
     c = load_course(course)
+    rz = resolve_realism(realism)
+    rz = None if rz.is_ideal else rz
 
-    def one(strategy, solver, duration):
-        return simulate_whole(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration, robot=robot))
+    def one(strategy, solver, duration, realism=None):
+        return simulate_whole(RunConfig(c, strategy=strategy, solver=solver, duration_s=duration, robot=robot,
+                                        realism=realism))  # fmt: skip
 
     for _, strategy, solver in configs:  # warm-up: imports, caches, solver set-up
         one(strategy, solver, 0.5)
+        if rz is not None:
+            one(strategy, solver, 0.5, rz)
     runs: dict[str, list[dict]] = {label: [] for label, _, _ in configs}
+    real_runs: dict[str, list[dict]] = {label: [] for label, _, _ in configs}
     for r in range(repeats):
         for label, strategy, solver in configs:
             runs[label].append(_run_summary(one(strategy, solver, duration_s)))
+            if rz is not None:  # interleaved: the same run under the realism, right after the ideal one
+                real_runs[label].append(_run_summary(one(strategy, solver, duration_s, rz)))
             if progress is not None:
                 x = runs[label][-1]
-                progress(f"run {r + 1}/{repeats}: {label}: loop / mj_step = {x['loop_per_mj_step']:.2f} (median), "
-                         f"{x['loop_mean_per_mj_step']:.2f} (mean)")  # fmt: skip
+                line = (f"run {r + 1}/{repeats}: {label}: loop / mj_step = {x['loop_per_mj_step']:.2f} (median), "
+                        f"{x['loop_mean_per_mj_step']:.2f} (mean)")  # fmt: skip
+                if rz is not None:
+                    ratio = real_runs[label][-1]["loop_mean_us"] / x["loop_mean_us"]
+                    line += f"; {rz.name} / ideal = {ratio:.2f} (mean)"
+                progress(line)
     out = {}
     for label, strategy, solver in configs:
         rs = runs[label]
-        out[label] = {
-            "strategy": strategy,
-            "solver": solver,
-            "runs": len(rs),
-            "steps": rs[0]["steps"],
-            "loop_per_mj_step": statistics.median(x["loop_per_mj_step"] for x in rs),
-            "loop_per_mj_step_runs": [round(x["loop_per_mj_step"], 3) for x in rs],
-            "loop_per_mj_step_of_means": statistics.median(x["loop_per_mj_step_of_means"] for x in rs),
-            "loop_mean_per_mj_step": statistics.median(x["loop_mean_per_mj_step"] for x in rs),
-            "loop_mean_per_mj_step_runs": [round(x["loop_mean_per_mj_step"], 3) for x in rs],
-            "loop_mean_us": statistics.median(x["loop_mean_us"] for x in rs),
-            "mj_step_mean_us": statistics.median(x["mj_step_mean_us"] for x in rs),
-            "parts_mean_us": {k: statistics.median(x["parts_mean_us"][k] for x in rs) for k in TIMING_PARTS_REPORTED},
-            "loop_us": statistics.median(x["loop_us"] for x in rs),
-            "mj_step_us": statistics.median(x["mj_step_us"] for x in rs),
-            "real_time_factor": statistics.median(x["real_time_factor"] for x in rs),
-            "controller_step_us": statistics.median(x["controller_step_us"] for x in rs),
-            "controller_step_us_runs": [round(x["controller_step_us"], 1) for x in rs],
-            "parts_us": {k: statistics.median(x["parts_us"][k] for x in rs) for k in TIMING_PARTS_REPORTED},
-            "parts_per_mj_step": {
-                k: statistics.median(x["parts_us"][k] / x["mj_step_us"] for x in rs) for k in TIMING_PARTS_REPORTED
-            },
-            "completed": all(x["completed"] for x in rs),
-        }
+        out[label] = _loop_row(strategy, solver, rs)
         target = MEAN_TARGETS.get(label)
         out[label]["mean_target"] = target
         out[label]["mean_target_met"] = None if target is None else out[label]["loop_mean_per_mj_step"] <= target
+        if rz is not None:
+            out[label].update(realism_keys(rs, real_runs[label], rz.name))
     return out
+
+
+def _loop_row(strategy: str, solver: str | None, rs: list[dict]) -> dict:
+    """One configuration's row of :func:`loop_benchmarks` from its runs' summaries (medians over runs)."""
+    return {
+        "strategy": strategy,
+        "solver": solver,
+        "runs": len(rs),
+        "steps": rs[0]["steps"],
+        "loop_per_mj_step": statistics.median(x["loop_per_mj_step"] for x in rs),
+        "loop_per_mj_step_runs": [round(x["loop_per_mj_step"], 3) for x in rs],
+        "loop_per_mj_step_of_means": statistics.median(x["loop_per_mj_step_of_means"] for x in rs),
+        "loop_mean_per_mj_step": statistics.median(x["loop_mean_per_mj_step"] for x in rs),
+        "loop_mean_per_mj_step_runs": [round(x["loop_mean_per_mj_step"], 3) for x in rs],
+        "loop_mean_us": statistics.median(x["loop_mean_us"] for x in rs),
+        "mj_step_mean_us": statistics.median(x["mj_step_mean_us"] for x in rs),
+        "parts_mean_us": {k: statistics.median(x["parts_mean_us"][k] for x in rs) for k in TIMING_PARTS_REPORTED},
+        "loop_us": statistics.median(x["loop_us"] for x in rs),
+        "mj_step_us": statistics.median(x["mj_step_us"] for x in rs),
+        "real_time_factor": statistics.median(x["real_time_factor"] for x in rs),
+        "controller_step_us": statistics.median(x["controller_step_us"] for x in rs),
+        "controller_step_us_runs": [round(x["controller_step_us"], 1) for x in rs],
+        "parts_us": {k: statistics.median(x["parts_us"][k] for x in rs) for k in TIMING_PARTS_REPORTED},
+        "parts_per_mj_step": {
+            k: statistics.median(x["parts_us"][k] / x["mj_step_us"] for x in rs) for k in TIMING_PARTS_REPORTED
+        },
+        "completed": all(x["completed"] for x in rs),
+    }
+
+
+REALISM_TARGET = 1.2  # a realism's mean loop cost per step at most this multiple of ideal's (docs/PERFORMANCE.md)
+
+
+def realism_keys(ideal_runs: list[dict], realism_runs: list[dict], name: str) -> dict:
+    """One configuration's realism keys from its interleaved runs (:func:`_run_summary` each, run ``i``
+    of both lists one after the other): the realism's mean loop cost per step (us, and per its own
+    ``mj_step``), and its ratio to the ideal run's beside it (per pair, then the median over pairs),
+    against :data:`REALISM_TARGET`."""
+    ratios = [b["loop_mean_us"] / a["loop_mean_us"] for a, b in zip(ideal_runs, realism_runs, strict=True)]
+    ratio = statistics.median(ratios)
+    return {
+        "realism": name,
+        "realism_loop_mean_us": statistics.median(x["loop_mean_us"] for x in realism_runs),
+        "realism_mean_per_mj_step": statistics.median(x["loop_mean_per_mj_step"] for x in realism_runs),
+        "realism_mean_per_mj_step_runs": [round(x["loop_mean_per_mj_step"], 3) for x in realism_runs],
+        "realism_parts_mean_us": {
+            k: statistics.median(x["parts_mean_us"][k] for x in realism_runs) for k in TIMING_PARTS_REPORTED
+        },
+        "realism_completed": all(x["completed"] for x in realism_runs),
+        "realism_over_ideal_mean": ratio,
+        "realism_over_ideal_mean_runs": [round(x, 3) for x in ratios],
+        "realism_target": REALISM_TARGET,
+        "realism_target_met": ratio <= REALISM_TARGET,
+    }
+
+
+def realism_lines(rows: dict) -> str:
+    """The console's lines of the realism keys (:func:`realism_keys`), one per configuration."""
+    out = []
+    for label, r in rows.items():
+        met = "yes" if r["realism_target_met"] else "no"
+        out.append(f"{label}: {r['realism']} {r['realism_loop_mean_us']:.1f} us per step (mean) against ideal's "
+                   f"{r['loop_mean_us']:.1f}: x {r['realism_over_ideal_mean']:.2f} (target {r['realism_target']}: "
+                   f"{met})")  # fmt: skip
+    return "\n".join(out)
 
 
 # the task layers, per strategy: (label, strategy, solver, task layer); the first is the reference
@@ -485,20 +546,25 @@ def logging_line(g: dict) -> str:
             f"target <= {g['target_us']:g} us")  # fmt: skip
 
 
-def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None, robot=None) -> dict:
+def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int = 3, progress=None, robot=None,
+                 realism=None) -> dict:  # fmt: skip
     """What ``lwhr-qp bench`` writes to ``bench.json``: the loop benchmark with its settings and machine
-    (``robot``: a shipped robot or a robot file, None: the paper's)."""
+    (``robot``: a shipped robot or a robot file, None: the paper's; ``realism``: the loop's configurations
+    also under it, :func:`loop_benchmarks`)."""
     import os
     import sys
 
     from .outputs import machine_info
+    from .realism import resolve_realism
     from .terrain import load_course
 
     load_course(course)  # a bad name fails here, before any run
+    resolve_realism(realism)  # and a bad realism
     startup = startup_benchmark(course=course, robot=robot)  # first: a fresh process, nothing else of ours running
     if progress is not None:
         progress(startup_lines(startup).splitlines()[0])
-    loop = loop_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress, robot=robot)
+    loop = loop_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress, robot=robot,
+                           realism=realism)  # fmt: skip
     layers = task_layer_benchmarks(course=course, duration_s=duration_s, repeats=repeats, progress=progress,
                                    robot=robot)  # fmt: skip
     try:
@@ -511,6 +577,7 @@ def bench_report(course: str = "paper", duration_s: float = 10.0, repeats: int =
         "then medians over runs",
         "course": course,
         "robot": robot or "lwhr",
+        "realism": resolve_realism(realism).name,
         "duration_s": duration_s,
         "repeats": repeats,
         "parts": {

@@ -613,7 +613,15 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .benchmarks import bench_report, logging_line, loop_table, mean_table, startup_lines, task_layer_table
+    from .benchmarks import (
+        bench_report,
+        logging_line,
+        loop_table,
+        mean_table,
+        realism_lines,
+        startup_lines,
+        task_layer_table,
+    )
     from .outputs import write_json_atomic
     from .sim import check_run_options
     from .terrain import load_course
@@ -624,15 +632,20 @@ def _cmd_bench(args) -> int:
     with _typed("--course"):
         load_course(args.course)  # validate before any run or folder
     _check_robot(args.robot)
+    from .realism import resolve_realism
+
+    resolve_realism(args.realism)  # a bad name or file: refused before any run or folder
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     with _out_dir(args, "bench") as out:
         report = bench_report(course=args.course, duration_s=args.duration, repeats=args.repeats, progress=progress,
-                              robot=args.robot)  # fmt: skip
+                              robot=args.robot, realism=args.realism)  # fmt: skip
         write_json_atomic(out / "bench.json", report)
     if not args.quiet:
         print(loop_table(report["loop"]))
         print("\nmean loop cost per step over every step of each run, beside the median (multiples of mj_step)")
         print(mean_table(report["loop"]))
+        if report["realism"] != "ideal":
+            print(realism_lines(report["loop"]))
         print(logging_line(report["logging"]))
         print(startup_lines(report["startup"]))
         print("\ncontroller step per task layer on the Python path (Controller.step, every run fast_path=False, "
@@ -1017,6 +1030,10 @@ def _add_solver_studies(sub) -> None:
     bench.add_argument("--repeats", type=int, default=3, help="runs per strategy, interleaved")
     bench.add_argument("--out", default=None, help="output folder; default runs/bench-<timestamp>")
     _robot_option(bench)
+    bench.add_argument("--realism", default="ideal", metavar="ideal|sensors|robot|PATH.toml",
+                       help="also run every strategy under this realism (docs/REALISM.md), interleaved with its "
+                       "ideal runs: bench.json gains its mean loop cost per step and its ratio to ideal's "
+                       "(target 1.2); default ideal (none)")  # fmt: skip
     bench.add_argument("--quiet", action="store_true", help="print nothing but errors (no progress lines)")
     bench.set_defaults(func=_cmd_bench)
 

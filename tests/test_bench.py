@@ -98,3 +98,21 @@ def test_loop_benchmarks_without_progress_and_the_mean_target():
     assert row["steps"] == 20 and row["mean_target"] == 3.5
     assert row["mean_target_met"] == (row["loop_mean_per_mj_step"] <= 3.5)
     assert row["loop_mean_per_mj_step_runs"] == [round(row["loop_mean_per_mj_step"], 3)]
+
+
+def test_loop_benchmarks_under_a_realism_beside_ideal():
+    """`bench --realism robot`: the ideal row keeps its keys; the realism's mean loop cost per step sits
+    beside it, its ratio to ideal's is the two means' (one pair of runs) and meets the 1.2 target or not."""
+    from lwhr_qp.benchmarks import REALISM_TARGET, loop_benchmarks
+
+    configs = (("closed-form", "closed-form", None),)
+    plain = loop_benchmarks(configs=configs, duration_s=0.03, repeats=1)["closed-form"]
+    row = loop_benchmarks(configs=configs, duration_s=0.03, repeats=1, realism="robot")["closed-form"]
+    assert set(plain) < set(row) and not any(k.startswith("realism") for k in plain)
+    assert row["steps"] == 30 and row["realism"] == "robot" and REALISM_TARGET == 1.2 == row["realism_target"]
+    assert row["realism_over_ideal_mean"] == pytest.approx(row["realism_loop_mean_us"] / row["loop_mean_us"], rel=1e-12)
+    assert row["realism_over_ideal_mean_runs"] == [round(row["realism_over_ideal_mean"], 3)]
+    assert row["realism_target_met"] == (row["realism_over_ideal_mean"] <= 1.2)
+    parts = row["realism_parts_mean_us"]
+    assert sum(parts.values()) == pytest.approx(row["realism_loop_mean_us"], rel=1e-5)
+    assert row["realism_mean_per_mj_step"] == pytest.approx(row["realism_loop_mean_us"] / parts["mj_step"], rel=1e-9)

@@ -170,8 +170,9 @@ def test_bench_writes_bench_json(tmp_path, capsys):
 def test_bench_bad_arguments(tmp_path, capsys):
     assert main(["bench", "--repeats", "0", "--out", str(tmp_path)]) == 2
     assert main(["bench", "--course", "nowhere.toml", "--out", str(tmp_path / "x")]) == 2
+    assert main(["bench", "--realism", "nowhere", "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and all(e.startswith("error:") for e in err)
+    assert len(err) == 3 and all(e.startswith("error:") for e in err)
     assert not (tmp_path / "x").exists()
 
 
