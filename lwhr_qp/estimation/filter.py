@@ -91,8 +91,9 @@ class FilterEstimator:
         self._normals = np.tile((0.0, 0.0, 1.0), (2, 1))
         self._accel_est = np.zeros(3)  # the base's acceleration (world), for the attitude filter's "up"
         self._v_prev = np.zeros(3)
-        self._joint_acc, self._ang_acc = np.zeros(8), np.zeros(3)
-        self._jv_prev, self._w_prev = np.zeros(8), np.zeros(3)
+        # the joints' and the base rate's low-passed accelerations, their last velocities (rows of _rates)
+        self._rates = np.zeros((4, 8))
+        self._joint_acc, self._ang_acc = self._rates[0], self._rates[1, 0:3]
         self._R, self._a_body = np.eye(3), np.zeros(3)  # the period's rotation; the base's acceleration (base frame)
         self._meas = np.zeros((5, 8))  # the period's gyro, accel (3 each), joint_pos, joint_vel, joint_torque (8 each)
         self._spans = np.ascontiguousarray(self.map.spans if self.map is not None else np.zeros((0, 7)), dtype=float)
@@ -120,7 +121,7 @@ class FilterEstimator:
         m = self._meas
         m[0, 0:3], m[1, 0:3] = meas.gyro, meas.accel
         m[2], m[3], m[4] = meas.joint_pos, meas.joint_vel, meas.joint_torque
-        gyro, accel, jp, jv, tau = m[0, 0:3], m[1, 0:3], m[2], m[3], m[4]
+        accel = m[1, 0:3]
         first = self._t is None
         dt = 0.0 if first else float(meas.t - self._t)
         self._t = meas.t
@@ -128,17 +129,16 @@ class FilterEstimator:
         if first:  # level unless the accelerometer reads a base at rest (a spawn on its legs but unpowered falls)
             at_rest = abs(float(np.linalg.norm(accel)) - GRAVITY_MPS2) < 0.05 * GRAVITY_MPS2
             att.reset(quat_from_gravity(accel) if at_rest else np.array([1.0, 0.0, 0.0, 0.0]))
-        call("filter_front", K, first, dt, prm, gyro, accel, att.quat, att.bias, att.rate, self._R, self._accel_est,
-             kf.x, kf.P, self._a_body)  # fmt: skip
-        legs.set_state(att.quat, att.rate, jp, jv)
-        call("filter_rates", K, first, dt, prm, spans, kf.x, legs.centre_rel, self._normals, jv, att.rate,
-             self._joint_acc, self._ang_acc, self._jv_prev, self._w_prev)  # fmt: skip
+        call("filter_front", K, first, dt, prm, m, att.quat, att.bias, att.rate, self._R, self._accel_est, kf.x, kf.P,
+             self._a_body)  # fmt: skip
+        call("filter_legs_in", K, first, dt, prm, spans, kf.x, m, att.quat, att.rate, self._a_body, legs.index, legs.q,
+             legs.v, legs.a, legs.centre_rel, self._normals, self._rates)  # fmt: skip
         legs.kinematics(self._normals)
-        legs.contact_forces(self._a_body, tau, self._joint_acc, self._ang_acc)
+        legs.forces(m[4])
         st = self.state
         self.height_m = float(call("filter_back", K, first, dt, prm, spans, kf.x, kf.P, kf._skipped, legs.force,
                                    self._normals, legs.contact_rel, legs.base_velocity, self.contact,
                                    self.normal_force, self._accel_est, self._v_prev, self._R, legs.q, legs.v, st.q,
-                                   st.v))  # fmt: skip
+                                   st.v, kf.work))  # fmt: skip
         st.t = meas.t
         return st

@@ -125,17 +125,20 @@ def kf_predict(x, P, a, dt, qa, pw2, gw2):
 
 
 @stage
-def kf_update(x, P, skipped, H, y, Rm, gate):
-    """The measurement ``y = H x + e``, ``e ~ N(0, Rm)`` (``H`` m x n, m <= 4; Joseph form), with the
-    gate of :meth:`~lwhr_qp.estimation.linear_kf.LinearKF.update` (``skipped[0]`` its count).
-    Returns False where it skipped the update (or ``H P H^T + Rm`` is not positive definite)."""
+def kf_update(x, P, skipped, H, y, Rm, gate, W):
+    """The measurement ``y = H x + e``, ``e ~ N(0, Rm)`` (``H`` m x n, m <= 4, n <= 8; Joseph form), with the
+    gate of :meth:`~lwhr_qp.estimation.linear_kf.LinearKF.update` (``skipped[0]`` its count); ``W``
+    (7, 8, 8): the work arrays.  Returns False where it skipped the update (or ``H P H^T + Rm`` is not
+    positive definite)."""
     m, n = H.shape[0], H.shape[1]
-    HP, S_, L, inn, z = np.zeros((m, n)), np.empty((m, m)), np.empty((m, m)), np.empty((m, 1)), np.empty((m, 1))
+    HP, S_, L, inn, z, Kt = W[0, :m, :n], W[1, :m, :m], W[2, :m, :m], W[3, :m, 0:1], W[3, :m, 1:2], W[4, :m, :n]
     for r in range(m):
         inn[r, 0] = y[r]
         for j in range(n):
             inn[r, 0] -= H[r, j] * x[j]
-            for i in range(n):
+        for i in range(n):
+            HP[r, i] = 0.0
+            for j in range(n):
                 HP[r, i] += P[i, j] * H[r, j]  # (P H^T)^T
     for r in range(m):
         for c in range(m):
@@ -152,32 +155,31 @@ def kf_update(x, P, skipped, H, y, Rm, gate):
             skipped[0] += 1
             return False
         skipped[0] = 0
-    Kt = np.empty((m, n))  # K^T = S^-1 (P H^T)^T
-    cholesky_solve(S_, HP, m, n, L, Kt)
+    cholesky_solve(S_, HP, m, n, L, Kt)  # K^T = S^-1 (P H^T)^T
     for i in range(n):
         for r in range(m):
             x[i] += Kt[r, i] * inn[r, 0]
-    joseph(P, Kt, H, Rm)
+    joseph(P, Kt, H, Rm, W[5, :n, :n], W[6, :n, :n], W[3, :n, 2 : 2 + m])
     return True
 
 
 @stage
-def joseph(P, Kt, H, Rm):
-    """``P <- A P A^T + K Rm K^T``, ``A = I - K H`` (``Kt`` = K^T), in place."""
+def joseph(P, Kt, H, Rm, A, AP, KR):
+    """``P <- A P A^T + K Rm K^T``, ``A = I - K H`` (``Kt`` = K^T), in place; ``A``, ``AP`` (n x n), ``KR``
+    (n x m): work arrays."""
     m, n = H.shape[0], H.shape[1]
-    A, AP = np.zeros((n, n)), np.zeros((n, n))
     for i in range(n):
-        A[i, i] = 1.0
         for j in range(n):
+            A[i, j] = 1.0 if i == j else 0.0
             for r in range(m):
                 A[i, j] -= Kt[r, i] * H[r, j]
     for i in range(n):
         for j in range(n):
+            AP[i, j] = 0.0
             for k in range(n):
                 AP[i, j] += A[i, k] * P[k, j]
-    KR = np.zeros((n, m))
-    for i in range(n):
         for c in range(m):
+            KR[i, c] = 0.0
             for r in range(m):
                 KR[i, c] += Kt[r, i] * Rm[r, c]
     for i in range(n):
@@ -276,10 +278,12 @@ def leg_state(quat, rate, joint_pos, joint_vel, k_rev, q_rev, k_cont, q_cont, v_
 
 
 @stage
-def filter_front(first, dt, prm, gyro, accel, quat, bias, rate, R, accel_est, x, P, a_body):
+def filter_front(first, dt, prm, meas, quat, bias, rate, R, accel_est, x, P, a_body):
     """A period's attitude and prediction (:class:`~lwhr_qp.estimation.filter.FilterEstimator`, steps 1
-    and 2): "up" is the specific force less the base's acceleration estimated last period; ``R`` the
-    new rotation, ``a_body`` the base's acceleration in its own frame."""
+    and 2) from ``meas`` (5, 8): the gyro and the accelerometer (its rows 0 and 1, first 3), then the
+    joints' positions, velocities and torques.  "Up" is the specific force less the base's acceleration
+    estimated last period; ``R`` the new rotation, ``a_body`` the base's acceleration in its own frame."""
+    gyro, accel = meas[0], meas[1]
     if not first and dt > 0.0:
         up = np.empty(3)
         for i in range(3):
@@ -317,6 +321,29 @@ def filter_rates(first, dt, prm, spans, x, centre_rel, normals, joint_vel, rate,
 
 
 @stage
+def filter_legs_in(first, dt, prm, spans, x, meas, quat, rate, a_body, legs_i, legs_q, legs_v, legs_a, centre_rel,
+                   normals, rates):  # fmt: skip
+    """The legs' inputs (steps 3's): their configuration and velocity (:func:`leg_state`; ``legs_i`` (5, 8):
+    ``k_rev``, ``q_rev``, ``k_cont``, ``q_cont`` (-1 past their ends) and ``v_index``), the map's normal
+    under each wheel's last centre, and their accelerations (``legs_a``): the base's ``a_body``, its
+    rate's and the joints', differenced and low-passed over ``rate_tau_s`` (``rates`` (4, 8): the
+    joints' accelerations, the rate's (first 3), the last joint velocities and rate)."""
+    n_rev, n_cont = 0, 0
+    while n_rev < 8 and legs_i[0, n_rev] >= 0:
+        n_rev += 1
+    while n_cont < 8 and legs_i[2, n_cont] >= 0:
+        n_cont += 1
+    leg_state(quat, rate, meas[2], meas[3], legs_i[0, :n_rev], legs_i[1, :n_rev], legs_i[2, :n_cont],
+              legs_i[3, :n_cont], legs_i[4], legs_q, legs_v)  # fmt: skip
+    filter_rates(first, dt, prm, spans, x, centre_rel, normals, meas[3], rate, rates[0], rates[1, 0:3], rates[2],
+                 rates[3, 0:3])  # fmt: skip
+    for k in range(3):
+        legs_a[k], legs_a[3 + k] = a_body[k], rates[1, k]
+    for k in range(8):
+        legs_a[legs_i[4, k]] = rates[0, k]
+
+
+@stage
 def filter_initialise(prm, spans, contact_rel, x, P):
     """The first period: at rest at ``(X0, Y0)``, on the map's ground (or at height 0)."""
     g = np.zeros(2)
@@ -344,38 +371,40 @@ def filter_contact(prm, spans, x, force, normals, contact_rel, contact, normal_f
 
 
 @stage
-def filter_correct(prm, spans, x, P, skipped, contact, base_velocity, contact_rel):
+def filter_correct(prm, spans, x, P, skipped, contact, base_velocity, contact_rel, W):
     """The Kalman filter's updates from the wheels in contact: the odometry velocity and the base's
-    height above the wheel's ground (gated), then, with a map, that ground's height from the map."""
+    height above the wheel's ground (gated), then, with a map, that ground's height from the map.
+    ``W`` (10, 8, 8): the work arrays (:func:`kf_update`'s, then the rows' here)."""
     n = x.shape[0]
-    H, y, Rm = np.zeros((4, n)), np.empty(4), np.zeros((4, 4))
-    Hg, yg, Rg = np.zeros((1, n)), np.empty(1), np.full((1, 1), prm[MAP_R])
+    H, Rm, y, Hg, Rg, yg = W[7, 0:4, :n], W[8, 0:4, 0:4], W[9, 0, 0:4], W[7, 4:5, :n], W[8, 4:5, 4:5], W[9, 1, 0:1]
+    Rg[0, 0] = prm[MAP_R]
     for i in range(2):
         if contact[i] == 0.0:
             continue
         H[:, :] = 0.0
+        Rm[:, :] = 0.0
         for k in range(3):
             H[k, 3 + k], y[k], Rm[k, k] = 1.0, base_velocity[i, k], prm[VEL_R]
         H[3, 2], H[3, 6 + i], y[3], Rm[3, 3] = 1.0, -1.0, -contact_rel[i, 2], prm[HEIGHT_R]
-        if not kf_update(x, P, skipped, H, y, Rm, prm[GATE]):
+        if not kf_update(x, P, skipped, H, y, Rm, prm[GATE], W):
             continue  # an outlier (a wheel slipping, or on an edge): nor its map height
         if prm[HAS_MAP] != 0.0:
             Hg[0, :] = 0.0
             Hg[0, 6 + i] = 1.0
             yg[0] = T.height(spans, x[0] + contact_rel[i, 0], x[1] + contact_rel[i, 1])
-            kf_update(x, P, skipped, Hg, yg, Rg, 0.0)
+            kf_update(x, P, skipped, Hg, yg, Rg, 0.0, W)
 
 
 @stage
 def filter_back(first, dt, prm, spans, x, P, skipped, force, normals, contact_rel, base_velocity, contact,
-                normal_force, accel_est, v_prev, R, q_leg, v_leg, q_out, v_out):  # fmt: skip
+                normal_force, accel_est, v_prev, R, q_leg, v_leg, q_out, v_out, W):  # fmt: skip
     """A period's contact estimate, updates and output (:class:`~lwhr_qp.estimation.filter.FilterEstimator`,
     steps 4 and 5): ``q_out``, ``v_out`` in Pinocchio's convention; returns the base's height above
-    the ground under it (the map's, else the lower wheel ground's)."""
+    the ground under it (the map's, else the lower wheel ground's); ``W``: :func:`filter_correct`'s."""
     if first:
         filter_initialise(prm, spans, contact_rel, x, P)
     filter_contact(prm, spans, x, force, normals, contact_rel, contact, normal_force)
-    filter_correct(prm, spans, x, P, skipped, contact, base_velocity, contact_rel)
+    filter_correct(prm, spans, x, P, skipped, contact, base_velocity, contact_rel, W)
     if dt > 0.0:  # the base's acceleration: the filtered velocity's rate, low-passed
         alpha = dt / (dt + prm[ACCEL_TAU])
         for k in range(3):

@@ -55,6 +55,10 @@ class LegSensor:
         self._k_rev, self._q_rev = np.array(rev), np.array([model.q_index[k] for k in rev])
         self._k_cont, self._q_cont = np.array(cont), np.array([model.q_index[k] for k in cont])
         self._v_joint = np.ascontiguousarray(model.v_index, dtype=np.int64)
+        # the same scatter for the kernels: k_rev, q_rev, k_cont, q_cont (-1 past their ends), v_index
+        self.index = np.full((5, 8), -1, dtype=np.int64)
+        for row, idx in enumerate((self._k_rev, self._q_rev, self._k_cont, self._q_cont, self._v_joint)):
+            self.index[row, : len(idx)] = idx
         self._J = self.data.J  # (6, nv) world frame, every joint's column (Pinocchio's own array)
         self._oMi = [self.data.oMi[j] for j in model.wheel_joint_id]  # Pinocchio's placements, by reference
         self._oM = np.zeros((2, 4, 4))
@@ -92,8 +96,11 @@ class LegSensor:
             self.a[3:6] = base_ang_acc
         if joint_acc is not None:
             self.a[self._v_joint] = joint_acc
+        return self.forces(np.ascontiguousarray(joint_torque, dtype=float))
+
+    def forces(self, tau: np.ndarray) -> np.ndarray:
+        """:meth:`contact_forces` on the accelerations :attr:`a` holds; ``tau`` (8,) float64."""
         tau_full = pin.rnea(self.pin_model, self.data, self.q, self.v, self.a)  # the Jacobians stay kinematics'
-        tau = np.ascontiguousarray(joint_torque, dtype=float)
         if not self._call("leg_forces", K, self._Jl, self.contact_rel, self.centre_rel, tau_full, tau, self.leg_cols,
                           self.leg_joints, self.force):  # fmt: skip
             raise DegenerateGeometryError("leg force: the contact Jacobian's normal equations are singular")

@@ -39,6 +39,7 @@ class LinearKF:
         self.x = np.zeros(N_STATES)
         self.P = np.eye(N_STATES)
         self._skipped = np.zeros(1, dtype=np.int64)  # gated updates skipped in a row (update's gate)
+        self.work = np.zeros((10, N_STATES, N_STATES))  # the update's work arrays (kernels.kf_update, filter_correct)
 
     @property
     def skipped(self) -> int:
@@ -65,4 +66,4 @@ class LinearKF:
         if H.shape[0] > 4 or H.shape[1] != N_STATES or y.shape != (H.shape[0],) or R.shape != (H.shape[0],) * 2:
             raise InvalidInputError(f"Kalman filter: H {H.shape}, y {y.shape}, R {R.shape}: expected m x "
                                     f"{N_STATES}, m and m x m with m <= 4")  # fmt: skip
-        return bool(K.kf_update(self.x, self.P, self._skipped, H, y, R, float(gate)))
+        return bool(K.kf_update(self.x, self.P, self._skipped, H, y, R, float(gate), self.work))
