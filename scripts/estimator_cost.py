@@ -1,13 +1,14 @@
 """What the filter estimator costs per control period, alone and in the loop.
 
 1. A ``robot``-realism run of ``--duration`` seconds on the paper course (closed form, gains
-   ``stiff-height``) records every period's measurements; a fresh :class:`FilterEstimator` (with the
-   run's map) replays them: the mean and median of ``update``'s wall time per period (``--record PATH``
-   also saves the measurements and the estimates to an ``.npz``).
+   ``stiff-height``; the runner's spawn, then sense, estimate, control, actuate) records every period's
+   measurements; a fresh :class:`FilterEstimator` (with the run's map) replays them: the mean and
+   median of ``update``'s wall time per period (``--record PATH`` also saves the measurements and the
+   estimates to an ``.npz``; ``--metrics PATH`` the ``robot`` run's metrics).
 2. ``simulate_whole`` over the same run under ``robot`` and ``ideal``, interleaved ``--repeats`` times in
    this process: each one's mean loop cost per period (the mean of ``timings['loop']``), its wall, the ratio.
 
-    python scripts/estimator_cost.py [--duration 5] [--repeats 3] [--record PATH]
+    python scripts/estimator_cost.py [--duration 5] [--repeats 3] [--record PATH] [--metrics PATH]
 """
 
 import argparse
@@ -20,29 +21,24 @@ from types import SimpleNamespace
 import numpy as np
 
 from lwhr_qp.estimation import filter as F
-from lwhr_qp.sim import RunConfig, simulate, simulate_whole
+from lwhr_qp.sim import RunConfig, _spawn, simulate_whole
 from lwhr_qp.terrain import load_course
 
 FIELDS = ("gyro", "accel", "joint_pos", "joint_vel", "joint_torque")
 
 
 def record_run(duration: float):
-    """The run's estimator and every period's measurements (copies)."""
-    seen, orig = [], F.FilterEstimator.update
-    built = []
-
-    def spy(self, meas):
-        if not built or built[-1] is not self:
-            built.append(self)
+    """The run's estimator and every period's measurements (copies): the runner's own spawn, then
+    sense, estimate, control and actuate, each period (the loop of :func:`lwhr_qp.sim.simulate` without
+    its log and checks); and the same configuration's :func:`simulate_whole` result (its metrics)."""
+    run = _spawn(_config("robot", duration))
+    seen, plant, est = [], run.plant, run.estimator
+    for _ in range(run.n_steps):
+        meas = plant.sense()
         seen.append(SimpleNamespace(t=float(meas.t), **{k: np.array(getattr(meas, k), dtype=float) for k in FIELDS}))
-        return orig(self, meas)
-
-    F.FilterEstimator.update = spy
-    try:
-        result = simulate(_config("robot", duration))
-    finally:
-        F.FilterEstimator.update = orig
-    return built[-1], seen, result
+        if plant.actuate(run.controller.step(est.update(meas), run.terrain)):
+            break
+    return est, seen, simulate_whole(_config("robot", duration))
 
 
 def _config(realism: str, duration: float) -> RunConfig:
