@@ -278,6 +278,7 @@ def realism_keys(ideal_runs: list[dict], realism_runs: list[dict], name: str) ->
     ratio = statistics.median(ratios)
     return {
         "realism": name,
+        "realism_steps": realism_runs[0]["steps"],  # fewer than the ideal run's where the robot fell first
         "realism_loop_mean_us": statistics.median(x["loop_mean_us"] for x in realism_runs),
         "realism_mean_per_mj_step": statistics.median(x["loop_mean_per_mj_step"] for x in realism_runs),
         "realism_mean_per_mj_step_runs": [round(x["loop_mean_per_mj_step"], 3) for x in realism_runs],
