@@ -12,10 +12,15 @@ import pinocchio as pin
 
 from lwhr_qp import params as P
 from lwhr_qp.control.model import terrain_normal
-from lwhr_qp.estimation.attitude import quat_from_gravity, quat_to_matrix
+from lwhr_qp.estimation.attitude import quat_from_gravity
 
 G = P.GRAVITY_MPS2
 MAX_SKIPPED = 50
+
+
+def quat_to_matrix(w, x, y, z):
+    """Pinocchio's rotation of the unit quaternion ``(w, x, y, z)``."""
+    return pin.Quaternion(w, x, y, z).toRotationMatrix()
 
 
 def mahony(quat, bias, gyro, accel, dt, kp, ki, band):

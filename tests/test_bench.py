@@ -109,7 +109,8 @@ def test_loop_benchmarks_under_a_realism_beside_ideal():
     plain = loop_benchmarks(configs=configs, duration_s=0.03, repeats=1)["closed-form"]
     row = loop_benchmarks(configs=configs, duration_s=0.03, repeats=1, realism="robot")["closed-form"]
     assert set(plain) < set(row) and not any(k.startswith("realism") for k in plain)
-    assert row["steps"] == 30 == row["realism_steps"] and row["realism"] == "robot" and REALISM_TARGET == 1.2 == row["realism_target"]
+    assert row["steps"] == 30 == row["realism_steps"] and row["realism"] == "robot"
+    assert REALISM_TARGET == 1.2 == row["realism_target"]
     assert row["realism_over_ideal_mean"] == pytest.approx(row["realism_loop_mean_us"] / row["loop_mean_us"], rel=1e-12)
     assert row["realism_over_ideal_mean_runs"] == [round(row["realism_over_ideal_mean"], 3)]
     assert row["realism_target_met"] == (row["realism_over_ideal_mean"] <= 1.2)

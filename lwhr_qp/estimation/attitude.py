@@ -22,12 +22,11 @@ from . import kernels as K
 
 
 def quat_to_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
-    """The rotation matrix (base to world) of the unit quaternion ``(w, x, y, z)``."""
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
+    """The rotation matrix (base to world) of the unit quaternion ``(w, x, y, z)``
+    (:func:`lwhr_qp.estimation.kernels.quat_rotation`)."""
+    R = np.empty((3, 3))
+    K.quat_rotation(np.array([w, x, y, z], dtype=float), R)
+    return R
 
 
 def quat_from_gravity(accel: np.ndarray, yaw: float = 0.0) -> np.ndarray:
