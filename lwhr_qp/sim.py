@@ -574,8 +574,7 @@ def _ended(run: _Run, k: int, t: float) -> bool:
 def _fell(run: _Run) -> bool:
     """The fall checks (module docstring); after the finish a fall ends the extension only."""
     plant, d = run.plant, run.plant.d
-    roll, pitch = plant.tilt_deg()
-    base_h = plant.base_height_m()
+    roll, pitch, base_h = plant.fall_terms()  # as the period's check measured them (MujocoRobot.check)
     if base_h < FALL_HEIGHT_FRACTION * run.nominal_base_height:
         reason = f"base height {base_h:.3f} m < 60% of nominal"
     elif abs(roll) > FALL_TILT_DEG or abs(pitch) > FALL_TILT_DEG:

@@ -23,14 +23,16 @@ import mujoco
 import numpy as np
 
 from .. import params as P
+from ..control.stages import jit as J
 from ..errors import InvalidInputError
+from . import checks as CK
 from .mj_contacts import scan_once
 
 MUJOCO_STEP_S = 0.001  # the MuJoCo step of every scene (models/lwhr/lwhr.xml, <option timestep>)
 # MuJoCo warnings that mean the integration blew up (MuJoCo resets the state after BADQACC)
 UNSTABLE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                      mujoco.mjtWarning.mjWARN_BADQACC)  # fmt: skip
-_UNSTABLE_IDX = tuple(int(w) for w in UNSTABLE_WARNINGS)
+_UNSTABLE_IDX = np.array([int(w) for w in UNSTABLE_WARNINGS], dtype=np.int64)
 
 
 @dataclass
@@ -89,6 +91,9 @@ class MujocoRobot:
         d = self.d  # views into d fetched once (each attribute access builds a new array object)
         self._views = (d.warning.number, d.qpos, d.qvel)
         self._ctrl, self._R_base = d.ctrl, d.xmat[self.base_id].reshape(3, 3)
+        self._ground = course.terrain_map().spans  # the course's own (the truth), for the fall check's height
+        self._fall = np.full(3, np.nan)  # roll, pitch (deg) and base height (m) after the last check
+        self._check = None  # checks.after_step's entry point, bound on the first check
         self.measurements = Measurements.ideal(m.nq, m.nv)
         self.grf_measured = np.zeros((2, 3))  # the last actuate's MuJoCo GRFs, world frame
 
@@ -146,8 +151,20 @@ class MujocoRobot:
         return ""
 
     def check(self, t_before: float) -> str:
-        """Why the simulation is no longer valid after the period begun at ``t_before`` ('' while it is)."""
-        return unstable(self.m, self.d, t_before, self._views)
+        """Why the simulation is no longer valid after the period begun at ``t_before`` ('' while it is);
+        while it is, also the fall check's terms (:meth:`fall_terms`), in one compiled call
+        (:func:`lwhr_qp.plant.checks.after_step`)."""
+        counts, qpos, qvel = self._views
+        a = (counts, _UNSTABLE_IDX, qpos, qvel, self._R_base, self._ground, self._fall)
+        if self._check is None:
+            self._check = J.entry(CK.after_step, *a) if J.ensure() else CK.after_step
+        return _why(self._check(*a), self.d, t_before)
+
+    def fall_terms(self) -> tuple[float, float, float]:
+        """The base's roll and pitch (deg) and its height above the ground under it (m), as the last
+        :meth:`check` that found the state valid measured them."""
+        roll, pitch, height = self._fall.tolist()
+        return roll, pitch, height
 
     # ------------------------------------------------------------------ ground truth (scoring only)
     def scan_contacts(self) -> tuple[tuple[bool, bool], int]:
@@ -175,19 +192,23 @@ def push_force(course, t: float) -> np.ndarray:
 
 
 def unstable(m, d, t_before: float, views=None) -> str:
-    """Why the state is no longer a valid simulation ('' if it is).
+    """Why the state is no longer a valid simulation ('' if it is): :func:`lwhr_qp.plant.checks.invalid`.
 
-    ``views``: ``(d.warning.number, d.qpos, d.qvel)`` fetched once (views into ``d``; this runs
-    every control step and each attribute access builds a new array object).
+    ``views``: ``(d.warning.number, d.qpos, d.qvel)`` fetched once (views into ``d``; each attribute
+    access builds a new array object).
     """
     counts, qpos, qvel = views if views is not None else (d.warning.number, d.qpos, d.qvel)
-    counts = counts.tolist()  # one array read
-    for w in _UNSTABLE_IDX:
-        if counts[w]:
-            return f"MuJoCo warning {mujoco.mjtWarning(w).name} (the simulation blew up and MuJoCo reset it)"
+    return _why(CK.invalid(counts, _UNSTABLE_IDX, qpos, qvel), d, t_before)
+
+
+def _why(code: int, d, t_before: float) -> str:
+    """The message of :func:`lwhr_qp.plant.checks.invalid`'s ``code``, the time going back checked between
+    the warnings and the finite test."""
+    if code > 0:
+        return f"MuJoCo warning {mujoco.mjtWarning(code - 1).name} (the simulation blew up and MuJoCo reset it)"
     if d.time < t_before:
         return f"simulation time went back from {t_before:.4f} s to {d.time:.4f} s (MuJoCo reset the state)"
-    if not math.isfinite(sum(qpos.tolist()) + sum(qvel.tolist())):  # inf or nan anywhere makes the sum so
+    if code == CK.NON_FINITE:
         return "non-finite qpos/qvel"
     return ""
 
@@ -245,6 +266,6 @@ def ground_touchers(m, wheel_body_ids) -> list[list[int]]:
 
 
 def tilt_deg(R: np.ndarray) -> tuple[float, float]:
-    """Roll and pitch (deg) of ``R``: the first two ZYX Euler angles."""
-    (_, _, _), (_, _, _), (r20, r21, r22) = R.tolist()
-    return math.degrees(math.atan2(r21, r22)), math.degrees(math.asin(max(-1.0, min(1.0, -r20))))
+    """Roll and pitch (deg) of ``R``: the first two ZYX Euler angles (:func:`lwhr_qp.plant.checks.roll_pitch_deg`)."""
+    roll, pitch = CK.roll_pitch_deg(np.asarray(R, dtype=float))
+    return float(roll), float(pitch)
