@@ -5,6 +5,7 @@ import pytest
 
 from lwhr_qp.control.controller import Controller
 from lwhr_qp.control.model import LwhrModel
+from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.studies import decoupling as dc
 
 
@@ -70,3 +71,14 @@ def test_short_measurement_departs_from_eq28(monkeypatch):
     assert -10.0 < g["f1z"] < -4.0  # measured at home: about -7 N per 10 N
     assert r["hold_mean"]["grf_commanded"]["f1z"] != 0.0  # ... until the loop reacts to the motion
     assert r["both_wheels_in_contact"]
+
+
+@pytest.mark.parametrize("bad", [np.zeros(5), np.array([1.0, np.nan, 0.0, 0.0, 0.0, 0.0]), "ten newtons"])
+def test_a_bad_offset_is_a_one_line_error_naming_it(robot, bad):
+    st = _home_state(robot)
+    ctrl = Controller(robot, v_desired_mps=0.0)
+    ctrl.com_height_desired_m = float(st.com_in_world[2])
+    ctrl.position_task_offset_n = bad
+    with pytest.raises(InvalidInputError, match="position_task_offset_n must be 6 finite forces") as e:
+        ctrl.step(st, 0.0)
+    assert "\n" not in str(e.value)

@@ -31,8 +31,8 @@ from lwhr_qp.control.stages import logrow as LR
 from lwhr_qp.control.strategies import make_actuation
 from lwhr_qp.control.task_layer import FrictionAwareTaskLayer, default_gains, make_task_layer
 from lwhr_qp.control.terrain_map import TerrainMap
-from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.control.wbc.build import LANDING_SINK_M
+from lwhr_qp.errors import InvalidInputError
 from lwhr_qp.estimation import EstimatedState
 from lwhr_qp.plant.mujoco_robot import scan_contacts as _scan_contacts
 from lwhr_qp.runlog import ColumnLog
@@ -119,10 +119,13 @@ class Lockstep:
         tau, diag = ctrl.step(st, 0.5 * (h1 + h2), contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
         return tau, diag, slopes, est, contact
 
-    def run(self, steps, check):
+    def run(self, steps, check, before=None):
+        """``steps`` lockstep steps, ``check(self, k, ...)`` after each; ``before(self, k)`` ahead of each."""
         m, d = self.m, self.d
         for k in range(steps):
             t = d.time
+            if before is not None:
+                before(self, k)
             mj_state = d.qpos[3:15].tolist() + d.qvel[6:14].tolist()  # the log's pose and rates, before mj_step
             tau, diag, slopes, est, contact = self.python_step(k)
             self.f_robot.mj_to_pin(d.qpos, d.qvel, out=(self.f_state.q, self.f_state.v))  # the ideal estimator
@@ -412,6 +415,51 @@ def test_fast_step_equals_python_step_with_the_drop_preview_at_a_heading():
     assert counts["preview_steps"] > 50, counts  # measured: 130
     # the one-wheel panel's steps, compiled too (measured: all 4000 steps compiled, 156 of them one-wheel)
     assert counts["compiled_one_wheel_steps"] > 100 and counts["compiled_steps"] == 4000, counts
+
+
+# the decoupling study's extra force on (32)'s f_p (N, world, [f_p1; f_p2]), set within the run at step OFFSET_ON
+# and cleared at OFFSET_OFF (Controller.position_task_offset_n: the back record's fp_offset follows it)
+OFFSET_N = np.array([15.0, 0.0, 0.0, -10.0, 5.0, 0.0])
+OFFSET_ON, OFFSET_OFF = 300, 2700
+
+
+def _offset_window(run, k):
+    for ctrl in (run.ctrl, run.f_ctrl):
+        ctrl.position_task_offset_n = OFFSET_N.copy() if OFFSET_ON <= k < OFFSET_OFF else None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy, solver, steps", [("closed-form", None, 3000), ("wbc", "daqp-native", 1200)])
+def test_fast_step_equals_python_step_with_a_position_task_offset(strategy, solver, steps):
+    """Controller.position_task_offset_n set on both controllers after construction (from step OFFSET_ON to
+    OFFSET_OFF): the compiled step against the Python path in lockstep on the paper course (the default loop:
+    the two-contact, one-wheel and lost-contact steps; wbc: its references' f_p), within RTOL; against the same
+    run without the offset the torques are bit for bit the same before OFFSET_ON and differ at it."""
+    if solver == "daqp-native":
+        pytest.importorskip("daqp")
+    errors, counts, taus = {}, {}, {}
+    compare = _compare_wbc if strategy == "wbc" else _compare
+
+    def keep(check, name):
+        def kept(run, k, tau, *rest):
+            check(run, k, tau, *rest)
+            taus.setdefault(name, []).append(run.ctrl_fast.copy())
+
+        return kept
+
+    run = Lockstep(load_course("paper"), strategy, solver, flight=True)
+    assert FP.eligible(True, run.f_ctrl)
+    n = run.run(steps, keep(compare(errors, counts), "offset"), before=_offset_window)
+    assert n == steps
+    _assert_agree(run, n, errors, counts, f"paper {strategy} position-task offset")
+    assert counts["compiled_steps"] == n, counts
+    if strategy == "closed-form":  # the offset's window holds the one-wheel and both-airborne steps too
+        assert counts["one_wheel_steps"] > 10 and counts["no_wheel_steps"] > 5, counts
+    plain = Lockstep(load_course("paper"), strategy, solver, flight=True)
+    plain.run(OFFSET_ON + 1, keep(compare({}, {}), "plain"))
+    with_offset, without = np.array(taus["offset"][: OFFSET_ON + 1]), np.array(taus["plain"])
+    assert np.array_equal(with_offset[:OFFSET_ON], without[:OFFSET_ON])
+    assert np.abs(with_offset[OFFSET_ON] - without[OFFSET_ON]).max() > 1.0  # N m: the offset's torques
 
 
 DROP_CASES = [("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native")]

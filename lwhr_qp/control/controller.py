@@ -151,8 +151,9 @@ class Controller:
     dt: float = 1e-3
     wbc: WholeBodyQP | None = None  # set: the whole-body QP is the actuation layer (strategy "wbc")
     task_layer: TaskShaper | None = None  # None: the paper's task layer; else lwhr_qp.control.task_layer's shaping
-    # (6,) N, world frame: added to eq. (32)'s f_p when set (the decoupling study of (28),
-    # lwhr_qp/studies/decoupling.py); None in every run
+    # (6,) N, world frame, [f_p1; f_p2]: added to eq. (32)'s f_p when set (the decoupling study of (28),
+    # lwhr_qp/studies/decoupling.py), on every step (a wheel below weight 1: weighted as f_p) and on both paths
+    # (the back record's fp_offset, refilled when it changes, also within a run); None in every other run
     position_task_offset_n: np.ndarray | None = None
     # set: the terrain map ahead biases the pitch moment (31) and shifts the targets (23) before a
     # drop (lwhr_qp.control.drop_preview; the flight handling sets it for the paper's maps, and for wbc under the
@@ -246,7 +247,7 @@ class Controller:
         d = self.distributor
         return (id(self.gains), self.v_desired_mps, self.heading_rad, self.com_height_desired_m, self.dt,
                 id(self.drop_preview), id(d), d.theta_o, id(d.formulation), self.mu,
-                BR.layer_key(self.task_layer))  # fmt: skip
+                BR.layer_key(self.task_layer), BR.offset_key(self.position_task_offset_n))  # fmt: skip
 
     def _record(self):
         """:meth:`_back_record`'s storage, refilled when a parameter changed; the stages compiled
@@ -307,11 +308,9 @@ class Controller:
             f_star = shaper.shape_forward_command(st, f_star, self.mu)
         # eq. (23) in the local frame, delta*_x = 0 (wheels side by side), shifted before a drop
         SC.targets(self._bk, np.ascontiguousarray(f, dtype=float), float(f_star))
-        # eq. (32): position task in the local frame, on the geometric contact points
+        # eq. (32): position task in the local frame, on the geometric contact points, plus position_task_offset_n
         SC.position(self._bk, SM.stacked_jacobians(st), st.v, st.com_velocity_in_world)
-        f_p = b.fp.copy()
-        if self.position_task_offset_n is not None:
-            f_p = f_p + self.position_task_offset_n
+        f_p = b.fp.copy()  # with position_task_offset_n added (the back record's fp_offset)
         return TaskReferences(
             phi=phi,
             wrench_set=wrench_set,
@@ -465,4 +464,3 @@ class Controller:
             J_GC = st.J_contact_material[i][:, 6:] - st.J_com[:, 6:]
             T[:, 3 * i : 3 * i + 3] = -J_GC[:, self._v_idx].T
         return T
-

@@ -201,7 +201,8 @@ def eligible(enabled: bool, ctrl) -> bool:
     (:class:`~lwhr_qp.control.task_layer.FrictionAwareTaskLayer`, its formulas the stages of
     :mod:`lwhr_qp.control.stages.shaping`) at any heading, and the closed form, ``auto`` or ``qp`` on a
     formulation without torque limits or a free ``f_G,x``, with or without flight handling (module
-    docstring), or ``wbc`` (its task layer and state assembly compiled, :meth:`FastStep._wbc_step`).
+    docstring), or ``wbc`` (its task layer and state assembly compiled, :meth:`FastStep._wbc_step`); with
+    ``Controller.position_task_offset_n`` too (the back record's ``fp_offset``, followed within the run).
     Every other run takes the Python path, among them a run with a task layer of the user's (any other
     :class:`~lwhr_qp.control.task_layer.TaskShaper`, a subclass too: :func:`~lwhr_qp.control.task_layer.compiles`).
     ``enabled``: the run asks for the compiled step (``RunConfig.fast_path``, and no per-step record)."""
@@ -211,7 +212,6 @@ def eligible(enabled: bool, ctrl) -> bool:
         numba_available()
         and (ctrl.wbc is None or ctrl.wbc.record is None)
         and compiles(ctrl.task_layer)
-        and ctrl.position_task_offset_n is None
         and dist.strategy in ("closed-form", "qp", "auto")
         and not F.torque_limits
         and not F.free_fx
@@ -287,6 +287,7 @@ class FastStep:
         self.times = (0.0, 0.0, 0.0)  # (build, solve, distribution) us, as sim._solver_times
         self.t_state = 0.0
         self._eps = [None, None, None, None]  # (-, -, _front, _back: control, _bind)
+        self._offset_on = ctrl.position_task_offset_n is not None  # (control: the record follows it)
 
     def use_map(self, terrain, preview) -> None:
         """The terrain map the kernels read (``terrain.spans``) and the drop preview on it (or ``None``;
@@ -315,6 +316,9 @@ class FastStep:
         """Step ``k`` at time ``t``: the torques into ``d.ctrl``, the row's floats into ``rows[k]``
         (every step of the run, whatever the contact estimate)."""
         q, v, eps = self.q, self.v, self._eps  # the kernels' entry points, bound on the first step (_bind)
+        if self._offset_on or self.ctrl.position_task_offset_n is not None:  # set, changed or cleared in the run:
+            self.ctrl._record()  # the back record's fp_offset follows it (Controller._params_key)
+            self._offset_on = self.ctrl.position_task_offset_n is not None
         q[:], v[:] = self.state.q, self.state.v  # the estimator's state, into the state record
         model, data = self._model, self._data
         pin.forwardKinematics(model, data, q, v)

@@ -16,6 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ... import params as P
+from ...errors import InvalidInputError
 from .jit import record_view
 
 _F = "f8"
@@ -32,6 +33,7 @@ BACK = np.dtype(
         ("kp_o", _F, (3,)), ("kd_o", _F, (3,)), ("kp_i", _F, (3,)), ("kd_i", _F, (3,)),
         ("kd_x", _F), ("accel_fb", _F), ("alpha", _F), ("dt", _F), ("v_d", _F), ("ki_x", _F), ("x_int_max", _F),
         ("cos_psi", _F), ("sin_psi", _F),  # the local frame R_L = Rz(psi)
+        ("fp_offset", _F, (6,)),  # added to (32)'s f_p, world frame (Controller.position_task_offset_n; else 0)
         ("bias", _F), ("shift", _F),  # the drop preview's pitch bias on (31) (N m) and shift of (23) (m)
         ("kp_land", _F), ("kd_land", _F),  # the landing support on f_G,z
         ("land_sink", _F),  # the whole-body QP's: the support on the sink beyond it only (< 0: the paper maps')
@@ -115,6 +117,7 @@ def fill_task(b, ctrl) -> None:
     b.cos_psi, b.sin_psi = math.cos(ctrl.heading_rad), math.sin(ctrl.heading_rad)
     if ctrl.heading_rad == 0.0:
         b.cos_psi, b.sin_psi = 1.0, 0.0
+    b.fp_offset[:] = offset_forces(ctrl.position_task_offset_n)
     b.kp_land, b.kd_land = FL.KP_LANDING_NPM, FL.KD_LANDING_NSPM
     b.land_sink = LANDING_SINK_M if ctrl.wbc is not None else -1.0  # (Controller.step's sink test)
     b.k_spin, b.press = FL.K_SPIN_NMS, FL.TOUCHDOWN_PRESS_M
@@ -127,6 +130,30 @@ def fill_task(b, ctrl) -> None:
     b.bias = b.shift = 0.0
     if preview is not None:
         b.bias, b.shift = preview.pitch_bias_nm(float(g.kp_o[1])), preview.shift_m
+
+
+def offset_forces(offset) -> np.ndarray:
+    """``Controller.position_task_offset_n`` as the record's six floats (N, world frame, ``[f_p1; f_p2]``):
+    zeros for ``None``; anything but six finite numbers is an :class:`~lwhr_qp.errors.InvalidInputError`."""
+    if offset is None:
+        return np.zeros(6)
+    try:
+        f = np.asarray(offset, dtype=float)
+    except (TypeError, ValueError):
+        f = np.full(7, np.nan)
+    if f.size != 6 or not np.all(np.isfinite(f)):
+        raise InvalidInputError(f"position_task_offset_n must be 6 finite forces (N), got {offset!r}")
+    return f.reshape(6)
+
+
+def offset_key(offset) -> tuple | None:
+    """What :func:`offset_forces` reads of ``offset`` (the controller refills the record when it changes)."""
+    if offset is None:
+        return None
+    try:
+        return tuple(np.asarray(offset, dtype=float).ravel().tolist())
+    except (TypeError, ValueError):
+        return (id(offset),)
 
 
 def fill_layer(b, ctrl) -> None:

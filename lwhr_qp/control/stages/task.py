@@ -219,9 +219,10 @@ def contact_targets(b, f, f_star):
 @stage
 def position_task(b, jac, v, vcom):
     """Eq. (32) in the local frame on the geometric contacts (``jac`` rows 9-14, velocities
-    relative to the CoM): ``f_p = R_L (K_P,i (p* - p) - K_D,i R_L^T v_rel)`` into ``b.fp`` (world)."""
+    relative to the CoM): ``f_p = R_L (K_P,i (p* - p) - K_D,i R_L^T v_rel)`` into ``b.fp`` (world), plus
+    ``b.fp_offset`` (``Controller.position_task_offset_n``, the decoupling study's extra force; else 0)."""
     c, s = b.cos_psi, b.sin_psi
-    vg, kp, kd, pxd, q, fp = b.vgeo, b.kp_i, b.kd_i, b.pxd, b.qloc, b.fp
+    vg, kp, kd, pxd, q, fp, off = b.vgeo, b.kp_i, b.kd_i, b.pxd, b.qloc, b.fp, b.fp_offset
     nv = v.shape[0]
     for r in range(6):
         acc = 0.0
@@ -237,4 +238,5 @@ def position_task(b, jac, v, vcom):
         fx = kp[0] * e - kd[0] * lx
         fy = kp[1] * 0.0 - kd[1] * ly
         fz = kp[2] * 0.0 - kd[2] * uz
-        fp[3 * i], fp[3 * i + 1], fp[3 * i + 2] = c * fx - s * fy, s * fx + c * fy, fz
+        j = 3 * i
+        fp[j], fp[j + 1], fp[j + 2] = c * fx - s * fy + off[j], s * fx + c * fy + off[j + 1], fz + off[j + 2]
