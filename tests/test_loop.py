@@ -50,7 +50,7 @@ class Lockstep:
     """The sim loop's set-up (sim._simulate), twice: a Python-path controller and a compiled one."""
 
     def __init__(self, course, strategy, solver=None, flight=False, spawn_height_m=0.0, wheel_speed_radps=0.0,
-                 heading_rad=0.0, task_layer="paper"):  # fmt: skip
+                 heading_rad=0.0, task_layer="paper", formulation=None):  # fmt: skip
         self.course, self.flight = course, flight
         self.m = m = course.build_model()
         self.d = d = mujoco.MjData(m)
@@ -68,7 +68,7 @@ class Lockstep:
         sides = []
         for _ in range(2):
             robot = LwhrModel()
-            distributor, wbc = make_actuation(robot, strategy, solver=solver)  # wbc: the whole-body QP or None
+            distributor, wbc = make_actuation(robot, strategy, solver=solver, formulation=formulation)  # wbc: or None
             layer = make_task_layer(task_layer, terrain=course.terrain_map())  # as assemble_controller
             ctrl = Controller(robot, distributor=distributor, gains=gains_by_name(default_gains(task_layer)),
                               v_desired_mps=5.0, mu=course.friction, dt=m.opt.timestep, wbc=wbc,
@@ -462,6 +462,42 @@ def test_fast_step_equals_python_step_with_a_position_task_offset(strategy, solv
     assert np.abs(with_offset[OFFSET_ON] - without[OFFSET_ON]).max() > 1.0  # N m: the offset's torques
 
 
+def _count_torque_rows(check):
+    """``check``, and on a step whose force QP has torque-limit rows: whether one binds (its ``T x`` within
+    1e-6 N m of a limit, the compiled step's QP answer) and whether the closed form exceeds a limit."""
+
+    def counted(run, k, tau, diag, slopes, est, contact):
+        check(run, k, tau, diag, slopes, est, contact)
+        b, counts = run.fast.back, run.counts
+        T, lim = b.tmap, b.tau_max
+        counts["closed_form_beyond"] = counts.get("closed_form_beyond", 0) + bool(np.any(np.abs(T @ b.fclosed) > lim))
+        if diag.strategy == "qp" and max(contact.weights) >= 1.0:
+            counts["qp_binding"] = counts.get("qp_binding", 0) + bool(np.any(np.abs(T @ b.grf) > lim - 1e-6))
+
+    return counted
+
+
+FORMULATION_CASES = [("torque_limited", "qp", 4600), ("torque_limited", "auto", 4600)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("formulation, strategy, steps", FORMULATION_CASES)
+def test_fast_step_equals_python_step_with_a_formulation(formulation, strategy, steps):
+    """The default loop on the paper course with the force QP's torque-limit rows (``torque_limited``: the map
+    ``tau = T f`` of eq. (22) in the kernels, stages.distribution.torque_map; auto's switch tests it too) against
+    the Python path in lockstep, DAQP, within RTOL, every step compiled."""
+    pytest.importorskip("daqp")
+    errors, counts = {}, {}
+    run = Lockstep(load_course("paper"), strategy, "daqp-native", flight=True, formulation=formulation)
+    run.counts = counts
+    assert FP.eligible(True, run.f_ctrl)
+    n = run.run(steps, _count_torque_rows(_compare(errors, counts)))
+    assert n > 2000
+    _assert_agree(run, n, errors, counts, f"paper {strategy} {formulation}")
+    assert counts["compiled_steps"] == n and counts.get("qp", 0) > 100, counts
+    assert counts["one_wheel_steps"] > 10 and counts["no_wheel_steps"] > 5, counts
+
+
 DROP_CASES = [("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native")]
 
 
@@ -574,7 +610,8 @@ def _step_count(monkeypatch):
         ({"strategy": "closed-form", "fast_path": False}, False),
         ({"strategy": "closed-form", "flight_handling": False}, True),  # the two-contact loop too
         ({"strategy": "closed-form", "task_layer": "friction-aware"}, True),  # the shipped layer compiled
-        ({"strategy": "qp", "formulation": "torque_limited"}, False),
+        ({"strategy": "qp", "formulation": "torque_limited"}, True),
+        ({"strategy": "auto", "formulation": "torque_limited"}, True),
         ({"strategy": "qp", "formulation": "free_fx"}, False),
         ({"strategy": "wbc"}, True),  # the kernels' state and task layer, the whole-body QP on them
         ({"strategy": "wbc", "solver": "proxqp-native"}, True),

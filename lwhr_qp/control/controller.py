@@ -458,9 +458,8 @@ class Controller:
         return tau, diag
 
     def _grf_to_torque(self, st: RobotState) -> np.ndarray:
-        """``T`` with ``tau = T f`` (actuator order): eq. (22) with ``f_C = -f``."""
-        T = np.zeros((8, 6))
-        for i in range(2):
-            J_GC = st.J_contact_material[i][:, 6:] - st.J_com[:, 6:]
-            T[:, 3 * i : 3 * i + 3] = -J_GC[:, self._v_idx].T
+        """``T`` with ``tau = T f`` (actuator order): eq. (22) with ``f_C = -f``
+        (:func:`lwhr_qp.control.stages.distribution.torque_map`)."""
+        T = np.empty((self._v_col.shape[0], 6))
+        SD.torque_map(np.ascontiguousarray(SM.stacked_jacobians(st)), self._v_col, T)
         return T

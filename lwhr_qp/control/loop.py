@@ -29,8 +29,9 @@ the row.  ``tests/test_loop.py`` checks every per-step output against the Python
 recorded states.  The path covers the paper's task layer and the shipped friction-aware one
 (:mod:`lwhr_qp.control.stages.shaping`, on the steps where ``Controller._contact_task`` shapes)
 at any heading (the drop preview's
-look-ahead too) with the closed form, ``auto`` or ``qp`` on a formulation without torque limits or a
-free ``f_G,x``; every other run takes the Python path (:func:`eligible`).  In the two-contact loop
+look-ahead too) with the closed form, ``auto`` or ``qp`` (with or without the formulation's torque-limit rows,
+the map ``tau = T f`` of eq. (22) in the back record's ``tmap``) on a formulation without a free ``f_G,x``;
+every other run takes the Python path (:func:`eligible`).  In the two-contact loop
 (``flight_handling=False``) the kernels compute every step.  In the default loop (flight handling)
 they compute every step where the contact estimate (computed in ``_front`` every step) has both
 wheels at contact weight 1, with the drop preview's lean (31) and shift (23)
@@ -111,12 +112,13 @@ def _load_kernels() -> None:
 # ------------------------------------------------------------------ the step's kernels
 @_jit
 def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2, v, A, G,
-           Pm, qv, mode, samples):  # fmt: skip
+           Pm, qv, mode, samples, v_idx):  # fmt: skip
     """State assembly, contact estimate, eqs. (29)-(31), (18), (19)-(21) and (``mode`` 1, 2) the QP build.
 
     ``ss``, ``es``, ``ws``: the state's, the estimator's and the weights' records, ``bk`` the back
     record's storage (lwhr_qp.control.stages); ``mode``: 0 closed form, 1 qp, 2 auto; ``samples``:
-    the drop preview's map samples ahead.
+    the drop preview's map samples ahead; ``v_idx``: the actuators' columns of ``v`` (with torque limits,
+    the map ``tau = T f`` of eq. (22) into the back record's ``tmap``).
     With flight handling the landing support on ``f_G,z`` is faded by the smaller weight
     (``flight.with_landing_damping``'s fade; for ``wbc`` on the sink beyond ``LANDING_SINK_M`` only, the
     back record's ``land_sink``).  Returns DONE (the closed form answered), NEED_QP or an error code (< 0)."""
@@ -127,6 +129,8 @@ def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vc
         return code
     C.landing_weights(ws, es[0].in_contact)
     st, w = ss[0], ws[0]
+    if BR.record_of(bk).tl != 0.0:  # the QP's torque-limit rows (and auto's test) read T
+        SD.torque_map(st.jac, v_idx, BR.record_of(bk).tmap)
     landing = 0.0  # ContactWeights.landing, with flight handling
     if par[PAR_FLIGHT] != 0.0:  # at weights 1 the fade is the landing factor itself (min(w1, w2) = 1)
         landing = C.landing(ws) * min(w.weights[0], w.weights[1])  # flight.with_landing_damping's fade
@@ -200,7 +204,7 @@ def eligible(enabled: bool, ctrl) -> bool:
     """Whether a run takes the compiled path: the paper's task layer or the shipped friction-aware one
     (:class:`~lwhr_qp.control.task_layer.FrictionAwareTaskLayer`, its formulas the stages of
     :mod:`lwhr_qp.control.stages.shaping`) at any heading, and the closed form, ``auto`` or ``qp`` on a
-    formulation without torque limits or a free ``f_G,x``, with or without flight handling (module
+    formulation without a free ``f_G,x`` (torque limits too), with or without flight handling (module
     docstring), or ``wbc`` (its task layer and state assembly compiled, :meth:`FastStep._wbc_step`); with
     ``Controller.position_task_offset_n`` too (the back record's ``fp_offset``, followed within the run).
     Every other run takes the Python path, among them a run with a task layer of the user's (any other
@@ -213,7 +217,6 @@ def eligible(enabled: bool, ctrl) -> bool:
         and (ctrl.wbc is None or ctrl.wbc.record is None)
         and compiles(ctrl.task_layer)
         and dist.strategy in ("closed-form", "qp", "auto")
-        and not F.torque_limits
         and not F.free_fx
         and dist.record is None
         and enabled
@@ -267,6 +270,9 @@ class FastStep:
         self.A[7:13] = self.back.sqeps[0] * np.eye(6)
         if self.problem is not None:
             self.G, self.h, self.Pm, self.qv = builder._G, builder._h, builder._P, builder._q
+            if F.torque_limits:  # h's torque-limit rows (the bounds' scale with them), once: tau_max is the model's
+                builder._torque_rows(np.zeros((len(ctrl._v_col), 6)), robot.torque_limit)
+                self.back.h_scale[0] = builder.h_scale
         else:
             self.G, self.h, self.Pm, self.qv = np.zeros((1, 6)), np.zeros(1), np.zeros((6, 6)), np.zeros(6)
         self._workspace, self._solver = dist._workspace, dist.solver
@@ -330,7 +336,8 @@ class FastStep:
         Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2 = self._pin
         out = self.out
         a = (self.par, self.ss, self.es, self.ws, self.bk, self.spans, self.coarse, self.fine, self.dirs, Mp, J, Jcom,
-             com0, vcom0, RB, t1, R1, t2, R2, v, self.A, self.G, self.Pm, self.qv, self.mode, self.samples)  # fmt: skip
+             com0, vcom0, RB, t1, R1, t2, R2, v, self.A, self.G, self.Pm, self.qv, self.mode, self.samples,
+             self.v_idx)  # fmt: skip
         code = (eps[2] or self._bind(2, _front, a))(*a)
         w = self.fw.weights
         if code < 0:
@@ -412,6 +419,8 @@ class FastStep:
         w1, w2 = (float(x) for x in self.fw.weights)
         both, only = w1 * w2, (w1 * (1.0 - w2), (1.0 - w1) * w2)
         fallbacks_before = dist.fallbacks
+        if dist.formulation.torque_limits:  # the single-contact QPs' torque rows (flight.lost_contact_torques)
+            dist.set_torque_map(b.tmap.copy(), self.lim)
         f, strings, best = np.zeros(6), _LOST_CONTACT[SC.AIRBORNE], 0.0
         self.times = (0.0, 0.0, 0.0)
         b.has_two[0] = 0.0

@@ -198,7 +198,9 @@ class ForceDistributor:
     def _within_torque(self, forces) -> bool:
         if not self.formulation.torque_limits or self.torque_map is None:
             return True
-        return bool(np.all(np.abs(self.torque_map @ forces) <= self.torque_limit + FEASIBILITY_TOL))
+        c = np.ascontiguousarray  # |T f| <= tau_max + FEASIBILITY_TOL (stages.distribution.within_torque)
+        return bool(SD.within_torque(c(self.torque_map, dtype=float), c(forces, dtype=float).reshape(6),
+                                     c(self.torque_limit, dtype=float)))  # fmt: skip
 
     def _closed_form(self, wrench, p1, p2, n1, n2, mu) -> DistributionResult:
         t0 = time.perf_counter()

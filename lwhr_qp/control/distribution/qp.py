@@ -264,9 +264,7 @@ class QPBuilder:
         G = self._G
         if torque_map is None or torque_limit is None:
             raise InvalidInputError(f"formulation {F.name!r} needs torque_map and torque_limit (the robot state)")
-        T = np.asarray(torque_map, float)
-        G[2 * N + 4 : 2 * N + 12] = T
-        np.negative(T, out=G[2 * N + 12 :])
+        SD.torque_rows(np.ascontiguousarray(torque_map, dtype=float), 2 * N + 4, G)
         if self._lim is None or not np.array_equal(self._lim, torque_limit):
             self._lim = np.array(torque_limit, dtype=float)
             self._h[2 * N + 4 : 2 * N + 12] = self._lim

@@ -45,6 +45,7 @@ BACK = np.dtype(
         # the distribution: theta_o of (20), the pyramid, the normal bounds, the QP's weights
         ("theta_o", _F), ("cone", _F), ("f_min", _F), ("f_max", _F), ("sqw", _F), ("w", _F, (6,)),
         ("otol", _F), ("sqeps", _F), ("h_scale", _F),
+        ("tl", _F), ("tau_max", _F, (8,)),  # the QP's torque-limit rows |T f| <= tau_max (1: the formulation's)
         # the friction-aware layer (lwhr_qp.control.task_layer, stages.shaping): on (1) or off, the frictions it
         # plans with now and before a panel (margin x mu, preview margin x mu), its preview (s, m), its ramp
         # window (m) and whether it reads the map (1) or only the current slopes (0)
@@ -62,6 +63,7 @@ BACK = np.dtype(
         ("prel", _F, (6,)),  # contacts relative to the CoM, [p1; p2]
         ("qloc", _F, (6,)),  # the same in the local frame
         ("fclosed", _F, (6,)), ("grf", _F, (6,)), ("frames", _F, (2, 3, 3)), ("resid", _F),
+        ("tmap", _F, (8, 6)),  # tau = T f (eq. 22), where the torque limits are on (b.tl)
         ("fstar", _F), ("shift_now", _F), ("x23", _F, (4,)), ("pxd", _F, (2,)), ("fp", _F, (6,)), ("vgeo", _F, (6,)),
         ("tau", _F, (8,)),
         # both wheels below weight 1: the blended forces, those for (23), whether there are any (stages.flight)
@@ -118,6 +120,7 @@ def fill_task(b, ctrl) -> None:
     if ctrl.heading_rad == 0.0:
         b.cos_psi, b.sin_psi = 1.0, 0.0
     b.fp_offset[:] = offset_forces(ctrl.position_task_offset_n)
+    b.tau_max[:] = ctrl.model.torque_limit
     b.kp_land, b.kd_land = FL.KP_LANDING_NPM, FL.KD_LANDING_NSPM
     b.land_sink = LANDING_SINK_M if ctrl.wbc is not None else -1.0  # (Controller.step's sink test)
     b.k_spin, b.press = FL.K_SPIN_NMS, FL.TOUCHDOWN_PRESS_M
@@ -197,3 +200,4 @@ def fill_distribution(b, dist, mu: float) -> None:
     b.sqeps = math.sqrt(F.eps)
     builder = dist._builder
     b.h_scale = builder.h_scale if builder is not None else 1.0
+    b.tl = 1.0 if F.torque_limits else 0.0

@@ -33,9 +33,10 @@ def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, l
                Pm, qv):  # fmt: skip
     """Eqs. (29)-(31), the drop preview, (18), the friction-aware layer's shaping (``b.fa``; ``shape``:
     the step runs the contact task, ``Controller._contact_task``), (19)-(21) into ``grf``; ``mode`` 0
-    closed form, 1 qp, 2 auto: the terrain frames and, for the QP (auto: outside a cone), its rows in
-    ``A``, ``G``, ``P``, ``q``.  ``vz_d``: the desired vertical velocity of (29) (the paper's 0), plus
-    the layer's rate on a long ramp of the map ``spans``.  Returns DONE, NEED_QP or an error code (< 0)."""
+    closed form, 1 qp, 2 auto: the terrain frames and, for the QP (auto: outside a cone or, with ``b.tl``,
+    beyond a torque limit of ``b.tmap``), its rows in ``A``, ``G``, ``P``, ``q``.  ``vz_d``: the desired
+    vertical velocity of (29) (the paper's 0), plus the layer's rate on a long ramp of the map ``spans``.
+    Returns DONE, NEED_QP or an error code (< 0)."""
     b = record_of(w)
     if b.fa != 0.0 and b.fa_map != 0.0:  # the friction-aware layer's rising height target (29)
         vz_d += SH.height_rate(spans, contacts, normals, vcom[0], b.fa_window)
@@ -57,7 +58,8 @@ def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, l
     if code < 0:
         return code
     if mode == 2 and SD.inside(b.fclosed, b.frames, dirs, b.cone, b.f_min, b.f_max):
-        return DONE  # auto: the closed form lies inside every cone and bound
+        if b.tl == 0.0 or SD.within_torque(b.tmap, b.fclosed, b.tau_max):
+            return DONE  # auto: the closed form lies inside every cone and bound (and the torque limits)
     code = SD.qp_rows(b, b.wshaped, b.prel, dirs, A, G, Pm, qv)
     return code if code < 0 else NEED_QP
 

@@ -207,11 +207,48 @@ def qp_cost(lam, p, w, sqw, A, Pm, qv):
 
 
 @stage
+def torque_map(jac, v_col, T):
+    """``T`` (actuators x 6) with ``tau = T f``: eq. (22) with ``f_C = -f``, ``tau = -(J_BC,i - J_G)^T f_i``
+    per wheel on the material contacts' Jacobians (``jac`` rows 3-8) and the CoM's (rows 0-2), at the
+    actuators' columns ``v_col`` of Pinocchio's ``v``."""
+    for a in range(v_col.shape[0]):
+        c = v_col[a]
+        for i in range(2):
+            for k in range(3):
+                T[a, 3 * i + k] = -(jac[3 + 3 * i + k, c] - jac[k, c])
+
+
+@stage
+def torque_rows(T, r0, G):
+    """The torque-limit rows ``-tau_max <= T f <= tau_max`` of ``G``: ``T`` from row ``r0``, then ``-T``."""
+    na = T.shape[0]
+    for a in range(na):
+        for k in range(6):
+            G[r0 + a, k] = T[a, k]
+            G[r0 + na + a, k] = -T[a, k]
+
+
+@stage
+def within_torque(T, f, lim):
+    """Whether the forces ``f`` need no torque beyond the limits: ``|T f| <= lim + FEASIBILITY_TOL``."""
+    for a in range(T.shape[0]):
+        tau = 0.0
+        for k in range(6):
+            tau += T[a, k] * f[k]
+        if not abs(tau) <= lim[a] + FEASIBILITY_TOL:
+            return False
+    return True
+
+
+@stage
 def qp_rows(b, lam, p, dirs, A, G, Pm, qv):
     """The force QP for the tracked wrench ``lam`` on the terrain frames ``b.frames``
-    (:func:`terrain_frames`): ``G``'s cone and bound rows, the output constraint's check (17),
-    ``P`` and ``q``.  Returns 0, or -6 (the wrench violates the output constraint)."""
+    (:func:`terrain_frames`): ``G``'s cone and bound rows (and with ``b.tl`` the torque-limit rows of
+    ``b.tmap``), the output constraint's check (17), ``P`` and ``q``.  Returns 0, or -6 (the wrench
+    violates the output constraint)."""
     cone_rows(b.frames, dirs, b.cone, G)
+    if b.tl != 0.0:
+        torque_rows(b.tmap, 2 * dirs.shape[0] + 4, G)
     big = 1.0
     for k in range(6):
         big = max(big, abs(lam[k]))
