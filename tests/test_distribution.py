@@ -199,6 +199,40 @@ def test_build_is_inspectable():
         build(form, np.r_[0, 0, 235.0, 0, 30, 0], p1, p2, n1, n2)
 
 
+def _free_fx_oracle(F, lam, p1, p2):
+    """The ``free_fx`` QP's ``P``, ``q``, ``A`` written out in numpy (x = [f; lambda]): the cost
+    1/2 w_int (n . f)^2 + 1/2 |W lambda|^2 - (W^2 lambda_set) . lambda + 1/2 eps |x|^2, n = [-u; u]/sqrt(2),
+    and the equalities G_C f - lambda = 0 (13), [p_GO x u; u] . lambda = 0 (17)."""
+    r = p2 - p1
+    u = r / np.linalg.norm(r)
+    n = np.r_[-u, u] / np.sqrt(2.0)
+    W2 = np.diag(np.square(F.wrench_weights))
+    P = np.zeros((12, 12))
+    P[:6, :6] = F.w_int * np.outer(n, n) + F.eps * np.eye(6)
+    P[6:, 6:] = W2 + F.eps * np.eye(6)
+    q = np.r_[np.zeros(6), -W2 @ lam]
+    A = np.zeros((7, 12))
+    A[:6, :6], A[:6, 6:] = contact_map(p1, p2), -np.eye(6)
+    A[6, 6:9], A[6, 9:] = np.cross((p1 + p2) / 2.0, u), u
+    return P, q, A
+
+
+def test_free_fx_problem_is_the_written_out_qp():
+    """build (stages.distribution.free_fx_cost, the compiled step's too) against the free_fx QP written out
+    here, at random geometries; the inequalities act on f only."""
+    rng = np.random.default_rng(3)
+    F = load_formulation("free_fx")
+    for _ in range(20):
+        w, p1, p2, n1, n2 = random_case(rng)
+        set_w = np.r_[0.0, 0.0, w[2:]]
+        prob = build(F, set_w, p1, p2, n1, n2, mu=1.0)
+        P, q, A = _free_fx_oracle(F, set_w, p1, p2)
+        np.testing.assert_allclose(prob.P, P, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(prob.q, q, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(prob.A, A, rtol=1e-13, atol=1e-15)
+        assert np.array_equal(prob.b, np.zeros(7)) and np.all(prob.G[:, 6:] == 0.0)
+
+
 def test_free_fx_redundant_equalities():
     """free_fx: which solvers cope with the rank-deficient equality rows."""
     rng = np.random.default_rng(7)

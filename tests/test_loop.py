@@ -462,9 +462,10 @@ def test_fast_step_equals_python_step_with_a_position_task_offset(strategy, solv
     assert np.abs(with_offset[OFFSET_ON] - without[OFFSET_ON]).max() > 1.0  # N m: the offset's torques
 
 
-def _count_torque_rows(check):
-    """``check``, and on a step whose force QP has torque-limit rows: whether one binds (its ``T x`` within
-    1e-6 N m of a limit, the compiled step's QP answer) and whether the closed form exceeds a limit."""
+def _count_formulation(check):
+    """``check``, and per step: with torque-limit rows, whether the closed form exceeds a limit and whether
+    a limit binds on the compiled step's QP answer (its ``T x`` within 1e-6 N m of it); with ``f_G,x``
+    free, whether the QP's ``f_1x + f_2x`` leaves the re-set's ``f_G,x`` (18) by more than 1 N."""
 
     def counted(run, k, tau, diag, slopes, est, contact):
         check(run, k, tau, diag, slopes, est, contact)
@@ -473,29 +474,37 @@ def _count_torque_rows(check):
         counts["closed_form_beyond"] = counts.get("closed_form_beyond", 0) + bool(np.any(np.abs(T @ b.fclosed) > lim))
         if diag.strategy == "qp" and max(contact.weights) >= 1.0:
             counts["qp_binding"] = counts.get("qp_binding", 0) + bool(np.any(np.abs(T @ b.grf) > lim - 1e-6))
+            freed = abs(b.grf[0] + b.grf[3] - b.wrench[0]) > 1.0
+            counts["fx_freed"] = counts.get("fx_freed", 0) + bool(freed)
 
     return counted
 
 
-FORMULATION_CASES = [("torque_limited", "qp", 4600), ("torque_limited", "auto", 4600)]
+FORMULATION_CASES = [("torque_limited", "qp", 4600), ("torque_limited", "auto", 4600), ("free_fx", "qp", 4600),
+                     ("free_fx", "auto", 4600)]  # fmt: skip
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("formulation, strategy, steps", FORMULATION_CASES)
 def test_fast_step_equals_python_step_with_a_formulation(formulation, strategy, steps):
     """The default loop on the paper course with the force QP's torque-limit rows (``torque_limited``: the map
-    ``tau = T f`` of eq. (22) in the kernels, stages.distribution.torque_map; auto's switch tests it too) against
-    the Python path in lockstep, DAQP, within RTOL, every step compiled."""
+    ``tau = T f`` of eq. (22) in the kernels, stages.distribution.torque_map; auto's switch tests it too) or
+    ``f_G,x`` free (``free_fx``: ``x = [f; lambda]`` with its equalities, stages.distribution.free_fx_cost)
+    against the Python path in lockstep, DAQP, within RTOL, every step compiled."""
     pytest.importorskip("daqp")
     errors, counts = {}, {}
     run = Lockstep(load_course("paper"), strategy, "daqp-native", flight=True, formulation=formulation)
     run.counts = counts
     assert FP.eligible(True, run.f_ctrl)
-    n = run.run(steps, _count_torque_rows(_compare(errors, counts)))
+    n = run.run(steps, _count_formulation(_compare(errors, counts)))
     assert n > 2000
     _assert_agree(run, n, errors, counts, f"paper {strategy} {formulation}")
-    assert counts["compiled_steps"] == n and counts.get("qp", 0) > 100, counts
+    assert counts["compiled_steps"] == n and counts.get("qp", 0) > 50, counts  # (measured: auto free_fx 66)
     assert counts["one_wheel_steps"] > 10 and counts["no_wheel_steps"] > 5, counts
+    if formulation == "torque_limited":  # the limits bind (measured: 53 QP steps)
+        assert counts["qp_binding"] > 10 and counts["closed_form_beyond"] > 10, counts
+    else:  # the QP moves f_G,x off the re-set's (measured: auto 61 steps)
+        assert counts["fx_freed"] > 40, counts
 
 
 DROP_CASES = [("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native")]
@@ -612,7 +621,8 @@ def _step_count(monkeypatch):
         ({"strategy": "closed-form", "task_layer": "friction-aware"}, True),  # the shipped layer compiled
         ({"strategy": "qp", "formulation": "torque_limited"}, True),
         ({"strategy": "auto", "formulation": "torque_limited"}, True),
-        ({"strategy": "qp", "formulation": "free_fx"}, False),
+        ({"strategy": "qp", "formulation": "free_fx"}, True),
+        ({"strategy": "closed-form", "formulation": "free_fx"}, True),
         ({"strategy": "wbc"}, True),  # the kernels' state and task layer, the whole-body QP on them
         ({"strategy": "wbc", "solver": "proxqp-native"}, True),
         ({"strategy": "wbc", "fast_path": False}, False),

@@ -29,9 +29,10 @@ the row.  ``tests/test_loop.py`` checks every per-step output against the Python
 recorded states.  The path covers the paper's task layer and the shipped friction-aware one
 (:mod:`lwhr_qp.control.stages.shaping`, on the steps where ``Controller._contact_task`` shapes)
 at any heading (the drop preview's
-look-ahead too) with the closed form, ``auto`` or ``qp`` (with or without the formulation's torque-limit rows,
-the map ``tau = T f`` of eq. (22) in the back record's ``tmap``) on a formulation without a free ``f_G,x``;
-every other run takes the Python path (:func:`eligible`).  In the two-contact loop
+look-ahead too) with the closed form, ``auto`` or ``qp`` on every shipped formulation (the torque-limit rows of
+``torque_limited``: the map ``tau = T f`` of eq. (22) in the back record's ``tmap``; ``free_fx``'s
+``x = [f; lambda]`` with its equalities, :meth:`FastStep._qp_arrays`) and with the decoupling study's
+position-task offset; every other run takes the Python path (:func:`eligible`).  In the two-contact loop
 (``flight_handling=False``) the kernels compute every step.  In the default loop (flight handling)
 they compute every step where the contact estimate (computed in ``_front`` every step) has both
 wheels at contact weight 1, with the drop preview's lean (31) and shift (23)
@@ -59,6 +60,7 @@ import time
 
 import numpy as np
 import pinocchio as pin
+import qpsolvers
 
 from ..errors import DegenerateGeometryError, InvalidInputError
 from . import contact_state as CS
@@ -203,21 +205,20 @@ ROW_POSE, ROW_RATES = LR.C_POSE, LR.C_RATES  # the log row's MuJoCo qpos[3:15] a
 def eligible(enabled: bool, ctrl) -> bool:
     """Whether a run takes the compiled path: the paper's task layer or the shipped friction-aware one
     (:class:`~lwhr_qp.control.task_layer.FrictionAwareTaskLayer`, its formulas the stages of
-    :mod:`lwhr_qp.control.stages.shaping`) at any heading, and the closed form, ``auto`` or ``qp`` on a
-    formulation without a free ``f_G,x`` (torque limits too), with or without flight handling (module
+    :mod:`lwhr_qp.control.stages.shaping`) at any heading, and the closed form, ``auto`` or ``qp`` on any
+    formulation (torque limits, a free ``f_G,x``), with or without flight handling (module
     docstring), or ``wbc`` (its task layer and state assembly compiled, :meth:`FastStep._wbc_step`); with
     ``Controller.position_task_offset_n`` too (the back record's ``fp_offset``, followed within the run).
-    Every other run takes the Python path, among them a run with a task layer of the user's (any other
-    :class:`~lwhr_qp.control.task_layer.TaskShaper`, a subclass too: :func:`~lwhr_qp.control.task_layer.compiles`).
+    Every other run takes the Python path: a run with a task layer of the user's (any other
+    :class:`~lwhr_qp.control.task_layer.TaskShaper`, a subclass too: :func:`~lwhr_qp.control.task_layer.compiles`),
+    one whose distributor or whole-body QP records its inputs (``record``, the studies'), or without numba.
     ``enabled``: the run asks for the compiled step (``RunConfig.fast_path``, and no per-step record)."""
     dist = ctrl.distributor
-    F = dist.formulation
     return (
         numba_available()
         and (ctrl.wbc is None or ctrl.wbc.record is None)
         and compiles(ctrl.task_layer)
         and dist.strategy in ("closed-form", "qp", "auto")
-        and not F.free_fx
         and dist.record is None
         and enabled
     )
@@ -262,19 +263,7 @@ class FastStep:
         self.coarse, self.fine = CS.COARSE_CS, CS.FINE_CS
         self.dirs = np.array(_facet_dirs(F.facets), dtype=float)
         # the QP: the builder's own problem and arrays (solve_with takes the problem as it is)
-        builder = dist._builder
-        self.problem = builder.problem if builder is not None and self.mode else None
-        self.A = np.zeros((19, 6))  # QPBuilder's stacked cost matrix (rows 0-12), then the terrain frames
-        if builder is not None:
-            self.A[:13] = builder._A
-        self.A[7:13] = self.back.sqeps[0] * np.eye(6)
-        if self.problem is not None:
-            self.G, self.h, self.Pm, self.qv = builder._G, builder._h, builder._P, builder._q
-            if F.torque_limits:  # h's torque-limit rows (the bounds' scale with them), once: tau_max is the model's
-                builder._torque_rows(np.zeros((len(ctrl._v_col), 6)), robot.torque_limit)
-                self.back.h_scale[0] = builder.h_scale
-        else:
-            self.G, self.h, self.Pm, self.qv = np.zeros((1, 6)), np.zeros(1), np.zeros((6, 6)), np.zeros(6)
+        self._qp_arrays(dist, robot.torque_limit)
         self._workspace, self._solver = dist._workspace, dist.solver
         # Pinocchio's arrays (views updated in place by its algorithms, fetched once) and ours
         self.q, self.v = self.st.q, self.st.v
@@ -294,6 +283,32 @@ class FastStep:
         self.t_state = 0.0
         self._eps = [None, None, None, None]  # (-, -, _front, _back: control, _bind)
         self._offset_on = ctrl.position_task_offset_n is not None  # (control: the record follows it)
+
+    def _qp_arrays(self, dist, torque_limit) -> None:
+        """The force QP's arrays the kernels write: the builder's own problem and arrays (solve_with takes the
+        problem as it is), or for ``free_fx`` (``x = [f; lambda]``, equalities ``A x = 0``) this step's own."""
+        F, builder = dist.formulation, dist._builder
+        self.problem = builder.problem if builder is not None and self.mode else None
+        self.A = np.zeros((19, 6))  # QPBuilder's stacked cost matrix (rows 0-12), then the terrain frames
+        if builder is not None:
+            self.A[:13] = builder._A
+        self.A[7:13] = self.back.sqeps[0] * np.eye(6)
+        self.beq = np.zeros(0)
+        if self.problem is not None:
+            self.G, self.h, self.Pm, self.qv = builder._G, builder._h, builder._P, builder._q
+            if F.torque_limits:  # h's torque-limit rows (the bounds' scale with them), once: tau_max is the model's
+                builder._torque_rows(np.zeros((len(torque_limit), 6)), torque_limit)
+                self.back.h_scale[0] = builder.h_scale
+        elif F.free_fx and self.mode:
+            N, lim = F.facets, np.asarray(torque_limit, dtype=float)
+            bounds = [np.zeros(2 * N), [F.f_max, F.f_max, -F.f_min, -F.f_min]]
+            h = np.concatenate(bounds + ([lim, lim] if F.torque_limits else []))
+            self.problem = qpsolvers.Problem(np.zeros((12, 12)), np.zeros(12), np.zeros((h.size, 12)), h,
+                                             np.zeros((7, 12)), np.zeros(7))  # fmt: skip
+            pr = self.problem  # its own arrays are the buffers (whether or not Problem copied them)
+            self.Pm, self.qv, self.G, self.h, self.A, self.beq = pr.P, pr.q, pr.G, pr.h, pr.A, pr.b
+        else:
+            self.G, self.h, self.Pm, self.qv = np.zeros((1, 6)), np.zeros(1), np.zeros((6, 6)), np.zeros(6)
 
     def use_map(self, terrain, preview) -> None:
         """The terrain map the kernels read (``terrain.spans``) and the drop preview on it (or ``None``;
@@ -461,8 +476,12 @@ class FastStep:
         except Exception:  # noqa: BLE001 - answered by the fallback, as ForceDistributor._qp does
             x = None
         t1 = time.perf_counter()
-        xa = _NAN6 if x is None else np.asarray(x, dtype=float)
-        ok = SC.answer(self.bk, self.G, self.h, xa, bool(found), self.dirs)
+        if self.beq.size:  # free_fx: x = [f; lambda], and its equalities
+            xa = _NAN12 if x is None else np.asarray(x, dtype=float)
+            ok = SC.answer_with_equalities(self.bk, self.G, self.h, self.A, self.beq, xa, bool(found), self.dirs)
+        else:
+            xa = _NAN6 if x is None else np.asarray(x, dtype=float)
+            ok = SC.answer(self.bk, self.G, self.h, xa, bool(found), self.dirs)
         if not ok:
             self.dist.fallbacks += 1
             if not found and status in ("solved", "exception"):
@@ -473,7 +492,7 @@ class FastStep:
         self.times = (0.0, solve, solve)
 
 
-_NAN6 = np.full(6, np.nan)
+_NAN6, _NAN12 = np.full(6, np.nan), np.full(12, np.nan)
 
 
 _CLOSED_FORM = {"strategy": "closed-form", "solver": None, "status": "closed-form"}

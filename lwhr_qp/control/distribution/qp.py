@@ -170,24 +170,11 @@ def build_with_frames(formulation, wrench, p1, p2, n1, n2, mu=None, torque_map=N
         return qpsolvers.Problem(P, -(GW @ lam), Gf, hf), frames
 
     # free_fx: x = [f; lambda];  G_C f - lambda = 0 and mu^O_O,y(lambda) = 0 (redundant rows)
-    u = np.array([ux, uy, uz]) / math.sqrt(ux * ux + uy * uy + uz * uz)
-    y = np.zeros(6)
-    p_GO = (np.asarray(p1, float) + np.asarray(p2, float)) / 2.0
-    y[0:3] = np.cross(p_GO, u)
-    y[3:6] = u  # y . lambda = u . (mu - p_GO x f) = mu^O_O,y
-    A = np.zeros((7, 12))
-    A[0:6, 0:6] = G
-    A[0:6, 6:12] = -np.eye(6)
-    A[6, 6:12] = y
-    b = np.zeros(7)
-    W2 = np.diag(np.square(formulation.wrench_weights))
-    P = np.zeros((12, 12))
-    P[0:6, 0:6] = formulation.w_int * np.outer(n_int, n_int) + formulation.eps * np.eye(6)
-    P[6:12, 6:12] = W2 + formulation.eps * np.eye(6)
-    q = np.zeros(12)
-    q[6:12] = -W2 @ lam
+    P, q, A = np.empty((12, 12)), np.empty(12), np.empty((7, 12))
+    F = formulation
+    SD.free_fx_cost(lam, np.array(a + b), float(F.w_int), float(F.eps), _squared_weights(F.wrench_weights), P, q, A)
     Gx = np.hstack([Gf, np.zeros((Gf.shape[0], 6))])
-    return qpsolvers.Problem(0.5 * (P + P.T), q, Gx, hf, A, b), frames
+    return qpsolvers.Problem(P, q, Gx, hf, A, np.zeros(7)), frames
 
 
 class QPBuilder:

@@ -46,6 +46,8 @@ BACK = np.dtype(
         ("theta_o", _F), ("cone", _F), ("f_min", _F), ("f_max", _F), ("sqw", _F), ("w", _F, (6,)),
         ("otol", _F), ("sqeps", _F), ("h_scale", _F),
         ("tl", _F), ("tau_max", _F, (8,)),  # the QP's torque-limit rows |T f| <= tau_max (1: the formulation's)
+        # free_fx (1): f_G,x left to the QP, x = [f; lambda] (stages.distribution.free_fx_cost), its w_int, eps, W^2
+        ("ffx", _F), ("w_int", _F), ("eps", _F), ("w2", _F, (6,)),
         # the friction-aware layer (lwhr_qp.control.task_layer, stages.shaping): on (1) or off, the frictions it
         # plans with now and before a panel (margin x mu, preview margin x mu), its preview (s, m), its ramp
         # window (m) and whether it reads the map (1) or only the current slopes (0)
@@ -199,5 +201,12 @@ def fill_distribution(b, dist, mu: float) -> None:
     b.otol = F.output_tolerance
     b.sqeps = math.sqrt(F.eps)
     builder = dist._builder
-    b.h_scale = builder.h_scale if builder is not None else 1.0
     b.tl = 1.0 if F.torque_limits else 0.0
+    b.ffx = 1.0 if F.free_fx else 0.0
+    b.w_int, b.eps = F.w_int, F.eps
+    b.w2[:] = np.square(np.asarray(F.wrench_weights, dtype=float))  # W^2, as build_with_frames
+    if builder is not None:
+        b.h_scale = builder.h_scale
+    else:  # max(1, |h|) of build_with_frames' h: the normal bounds (and the torque limits, fill_task's tau_max)
+        lim = float(np.max(b.tau_max)) if F.torque_limits else 0.0
+        b.h_scale = max(1.0, abs(F.f_max), abs(F.f_min), lim)

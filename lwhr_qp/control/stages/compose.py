@@ -23,6 +23,7 @@ from . import maps as SM
 from . import shaping as SH
 from . import task as ST
 from .back_record import record_of
+from .consts import FEASIBILITY_TOL
 from .jit import stage
 
 DONE, NEED_QP = 0, 1  # distribute's answers (>= 0); an error code is < 0
@@ -34,7 +35,8 @@ def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, l
     """Eqs. (29)-(31), the drop preview, (18), the friction-aware layer's shaping (``b.fa``; ``shape``:
     the step runs the contact task, ``Controller._contact_task``), (19)-(21) into ``grf``; ``mode`` 0
     closed form, 1 qp, 2 auto: the terrain frames and, for the QP (auto: outside a cone or, with ``b.tl``,
-    beyond a torque limit of ``b.tmap``), its rows in ``A``, ``G``, ``P``, ``q``.  ``vz_d``: the desired
+    beyond a torque limit of ``b.tmap``), its rows in ``A``, ``G``, ``P``, ``q`` (``b.ffx``, formulation
+    ``free_fx``: ``x = [f; lambda]``, ``A`` its equalities, for the set wrench).  ``vz_d``: the desired
     vertical velocity of (29) (the paper's 0), plus the layer's rate on a long ramp of the map ``spans``.
     Returns DONE, NEED_QP or an error code (< 0)."""
     b = record_of(w)
@@ -46,7 +48,8 @@ def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, l
     code = shaped_wrench(b, shape and b.fa != 0.0, spans, contacts, normals, vcom[0])
     if code < 0:
         return code
-    code = SD.closed_form(b.wshaped, b.prel, b.theta_o, b.fclosed)
+    # free_fx: the distribution takes the set wrench, its closed form the re-set one (ForceDistributor._tracked)
+    code = SD.closed_form(b.wrench if b.ffx != 0.0 else b.wshaped, b.prel, b.theta_o, b.fclosed)
     if code < 0:
         return code
     grf, fclosed = b.grf, b.fclosed
@@ -60,7 +63,10 @@ def distribute(w, ground, com, vcom, vz_d, RB, omega, contacts, normals, drop, l
     if mode == 2 and SD.inside(b.fclosed, b.frames, dirs, b.cone, b.f_min, b.f_max):
         if b.tl == 0.0 or SD.within_torque(b.tmap, b.fclosed, b.tau_max):
             return DONE  # auto: the closed form lies inside every cone and bound (and the torque limits)
-    code = SD.qp_rows(b, b.wshaped, b.prel, dirs, A, G, Pm, qv)
+    if b.ffx != 0.0:  # x = [f; lambda]: A holds the equalities
+        code = SD.free_fx_rows(b, b.wset, dirs, G, Pm, qv, A)
+    else:
+        code = SD.qp_rows(b, b.wshaped, b.prel, dirs, A, G, Pm, qv)
     return code if code < 0 else NEED_QP
 
 
@@ -98,6 +104,17 @@ def forward_shaped(b, vx):
 def answer(w, G, h, x, found, dirs):
     """:func:`lwhr_qp.control.stages.distribution.qp_answer` on the record of ``w``."""
     return SD.qp_answer(record_of(w), G, h, x, found, dirs)
+
+
+@stage
+def answer_with_equalities(w, G, h, Aeq, beq, x, found, dirs):
+    """:func:`answer` for a QP with equalities ``Aeq x = beq`` (``free_fx``): found and feasible only within
+    ``FEASIBILITY_TOL`` of them too; ``resid`` the largest violation of both."""
+    b = record_of(w)
+    r = SD.equality_residual(Aeq, beq, x)
+    ok = SD.qp_answer(b, G, h, x, found and r <= FEASIBILITY_TOL * b.h_scale, dirs)
+    b.resid = max(b.resid, r)
+    return ok
 
 
 @stage

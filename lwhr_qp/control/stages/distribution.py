@@ -259,6 +259,70 @@ def qp_rows(b, lam, p, dirs, A, G, Pm, qv):
 
 
 @stage
+def free_fx_cost(lam, p, w_int, eps, w2, Pm, qv, Aeq):
+    """The force QP with ``f_G,x`` free (formulation ``free_fx``), ``x = [f; lambda]`` (12): ``P`` =
+    blockdiag(``w_int n n^T + eps I``, ``W^2 + eps I``) with ``n = [-u; u] / sqrt(2)`` (null(G_C)), ``q = [0;
+    -W^2 lam]`` (``lam``: the set wrench, ``w2``: ``W^2``'s diagonal), and the equalities ``Aeq x = 0``:
+    ``G_C f - lambda = 0`` (13) and ``y . lambda = mu^O_O,y(lambda) = 0`` (17), ``y = [p_GO x u; u]``
+    (redundant with the first: rank 6 of 7)."""
+    ax, ay, az, bx, by, bz = p[0], p[1], p[2], p[3], p[4], p[5]
+    ux, uy, uz = bx - ax, by - ay, bz - az
+    k = 1.0 / math.sqrt(2.0 * (ux * ux + uy * uy + uz * uz))
+    n = (-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k)
+    for i in range(12):
+        qv[i] = 0.0
+        for j in range(12):
+            Pm[i, j] = 0.0
+    for i in range(6):
+        for j in range(6):
+            Pm[i, j] = w_int * (n[i] * n[j])
+        Pm[i, i] += eps
+        Pm[6 + i, 6 + i] = w2[i] + eps
+        qv[6 + i] = -(w2[i] * lam[i])
+    for r in range(7):
+        for j in range(12):
+            Aeq[r, j] = 0.0
+    for r in range(3):  # G_C = [I I; [p1]x [p2]x], then -I
+        Aeq[r, r], Aeq[r, 3 + r] = 1.0, 1.0
+    Aeq[3, 1], Aeq[3, 2], Aeq[3, 4], Aeq[3, 5] = -az, ay, -bz, by
+    Aeq[4, 0], Aeq[4, 2], Aeq[4, 3], Aeq[4, 5] = az, -ax, bz, -bx
+    Aeq[5, 0], Aeq[5, 1], Aeq[5, 3], Aeq[5, 4] = -ay, ax, -by, bx
+    for r in range(6):
+        Aeq[r, 6 + r] = -1.0
+    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
+    vx, vy, vz = ux / nu, uy / nu, uz / nu
+    gx, gy, gz = (ax + bx) / 2.0, (ay + by) / 2.0, (az + bz) / 2.0
+    Aeq[6, 6], Aeq[6, 7], Aeq[6, 8] = gy * vz - gz * vy, gz * vx - gx * vz, gx * vy - gy * vx
+    Aeq[6, 9], Aeq[6, 10], Aeq[6, 11] = vx, vy, vz
+
+
+@stage
+def free_fx_rows(b, lam, dirs, G, Pm, qv, Aeq):
+    """The ``free_fx`` QP for the set wrench ``lam`` on the terrain frames ``b.frames``: ``G``'s cone and bound
+    rows over ``f`` (its columns 6-11 stay 0; with ``b.tl`` the torque-limit rows), :func:`free_fx_cost`."""
+    cone_rows(b.frames, dirs, b.cone, G)
+    if b.tl != 0.0:
+        torque_rows(b.tmap, 2 * dirs.shape[0] + 4, G)
+    free_fx_cost(lam, b.prel, b.w_int, b.eps, b.w2, Pm, qv, Aeq)
+    return 0
+
+
+@stage
+def equality_residual(Aeq, beq, x):
+    """``max |Aeq x - beq|`` (inf where ``x`` is not finite)."""
+    r = 0.0
+    for i in range(Aeq.shape[0]):
+        acc = 0.0
+        for j in range(Aeq.shape[1]):
+            acc += Aeq[i, j] * x[j]
+        e = abs(acc - beq[i])
+        if not math.isfinite(e):
+            return math.inf
+        r = max(r, e)
+    return r
+
+
+@stage
 def qp_answer(b, G, h, x, found, dirs):
     """The force QP's answer: ``x`` into ``b.grf`` if found and feasible (``b.resid``: its largest
     ``G x - h``), else ``b.fclosed`` projected into the cones.  Returns 1 if the QP answered, 0 on a
