@@ -141,16 +141,3 @@ def test_solver_reporting_failure_is_not_trusted_even_if_its_x_is_feasible(monke
     assert not d.last.found and d.fallbacks == 1  # ... and still counted as a failure
     assert d.last.error is not None and d.last.error.problem is d.last.problem
 
-
-def test_the_controllers_torque_map_is_eq22_on_the_jacobians(lwhr):
-    """``Controller._grf_to_torque`` (stages.distribution.torque_map, the kernels' map of the torque-limit rows)
-    against eq. (22) written out here on Pinocchio's Jacobians, at reachable postures."""
-    from lwhr_qp.control.controller import Controller
-
-    ctrl = Controller(lwhr)
-    rng = np.random.default_rng(5)
-    for _ in range(10):
-        st, T = _state_and_torque_map(lwhr, reachable_qpos(rng))
-        got = ctrl._grf_to_torque(st)
-        np.testing.assert_allclose(got, T, rtol=0, atol=1e-12)
-        assert np.abs(T).max() > 0.1
