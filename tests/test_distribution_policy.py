@@ -140,3 +140,4 @@ def test_solver_reporting_failure_is_not_trusted_even_if_its_x_is_feasible(monke
     assert d.last.primal_residual <= 1e-9  # its x is feasible ...
     assert not d.last.found and d.fallbacks == 1  # ... and still counted as a failure
     assert d.last.error is not None and d.last.error.problem is d.last.problem
+

@@ -50,7 +50,7 @@ class Lockstep:
     """The sim loop's set-up (sim._simulate), twice: a Python-path controller and a compiled one."""
 
     def __init__(self, course, strategy, solver=None, flight=False, spawn_height_m=0.0, wheel_speed_radps=0.0,
-                 heading_rad=0.0, task_layer="paper"):  # fmt: skip
+                 heading_rad=0.0, task_layer="paper", formulation=None):  # fmt: skip
         self.course, self.flight = course, flight
         self.m = m = course.build_model()
         self.d = d = mujoco.MjData(m)
@@ -68,7 +68,7 @@ class Lockstep:
         sides = []
         for _ in range(2):
             robot = LwhrModel()
-            distributor, wbc = make_actuation(robot, strategy, solver=solver)  # wbc: the whole-body QP or None
+            distributor, wbc = make_actuation(robot, strategy, solver=solver, formulation=formulation)  # wbc: or None
             layer = make_task_layer(task_layer, terrain=course.terrain_map())  # as assemble_controller
             ctrl = Controller(robot, distributor=distributor, gains=gains_by_name(default_gains(task_layer)),
                               v_desired_mps=5.0, mu=course.friction, dt=m.opt.timestep, wbc=wbc,
@@ -119,10 +119,13 @@ class Lockstep:
         tau, diag = ctrl.step(st, 0.5 * (h1 + h2), contact if sees_contact else None, wheel_ground_heights_m=(h1, h2))
         return tau, diag, slopes, est, contact
 
-    def run(self, steps, check):
+    def run(self, steps, check, before=None):
+        """``steps`` lockstep steps, ``check(self, k, ...)`` after each; ``before(self, k)`` ahead of each."""
         m, d = self.m, self.d
         for k in range(steps):
             t = d.time
+            if before is not None:
+                before(self, k)
             qpos0, qvel0 = d.qpos.copy(), d.qvel.copy()  # the log's pose and rates, before mj_step
             mj_state = qpos0[3:15].tolist() + qvel0[6:14].tolist()
             tau, diag, slopes, est, contact = self.python_step(k)
@@ -415,6 +418,96 @@ def test_fast_step_equals_python_step_with_the_drop_preview_at_a_heading():
     assert counts["compiled_one_wheel_steps"] > 100 and counts["compiled_steps"] == 4000, counts
 
 
+# the decoupling study's extra force on (32)'s f_p (N, world, [f_p1; f_p2]), set within the run at step OFFSET_ON
+# and cleared at OFFSET_OFF (Controller.position_task_offset_n: the back record's fp_offset follows it)
+OFFSET_N = np.array([15.0, 0.0, 0.0, -10.0, 5.0, 0.0])
+OFFSET_ON, OFFSET_OFF = 300, 2700
+
+
+def _offset_window(run, k):
+    for ctrl in (run.ctrl, run.f_ctrl):
+        ctrl.position_task_offset_n = OFFSET_N.copy() if OFFSET_ON <= k < OFFSET_OFF else None
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strategy, solver, steps", [("closed-form", None, 3000), ("wbc", "daqp-native", 1200)])
+def test_fast_step_equals_python_step_with_a_position_task_offset(strategy, solver, steps):
+    """Controller.position_task_offset_n set on both controllers after construction (from step OFFSET_ON to
+    OFFSET_OFF): the compiled step against the Python path in lockstep on the paper course (the default loop:
+    the two-contact, one-wheel and lost-contact steps; wbc: its references' f_p), within RTOL; against the same
+    run without the offset the torques are bit for bit the same before OFFSET_ON and differ at it."""
+    if solver == "daqp-native":
+        pytest.importorskip("daqp")
+    errors, counts, taus = {}, {}, {}
+    compare = _compare_wbc if strategy == "wbc" else _compare
+
+    def keep(check, name):
+        def kept(run, k, tau, *rest):
+            check(run, k, tau, *rest)
+            taus.setdefault(name, []).append(run.ctrl_fast.copy())
+
+        return kept
+
+    run = Lockstep(load_course("paper"), strategy, solver, flight=True)
+    assert FP.eligible(True, run.f_ctrl)
+    n = run.run(steps, keep(compare(errors, counts), "offset"), before=_offset_window)
+    assert n == steps
+    _assert_agree(run, n, errors, counts, f"paper {strategy} position-task offset")
+    assert counts["compiled_steps"] == n, counts
+    if strategy == "closed-form":  # the offset's window holds the one-wheel and both-airborne steps too
+        assert counts["one_wheel_steps"] > 10 and counts["no_wheel_steps"] > 5, counts
+    plain = Lockstep(load_course("paper"), strategy, solver, flight=True)
+    plain.run(OFFSET_ON + 1, keep(compare({}, {}), "plain"))
+    with_offset, without = np.array(taus["offset"][: OFFSET_ON + 1]), np.array(taus["plain"])
+    assert np.array_equal(with_offset[:OFFSET_ON], without[:OFFSET_ON])
+    assert np.abs(with_offset[OFFSET_ON] - without[OFFSET_ON]).max() > 1.0  # N m: the offset's torques
+
+
+def _count_formulation(check):
+    """``check``, and per step: with torque-limit rows, whether the closed form exceeds a limit and whether
+    a limit binds on the compiled step's QP answer (its ``T x`` within 1e-6 N m of it); with ``f_G,x``
+    free, whether the QP's ``f_1x + f_2x`` leaves the re-set's ``f_G,x`` (18) by more than 1 N."""
+
+    def counted(run, k, tau, diag, slopes, est, contact):
+        check(run, k, tau, diag, slopes, est, contact)
+        b, counts = run.fast.back, run.counts
+        T, lim = b.tmap, b.tau_max
+        counts["closed_form_beyond"] = counts.get("closed_form_beyond", 0) + bool(np.any(np.abs(T @ b.fclosed) > lim))
+        if diag.strategy == "qp" and max(contact.weights) >= 1.0:
+            counts["qp_binding"] = counts.get("qp_binding", 0) + bool(np.any(np.abs(T @ b.grf) > lim - 1e-6))
+            freed = abs(b.grf[0] + b.grf[3] - b.wrench[0]) > 1.0
+            counts["fx_freed"] = counts.get("fx_freed", 0) + bool(freed)
+
+    return counted
+
+
+FORMULATION_CASES = [("torque_limited", "qp", 4600), ("torque_limited", "auto", 4600), ("free_fx", "qp", 4600),
+                     ("free_fx", "auto", 4600)]  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("formulation, strategy, steps", FORMULATION_CASES)
+def test_fast_step_equals_python_step_with_a_formulation(formulation, strategy, steps):
+    """The default loop on the paper course with the force QP's torque-limit rows (``torque_limited``: the map
+    ``tau = T f`` of eq. (22) in the kernels, stages.distribution.torque_map; auto's switch tests it too) or
+    ``f_G,x`` free (``free_fx``: ``x = [f; lambda]`` with its equalities, stages.distribution.free_fx_cost)
+    against the Python path in lockstep, DAQP, within RTOL, every step compiled."""
+    pytest.importorskip("daqp")
+    errors, counts = {}, {}
+    run = Lockstep(load_course("paper"), strategy, "daqp-native", flight=True, formulation=formulation)
+    run.counts = counts
+    assert FP.eligible(True, run.f_ctrl)
+    n = run.run(steps, _count_formulation(_compare(errors, counts)))
+    assert n > 2000
+    _assert_agree(run, n, errors, counts, f"paper {strategy} {formulation}")
+    assert counts["compiled_steps"] == n and counts.get("qp", 0) > 50, counts  # (measured: auto free_fx 66)
+    assert counts["one_wheel_steps"] > 10 and counts["no_wheel_steps"] > 5, counts
+    if formulation == "torque_limited":  # the limits bind (measured: 53 QP steps)
+        assert counts["qp_binding"] > 10 and counts["closed_form_beyond"] > 10, counts
+    else:  # the QP moves f_G,x off the re-set's (measured: auto 61 steps)
+        assert counts["fx_freed"] > 40, counts
+
+
 DROP_CASES = [("closed-form", None), ("qp", "proxqp-native"), ("auto", "proxqp-native")]
 
 
@@ -527,8 +620,10 @@ def _step_count(monkeypatch):
         ({"strategy": "closed-form", "fast_path": False}, False),
         ({"strategy": "closed-form", "flight_handling": False}, True),  # the two-contact loop too
         ({"strategy": "closed-form", "task_layer": "friction-aware"}, True),  # the shipped layer compiled
-        ({"strategy": "qp", "formulation": "torque_limited"}, False),
-        ({"strategy": "qp", "formulation": "free_fx"}, False),
+        ({"strategy": "qp", "formulation": "torque_limited"}, True),
+        ({"strategy": "auto", "formulation": "torque_limited"}, True),
+        ({"strategy": "qp", "formulation": "free_fx"}, True),
+        ({"strategy": "closed-form", "formulation": "free_fx"}, True),
         ({"strategy": "wbc"}, True),  # the kernels' state and task layer, the whole-body QP on them
         ({"strategy": "wbc", "solver": "proxqp-native"}, True),
         ({"strategy": "wbc", "fast_path": False}, False),

@@ -29,8 +29,10 @@ the row.  ``tests/test_loop.py`` checks every per-step output against the Python
 recorded states.  The path covers the paper's task layer and the shipped friction-aware one
 (:mod:`lwhr_qp.control.stages.shaping`, on the steps where ``Controller._contact_task`` shapes)
 at any heading (the drop preview's
-look-ahead too) with the closed form, ``auto`` or ``qp`` on a formulation without torque limits or a
-free ``f_G,x``; every other run takes the Python path (:func:`eligible`).  In the two-contact loop
+look-ahead too) with the closed form, ``auto`` or ``qp`` on every shipped formulation (the torque-limit rows of
+``torque_limited``: the map ``tau = T f`` of eq. (22) in the back record's ``tmap``; ``free_fx``'s
+``x = [f; lambda]`` with its equalities, :meth:`FastStep._qp_arrays`) and with the decoupling study's
+position-task offset; every other run takes the Python path (:func:`eligible`).  In the two-contact loop
 (``flight_handling=False``) the kernels compute every step.  In the default loop (flight handling)
 they compute every step where the contact estimate (computed in ``_front`` every step) has both
 wheels at contact weight 1, with the drop preview's lean (31) and shift (23)
@@ -58,6 +60,7 @@ import time
 
 import numpy as np
 import pinocchio as pin
+import qpsolvers
 
 from ..errors import DegenerateGeometryError, InvalidInputError
 from . import contact_state as CS
@@ -111,12 +114,13 @@ def _load_kernels() -> None:
 # ------------------------------------------------------------------ the step's kernels
 @_jit
 def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2, v, A, G,
-           Pm, qv, mode, samples):  # fmt: skip
+           Pm, qv, mode, samples, v_idx):  # fmt: skip
     """State assembly, contact estimate, eqs. (29)-(31), (18), (19)-(21) and (``mode`` 1, 2) the QP build.
 
     ``ss``, ``es``, ``ws``: the state's, the estimator's and the weights' records, ``bk`` the back
     record's storage (lwhr_qp.control.stages); ``mode``: 0 closed form, 1 qp, 2 auto; ``samples``:
-    the drop preview's map samples ahead.
+    the drop preview's map samples ahead; ``v_idx``: the actuators' columns of ``v`` (with torque limits,
+    the map ``tau = T f`` of eq. (22) into the back record's ``tmap``).
     With flight handling the landing support on ``f_G,z`` is faded by the smaller weight
     (``flight.with_landing_damping``'s fade; for ``wbc`` on the sink beyond ``LANDING_SINK_M`` only, the
     back record's ``land_sink``).  Returns DONE (the closed form answered), NEED_QP or an error code (< 0)."""
@@ -127,6 +131,8 @@ def _front(par, ss, es, ws, bk, spans, coarse, fine, dirs, Mp, J, Jcom, com0, vc
         return code
     C.landing_weights(ws, es[0].in_contact)
     st, w = ss[0], ws[0]
+    if BR.record_of(bk).tl != 0.0:  # the QP's torque-limit rows (and auto's test) read T
+        SD.torque_map(st.jac, v_idx, BR.record_of(bk).tmap)
     landing = 0.0  # ContactWeights.landing, with flight handling
     if par[PAR_FLIGHT] != 0.0:  # at weights 1 the fade is the landing factor itself (min(w1, w2) = 1)
         landing = C.landing(ws) * min(w.weights[0], w.weights[1])  # flight.with_landing_damping's fade
@@ -195,22 +201,20 @@ ROW_POSE, ROW_RATES = LR.C_POSE, LR.C_RATES  # the log row's MuJoCo qpos[3:15] a
 def eligible(enabled: bool, ctrl) -> bool:
     """Whether a run takes the compiled path: the paper's task layer or the shipped friction-aware one
     (:class:`~lwhr_qp.control.task_layer.FrictionAwareTaskLayer`, its formulas the stages of
-    :mod:`lwhr_qp.control.stages.shaping`) at any heading, and the closed form, ``auto`` or ``qp`` on a
-    formulation without torque limits or a free ``f_G,x``, with or without flight handling (module
-    docstring), or ``wbc`` (its task layer and state assembly compiled, :meth:`FastStep._wbc_step`).
-    Every other run takes the Python path, among them a run with a task layer of the user's (any other
-    :class:`~lwhr_qp.control.task_layer.TaskShaper`, a subclass too: :func:`~lwhr_qp.control.task_layer.compiles`).
+    :mod:`lwhr_qp.control.stages.shaping`) at any heading, and the closed form, ``auto`` or ``qp`` on any
+    formulation (torque limits, a free ``f_G,x``), with or without flight handling (module
+    docstring), or ``wbc`` (its task layer and state assembly compiled, :meth:`FastStep._wbc_step`); with
+    ``Controller.position_task_offset_n`` too (the back record's ``fp_offset``, followed within the run).
+    Every other run takes the Python path: a run with a task layer of the user's (any other
+    :class:`~lwhr_qp.control.task_layer.TaskShaper`, a subclass too: :func:`~lwhr_qp.control.task_layer.compiles`),
+    one whose distributor or whole-body QP records its inputs (``record``, the studies'), or without numba.
     ``enabled``: the run asks for the compiled step (``RunConfig.fast_path``, and no per-step record)."""
     dist = ctrl.distributor
-    F = dist.formulation
     return (
         numba_available()
         and (ctrl.wbc is None or ctrl.wbc.record is None)
         and compiles(ctrl.task_layer)
-        and ctrl.position_task_offset_n is None
         and dist.strategy in ("closed-form", "qp", "auto")
-        and not F.torque_limits
-        and not F.free_fx
         and dist.record is None
         and enabled
     )
@@ -255,16 +259,7 @@ class FastStep:
         self.coarse, self.fine = CS.COARSE_CS, CS.FINE_CS
         self.dirs = np.array(_facet_dirs(F.facets), dtype=float)
         # the QP: the builder's own problem and arrays (solve_with takes the problem as it is)
-        builder = dist._builder
-        self.problem = builder.problem if builder is not None and self.mode else None
-        self.A = np.zeros((19, 6))  # QPBuilder's stacked cost matrix (rows 0-12), then the terrain frames
-        if builder is not None:
-            self.A[:13] = builder._A
-        self.A[7:13] = self.back.sqeps[0] * np.eye(6)
-        if self.problem is not None:
-            self.G, self.h, self.Pm, self.qv = builder._G, builder._h, builder._P, builder._q
-        else:
-            self.G, self.h, self.Pm, self.qv = np.zeros((1, 6)), np.zeros(1), np.zeros((6, 6)), np.zeros(6)
+        self._qp_arrays(dist, robot.torque_limit)
         self._workspace, self._solver = dist._workspace, dist.solver
         # Pinocchio's arrays (views updated in place by its algorithms, fetched once) and ours
         self.q, self.v = self.st.q, self.st.v
@@ -284,6 +279,33 @@ class FastStep:
         self.t_state = 0.0
         self._eps = [None, None, None, None]  # (-, qp answer, _front, _back: control, _bind)
         self._qp_strings: dict = {}
+        self._offset_on = ctrl.position_task_offset_n is not None  # (control: the record follows it)
+
+    def _qp_arrays(self, dist, torque_limit) -> None:
+        """The force QP's arrays the kernels write: the builder's own problem and arrays (solve_with takes the
+        problem as it is), or for ``free_fx`` (``x = [f; lambda]``, equalities ``A x = 0``) this step's own."""
+        F, builder = dist.formulation, dist._builder
+        self.problem = builder.problem if builder is not None and self.mode else None
+        self.A = np.zeros((19, 6))  # QPBuilder's stacked cost matrix (rows 0-12), then the terrain frames
+        if builder is not None:
+            self.A[:13] = builder._A
+        self.A[7:13] = self.back.sqeps[0] * np.eye(6)
+        self.beq = np.zeros(0)
+        if self.problem is not None:
+            self.G, self.h, self.Pm, self.qv = builder._G, builder._h, builder._P, builder._q
+            if F.torque_limits:  # h's torque-limit rows (the bounds' scale with them), once: tau_max is the model's
+                builder._torque_rows(np.zeros((len(torque_limit), 6)), torque_limit)
+                self.back.h_scale[0] = builder.h_scale
+        elif F.free_fx and self.mode:
+            N, lim = F.facets, np.asarray(torque_limit, dtype=float)
+            bounds = [np.zeros(2 * N), [F.f_max, F.f_max, -F.f_min, -F.f_min]]
+            h = np.concatenate(bounds + ([lim, lim] if F.torque_limits else []))
+            self.problem = qpsolvers.Problem(np.zeros((12, 12)), np.zeros(12), np.zeros((h.size, 12)), h,
+                                             np.zeros((7, 12)), np.zeros(7))  # fmt: skip
+            pr = self.problem  # its own arrays are the buffers (whether or not Problem copied them)
+            self.Pm, self.qv, self.G, self.h, self.A, self.beq = pr.P, pr.q, pr.G, pr.h, pr.A, pr.b
+        else:
+            self.G, self.h, self.Pm, self.qv = np.zeros((1, 6)), np.zeros(1), np.zeros((6, 6)), np.zeros(6)
 
     def use_map(self, terrain, preview) -> None:
         """The terrain map the kernels read (``terrain.spans``) and the drop preview on it (or ``None``;
@@ -313,6 +335,9 @@ class FastStep:
         """Step ``k`` at time ``t``: the torques into ``d.ctrl``, the row's floats into ``rows[k]``
         (every step of the run, whatever the contact estimate)."""
         q, v, eps = self.q, self.v, self._eps  # the kernels' entry points, bound on the first step (_bind)
+        if self._offset_on or self.ctrl.position_task_offset_n is not None:  # set, changed or cleared in the run:
+            self.ctrl._record()  # the back record's fp_offset follows it (Controller._params_key)
+            self._offset_on = self.ctrl.position_task_offset_n is not None
         q[:], v[:] = self.state.q, self.state.v  # the estimator's state, into the state record
         model, data = self._model, self._data
         pin.forwardKinematics(model, data, q, v)
@@ -353,7 +378,7 @@ class FastStep:
         Mp, J, Jcom, com0, vcom0, RB, t1, R1, t2, R2 = self._pin
         front = (self.par, self.ss, self.es, self.ws, self.bk, self.spans, self.coarse, self.fine, self.dirs, Mp, J,
                  Jcom, com0, vcom0, RB, t1, R1, t2, R2, self.v, self.A, self.G, self.Pm, self.qv, self.mode,
-                 self.samples)  # fmt: skip
+                 self.samples, self.v_idx)  # fmt: skip
         back = (self.par, self.ss, self.es, self.ws, self.bk, self.v, self.v_idx, self.lim, RB, self._base, self.out,
                 self.ctrl_v, self.rows)  # fmt: skip
         self._args = (front, back, (self.vcontact, self.prel, self.axes, self.mode))
@@ -412,6 +437,8 @@ class FastStep:
         w1, w2 = (float(x) for x in self.fw.weights)
         both, only = w1 * w2, (w1 * (1.0 - w2), (1.0 - w1) * w2)
         fallbacks_before = dist.fallbacks
+        if dist.formulation.torque_limits:  # the single-contact QPs' torque rows (flight.lost_contact_torques)
+            dist.set_torque_map(b.tmap.copy(), self.lim)
         f, strings, best = np.zeros(6), _LOST_CONTACT[SC.AIRBORNE], 0.0
         self.times = (0.0, 0.0, 0.0)
         b.has_two[0] = 0.0
@@ -452,9 +479,13 @@ class FastStep:
         except Exception:  # noqa: BLE001 - answered by the fallback, as ForceDistributor._qp does
             x = None
         t1 = time.perf_counter()
-        xa = _NAN6 if x is None else np.ascontiguousarray(x, dtype=float)
-        a = (self.bk, self.G, self.h, xa, bool(found), self.dirs)
-        ok = (self._eps[1] or self._bind(1, SC.answer, a))(*a)
+        if self.beq.size:  # free_fx: x = [f; lambda], and its equalities
+            xa = _NAN12 if x is None else np.asarray(x, dtype=float)
+            ok = SC.answer_with_equalities(self.bk, self.G, self.h, self.A, self.beq, xa, bool(found), self.dirs)
+        else:
+            xa = _NAN6 if x is None else np.ascontiguousarray(x, dtype=float)
+            a = (self.bk, self.G, self.h, xa, bool(found), self.dirs)
+            ok = (self._eps[1] or self._bind(1, SC.answer, a))(*a)
         if not ok:
             self.dist.fallbacks += 1
             if not found and status in ("solved", "exception"):
@@ -468,7 +499,7 @@ class FastStep:
         self.times = (0.0, solve, solve)
 
 
-_NAN6 = np.full(6, np.nan)
+_NAN6, _NAN12 = np.full(6, np.nan), np.full(12, np.nan)
 _NO_TIMES = (0.0, 0.0, 0.0)  # a step without a solver call: its (build, solve, total) times
 
 

@@ -16,6 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from ... import params as P
+from ...errors import InvalidInputError
 from .jit import record_view
 
 _F = "f8"
@@ -32,6 +33,7 @@ BACK = np.dtype(
         ("kp_o", _F, (3,)), ("kd_o", _F, (3,)), ("kp_i", _F, (3,)), ("kd_i", _F, (3,)),
         ("kd_x", _F), ("accel_fb", _F), ("alpha", _F), ("dt", _F), ("v_d", _F), ("ki_x", _F), ("x_int_max", _F),
         ("cos_psi", _F), ("sin_psi", _F),  # the local frame R_L = Rz(psi)
+        ("fp_offset", _F, (6,)),  # added to (32)'s f_p, world frame (Controller.position_task_offset_n; else 0)
         ("bias", _F), ("shift", _F),  # the drop preview's pitch bias on (31) (N m) and shift of (23) (m)
         ("kp_land", _F), ("kd_land", _F),  # the landing support on f_G,z
         ("land_sink", _F),  # the whole-body QP's: the support on the sink beyond it only (< 0: the paper maps')
@@ -43,6 +45,9 @@ BACK = np.dtype(
         # the distribution: theta_o of (20), the pyramid, the normal bounds, the QP's weights
         ("theta_o", _F), ("cone", _F), ("f_min", _F), ("f_max", _F), ("sqw", _F), ("w", _F, (6,)),
         ("otol", _F), ("sqeps", _F), ("h_scale", _F),
+        ("tl", _F), ("tau_max", _F, (8,)),  # the QP's torque-limit rows |T f| <= tau_max (1: the formulation's)
+        # free_fx (1): f_G,x left to the QP, x = [f; lambda] (stages.distribution.free_fx_cost), its w_int, eps, W^2
+        ("ffx", _F), ("w_int", _F), ("eps", _F), ("w2", _F, (6,)),
         # the friction-aware layer (lwhr_qp.control.task_layer, stages.shaping): on (1) or off, the frictions it
         # plans with now and before a panel (margin x mu, preview margin x mu), its preview (s, m), its ramp
         # window (m) and whether it reads the map (1) or only the current slopes (0)
@@ -60,6 +65,7 @@ BACK = np.dtype(
         ("prel", _F, (6,)),  # contacts relative to the CoM, [p1; p2]
         ("qloc", _F, (6,)),  # the same in the local frame
         ("fclosed", _F, (6,)), ("grf", _F, (6,)), ("frames", _F, (2, 3, 3)), ("resid", _F),
+        ("tmap", _F, (8, 6)),  # tau = T f (eq. 22), where the torque limits are on (b.tl)
         ("fstar", _F), ("shift_now", _F), ("x23", _F, (4,)), ("pxd", _F, (2,)), ("fp", _F, (6,)), ("vgeo", _F, (6,)),
         ("tau", _F, (8,)),
         # both wheels below weight 1: the blended forces, those for (23), whether there are any (stages.flight)
@@ -115,6 +121,8 @@ def fill_task(b, ctrl) -> None:
     b.cos_psi, b.sin_psi = math.cos(ctrl.heading_rad), math.sin(ctrl.heading_rad)
     if ctrl.heading_rad == 0.0:
         b.cos_psi, b.sin_psi = 1.0, 0.0
+    b.fp_offset[:] = offset_forces(ctrl.position_task_offset_n)
+    b.tau_max[:] = ctrl.model.torque_limit
     b.kp_land, b.kd_land = FL.KP_LANDING_NPM, FL.KD_LANDING_NSPM
     b.land_sink = LANDING_SINK_M if ctrl.wbc is not None else -1.0  # (Controller.step's sink test)
     b.k_spin, b.press = FL.K_SPIN_NMS, FL.TOUCHDOWN_PRESS_M
@@ -127,6 +135,30 @@ def fill_task(b, ctrl) -> None:
     b.bias = b.shift = 0.0
     if preview is not None:
         b.bias, b.shift = preview.pitch_bias_nm(float(g.kp_o[1])), preview.shift_m
+
+
+def offset_forces(offset) -> np.ndarray:
+    """``Controller.position_task_offset_n`` as the record's six floats (N, world frame, ``[f_p1; f_p2]``):
+    zeros for ``None``; anything but six finite numbers is an :class:`~lwhr_qp.errors.InvalidInputError`."""
+    if offset is None:
+        return np.zeros(6)
+    try:
+        f = np.asarray(offset, dtype=float)
+    except (TypeError, ValueError):
+        f = np.full(7, np.nan)
+    if f.size != 6 or not np.all(np.isfinite(f)):
+        raise InvalidInputError(f"position_task_offset_n must be 6 finite forces (N), got {offset!r}")
+    return f.reshape(6)
+
+
+def offset_key(offset) -> tuple | None:
+    """What :func:`offset_forces` reads of ``offset`` (the controller refills the record when it changes)."""
+    if offset is None:
+        return None
+    try:
+        return tuple(np.asarray(offset, dtype=float).ravel().tolist())
+    except (TypeError, ValueError):
+        return (id(offset),)
 
 
 def fill_layer(b, ctrl) -> None:
@@ -169,4 +201,12 @@ def fill_distribution(b, dist, mu: float) -> None:
     b.otol = F.output_tolerance
     b.sqeps = math.sqrt(F.eps)
     builder = dist._builder
-    b.h_scale = builder.h_scale if builder is not None else 1.0
+    b.tl = 1.0 if F.torque_limits else 0.0
+    b.ffx = 1.0 if F.free_fx else 0.0
+    b.w_int, b.eps = F.w_int, F.eps
+    b.w2[:] = np.square(np.asarray(F.wrench_weights, dtype=float))  # W^2, as build_with_frames
+    if builder is not None:
+        b.h_scale = builder.h_scale
+    else:  # max(1, |h|) of build_with_frames' h: the normal bounds (and the torque limits, fill_task's tau_max)
+        lim = float(np.max(b.tau_max)) if F.torque_limits else 0.0
+        b.h_scale = max(1.0, abs(F.f_max), abs(F.f_min), lim)

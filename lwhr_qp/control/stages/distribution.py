@@ -217,11 +217,48 @@ def qp_cost(lam, p, w, sqw, A, Pm, qv):
 
 
 @stage
+def torque_map(jac, v_col, T):
+    """``T`` (actuators x 6) with ``tau = T f``: eq. (22) with ``f_C = -f``, ``tau = -(J_BC,i - J_G)^T f_i``
+    per wheel on the material contacts' Jacobians (``jac`` rows 3-8) and the CoM's (rows 0-2), at the
+    actuators' columns ``v_col`` of Pinocchio's ``v``."""
+    for a in range(v_col.shape[0]):
+        c = v_col[a]
+        for i in range(2):
+            for k in range(3):
+                T[a, 3 * i + k] = -(jac[3 + 3 * i + k, c] - jac[k, c])
+
+
+@stage
+def torque_rows(T, r0, G):
+    """The torque-limit rows ``-tau_max <= T f <= tau_max`` of ``G``: ``T`` from row ``r0``, then ``-T``."""
+    na = T.shape[0]
+    for a in range(na):
+        for k in range(6):
+            G[r0 + a, k] = T[a, k]
+            G[r0 + na + a, k] = -T[a, k]
+
+
+@stage
+def within_torque(T, f, lim):
+    """Whether the forces ``f`` need no torque beyond the limits: ``|T f| <= lim + FEASIBILITY_TOL``."""
+    for a in range(T.shape[0]):
+        tau = 0.0
+        for k in range(6):
+            tau += T[a, k] * f[k]
+        if not abs(tau) <= lim[a] + FEASIBILITY_TOL:
+            return False
+    return True
+
+
+@stage
 def qp_rows(b, lam, p, dirs, A, G, Pm, qv):
     """The force QP for the tracked wrench ``lam`` on the terrain frames ``b.frames``
-    (:func:`terrain_frames`): ``G``'s cone and bound rows, the output constraint's check (17),
-    ``P`` and ``q``.  Returns 0, or -6 (the wrench violates the output constraint)."""
+    (:func:`terrain_frames`): ``G``'s cone and bound rows (and with ``b.tl`` the torque-limit rows of
+    ``b.tmap``), the output constraint's check (17), ``P`` and ``q``.  Returns 0, or -6 (the wrench
+    violates the output constraint)."""
     cone_rows(b.frames, dirs, b.cone, G)
+    if b.tl != 0.0:
+        torque_rows(b.tmap, 2 * dirs.shape[0] + 4, G)
     big = 1.0
     for k in range(6):
         big = max(big, abs(lam[k]))
@@ -229,6 +266,70 @@ def qp_rows(b, lam, p, dirs, A, G, Pm, qv):
         return -6
     qp_cost(lam, p, b.w, b.sqw, A, Pm, qv)
     return 0
+
+
+@stage
+def free_fx_cost(lam, p, w_int, eps, w2, Pm, qv, Aeq):
+    """The force QP with ``f_G,x`` free (formulation ``free_fx``), ``x = [f; lambda]`` (12): ``P`` =
+    blockdiag(``w_int n n^T + eps I``, ``W^2 + eps I``) with ``n = [-u; u] / sqrt(2)`` (null(G_C)), ``q = [0;
+    -W^2 lam]`` (``lam``: the set wrench, ``w2``: ``W^2``'s diagonal), and the equalities ``Aeq x = 0``:
+    ``G_C f - lambda = 0`` (13) and ``y . lambda = mu^O_O,y(lambda) = 0`` (17), ``y = [p_GO x u; u]``
+    (redundant with the first: rank 6 of 7)."""
+    ax, ay, az, bx, by, bz = p[0], p[1], p[2], p[3], p[4], p[5]
+    ux, uy, uz = bx - ax, by - ay, bz - az
+    k = 1.0 / math.sqrt(2.0 * (ux * ux + uy * uy + uz * uz))
+    n = (-ux * k, -uy * k, -uz * k, ux * k, uy * k, uz * k)
+    for i in range(12):
+        qv[i] = 0.0
+        for j in range(12):
+            Pm[i, j] = 0.0
+    for i in range(6):
+        for j in range(6):
+            Pm[i, j] = w_int * (n[i] * n[j])
+        Pm[i, i] += eps
+        Pm[6 + i, 6 + i] = w2[i] + eps
+        qv[6 + i] = -(w2[i] * lam[i])
+    for r in range(7):
+        for j in range(12):
+            Aeq[r, j] = 0.0
+    for r in range(3):  # G_C = [I I; [p1]x [p2]x], then -I
+        Aeq[r, r], Aeq[r, 3 + r] = 1.0, 1.0
+    Aeq[3, 1], Aeq[3, 2], Aeq[3, 4], Aeq[3, 5] = -az, ay, -bz, by
+    Aeq[4, 0], Aeq[4, 2], Aeq[4, 3], Aeq[4, 5] = az, -ax, bz, -bx
+    Aeq[5, 0], Aeq[5, 1], Aeq[5, 3], Aeq[5, 4] = -ay, ax, -by, bx
+    for r in range(6):
+        Aeq[r, 6 + r] = -1.0
+    nu = math.sqrt(ux * ux + uy * uy + uz * uz)
+    vx, vy, vz = ux / nu, uy / nu, uz / nu
+    gx, gy, gz = (ax + bx) / 2.0, (ay + by) / 2.0, (az + bz) / 2.0
+    Aeq[6, 6], Aeq[6, 7], Aeq[6, 8] = gy * vz - gz * vy, gz * vx - gx * vz, gx * vy - gy * vx
+    Aeq[6, 9], Aeq[6, 10], Aeq[6, 11] = vx, vy, vz
+
+
+@stage
+def free_fx_rows(b, lam, dirs, G, Pm, qv, Aeq):
+    """The ``free_fx`` QP for the set wrench ``lam`` on the terrain frames ``b.frames``: ``G``'s cone and bound
+    rows over ``f`` (its columns 6-11 stay 0; with ``b.tl`` the torque-limit rows), :func:`free_fx_cost`."""
+    cone_rows(b.frames, dirs, b.cone, G)
+    if b.tl != 0.0:
+        torque_rows(b.tmap, 2 * dirs.shape[0] + 4, G)
+    free_fx_cost(lam, b.prel, b.w_int, b.eps, b.w2, Pm, qv, Aeq)
+    return 0
+
+
+@stage
+def equality_residual(Aeq, beq, x):
+    """``max |Aeq x - beq|`` (inf where ``x`` is not finite)."""
+    r = 0.0
+    for i in range(Aeq.shape[0]):
+        acc = 0.0
+        for j in range(Aeq.shape[1]):
+            acc += Aeq[i, j] * x[j]
+        e = abs(acc - beq[i])
+        if not math.isfinite(e):
+            return math.inf
+        r = max(r, e)
+    return r
 
 
 @stage
