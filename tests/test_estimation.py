@@ -395,3 +395,32 @@ def test_a_delayed_exact_state_is_scored_against_the_truth_now():
     assert np.mean(lag) > 0.0  # the estimate trails the accelerating truth
     for i in (1, 2):
         np.testing.assert_array_equal(r.log[f"contact_prop_{i}"], r.log[f"contact_true_{i}"].astype(float))
+
+
+def test_ideal_estimator_follows_the_plants_buffers_and_checks_new_ones():
+    """The ideal estimator converts the plant's measurement buffers each period (after the first, by the
+    bridge alone: they are rewritten in place); a new pair of arrays is checked again (a zero quaternion
+    refused). The conversion is checked against Pinocchio's own frame for the base: R(q) = R(qpos)."""
+    from lwhr_qp.control.stages import jit as J
+    from lwhr_qp.estimation.ideal import IdealEstimator
+    from lwhr_qp.plant.mujoco_robot import Measurements
+
+    J.ensure()
+    model = LwhrModel()
+    est = IdealEstimator(model)
+    meas = Measurements.ideal(15, 14)
+    rng = np.random.default_rng(3)
+    for _ in range(3):  # the same buffers, rewritten: each period's values come through
+        quat = rng.normal(size=4)
+        meas.qpos[:] = rng.normal(size=15)
+        meas.qpos[3:7] = quat / np.linalg.norm(quat)
+        meas.qvel[:] = rng.normal(size=14)
+        st = est.update(meas)
+        w, x, y, z = meas.qpos[3:7]
+        R_mj = pin.Quaternion(w, x, y, z).toRotationMatrix()
+        assert np.allclose(pin.Quaternion(st.q[3:7]).toRotationMatrix(), R_mj, atol=1e-12)
+        assert np.array_equal(st.q[0:3], meas.qpos[0:3])
+        assert np.allclose(R_mj @ st.v[0:3], meas.qvel[0:3], atol=1e-12)  # v: the base frame's
+    bad = Measurements.ideal(15, 14)  # new arrays with a zero quaternion: refused, naming it
+    with pytest.raises(InvalidInputError, match="quaternion"):
+        est.update(bad)

@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control.stages import jit as J
+from ..control.stages import state as S
+
 
 @dataclass
 class EstimatedState:
@@ -32,9 +35,23 @@ class IdealEstimator:
     def __init__(self, model):
         self.model = model
         self.state = EstimatedState(0.0, np.zeros(model.nq), np.zeros(model.nv))
+        self._checked = (None, None, None)  # the (qpos, qvel) arrays mj_to_pin checked, and the bridge bound to them
 
     def update(self, measurements) -> EstimatedState:
         st = self.state
-        self.model.mj_to_pin(measurements.qpos, measurements.qvel, out=(st.q, st.v))
+        qpos, qvel = measurements.qpos, measurements.qvel
+        seen_qpos, seen_qvel, bridge = self._checked
+        if qpos is seen_qpos and qvel is seen_qvel:  # the buffers checked before (the plant's, rewritten each
+            bridge(qpos, qvel, st.q, st.v, self.model._bridge_idx)  # period by MuJoCo): the bridge alone
+        else:  # new arrays: mj_to_pin's checks (types, shapes, a zero quaternion), then the bridge bound to them
+            self.model.mj_to_pin(qpos, qvel, out=(st.q, st.v))
+            if J.loaded() and _plain(qpos) and _plain(qvel):  # (as Python, mj_to_pin on every period)
+                a = (qpos, qvel, st.q, st.v, self.model._bridge_idx)
+                self._checked = (qpos, qvel, J.entry(S.bridge, *a))
         st.t = measurements.t
         return st
+
+
+def _plain(a) -> bool:
+    """Whether ``a`` is a contiguous float64 numpy array (the bridge's compiled types, as the plant's buffers)."""
+    return type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous
