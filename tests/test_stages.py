@@ -334,6 +334,17 @@ def test_compiled_and_uncompiled_compositions_agree(recorded, heading, mode, lay
     assert np.abs(taus).max() > 1.0  # the maps ran: torques, not zeros
 
 
+def _closed_form_distributed(fast, s):
+    """A copy of the loop's back record with the closed form's task layer and (19)-(21) at recorded state ``s``
+    (no drop, no landing), and its views."""
+    w = fast.bk.copy()
+    code = SC.distribute(w, s["ground"], s["com"], s["vcom"], 0.0, s["RB"], s["omega"], s["contacts"], s["normals"],
+                         False, 0.0, True, fast.spans, 0, fast.dirs, fast.A.copy(), fast.G.copy(), fast.Pm.copy(),
+                         fast.qv.copy())  # fmt: skip
+    assert code == SC.DONE
+    return w, BR.views(w)
+
+
 def test_one_wheel_stage_equals_the_matrix_form(recorded):
     """stages.flight.one_wheel (compiled) against tests/flight_oracle.py's numpy matrix form, at the
     recorded states, both wheels airborne in turn, with the take-off place taken on the first step."""
@@ -342,12 +353,7 @@ def test_one_wheel_stage_equals_the_matrix_form(recorded):
     v_col, lim = fast.v_idx.copy(), fast.lim.copy()
     worst, moved = 0.0, 0.0
     for i, s in enumerate(states[::3]):
-        w = fast.bk.copy()
-        b = BR.views(w)
-        code = SC.distribute(w, s["ground"], s["com"], s["vcom"], 0.0, s["RB"], s["omega"], s["contacts"],
-                             s["normals"], False, 0.0, True, fast.spans, 0, fast.dirs, fast.A.copy(), fast.G.copy(),
-                             fast.Pm.copy(), fast.qv.copy())  # fmt: skip
-        assert code == SC.DONE
+        w, b = _closed_form_distributed(fast, s)
         SC.actuate(w, s["jac"], s["v"], s["vcom"], s["M"], v_col, lim)  # (23), (32) and the maps on grf
         a, w_a, clearance = i % 2, (0.0, 0.4, 0.9)[i % 3], 0.03 * (i % 4) - 0.01
         fp = b.fp.copy()
@@ -426,12 +432,7 @@ def test_lost_contact_stage_equals_the_matrix_form(recorded, weights):
         if weight > best:
             expected, best = m, weight
     for s in states[::4]:
-        w = fast.bk.copy()
-        b = BR.views(w)
-        code = SC.distribute(w, s["ground"], s["com"], s["vcom"], 0.0, s["RB"], s["omega"], s["contacts"],
-                             s["normals"], False, 0.0, True, fast.spans, 0, fast.dirs, fast.A.copy(), fast.G.copy(),
-                             fast.Pm.copy(), fast.qv.copy())  # fmt: skip
-        assert code == SC.DONE
+        w, b = _closed_form_distributed(fast, s)
         b.has_leg_x[:] = 0.0
         p = b.prel.reshape(2, 3)
         share = closed_form_forces(b.wrench, p[0], p[1])
