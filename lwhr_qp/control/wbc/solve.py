@@ -16,6 +16,8 @@ from ..distribution import solve_with
 from ..distribution.solvers import NATIVE_SOLVERS, check_solver_name
 from ..distribution.workspaces import NATIVE
 from ..model import LwhrModel, RobotState
+from ..stages import jit as J
+from ..stages.jit import stage
 from .build import FORCES, NV, V_DOT, TaskReferences
 from .formulation import WbcFormulation, load_wbc_formulation
 from .inplace import InPlaceBuilder, StackedTerms, copy_problem
@@ -141,8 +143,7 @@ class WholeBodyQP:
         )
         self._terms = StackedTerms(robot)
         self._r = np.zeros(self.builder.C.shape[0])  # the solution's constraint residuals, per step
-        self._r_eq = self._r[self.builder.n_in :]
-        self._u_abs = np.zeros_like(self._r)
+        self._residual = None  # primal_residual's entry point (solve)
         self._tau_index = robot.v_index - 6  # Pinocchio's joint order -> actuator order
         if self.solver == "proxqp-native":  # fixed shapes: one workspace, warm-started
             self._workspace = WarmProxQP(self.builder)
@@ -212,15 +213,16 @@ class WholeBodyQP:
         except Exception as exc:  # noqa: BLE001 - wrapped with the failed problem, never lost
             error = SolverError(f"{self.solver} raised {type(exc).__name__}: {exc}", problem=copy_problem(problem))
         t2 = time.perf_counter()
-        residual = math.inf
-        x = None if x is None else np.asarray(x, float)
-        if x is not None and math.isfinite(x.dot(x)):  # NaN or inf in x: not finite (nor is an overflow)
-            r = np.dot(B.C, x, out=self._r)
-            r -= B.u  # [G x - h; A x - b]
-            np.abs(self._r_eq, out=self._r_eq)
-            residual = max(0.0, float(r.max()))  # max(G x - h, |A x - b|)
-        u = B.u
-        scale = max(1.0, float(np.abs(u, out=self._u_abs).max()))
+        residual, scale = math.inf, 1.0
+        if x is not None:
+            x = np.ascontiguousarray(x, dtype=float)
+            args = (B.C, x, B.u, B.n_in, self._r)
+            if J.ensure():  # compiled: the entry point for these arrays' types, bound once
+                if self._residual is None:
+                    self._residual = J.entry(primal_residual, *args)
+                residual, scale = self._residual(*args)
+            else:
+                residual, scale = primal_residual(*args)
         ok = bool(found) and residual <= FEASIBILITY_TOL * scale
         tau = forces = v_dot = None
         if ok:
@@ -252,3 +254,29 @@ class WholeBodyQP:
         )
         self.last = res
         return res
+
+
+@stage
+def primal_residual(C, x, u, n_in, r):
+    """``(residual, scale)`` of a solution ``x`` of ``l <= C x <= u`` with ``C = [G; A]`` (``n_in``
+    inequality rows, then equalities ``l = u = b``): ``residual = max(0, G x - h, |A x - b|)`` (``inf``
+    where ``x . x`` is not finite: NaN, inf or an overflow), ``scale = max(1, max |u|)``; ``r``: the rows'
+    residuals ``C x - u`` (``|A x - b|`` on the equalities)."""
+    s = 0.0
+    for j in range(x.shape[0]):
+        s += x[j] * x[j]
+    scale = 1.0
+    for i in range(u.shape[0]):
+        scale = max(scale, abs(u[i]))
+    if not math.isfinite(s):
+        return math.inf, scale
+    residual = 0.0
+    for i in range(C.shape[0]):
+        ri = 0.0
+        for j in range(C.shape[1]):
+            ri += C[i, j] * x[j]
+        ri -= u[i]
+        r[i] = abs(ri) if i >= n_in else ri
+        if not r[i] <= residual:  # (a NaN row: NaN)
+            residual = r[i]
+    return residual, scale

@@ -29,6 +29,8 @@ import numpy as np
 import pinocchio as pin
 
 from ..model import LwhrModel, RobotState
+from ..stages import jit as J
+from ..stages.jit import stage
 from .layout import TERMS, records, workspace
 
 
@@ -92,17 +94,14 @@ class StackedTerms:
         self.centre_velocity, self.rolling_acceleration = T.centre_velocity, T.rolling
         self.frames = T.frames  # (2, 3, 3), a view: InPlaceBuilder.build writes the terrain frames
         assert np.shares_memory(self.frames, self.ws) and self.frames.flags.c_contiguous
-        # the per-wheel vectors are one contiguous run of the record: update() writes them in one assignment
-        names = ("drift_material", "drift_centre", "drift_com", "rolling", "w", "centre_velocity")
-        offs = [TERMS.fields[n][1] for n in names]
-        assert offs == sorted(offs) and offs[-1] - offs[0] == 8 * 27, "TERMS' per-wheel fields are not contiguous"
-        self._flat = self.ws.view(np.ndarray).view(np.float64)[offs[0] // 8 : offs[0] // 8 + 33]
         self._state = [(T.M, "M"), (T.Jm, "J_contact_material"), (T.J_com, "J_com"), (T.com, "com_in_world"),
                        (T.com_velocity, "com_velocity_in_world"), (T.R_B, "base_rotation"), (T.q, "q"), (T.v, "v"),
                        (T.points, "contact_in_world"), (T.centres, "wheel_centre_in_world"),
                        (T.normals, "contact_normal_in_world")]  # fmt: skip
         self._zero = np.zeros(robot.nv)
         self._acom0 = robot.data.acom[0]  # a view of Pinocchio's CoM acceleration, fetched once
+        self._acc, self._vel = np.zeros((2, 6)), np.zeros((2, 6))  # per wheel, Pinocchio's [linear; angular]
+        self._drifts = None  # wheel_drifts' entry point (update)
         self.st = None
 
     def update(self, st) -> StackedTerms:
@@ -117,34 +116,19 @@ class StackedTerms:
         # joint Jacobians recomputed, so nothing depends on what last used ``data``
         pin.centerOfMass(model, data, q, v, self._zero, False)
         pin.computeJointJacobians(model, data, q)
-        acom = self._acom0.tolist()
-        lwa = pin.LOCAL_WORLD_ALIGNED
-        pts, centres = st.contact_in_world.tolist(), st.wheel_centre_in_world.tolist()
-        per_wheel = []
+        lwa, acc, vel = pin.LOCAL_WORLD_ALIGNED, self._acc, self._vel
         for i, jid in enumerate(robot.wheel_joint_id):
             self.J_centre[i] = pin.getJointJacobian(model, data, jid, lwa)[:3]
-            acc = pin.getClassicalAcceleration(model, data, jid, lwa)
-            vel = pin.getVelocity(model, data, jid, lwa)
-            a0, a1, a2, l0, l1, l2 = acc.vector.tolist()  # [linear; angular]
-            c0, c1, c2, w0, w1, w2 = vel.vector.tolist()
-            (p0, p1, p2), (o0, o1, o2) = pts[i], centres[i]
-            r0, r1, r2 = p0 - o0, p1 - o1, p2 - o2
-            wr0, wr1, wr2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
-            per_wheel.append((
-                (a0, a1, a2),  # drift_centre
-                # a_c + alpha x r + w x (w x r): the material point at the contact; a_c = R (a_lin + w_l x v_lin),
-                # Pinocchio's classical acceleration of the joint origin at v_dot = 0
-                (a0 + (l1 * r2 - l2 * r1) + (w1 * wr2 - w2 * wr1),
-                 a1 + (l2 * r0 - l0 * r2) + (w2 * wr0 - w0 * wr2),
-                 a2 + (l0 * r1 - l1 * r0) + (w0 * wr1 - w1 * wr0)),
-                (w0, w1, w2),
-                (c0, c1, c2),  # centre_velocity
-                # -w x g_dot (the rolling acceleration, ContactRecord.rolling_acceleration)
-                (-(w1 * c2 - w2 * c1), -(w2 * c0 - w0 * c2), -(w0 * c1 - w1 * c0)),
-            ))  # fmt: skip
-        (dc1, dm1, w_1, cv1, ra1), (dc2, dm2, w_2, cv2, ra2) = per_wheel
-        # the record's order: drift_material, drift_centre, drift_com, rolling, w, centre_velocity
-        self._flat[:] = (*dm1, *dm2, *dc1, *dc2, *acom, *ra1, *ra2, *w_1, *w_2, *cv1, *cv2)
+            acc[i] = pin.getClassicalAcceleration(model, data, jid, lwa).vector  # [linear; angular]
+            vel[i] = pin.getVelocity(model, data, jid, lwa).vector
+        c = J.ensure()  # compiled where the stages are (its entry point bound once: no per-call dispatch)
+        args = (self.as_records[c], acc, vel, self._acom0)
+        if c:
+            if self._drifts is None:
+                self._drifts = J.entry(wheel_drifts, *args)
+            self._drifts(*args)
+        else:
+            wheel_drifts(*args)
         return self
 
     def records(self) -> DynamicsTerms:
@@ -174,6 +158,35 @@ class StackedTerms:
     @property
     def contacts(self):
         return self.records().contacts
+
+
+@stage
+def wheel_drifts(ts, acc, vel, acom):
+    """Per wheel ``i``, from Pinocchio's classical acceleration ``acc[i]`` (at ``v_dot = 0``) and velocity
+    ``vel[i]`` of the wheel joint (``[linear; angular]``, LOCAL_WORLD_ALIGNED) and the record's contact point
+    and centre: ``drift_centre``, ``drift_material``, ``w``, ``centre_velocity``, ``rolling``; and ``drift_com``
+    from ``acom`` (the CoM's acceleration at ``v_dot = 0``).  Record ``ts`` (TERMS, length 1)."""
+    T = ts[0]
+    for i in range(2):
+        a0, a1, a2, l0, l1, l2 = acc[i, 0], acc[i, 1], acc[i, 2], acc[i, 3], acc[i, 4], acc[i, 5]
+        c0, c1, c2, w0, w1, w2 = vel[i, 0], vel[i, 1], vel[i, 2], vel[i, 3], vel[i, 4], vel[i, 5]
+        p, o = T.points[i], T.centres[i]
+        r0, r1, r2 = p[0] - o[0], p[1] - o[1], p[2] - o[2]
+        wr0, wr1, wr2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0  # w x r
+        T.drift_centre[i, 0], T.drift_centre[i, 1], T.drift_centre[i, 2] = a0, a1, a2
+        # a_c + alpha x r + w x (w x r): the material point at the contact; a_c = R (a_lin + w_l x v_lin),
+        # Pinocchio's classical acceleration of the joint origin at v_dot = 0
+        T.drift_material[i, 0] = a0 + (l1 * r2 - l2 * r1) + (w1 * wr2 - w2 * wr1)
+        T.drift_material[i, 1] = a1 + (l2 * r0 - l0 * r2) + (w2 * wr0 - w0 * wr2)
+        T.drift_material[i, 2] = a2 + (l0 * r1 - l1 * r0) + (w0 * wr1 - w1 * wr0)
+        T.w[i, 0], T.w[i, 1], T.w[i, 2] = w0, w1, w2
+        T.centre_velocity[i, 0], T.centre_velocity[i, 1], T.centre_velocity[i, 2] = c0, c1, c2
+        # -w x g_dot (the rolling acceleration, ContactRecord.rolling_acceleration)
+        T.rolling[i, 0] = -(w1 * c2 - w2 * c1)
+        T.rolling[i, 1] = -(w2 * c0 - w0 * c2)
+        T.rolling[i, 2] = -(w0 * c1 - w1 * c0)
+    for k in range(3):
+        T.drift_com[k] = acom[k]
 
 
 def dynamics_terms(robot: LwhrModel, st: RobotState) -> DynamicsTerms:
