@@ -241,6 +241,7 @@ class FastStep:
         self.bk = ctrl._back_record()  # the task layer's and the distribution's fields (stages.back_record)
         self.back = ctrl._v  # their views, for Python
         self._fp23, self._wbc_strings = self.back.fp.reshape(2, 3), {}  # (the whole-body QP's: _wbc_step)
+        self._wbc_refs = None  # its references (views, _wbc_references)
         par[PAR_FLIGHT] = 1.0 if flight_handling else 0.0
         self.wbc = ctrl.wbc
         if self.wbc is not None:  # the whole-body QP always sees the contact estimate (as in sim._simulate)
@@ -395,19 +396,10 @@ class FastStep:
         in contact for the QP's rows where its weight is above 0): its clipped torques into ``d.ctrl``
         and its forces, torques, strings and times into the row, over the paper maps' that ``_back`` wrote."""
         ctrl, st, b = self.ctrl, self.st, self.back
-        w1, w2 = self.fw.weights.tolist()
-        h1, h2 = self.fs.height.tolist()
-        c1, c2 = self.fe.clearance.tolist()
-        # the back record's own views, not copies: the builder copies them into its references' record, and
-        # the fallback (project_into_cones, the paper maps) only reads them, all within this step
-        refs = WbcReferences(
-            wrench=b.wshaped,  # the friction-aware layer's shaped wrench (else the re-set)
-            contact_force_task_in_world=self._fp23,
-            contact_active=(w1 > 0.0, w2 > 0.0),
-            ground_height_m=(h1, h2),
-            heading_in_world=ctrl._heading_in_world,
-            clearance_m=(c1, c2),
-        )
+        refs = self._wbc_refs
+        if refs is None or refs.heading_in_world is not ctrl._heading_in_world:
+            refs = self._wbc_refs = self._wbc_references()
+        np.greater(self.fw.weights, 0.0, out=refs.contact_active)  # (a view, as the references' other fields)
         # the QP, or on a failed solve the paper maps on the closed form's forces projected into the cones
         tau, grf, res = ctrl._solve_wbc(st, refs, b.grf, b.fp)
         self.ctrl_v[:] = tau
@@ -418,6 +410,21 @@ class FastStep:
             strings = self._wbc_strings[res.status] = {"strategy": "wbc", "solver": res.solver, "status": res.status}
         self.strings = strings
         self.times = (res.build_time_us, res.solve_time_us, res.build_time_us + res.solve_time_us)
+
+    def _wbc_references(self) -> WbcReferences:
+        """The whole-body QP's references, made once: views of the back record's shaped wrench and ``f_p``,
+        the state's ground heights, the estimate's clearances and the contact states (weight above 0,
+        written by :meth:`_wbc_step` each step).  The builder copies them into its references' record, and
+        the fallback (project_into_cones, the paper maps) only reads them, all within the step."""
+        b = self.back
+        return WbcReferences(
+            wrench=b.wshaped,  # the friction-aware layer's shaped wrench (else the re-set)
+            contact_force_task_in_world=self._fp23,
+            contact_active=np.zeros(2, dtype=bool),
+            ground_height_m=self.fs.height,
+            heading_in_world=self.ctrl._heading_in_world,
+            clearance_m=self.fe.clearance,
+        )
 
     def log_measured(self, k: int, grf_meas: np.ndarray, truth) -> None:
         """The row's columns known after ``mj_step``: the measured GRFs (2, 3) and the contact truth."""

@@ -91,7 +91,7 @@ class InPlaceBuilder:
         self._ground, self._clearance, self._takeoff = R.ground, R.clearance, R.takeoff
         self._dirs = np.array(_facet_dirs(F.facets))
         self._mu = None
-        self._write = None  # the compiled write_problem's entry point (build)
+        self._write = self._frames = None  # the compiled write_problem's and record_frames' entry points (build)
 
     def layout(self, active, capped: bool) -> RowLayout:
         """The named rows of contact pattern ``active`` (made once per pattern)."""
@@ -111,12 +111,20 @@ class InPlaceBuilder:
         if not (math.isfinite(mu) and mu > 0):
             raise InvalidInputError(f"mu must be > 0, got {mu}")
         active = (bool(refs.contact_active[0]), bool(refs.contact_active[1]))
+        c = J.ensure()  # the records as the functions take them (lwhr_qp.control.wbc.layout.records)
         # the terrain frames (distribution.qp's, raising on a degenerate geometry), then the references
-        _terrain_frames(t.st.contact_in_world, t.st.contact_normal_in_world, t.frames)
+        ts = t.as_records[c]
+        if c:
+            if self._frames is None:
+                self._frames = J.entry(record_frames, ts)
+            code = self._frames(ts)
+        else:
+            code = record_frames(ts)
+        if code < 0:
+            _terrain_frames(t.st.contact_in_world, t.st.contact_normal_in_world, t.frames)  # raises its error
         capped = self._fill_refs(t, refs, mu, active)
         layout = self.layout(active, capped)
-        c = J.ensure()  # the records as the functions take them (lwhr_qp.control.wbc.layout.records)
-        args = (t.as_records[c], *self._records[c], layout.as_records[c], self._dirs, self.C, self.u, self.D,
+        args = (ts, *self._records[c], layout.as_records[c], self._dirs, self.C, self.u, self.D,
                 self.h_a, self.At, self.bt, self.wt, self.P, self.q)  # fmt: skip
         if c:  # compiled: the entry point for these arrays' types, bound once (no per-call type dispatch)
             if self._write is None:
@@ -180,6 +188,18 @@ def write_problem(ts, rs, ps, ls, dirs, C, u, D, h_a, At, bt, wt, P, q):
     T, R, Pa, L = ts[0], rs[0], ps[0], ls[0]
     constraint_rows(T, R, Pa, L, dirs, C, u, D, h_a)
     cost_terms(T, R, Pa, L, At, bt, wt, P, q)
+
+
+@stage
+def record_frames(ts):
+    """:func:`lwhr_qp.control.stages.distribution.terrain_frames` of the TERMS record's contact points and
+    normals into its ``frames`` (:func:`_terrain_frames` on the record); returns its code (0: written)."""
+    T = ts[0]
+    p, n = np.empty(6), np.empty(6)
+    for w in range(2):
+        for k in range(3):
+            p[3 * w + k], n[3 * w + k] = T.points[w, k], T.normals[w, k]
+    return SD.terrain_frames(p, n, T.frames)
 
 
 def _terrain_frames(points, normals, out: np.ndarray) -> None:

@@ -101,7 +101,8 @@ class StackedTerms:
         self._zero = np.zeros(robot.nv)
         self._acom0 = robot.data.acom[0]  # a view of Pinocchio's CoM acceleration, fetched once
         self._acc, self._vel = np.zeros((2, 6)), np.zeros((2, 6))  # per wheel, Pinocchio's [linear; angular]
-        self._drifts = None  # wheel_drifts' entry point (update)
+        self._drifts = self._copy = None  # wheel_drifts' and copy_state's entry points (update)
+        self._viewed = None  # the last state whose arrays were found to view its record
         self.st = None
 
     def update(self, st) -> StackedTerms:
@@ -109,8 +110,20 @@ class StackedTerms:
         model, data = robot.model, robot.data
         q, v = st.q, st.v
         self.st = st
-        for field, name in self._state:  # the state's own terms, copied into the record
-            field[...] = getattr(st, name)
+        c = J.ensure()  # compiled where the stages are (their entry points bound once: no per-call dispatch)
+        if st is not self._viewed:  # a new state: do its arrays view its own record (LwhrModel._new_state)?
+            self._viewed, self._copy = (st if _views_record(st) else None), None
+        if self._viewed is None:  # the state's own terms, copied into the record
+            for field, name in self._state:
+                field[...] = getattr(st, name)
+        else:  # the same copies, from the state's record in one call
+            args = (st._rec if c else st._rec.view(np.recarray), self.as_records[c], q, v, st.base_rotation)
+            if not c:
+                copy_state(*args)
+            else:  # the entry point for this state's arrays' types (bound once per state: its own arrays)
+                if self._copy is None:
+                    self._copy = J.entry(copy_state, *args)
+                self._copy(*args)
         self.h[:] = st.nle if st.nle is not None else pin.nonLinearEffects(model, data, q, v)
         # second-order kinematics at v_dot = 0 (data.a: bias accelerations; acom: the CoM's), and the
         # joint Jacobians recomputed, so nothing depends on what last used ``data``
@@ -121,7 +134,6 @@ class StackedTerms:
             self.J_centre[i] = pin.getJointJacobian(model, data, jid, lwa)[:3]
             acc[i] = pin.getClassicalAcceleration(model, data, jid, lwa).vector  # [linear; angular]
             vel[i] = pin.getVelocity(model, data, jid, lwa).vector
-        c = J.ensure()  # compiled where the stages are (its entry point bound once: no per-call dispatch)
         args = (self.as_records[c], acc, vel, self._acom0)
         if c:
             if self._drifts is None:
@@ -158,6 +170,55 @@ class StackedTerms:
     @property
     def contacts(self):
         return self.records().contacts
+
+
+_VIEWS = (("M", "M", None), ("J_com", "jac", slice(0, 3)), ("J_contact_material", "jac", slice(3, 9)),
+          ("com_in_world", "com", None), ("com_velocity_in_world", "vcom", None),
+          ("contact_in_world", "contact", None), ("wheel_centre_in_world", "centre", None),
+          ("contact_normal_in_world", "normal", None))  # fmt: skip
+
+
+def _views_record(st) -> bool:
+    """Whether ``st``'s arrays that :func:`copy_state` reads are the views of its record ``st._rec`` that
+    :meth:`LwhrModel._new_state` made (same memory, shape and strides; ``q``, ``v``, ``base_rotation`` are
+    passed as they are)."""
+    rec = getattr(st, "_rec", None)
+    if not isinstance(rec, np.ndarray) or rec.dtype.names is None or rec.shape != (1,):
+        return False
+    for name, field, rows in _VIEWS:
+        a = getattr(st, name)
+        if field not in rec.dtype.names or not isinstance(a, np.ndarray):
+            return False
+        f = rec[field][0] if rows is None else rec[field][0][rows]
+        f = f.reshape(a.shape) if f.size == a.size and f.shape != a.shape else f
+        same = a.shape == f.shape and a.strides == f.strides and a.dtype == f.dtype
+        if not same or a.__array_interface__["data"][0] != f.__array_interface__["data"][0]:
+            return False
+    return True
+
+
+@stage
+def copy_state(ss, ts, q, v, R_B):
+    """The state's terms into the TERMS record ``ts``: from the state record ``ss`` (stages.state's) its
+    ``M``, ``J_com``, the material contact Jacobians, the CoM and its velocity, the contact points, wheel
+    centres and normals; ``q``, ``v`` and ``R_B`` as given (:meth:`StackedTerms.update`)."""
+    S, T = ss[0], ts[0]
+    nv = v.shape[0]
+    for i in range(nv):
+        T.v[i] = v[i]
+        for j in range(nv):
+            T.M[i, j] = S.M[i, j]
+        for k in range(3):
+            T.J_com[k, i] = S.jac[k, i]
+            T.Jm[0, k, i], T.Jm[1, k, i] = S.jac[3 + k, i], S.jac[6 + k, i]
+    for i in range(q.shape[0]):
+        T.q[i] = q[i]
+    for k in range(3):
+        T.com[k], T.com_velocity[k] = S.com[k], S.vcom[k]
+        for j in range(3):
+            T.R_B[k, j] = R_B[k, j]
+        for w in range(2):
+            T.points[w, k], T.centres[w, k], T.normals[w, k] = S.contact[w, k], S.centre[w, k], S.normal[w, k]
 
 
 @stage
