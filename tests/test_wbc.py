@@ -2,6 +2,8 @@
 constraint against a rolling wheel, the static limit against the closed form, one step
 against MuJoCo, and the formulation file's validation."""
 
+import contextlib
+
 import mujoco
 import numpy as np
 import pinocchio as pin
@@ -759,3 +761,64 @@ def test_an_edit_of_a_row_file_recompiles_the_rows(monkeypatch):
         monkeypatch.setattr(jit, "_stamp", None)
         stamps.append(jit._source_stamp())
     assert len(set(stamps)) == 5
+
+
+def test_terms_from_the_state_record_equal_the_copied_ones(lwhr):
+    """``StackedTerms.update`` on a state whose arrays view its record (``copy_state``, compiled and as Python)
+    and on a copy of it whose arrays do not (the field-by-field copies): the same record bit for bit; the
+    drifts (``wheel_drifts``) compiled and as Python too; and each drift against Pinocchio's own
+    classical acceleration of the wheel joint and ``w x (w x r) + alpha x r`` written out here."""
+    import copy
+
+    rng = np.random.default_rng(11)
+    q_home, _ = lwhr.mj_to_pin(lwhr.neutral_home(), np.zeros(14))
+    for _ in range(3):
+        q, v = pin.integrate(lwhr.model, q_home, rng.normal(size=14) * 0.2), rng.normal(size=14)
+        st = lwhr.state(q, v, tuple(rng.uniform(-0.3, 0.3, size=2)))
+        loose = copy.copy(st)  # the same values in arrays of their own: no record views
+        for name in ("M", "J_com", "J_contact_material", "com_in_world", "contact_in_world", "base_rotation"):
+            setattr(loose, name, getattr(st, name).copy())
+        recs = []
+        for state, compiled in ((st, True), (st, False), (loose, True), (loose, False)):
+            terms = StackedTerms(lwhr)
+            if compiled:
+                assert jit.ensure()
+                terms.update(state)
+            else:
+                with jit.uncompiled():
+                    terms.update(state)
+            assert (terms._viewed is state) == (state is st)
+            recs.append(terms.ws.copy())
+        for r in recs[1:]:
+            assert np.array_equal(r.view(np.ndarray).view(np.uint8), recs[0].view(np.ndarray).view(np.uint8))
+        T = recs[0][0]
+        for i, jid in enumerate(lwhr.wheel_joint_id):
+            pin.centerOfMass(lwhr.model, lwhr.data, q, v, np.zeros(14), False)
+            acc = pin.getClassicalAcceleration(lwhr.model, lwhr.data, jid, pin.LOCAL_WORLD_ALIGNED)
+            vel = pin.getVelocity(lwhr.model, lwhr.data, jid, pin.LOCAL_WORLD_ALIGNED)
+            w, r = vel.angular, st.contact_in_world[i] - st.wheel_centre_in_world[i]
+            want = acc.linear + np.cross(acc.angular, r) + np.cross(w, np.cross(w, r))
+            np.testing.assert_allclose(T.drift_material[i], want, rtol=0, atol=1e-12 * max(1.0, np.abs(want).max()))
+            np.testing.assert_allclose(T.rolling[i], -np.cross(w, vel.linear), rtol=0, atol=1e-12)
+
+
+def test_primal_residual_is_the_worst_row(lwhr):
+    """``primal_residual`` (compiled and as Python): ``max(0, G x - h, |A x - b|)`` and ``max(1, |u|)``
+    computed here with numpy on random rows; a NaN or infinite ``x`` gives an infinite residual."""
+    from lwhr_qp.control.wbc import solve as S  # the module's name: uncompiled() rebinds it
+
+    rng = np.random.default_rng(5)
+    assert jit.ensure()
+    for n_in in (0, 7, 12):
+        C, x, u = rng.normal(size=(12, 5)), rng.normal(size=5), rng.normal(size=12) * 3
+        r = C @ x - u
+        want = max(0.0, float(np.max(np.concatenate([r[:n_in], np.abs(r[n_in:])]))))
+        for compiled in (True, False):
+            with contextlib.ExitStack() as stack:
+                if not compiled:
+                    stack.enter_context(jit.uncompiled())
+                assert hasattr(S.primal_residual, "py_func") == compiled
+                got, scale = S.primal_residual(C, x, u, n_in, np.zeros(12))
+                bad, _ = S.primal_residual(C, np.full(5, np.nan), u, n_in, np.zeros(12))
+            assert got == pytest.approx(want, abs=1e-12) and scale == max(1.0, float(np.abs(u).max()))
+            assert bad == np.inf

@@ -16,9 +16,10 @@ Three families of points, kept apart (docs/WBC.md, "Points and Jacobians"):
 * the **CoM**: ``J_com`` and its drift.
 
 Each "drift" is the point's classical acceleration at ``v_dot = 0``, i.e. ``J_dot v``:
-the point's acceleration is ``J v_dot + drift``.  They are computed in one place,
-:meth:`StackedTerms.update`, into the record the row functions read; :func:`dynamics_terms` returns
-a copy as a :class:`DynamicsTerms` (``tests/test_wbc.py`` checks them against finite differences).
+the point's acceleration is ``J v_dot + drift``.  They are computed in one place, the stage
+:func:`wheel_drifts` that :meth:`StackedTerms.update` calls, into the record the row functions read;
+:func:`dynamics_terms` returns a copy as a :class:`DynamicsTerms` (``tests/test_wbc.py`` checks them
+against finite differences and Pinocchio's classical accelerations).
 """
 
 from __future__ import annotations
