@@ -418,3 +418,17 @@ def filter_back(first, dt, prm, spans, x, P, skipped, force, normals, contact_re
         v_out[k] = R[0, k] * x[3] + R[1, k] * x[4] + R[2, k] * x[5]
     ground = T.height(spans, x[0], x[1]) if prm[HAS_MAP] != 0.0 else min(x[6], x[7])
     return x[2] - ground
+
+
+@stage
+def estimation_row(q, v, contact, height, qpos_true, qvel_true, row):
+    """One raw row of :class:`~lwhr_qp.estimation.metrics.EstimationLog`: the estimate's quaternion
+    ``(w, x, y, z)`` (Pinocchio's ``q[3:7]`` is ``(x, y, z, w)``), position, base-frame velocity, height,
+    the two contacts, then MuJoCo's ``qpos[0:7]`` and ``qvel[0:3]``."""
+    row[0] = q[6]
+    for i in range(3):
+        row[1 + i], row[4 + i], row[7 + i] = q[3 + i], q[i], v[i]
+        row[20 + i] = qvel_true[i]
+    row[10], row[11], row[12] = height, contact[0], contact[1]
+    for i in range(7):
+        row[13 + i] = qpos_true[i]

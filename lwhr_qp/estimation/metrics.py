@@ -12,6 +12,9 @@ import math
 
 import numpy as np
 
+from ..control.stages import jit as J
+from . import kernels as K
+
 # the log's columns, estimate beside truth (docs/OUTPUTS.md)
 COLUMNS = (
     [f"{w}_{a}_rad" for a in ("roll", "pitch", "yaw") for w in ("est", "true")]
@@ -52,6 +55,8 @@ class EstimationLog:
         self.rows = np.full((max(1, n_rows), _ROW), np.nan)
         self.exact = bool(exact)
         self.record = self._record_truth if exact else self._record
+        self._no_contact = np.full(2, math.nan)
+        self._call = J.Entries()
 
     def _record_truth(self, k: int, estimator, qpos_true: np.ndarray, qvel_true: np.ndarray) -> None:
         row = self.rows[k]
@@ -62,11 +67,13 @@ class EstimationLog:
         """Period ``k``: ``estimator``'s last state (its ``contact`` and ``height_m`` where it has them)
         and MuJoCo's ``qpos``, ``qvel`` at the same instant."""
         st = estimator.state
-        q = st.q.tolist()
         contact = getattr(estimator, "contact", None)
-        c = (math.nan, math.nan) if contact is None else tuple(contact)
-        self.rows[k] = [q[6], q[3], q[4], q[5], *q[0:3], *st.v[0:3].tolist(), getattr(estimator, "height_m", math.nan),
-                        *c, *qpos_true[0:7].tolist(), *qvel_true[0:3].tolist()]  # fmt: skip
+        if contact is None:
+            contact = self._no_contact
+        elif not (isinstance(contact, np.ndarray) and contact.dtype == np.float64):
+            contact = np.asarray(contact, dtype=float)  # the compiled row takes float64 arrays
+        height = float(getattr(estimator, "height_m", math.nan))
+        self._call("estimation_row", K, st.q, st.v, contact, height, qpos_true, qvel_true, self.rows[k])
 
     def columns(self, n: int, ground_height) -> dict[str, np.ndarray]:
         """The first ``n`` rows as the log's :data:`COLUMNS`; ``ground_height(x, y)``: the course's

@@ -19,8 +19,11 @@ import mujoco
 import numpy as np
 
 from .. import params as P
+from ..control.stages import jit as J
 from ..errors import InvalidInputError
+from . import sensor_kernels as SK
 from .mujoco_robot import Measurements, MujocoRobot, bad_torques, push_force
+from .sensor_kernels import actuator_kernel, measure_kernel  # noqa: F401 - re-exported
 
 # sensordata's layout (lwhr_qp.model_files.SENSORS): gyro, accelerometer, framequat, then 8 of each
 GYRO, ACCEL, QUAT = slice(0, 3), slice(3, 6), slice(6, 10)
@@ -30,30 +33,29 @@ N_SENSORDATA = 34
 
 class DelayLine:
     """A ring of ``delay + 1`` rows: :meth:`push` one row per MuJoCo step, :meth:`delayed` the row
-    pushed ``delay`` steps ago (the first row until that many were pushed)."""
+    pushed ``delay`` steps ago (the first row until that many were pushed).  The ring's arithmetic is
+    :mod:`lwhr_qp.plant.sensor_kernels`' (``count``: the pushes so far, one int64)."""
 
     def __init__(self, width: int, delay: int):
-        self.delay, self.rows, self.n = int(delay), np.zeros((int(delay) + 1, width)), 0
+        self.delay, self.rows = int(delay), np.zeros((int(delay) + 1, width))
+        self.count = np.zeros(1, dtype=np.int64)
+
+    @property
+    def n(self) -> int:
+        return int(self.count[0])
 
     def push(self, row) -> None:
-        if self.n == 0:
-            self.rows[:] = row  # before the first delay has passed: the first row
-        else:
-            self.rows[self.n % len(self.rows)] = row
-        self.n += 1
+        SK.ring_push(self.rows, self.count, np.asarray(row, dtype=float))
 
     def overwrite(self, row) -> None:
         """Replace the newest row (the state changed without a step: a spawn's lift)."""
-        if self.n <= 1:
-            self.rows[:] = row
-        else:
-            self.rows[(self.n - 1) % len(self.rows)] = row
+        SK.ring_overwrite(self.rows, self.count, np.asarray(row, dtype=float))
 
     def newest(self) -> np.ndarray:
         return self.rows[(self.n - 1) % len(self.rows)]
 
     def delayed(self) -> np.ndarray:
-        return self.rows[(self.n - 1 - self.delay) % len(self.rows)] if self.n > self.delay else self.rows[0]
+        return self.rows[SK.ring_delayed(self.count, self.delay, len(self.rows))]
 
 
 def white_sigma(density: float, dt: float) -> float:
@@ -103,68 +105,22 @@ class SensorModels:
 
     def measure(self, row: np.ndarray) -> np.ndarray:
         """This period's signals from ``row`` (sensordata) through :func:`measure_kernel`."""
-        if self._k == NOISE_BLOCK:
-            self._noise, self._k = self.rng.standard_normal((NOISE_BLOCK, 14)), 0
-        _kernels()[0](row, self._noise[self._k], self.par, self.mem, self.out)
-        self._k += 1
+        _kernels()[0](row, self.noise_row(), self.par, self.mem, self.out)
         return self.out
 
-
-def measure_kernel(row, noise, par, mem, out):
-    """One period's measurements from the true row (``sensordata``'s layout) into ``out`` (gyro 3,
-    accel 3, joint angles 8, rates 8, torques 8).  ``par``: the white noise's scales (14), the
-    offsets (14: the turn-on biases), the counts' sizes (8), the drive filter's gain, the period, the
-    encoders on; ``mem``: the last counts, the drive's rates, started.  Gyro, accelerometer and
-    torque = truth + offset + scale * noise; each angle rounded to whole counts; each rate the
-    first-order low-pass of the counts' finite difference, started at the true rate."""
-    alpha, dt, enc_on = par[36], par[37], par[38] > 0.0
-    for i in range(6):
-        out[i] = row[i] + par[14 + i] + par[i] * noise[i]
-    for i in range(8):
-        out[22 + i] = row[26 + i] + par[20 + i] + par[6 + i] * noise[6 + i]
-        if enc_on:
-            lsb = par[28 + i]
-            q = np.rint(row[10 + i] / lsb) * lsb
-            if mem[16] == 0.0:
-                mem[8 + i] = row[18 + i]
-            else:
-                mem[8 + i] = (1.0 - alpha) * mem[8 + i] + alpha * (q - mem[i]) / dt
-            mem[i] = q
-            out[6 + i], out[14 + i] = q, mem[8 + i]
-        else:
-            out[6 + i], out[14 + i] = row[10 + i], row[18 + i]
-    mem[16] = 1.0
-
-
-def actuator_kernel(state, command, alpha, stall, inv_no_load, omega, ctrl):
-    """One MuJoCo step of the actuators: each torque ``state[i]`` moves by ``alpha`` toward
-    ``command[i]`` (a first-order lag, :func:`lowpass_alpha` of the bandwidth), then is clipped into
-    the motor's linear torque-speed envelope at speed ``omega[i]``:
-    ``[-s min(1, 1 + w/w0), s min(1, 1 - w/w0)]`` (stall torque ``s``; ``inv_no_load`` = 1/w0, 0 for
-    no envelope): the full stall torque when braking, none at the no-load speed.  Into ``ctrl`` too."""
-    for i in range(state.shape[0]):
-        r = omega[i] * inv_no_load[i]
-        lo, hi = -stall[i] * min(1.0, 1.0 + r), stall[i] * min(1.0, 1.0 - r)
-        x = state[i] + alpha * (command[i] - state[i])
-        x = min(max(x, lo), hi)
-        state[i] = x
-        ctrl[i] = x
-
-
-_KERNELS: list = []
+    def noise_row(self) -> np.ndarray:
+        """This period's 14 standard normal draws (a new block of :data:`NOISE_BLOCK` periods when one is used up)."""
+        if self._k == NOISE_BLOCK:
+            self._noise, self._k = self.rng.standard_normal((NOISE_BLOCK, 14)), 0
+        self._k += 1
+        return self._noise[self._k - 1]
 
 
 def _kernels():
-    """(:func:`measure_kernel`, :func:`actuator_kernel`), compiled by numba once per process (its
-    on-disk cache beside this file); the Python functions where numba is missing."""
-    if not _KERNELS:
-        try:
-            from numba import njit
-
-            _KERNELS.extend(njit(cache=True)(f) for f in (measure_kernel, actuator_kernel))
-        except ImportError:  # pragma: no cover
-            _KERNELS.extend((measure_kernel, actuator_kernel))
-    return _KERNELS
+    """(:func:`~lwhr_qp.plant.sensor_kernels.measure_kernel`, :func:`~lwhr_qp.plant.sensor_kernels.actuator_kernel`),
+    compiled where numba is available (the Python functions where it is missing)."""
+    J.ensure()
+    return SK.measure_kernel, SK.actuator_kernel
 
 
 def torque_envelope(tau_stall: np.ndarray, no_load: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -283,6 +239,7 @@ class RealisticRobot(MujocoRobot):
         if self.exact:
             me.qpos, me.qvel = np.zeros(nq), np.zeros(nv)
         self._stepped = True  # mj_step1 not yet called for the present state
+        self._sense = None  # the per-period passes' entry points (_bind)
 
     def _mismatch(self, mismatch: dict) -> float:
         """The mismatch applied (:func:`apply_mismatch`); returns the spawn's height change that puts
@@ -305,45 +262,60 @@ class RealisticRobot(MujocoRobot):
             self.d.qpos[2] += self.spawn_dz
             mujoco.mj_forward(self.m, self.d)
 
+    def _bind(self):
+        """The two per-period passes' entry points (:func:`lwhr_qp.control.stages.jit.entry`), bound
+        on the first period: their arguments are this plant's own arrays (``tau`` taken as float64)."""
+        _, qpos, qvel = self._views
+        sl, cl, sm = self.sensor_line, self.command_line, self.models
+        self._sense_args = (qpos, qvel, self._sd, self._row, sl.rows, sl.count, sl.delay)
+        self._model_args = (sm.par, sm.mem, sm.out)
+        self._act_args = (cl.rows, cl.count, cl.delay, self.tau_applied, self.act_alpha, self.tau_stall,
+                          self._inv_no_load, self._sd_jvel, self._ctrl)  # fmt: skip
+        J.ensure()
+        self._line_in = J.entry(SK.line_in, *self._sense_args[:6], True)
+        self._sense = J.entry(SK.sense_step, *self._sense_args, True, np.zeros(14), *self._model_args)
+        self._actuate = J.entry(SK.actuate_step, self.tau_applied, *self._act_args)
+
     def _step1(self) -> None:
         """``mj_step1`` and this step's true signals into the sensor delay line."""
-        m, d, row = self.m, self.d, self._row
-        mujoco.mj_step1(m, d)
-        q, v, s = self._cols
-        _, qpos, qvel = self._views
-        row[q], row[v], row[s] = qpos, qvel, self._sd
-        if self._stepped:
-            self.sensor_line.push(row)
-        else:
-            self.sensor_line.overwrite(row)  # sensed again without a step (the spawn's lift)
+        mujoco.mj_step1(self.m, self.d)
+        if self._sense is None:
+            self._bind()
+        self._line_in(*self._sense_args[:6], self._stepped)
         self._stepped = False
 
     def sense(self) -> Measurements:
-        """The measurements of this period: the row the sensor latency delayed, through the models."""
-        self._step1()
-        row, me = self.sensor_line.delayed(), self.measurements
-        q, v, s = self._cols
-        self.models.measure(row[s])  # into me's signals (views of the models' output)
+        """The measurements of this period: the row the sensor latency delayed, through the models
+        (:func:`lwhr_qp.plant.sensor_kernels.sense_step`, after ``mj_step1``)."""
+        mujoco.mj_step1(self.m, self.d)
+        if self._sense is None:
+            self._bind()
+        self._sense(*self._sense_args, self._stepped, self.models.noise_row(), *self._model_args)
+        self._stepped = False
+        me = self.measurements
         if self.exact:
+            row, (q, v, _) = self.sensor_line.delayed(), self._cols
             me.qpos[:], me.qvel[:] = row[q], row[v]
         me.t = self.d.time  # when the controller receives it (the log's time); the signals are the latency older
         return me
 
     def actuate(self, tau: np.ndarray) -> str:
         """``tau`` into the command delay line, then each MuJoCo step with the delayed command through
-        the actuator model (:func:`actuator_kernel`); returns '' or why ``tau`` is no simulation input."""
+        the actuator model (:func:`lwhr_qp.plant.sensor_kernels.actuate_step`); returns '' or why
+        ``tau`` is no simulation input."""
         m, d = self.m, self.d
         t = d.time
         if not math.isfinite(sum(tau.tolist())):
             return bad_torques(np.asarray(tau, dtype=float))
         if self.course.pushes:
             d.xfrc_applied[self.base_id, :3] = push_force(self.course, t)
+        tau = np.ascontiguousarray(tau, dtype=float)
+        if self._sense is None:
+            self._bind()
         for i in range(self.substeps):
             if i:
                 self._step1()
-            self.command_line.push(tau)
-            _kernels()[1](self.tau_applied, self.command_line.delayed(), self.act_alpha, self.tau_stall,
-                          self._inv_no_load, self._sd_jvel, self._ctrl)  # fmt: skip
+            self._actuate(tau, *self._act_args)
             mujoco.mj_step2(m, d)
             self._stepped = True
         return ""  # MujocoRobot.check: whether the state is still valid
