@@ -118,19 +118,20 @@ class FilterEstimator:
     def update(self, meas) -> EstimatedState:
         """One period's estimate from ``meas`` (its ``t``, ``gyro``, ``accel``, ``joint_pos``,
         ``joint_vel`` and ``joint_torque``)."""
-        m = self._meas
-        m[0, 0:3], m[1, 0:3] = meas.gyro, meas.accel
-        m[2], m[3], m[4] = meas.joint_pos, meas.joint_vel, meas.joint_torque
-        accel = m[1, 0:3]
+        m, asarray = self._meas, np.ascontiguousarray
+        signals = (asarray(meas.gyro, dtype=float), asarray(meas.accel, dtype=float),
+                   asarray(meas.joint_pos, dtype=float), asarray(meas.joint_vel, dtype=float),
+                   asarray(meas.joint_torque, dtype=float))  # fmt: skip
         first = self._t is None
         dt = 0.0 if first else float(meas.t - self._t)
         self._t = meas.t
         att, kf, legs, call, prm, spans = self.attitude, self.kf, self.legs, self._call, self._prm, self._spans
         if first:  # level unless the accelerometer reads a base at rest (a spawn on its legs but unpowered falls)
+            accel = signals[1]
             at_rest = abs(float(np.linalg.norm(accel)) - GRAVITY_MPS2) < 0.05 * GRAVITY_MPS2
             att.reset(quat_from_gravity(accel) if at_rest else np.array([1.0, 0.0, 0.0, 0.0]))
-        call("filter_front", K, first, dt, prm, m, att.quat, att.bias, att.rate, self._R, self._accel_est, kf.x, kf.P,
-             self._a_body)  # fmt: skip
+        call("filter_front", K, first, dt, prm, signals, m, att.quat, att.bias, att.rate, self._R, self._accel_est,
+             kf.x, kf.P, self._a_body)  # fmt: skip
         call("filter_legs_in", K, first, dt, prm, spans, kf.x, m, att.quat, att.rate, self._a_body, legs.index, legs.q,
              legs.v, legs.a, legs.centre_rel, self._normals, self._rates)  # fmt: skip
         legs.kinematics(self._normals)

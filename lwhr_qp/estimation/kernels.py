@@ -278,11 +278,14 @@ def leg_state(quat, rate, joint_pos, joint_vel, k_rev, q_rev, k_cont, q_cont, v_
 
 
 @stage
-def filter_front(first, dt, prm, meas, quat, bias, rate, R, accel_est, x, P, a_body):
+def filter_front(first, dt, prm, signals, meas, quat, bias, rate, R, accel_est, x, P, a_body):
     """A period's attitude and prediction (:class:`~lwhr_qp.estimation.filter.FilterEstimator`, steps 1
-    and 2) from ``meas`` (5, 8): the gyro and the accelerometer (its rows 0 and 1, first 3), then the
-    joints' positions, velocities and torques.  "Up" is the specific force less the base's acceleration
-    estimated last period; ``R`` the new rotation, ``a_body`` the base's acceleration in its own frame."""
+    and 2).  ``signals``: the gyro, the accelerometer, the joints' positions, velocities and torques,
+    copied first into ``meas`` (5, 8: the gyro and the accelerometer its rows 0 and 1, first 3).  "Up" is
+    the specific force less the base's acceleration estimated last period; ``R`` the new rotation,
+    ``a_body`` the base's acceleration in its own frame."""
+    for r in range(5):
+        meas[r, 0 : signals[r].shape[0]] = signals[r]
     gyro, accel = meas[0], meas[1]
     if not first and dt > 0.0:
         up = np.empty(3)
