@@ -98,6 +98,7 @@ class FilterEstimator:
         self._meas = np.zeros((5, 8))  # the period's gyro, accel (3 each), joint_pos, joint_vel, joint_torque (8 each)
         self._spans = np.ascontiguousarray(self.map.spans if self.map is not None else np.zeros((0, 7)), dtype=float)
         self._prm = self._settings_array(model)
+        self._height = np.zeros(1)  # filter_legs_back's height
         self._call = J.Entries()
         J.ensure()
 
@@ -134,12 +135,14 @@ class FilterEstimator:
              kf.x, kf.P, self._a_body)  # fmt: skip
         call("filter_legs_in", K, first, dt, prm, spans, kf.x, m, att.quat, att.rate, self._a_body, legs.index, legs.q,
              legs.v, legs.a, legs.centre_rel, self._normals, self._rates)  # fmt: skip
-        legs.kinematics(self._normals)
-        legs.forces(m[4])
+        tau_full = legs.pinocchio_passes()
         st = self.state
-        self.height_m = float(call("filter_back", K, first, dt, prm, spans, kf.x, kf.P, kf._skipped, legs.force,
-                                   self._normals, legs.contact_rel, legs.base_velocity, self.contact,
-                                   self.normal_force, self._accel_est, self._v_prev, self._R, legs.q, legs.v, st.q,
-                                   st.v, kf.work))  # fmt: skip
+        fail = call("filter_legs_back", K, first, dt, prm, spans, legs._J, legs._oM, legs.v, self._normals, legs._cols,
+                    legs.contact_rel, legs.centre_rel, legs.base_velocity, legs._Jl, tau_full, m, legs.leg_cols,
+                    legs.leg_joints, legs.force, kf.x, kf.P, kf._skipped, self.contact, self.normal_force,
+                    self._accel_est, self._v_prev, self._R, legs.q, st.q, st.v, kf.work, self._height)  # fmt: skip
+        if fail:
+            legs.raise_failure(fail)
+        self.height_m = float(self._height[0])
         st.t = meas.t
         return st

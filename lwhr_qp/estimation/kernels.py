@@ -435,3 +435,21 @@ def estimation_row(q, v, contact, height, qpos_true, qvel_true, row):
     row[10], row[11], row[12] = height, contact[0], contact[1]
     for i in range(7):
         row[13 + i] = qpos_true[i]
+
+
+@stage
+def filter_legs_back(first, dt, prm, spans, Jw, oM, legs_v, normals, cols, contact_rel, centre_rel, base_velocity, Jl,
+                     tau_full, meas, leg_cols, leg_joints, force, x, P, skipped, contact, normal_force, accel_est,
+                     v_prev, R, legs_q, q_out, v_out, W, height):  # fmt: skip
+    """:func:`leg_kinematics`, :func:`leg_forces` (on the measured torques, ``meas[4]``) and
+    :func:`filter_back` in one pass (:class:`~lwhr_qp.estimation.filter.FilterEstimator`, steps 3 to 5),
+    after the legs' Pinocchio passes (``Jw``, ``oM``, ``tau_full``).  Returns 0, 1 where
+    :func:`leg_kinematics` fails, 2 where :func:`leg_forces` does (nothing after it run); ``height[0]``:
+    :func:`filter_back`'s height."""
+    if not leg_kinematics(Jw, oM, legs_v, normals, prm[RADIUS], cols, contact_rel, centre_rel, base_velocity, Jl):
+        return 1
+    if not leg_forces(Jl, contact_rel, centre_rel, tau_full, meas[4], leg_cols, leg_joints, force):
+        return 2
+    height[0] = filter_back(first, dt, prm, spans, x, P, skipped, force, normals, contact_rel, base_velocity, contact,
+                            normal_force, accel_est, v_prev, R, legs_q, legs_v, q_out, v_out, W)  # fmt: skip
+    return 0

@@ -31,6 +31,8 @@ from ..control.stages import jit as J
 from ..errors import DegenerateGeometryError
 from . import kernels as K
 
+_SINGULAR = "leg force: the contact Jacobian's normal equations are singular"
+
 
 class LegSensor:
     """Per-period leg kinematics and force on a copy of ``model``'s Pinocchio data (module docstring)."""
@@ -103,5 +105,20 @@ class LegSensor:
         tau_full = pin.rnea(self.pin_model, self.data, self.q, self.v, self.a)  # the Jacobians stay kinematics'
         if not self._call("leg_forces", K, self._Jl, self.contact_rel, self.centre_rel, tau_full, tau, self.leg_cols,
                           self.leg_joints, self.force):  # fmt: skip
-            raise DegenerateGeometryError("leg force: the contact Jacobian's normal equations are singular")
+            raise DegenerateGeometryError(_SINGULAR)
         return self.force
+
+    def pinocchio_passes(self) -> np.ndarray:
+        """:meth:`kinematics`' and :meth:`forces`' Pinocchio passes at once, for a caller that runs their
+        kernels itself (the filter, :func:`lwhr_qp.estimation.kernels.filter_legs_back`): the joint
+        Jacobians and the wheels' placements (:attr:`_J`, :attr:`_oM`), then ``rnea`` on :attr:`a`
+        (which leaves the Jacobians as they are), its torques returned."""
+        pin.computeJointJacobians(self.pin_model, self.data, self.q)
+        self._oM[0], self._oM[1] = self._oMi[0].homogeneous, self._oMi[1].homogeneous
+        return pin.rnea(self.pin_model, self.data, self.q, self.v, self.a)
+
+    @staticmethod
+    def raise_failure(code: int) -> None:
+        """:func:`~lwhr_qp.estimation.kernels.filter_legs_back`'s failure ``code`` (1, 2) as the error
+        :meth:`kinematics` (1) or :meth:`forces` (2) raises."""
+        raise DegenerateGeometryError(_PARALLEL if code == 1 else _SINGULAR)
