@@ -476,7 +476,7 @@ def _loop(run: _Run, stop: _StopRequest) -> tuple[float, float, float]:
                 break
             meas = plant.sense()  # one control period: sense, estimate, control, actuate
             state = estimator.update(meas)
-            run.est_log.record(k, estimator, plant.d.qpos, plant.d.qvel)  # the truth at the same instant
+            run.est_log.record(k, estimator, meas.truth_qpos, meas.truth_qvel)  # the truth at the same instant
             tau = controller.step(state, terrain)
             t_state, t_control = controller.t_state, perf()
             if commanded is not None:
