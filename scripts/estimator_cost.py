@@ -7,8 +7,13 @@
    estimates to an ``.npz``; ``--metrics PATH`` the ``robot`` run's metrics).
 2. ``simulate_whole`` over the same run under ``robot`` and ``ideal``, interleaved ``--repeats`` times in
    this process: each one's mean loop cost per period (the mean of ``timings['loop']``), its wall, the ratio.
+3. ``--parts`` (alone): each call of a ``robot`` period in the runner's order, timed by ``time.perf_counter``
+   after 500 periods of one ``--duration`` run (seed 1): the plant's ``sense``, the estimator's ``update``,
+   the estimation log's row, the controller's ``step``, the plant's ``actuate`` and ``check``, the log row
+   (``lwhr_qp.sim._record``); each call's mean and median (us).
 
     python scripts/estimator_cost.py [--duration 5] [--repeats 3] [--record PATH] [--metrics PATH]
+    python scripts/estimator_cost.py --parts [--duration 3]
 """
 
 import argparse
@@ -20,11 +25,13 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from lwhr_qp import sim
 from lwhr_qp.estimation import filter as F
 from lwhr_qp.sim import RunConfig, _spawn, simulate_whole
 from lwhr_qp.terrain import load_course
 
 FIELDS = ("gyro", "accel", "joint_pos", "joint_vel", "joint_torque")
+PARTS = ("sense", "update", "estimation_log", "step", "actuate", "check", "record")
 
 
 def record_run(duration: float):
@@ -41,9 +48,37 @@ def record_run(duration: float):
     return est, seen, simulate_whole(_config("robot", duration))
 
 
-def _config(realism: str, duration: float) -> RunConfig:
+def _config(realism: str, duration: float, seed: int = 0) -> RunConfig:
     return RunConfig(load_course("paper"), strategy="closed-form", gains="stiff-height", duration_s=duration,
-                     realism=realism)  # fmt: skip
+                     realism=realism, seed=seed)  # fmt: skip
+
+
+def loop_parts(duration: float, warmup: int = 500) -> dict:
+    """Each call's times (us) of the ``robot`` periods after ``warmup`` (module docstring, 3.)."""
+    run = _spawn(_config("robot", duration, seed=1))
+    plant, est, ctrl, terrain, perf = run.plant, run.estimator, run.controller, run.terrain, time.perf_counter
+    times = []
+    for k in range(run.n_steps):
+        t0, t = perf(), plant.d.time
+        meas = plant.sense()
+        t1 = perf()
+        state = est.update(meas)
+        t2 = perf()
+        run.est_log.record(k, est, meas.truth_qpos, meas.truth_qvel)
+        t3 = perf()
+        tau = ctrl.step(state, terrain)
+        t4 = perf()
+        why = plant.actuate(tau)
+        t5 = perf()
+        why = why or plant.check(t)
+        t6 = perf()
+        sim._record(run, k, t, meas, (t0, t0, t4, t5, t6))
+        if k >= warmup:
+            times.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, perf() - t6))
+        if why or sim._ended(run, k, t):
+            break
+    a = np.array(times) * 1e6
+    return {n: a[:, i] for i, n in enumerate(PARTS)}
 
 
 def replay(template, meas):
@@ -65,7 +100,15 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--record", default=None)
     ap.add_argument("--metrics", default=None, help="write the recorded run's metrics (JSON) here")
+    ap.add_argument("--parts", action="store_true", help="only each call's cost in the loop (module docstring, 3.)")
     a = ap.parse_args()
+    if a.parts:
+        parts = loop_parts(a.duration)
+        for name, v in parts.items():
+            print(f"{name:15s} mean {v.mean():7.2f} us  median {np.median(v):7.2f} us")
+        print(f"{'total':15s} mean {sum(v.mean() for v in parts.values()):7.2f} us over {len(parts['sense'])} periods; "
+              f"load {os.getloadavg()}")  # fmt: skip
+        return
     template, meas, result = record_run(a.duration)
     if a.metrics:
         with open(a.metrics, "w") as f:

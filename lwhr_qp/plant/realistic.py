@@ -6,7 +6,8 @@
   the drive's velocity (finite difference, first-order low-pass), the torque sensor's noise.
 - :class:`DelayLine`: a ring buffer at the MuJoCo step's resolution (the sensor-to-controller and
   controller-to-actuator latencies).
-- :func:`actuator_kernel`: a first-order torque lag, then the motor's linear torque-speed envelope.
+- :func:`actuator_kernel`: a first-order torque lag, then the motor's linear torque-speed envelope
+  (it, the sensor models' and the delay lines' arithmetic: :mod:`lwhr_qp.plant.sensor_kernels`, compiled).
 - :func:`apply_mismatch`: the simulated robot's masses, inertias, base CoM, payload and link
   lengths changed in the compiled model (the controller keeps its nominal model).
 """
