@@ -278,11 +278,14 @@ def leg_state(quat, rate, joint_pos, joint_vel, k_rev, q_rev, k_cont, q_cont, v_
 
 
 @stage
-def filter_front(first, dt, prm, meas, quat, bias, rate, R, accel_est, x, P, a_body):
+def filter_front(first, dt, prm, signals, meas, quat, bias, rate, R, accel_est, x, P, a_body):
     """A period's attitude and prediction (:class:`~lwhr_qp.estimation.filter.FilterEstimator`, steps 1
-    and 2) from ``meas`` (5, 8): the gyro and the accelerometer (its rows 0 and 1, first 3), then the
-    joints' positions, velocities and torques.  "Up" is the specific force less the base's acceleration
-    estimated last period; ``R`` the new rotation, ``a_body`` the base's acceleration in its own frame."""
+    and 2).  ``signals``: the gyro, the accelerometer, the joints' positions, velocities and torques,
+    copied first into ``meas`` (5, 8: the gyro and the accelerometer its rows 0 and 1, first 3).  "Up" is
+    the specific force less the base's acceleration estimated last period; ``R`` the new rotation,
+    ``a_body`` the base's acceleration in its own frame."""
+    for r in range(5):
+        meas[r, 0 : signals[r].shape[0]] = signals[r]
     gyro, accel = meas[0], meas[1]
     if not first and dt > 0.0:
         up = np.empty(3)
@@ -418,3 +421,35 @@ def filter_back(first, dt, prm, spans, x, P, skipped, force, normals, contact_re
         v_out[k] = R[0, k] * x[3] + R[1, k] * x[4] + R[2, k] * x[5]
     ground = T.height(spans, x[0], x[1]) if prm[HAS_MAP] != 0.0 else min(x[6], x[7])
     return x[2] - ground
+
+
+@stage
+def estimation_row(q, v, contact, height, qpos_true, qvel_true, row):
+    """One raw row of :class:`~lwhr_qp.estimation.metrics.EstimationLog`: the estimate's quaternion
+    ``(w, x, y, z)`` (Pinocchio's ``q[3:7]`` is ``(x, y, z, w)``), position, base-frame velocity, height,
+    the two contacts, then MuJoCo's ``qpos[0:7]`` and ``qvel[0:3]``."""
+    row[0] = q[6]
+    for i in range(3):
+        row[1 + i], row[4 + i], row[7 + i] = q[3 + i], q[i], v[i]
+        row[20 + i] = qvel_true[i]
+    row[10], row[11], row[12] = height, contact[0], contact[1]
+    for i in range(7):
+        row[13 + i] = qpos_true[i]
+
+
+@stage
+def filter_legs_back(first, dt, prm, spans, Jw, oM, legs_v, normals, cols, contact_rel, centre_rel, base_velocity, Jl,
+                     tau_full, meas, leg_cols, leg_joints, force, x, P, skipped, contact, normal_force, accel_est,
+                     v_prev, R, legs_q, q_out, v_out, W, height):  # fmt: skip
+    """:func:`leg_kinematics`, :func:`leg_forces` (on the measured torques, ``meas[4]``) and
+    :func:`filter_back` in one pass (:class:`~lwhr_qp.estimation.filter.FilterEstimator`, steps 3 to 5),
+    after the legs' Pinocchio passes (``Jw``, ``oM``, ``tau_full``).  Returns 0, 1 where
+    :func:`leg_kinematics` fails, 2 where :func:`leg_forces` does (nothing after it run); ``height[0]``:
+    :func:`filter_back`'s height."""
+    if not leg_kinematics(Jw, oM, legs_v, normals, prm[RADIUS], cols, contact_rel, centre_rel, base_velocity, Jl):
+        return 1
+    if not leg_forces(Jl, contact_rel, centre_rel, tau_full, meas[4], leg_cols, leg_joints, force):
+        return 2
+    height[0] = filter_back(first, dt, prm, spans, x, P, skipped, force, normals, contact_rel, base_velocity, contact,
+                            normal_force, accel_est, v_prev, R, legs_q, legs_v, q_out, v_out, W)  # fmt: skip
+    return 0
