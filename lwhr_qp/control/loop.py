@@ -276,7 +276,7 @@ class FastStep:
         if self.rows.shape[1] != LR.WIDTH:
             raise AssertionError("the log rows do not match stages.logrow.LOG_FLOATS")
         self.strings = _CLOSED_FORM  # the last step's strategy, solver, status (log.row's keywords)
-        self.times = (0.0, 0.0, 0.0)  # (build, solve, distribution) us, as sim._solver_times
+        self.times = _NO_TIMES  # (build, solve, distribution) us, as sim._solver_times
         self.t_state = 0.0
         self._eps = [None, None, None, None]  # (-, qp answer, _front, _back: control, _bind)
         self._qp_strings: dict = {}
@@ -353,9 +353,7 @@ class FastStep:
             cls, msg = _ERRORS[code]
             raise cls(f"{msg} (at t = {t:.4f} s)")
         mode = self.mode
-        if mode == 0:
-            self.strings, self.times = _CLOSED_FORM, _NO_TIMES
-        elif self.par[PAR_FLIGHT_MAPS] != 0.0 and max(self.fw.weights.tolist()) < 1.0:
+        if mode != 0 and self.par[PAR_FLIGHT_MAPS] != 0.0 and max(self.fw.weights.tolist()) < 1.0:
             self._lost_contact_forces(code)  # both wheels below weight 1, a QP strategy
         elif code == NEED_QP:
             self._solve_qp()
